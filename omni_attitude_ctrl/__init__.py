@@ -1,0 +1,1 @@
+"""Offboard attitude control (seed 000 eq. 61-67)."""

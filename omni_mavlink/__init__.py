@@ -1,0 +1,1 @@
+"""MAVLink: the offboard bridge to a Pixhawk-class flight computer and a flight-computer endpoint."""
