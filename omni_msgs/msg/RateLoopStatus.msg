@@ -1,0 +1,22 @@
+# Health of the onboard rate loop (angular-velocity control and allocation).
+
+# stamp: the sample time of the tick this status describes. frame_id: empty.
+std_msgs/Header header
+
+# Number of rate-loop ticks executed since start, count.
+uint64 ticks
+
+# Number of ticks that finished after their deadline (one period), count.
+uint64 missed_deadlines
+
+# Number of input messages rejected (stale, non-finite or out of range), count.
+uint64 rejected_inputs
+
+# True while the loop holds the safe output (inputs missing or invalid) instead of tracking.
+bool safe_hold
+
+# Human-readable reason for safe_hold or the last rejection; empty when nominal.
+string reason
+
+# Wall-clock compute time of this tick, s.
+float64 compute_time_s
