@@ -44,7 +44,10 @@ AMENT_STAMP := $(STAMPS)/ament-$(call hash_of,pyproject.toml tools/ament_registe
 
 .PHONY: install test demo bench clean distclean
 
-install: $(AMENT_STAMP)
+install: $(MSGS_STAMP) $(AMENT_STAMP)
+
+# The steps all pip-install into one venv: never two at once, even under make -j.
+.NOTPARALLEL:
 
 $(VENV)/bin/python:
 	@echo "==> creating $(VENV) with $(PYTHON)"
@@ -68,7 +71,7 @@ $(MSGS_STAMP): $(ROS_STAMP)
 	    --config-settings=build-dir=$(CURDIR)/$(VENV)/build/omni_msgs ./omni_msgs
 	@rm -f $(STAMPS)/msgs-* && touch $@
 
-$(PROJECT_STAMP): $(MSGS_STAMP)
+$(PROJECT_STAMP): $(ROS_STAMP)
 	@echo "==> installing the project (editable, with dev extras)"
 	$(PIP) install -q -e '.[dev]'
 	@rm -f $(STAMPS)/project-* && touch $@
