@@ -1,0 +1,111 @@
+"""Attitude control, seed 000 eq. 61-67: quaternion P+I law with feed-forward of the reference rate.
+
+``q_err = q_des (x)_paper q^-1`` (eq. 61) is ``q^-1 (x) q_des`` in the stack's Hamilton
+convention (:func:`omni_model.rotation.attitude_error`): the rotation from the current to
+the desired body frame, in body axes.  Multiplying its vector part by ``sgn(q_err,0)``
+(eq. 63) picks the nearer of the two equilibria ``q_err = (+-1, 0, 0, 0)``, so the vehicle
+never turns the long way round (unwinding).  ``R(q_err)^-1 omega_des`` (eq. 65) is the
+reference rate expressed in the current body frame: ``quat_to_matrix(q_err) @ omega_des``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from omni_model.params import spec, validate
+from omni_model.rotation import quat_to_matrix
+from omni_model.state import Reference
+from omni_position_ctrl.position import check_dt
+
+
+@dataclass(frozen=True)
+class AttitudeGains:
+    """Attitude controller tuning (Table IV) and its anti-windup limit."""
+
+    tau_att_s: float = spec("attitude control time constant tau_att (eq. 63-64)", "s", 0.0, 100.0,
+                            exclusive_minimum=True, default=0.39)
+    tau_att_i_s: float = spec("attitude control integral time constant tau_att,i (eq. 66-67)", "s", 0.0, 1e6,
+                              exclusive_minimum=True, default=1.5)
+    integral_limit_rad_s: float = spec(
+        "largest angular velocity the integral term may contribute per axis (clamp against wind-up); 0 disables it",
+        "rad/s", 0.0, 100.0, default=0.5)
+
+    def __post_init__(self) -> None:
+        validate(self, "attitude_controller.")
+
+    def pi(self) -> tuple[float, float]:
+        """Eq. 66-67: (k_att,p [1/s], k_att,i [1/s^2])."""
+        k_p = 2.0 / self.tau_att_s + 2.0 / self.tau_att_i_s
+        k_i = 2.0 / (self.tau_att_s * self.tau_att_i_s)
+        return k_p, k_i
+
+
+def shortest_error_vector(q_err: np.ndarray) -> np.ndarray:
+    """``sgn(q_err,0) q~_err`` of eq. 63/65 (sgn(0) := +1): points along the shorter rotation."""
+    return q_err[1:] if q_err[0] >= 0.0 else -q_err[1:]
+
+
+class AttitudeController:
+    """Eq. 65; ``update`` returns the commanded body angular velocity (rad/s)."""
+
+    def __init__(self, gains: AttitudeGains | None = None) -> None:
+        self._integral = np.zeros(3)  # int sgn(q0) q~ dt, s (body axes)
+        self._saturated = False
+        self.set_gains(gains or AttitudeGains())
+        self.last_error = np.array([1.0, 0.0, 0.0, 0.0])  # q_err of the last update (w, x, y, z)
+
+    @property
+    def gains(self) -> AttitudeGains:
+        return self._gains
+
+    def set_gains(self, gains: AttitudeGains) -> None:
+        """Replace the gains; eq. 66-67 are evaluated here, at once."""
+        self._gains = gains
+        self.k_p, self.k_i = gains.pi()
+        self._clamp_integral()
+
+    def reset(self) -> None:
+        self._integral[:] = 0.0
+        self._saturated = False
+
+    def saturation_feedback(self, saturated: bool) -> None:
+        """Freeze the integral while the allocator reports saturation (anti-windup)."""
+        self._saturated = bool(saturated)
+
+    @property
+    def integral(self) -> np.ndarray:
+        return self._integral.copy()
+
+    def _clamp_integral(self) -> None:
+        limit = self._gains.integral_limit_rad_s
+        if limit <= 0.0:
+            self._integral[:] = 0.0
+            return
+        bound = limit / self.k_i
+        np.clip(self._integral, -bound, bound, out=self._integral)
+
+    def update(self, q: np.ndarray, ref: Reference, dt: float) -> np.ndarray:
+        """Eq. 65 for the attitude ``q`` (w, x, y, z body -> world) and the reference ``ref``."""
+        dt = check_dt(dt, "AttitudeController.update")
+        q = np.asarray(q, dtype=float)
+        q_des = ref.quaternion
+        # Eq. 61 in Hamilton form: q^-1 (x) q_des.
+        w0, x0, y0, z0 = q[0], -q[1], -q[2], -q[3]
+        w1, x1, y1, z1 = q_des
+        q_err = np.array(
+            [
+                w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
+                w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
+                w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
+                w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
+            ]
+        )
+        self.last_error = q_err
+        e = shortest_error_vector(q_err)
+        if not self._saturated:
+            self._integral += e * dt
+            self._clamp_integral()
+        feed_forward = quat_to_matrix(q_err) @ ref.angular_velocity_rad_s  # R(q_err)^-1 omega_des
+        return self.k_p * e + self.k_i * self._integral + feed_forward
