@@ -1,0 +1,572 @@
+"""The simulated vehicle: rigid body, rotors, motors with their 1 kHz controller (seed 000 §IV, §V-F).
+
+``Plant(vehicle, params).step(state, rotor_speed_cmd, dt) -> state`` is a pure
+function: it never changes its input, so a caller may keep old states (for
+delays, replays or comparisons).  ``PerfectPlant`` has the same interface with
+rotors that follow their commands instantly, for testing the layers above.
+
+What is modelled
+----------------
+Rigid body (eq. 50-55), in the stack's convention (omni_model.rotation): world
+z up, gravity (0, 0, -g), body angular velocity ``w``, q body -> world::
+
+    m p''  = R_bw f + m g_world + f_dist,world                        (eq. 53)
+    J w'   = t - sum J_rot h_i W_i' n_i - w x (J w + sum J_rot h_i W_i n_i) + t_dist   (eq. 54)
+    q'     = 1/2 q (x) [0, w]                                          (eq. 50)
+
+The rotors' angular momentum (gyroscopic term) is kept, and so is the
+reaction torque of the rotors' angular acceleration ``J_rot W' n_i``, which
+the paper neglects in the controller (§IV-C) because J_rot << J; the plant
+keeps it (``rotor_reaction_torque``) so the controllers meet it as an
+unmodelled disturbance.  ``h_i`` is the handedness (omni_model.geometry): the
+rotor's spin vector is ``h_i W_i n_i``.
+
+Rotor thrust and drag (eq. 42, 44) through the geometry: ``f_i = c_f sgn(W) W^2``
+along ``n_i``, drag torque ``-kappa h_i f_i n_i``, i.e. the wrench is ``B f``
+(eq. 15).  Aerodynamic efficacy loss (§VI-B) is plant truth: the thrust rows of
+``B`` are scaled by ``thrust_efficacy`` and the torque rows by
+``torque_efficacy`` (0.858 and 0.805 in profile ``paper``; the allocator
+divides its command by the identified values).
+
+Motors (``rotor_model: motor``, eq. 45-49): with eq. 48 eq. 47 becomes
+``W' = G (u - u_bar(|W|))`` in the current commutation direction, G = k_e/(J_rot R)
+= ``vehicle.motor.voltage_gain`` (times ``motor_voltage_gain_scale``, the true
+motor against the identified one).  The voltage comes from the 1 kHz motor
+controller (eq. 80-83, omni_sim.motor_control) with the feed-forward eq. 49,
+saturated to [0, battery], and reaches the motor after the pure delay of
+Fig. 10 (``vehicle.motor.delay_s``; a fractional delay is applied as the
+time-weighted mix of the two controller outputs it falls between).
+
+Reversal model (§III-B, §IV-B; parameter ``reversal_acceleration_rad_s2``):
+the tachometer/back-EMF is unusable below ``vehicle.motor.min_closed_loop_speed_rad_s``
+(178 rad/s).  Per rotor, with ``W_lim`` that speed:
+
+* command of the other sign while ``|W| > W_lim``: the firmware applies 0 V, the
+  rotor brakes along eq. 47 (``W' = -G u_bar(|W|)``), the integral is reset;
+* ``|W| <= W_lim`` and a command (either sign; from rest too): the ESC
+  commutates open loop and the speed ramps towards the commanded direction at
+  the constant ``reversal_acceleration_rad_s2``, through zero if needed, until
+  ``|W| >= W_lim`` in the new direction; the command's magnitude has no effect
+  (no thrust control in the band);
+* then closed loop resumes in the new direction with a zero integral.
+
+So a full reversal from ``W_lim`` to ``-W_lim`` takes ``2 W_lim / a_rev``
+(0.237 s at the default 1500 rad/s^2, an assumption: the paper says only that
+open-loop commutation is "substantially slower"), plus the braking time from
+the speed the rotor had.  A command of exactly 0 switches the motor off (0 V;
+it spins down along eq. 47 and stops).  Closed-loop commands below ``W_lim`` are
+raised to ``W_lim`` (the ESC's minimum); speeds are not clamped above, the
+battery voltage is the limit.
+
+Seed 003 variants (no open-loop band, rotors reverse freely; commands clamped
+to +-``vehicle.rotor.speed_max_rad_s``), time constant ``rotor_time_constant_s``
+(0.1 s in seed 003 §V), both integrated exactly over each step:
+
+* ``dcmd``: first-order rotor speed, ``W' = (W_cmd - W) / alpha_m``;
+* ``td``: first-order thrust (seed 003 eq. 2), ``f' = (f_cmd - f) / alpha_f``,
+  ``f_cmd = c_f sgn(W_cmd) W_cmd^2``; the state carries the speed of that thrust.
+
+Integration: substeps of at most ``integration_step_s`` (1 ms); each substep
+runs the motor controller once (so the firmware runs at the integration rate,
+1 kHz by default), advances the rotors, then the rigid body by RK4 with the
+wrench of the substep's mean rotor speeds and the rotor momentum's exact
+change.  The quaternion is renormalised after every substep.  All of it is
+plain float arithmetic: numpy's per-call overhead dominates for 3-vectors.
+
+Rotor power (App. B): ``rotor_power_W`` is the mechanical power ``c_t |W|^3``,
+which dominates the consumption (Fig. 18); ``PlantState.energy_J`` accumulates
+it over the run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+from omni_model.params import ParameterError, from_mapping, spec, validate
+from omni_model.state import RigidBodyState
+from omni_model.vehicle import Vehicle
+from omni_sim.motor_control import MotorControlGains, MotorController
+
+ROTOR_MODELS = ("motor", "dcmd", "td")
+PROFILES = ("ideal", "paper")
+
+# §VI-B: identified decrease in efficacy, 14.2 % thrust and 19.5 % torque.
+PAPER_THRUST_EFFICACY = 1.0 - 0.142
+PAPER_TORQUE_EFFICACY = 1.0 - 0.195
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """How the simulated vehicle departs from the ideal model (see the module docstring)."""
+
+    rotor_model: str = spec("rotor dynamics: motor (eq. 45-49 + eq. 80-83), dcmd or td (seed 003)", "",
+                            default="motor")
+    rotor_time_constant_s: float = spec("time constant of the dcmd / td rotor models (seed 003 alpha)", "s",
+                                        0.0, 10.0, exclusive_minimum=True, default=0.1)
+    thrust_efficacy: float = spec("true thrust / modelled thrust (§VI-B: 0.858)", "", 0.0, 2.0,
+                                  exclusive_minimum=True, default=1.0)
+    torque_efficacy: float = spec("true torque / modelled torque (§VI-B: 0.805)", "", 0.0, 2.0,
+                                  exclusive_minimum=True, default=1.0)
+    integration_step_s: float = spec("largest integration substep (>= 1 kHz)", "s", 0.0, 0.001,
+                                     exclusive_minimum=True, default=0.001)
+    tau_mot_s: float = spec("motor speed control time constant tau_mot (Table IV)", "s", 0.0, 10.0,
+                            exclusive_minimum=True, default=0.032)
+    tau_mot_int_s: float = spec("motor speed control integral time constant (Table IV)", "s", 0.0, 100.0,
+                                exclusive_minimum=True, default=0.199)
+    motor_voltage_gain_scale: float = spec("true motor gain G / identified G (Table III)", "", 0.1, 10.0,
+                                           default=1.0)
+    reversal_acceleration_rad_s2: float = spec(
+        "open-loop commutation acceleration while |Omega| < min_closed_loop_speed (reversal model)",
+        "rad/s^2", 0.0, 1e6, exclusive_minimum=True, default=1500.0)
+    rotor_reaction_torque: bool = spec("keep J_rot Omega_dot n_i in eq. 54 (the controller neglects it)", "",
+                                       default=True)
+    disturbance_force_world_N: tuple[float, float, float] = spec(
+        "constant external force, world frame", "N", -1e4, 1e4, length=3, default=(0.0, 0.0, 0.0))
+    disturbance_torque_body_N_m: tuple[float, float, float] = spec(
+        "constant external torque, body frame", "N m", -1e4, 1e4, length=3, default=(0.0, 0.0, 0.0))
+
+    def __post_init__(self) -> None:
+        if self.rotor_model not in ROTOR_MODELS:
+            raise ParameterError(f"plant.rotor_model = {self.rotor_model!r}; valid: {', '.join(ROTOR_MODELS)}")
+        validate(self, "plant.")
+        MotorControlGains(self.tau_mot_s, self.tau_mot_int_s)  # eq. 82-83 need tau_int > tau
+
+    @property
+    def motor_gains(self) -> MotorControlGains:
+        return MotorControlGains(self.tau_mot_s, self.tau_mot_int_s)
+
+
+def plant_params_for_profile(profile: str, **overrides: Any) -> PlantParams:
+    """``ideal``: no efficacy loss; ``paper``: §VI-B's 14.2 % thrust and 19.5 % torque loss."""
+    if profile == "ideal":
+        base = PlantParams()
+    elif profile == "paper":
+        base = PlantParams(thrust_efficacy=PAPER_THRUST_EFFICACY, torque_efficacy=PAPER_TORQUE_EFFICACY)
+    else:
+        raise ParameterError(f"unknown profile {profile!r}; valid: {', '.join(PROFILES)}")
+    return dataclasses.replace(base, **overrides) if overrides else base
+
+
+def load_plant_params(path: str | Path, node: str = "plant") -> PlantParams:
+    """PlantParams from the ``plant:`` section of a params file (``params/sim.yaml`` layout)."""
+    section = _ros_parameters(path, node).get("plant")
+    if not isinstance(section, dict):
+        raise ParameterError(f"{path}: no {node}.ros__parameters.plant section")
+    return from_mapping(PlantParams, section, f"{path}: plant: ")
+
+
+def _ros_parameters(path: str | Path, node: str) -> dict:
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"params file {path} does not exist") from None
+    if not isinstance(document, dict) or node not in document:
+        raise ParameterError(f"{path}: no '{node}' node section")
+    params = (document[node] or {}).get("ros__parameters")
+    if not isinstance(params, dict):
+        raise ParameterError(f"{path}: '{node}' has no ros__parameters")
+    return params
+
+
+def _empty() -> np.ndarray:
+    return np.zeros(0)
+
+
+@dataclass
+class PlantState(RigidBodyState):
+    """Full plant state: the rigid body (inherited fields) plus rotors and motor firmware.
+
+    ``rotor_speed_rad_s`` (N,) signed speeds of eq. 42; ``motor_integral_rad``
+    (N,) eq. 81 integrals; ``rotor_direction`` (N,) commutation direction +-1;
+    ``rotor_open_loop`` (N,) bool, in the open-loop band; ``motor_voltage_history_V``
+    (L, N) the last controller outputs, oldest first (for the Fig. 10 delay);
+    ``time_s``; ``energy_J`` rotor mechanical energy so far (App. B).  Empty
+    rotor arrays mean "all zero, steady state" and are filled by the plant.
+    """
+
+    rotor_speed_rad_s: np.ndarray = field(default_factory=_empty)
+    motor_integral_rad: np.ndarray = field(default_factory=_empty)
+    rotor_direction: np.ndarray = field(default_factory=_empty)
+    rotor_open_loop: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    motor_voltage_history_V: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    time_s: float = 0.0
+    energy_J: float = 0.0
+
+    def copy(self) -> "PlantState":
+        return PlantState(
+            self.position_m.copy(), self.velocity_m_s.copy(), self.quaternion.copy(),
+            self.angular_velocity_rad_s.copy(), self.rotor_speed_rad_s.copy(), self.motor_integral_rad.copy(),
+            self.rotor_direction.copy(), self.rotor_open_loop.copy(), self.motor_voltage_history_V.copy(),
+            self.time_s, self.energy_J,
+        )
+
+    def rigid_body(self) -> RigidBodyState:
+        """The kinematic part only (what the observer estimates)."""
+        return RigidBodyState(self.position_m.copy(), self.velocity_m_s.copy(), self.quaternion.copy(),
+                              self.angular_velocity_rad_s.copy())
+
+    def is_finite(self) -> bool:
+        return bool(super().is_finite() and np.all(np.isfinite(self.rotor_speed_rad_s))
+                    and math.isfinite(self.time_s))
+
+
+class Plant:
+    """The simulated vehicle (module docstring); ``step`` is pure."""
+
+    def __init__(self, vehicle: Vehicle, params: PlantParams | None = None) -> None:
+        self.vehicle = vehicle
+        self.params = params if params is not None else PlantParams()
+        p = self.params
+        n = vehicle.rotor_count
+        self.rotor_count = n
+        self._model = p.rotor_model
+        self._h_max = p.integration_step_s
+        self._mass = vehicle.body.mass_kg
+        self._inv_mass = 1.0 / vehicle.body.mass_kg
+        self._j = tuple(float(x) for x in vehicle.body.inertia_diag_kg_m2)
+        self._inv_j = tuple(1.0 / x for x in self._j)
+        self._gz = -vehicle.body.gravity_m_s2
+        self._cf = vehicle.rotor.thrust_coefficient
+        self._ct = vehicle.rotor.torque_coefficient
+        self._speed_max = vehicle.rotor.speed_max_rad_s
+        # Wrench map eq. 15 with the efficacy loss as truth: per rotor column (fx..tz) per N of thrust.
+        b = np.array(vehicle.wrench_map, dtype=float)
+        b[:3] *= p.thrust_efficacy
+        b[3:] *= p.torque_efficacy
+        self._b_eff = b
+        self._columns = [tuple(float(x) for x in b[:, i]) for i in range(n)]
+        # Spin axis per rotor scaled by J_rot h_i: rotor momentum = sum W_i * this (eq. 54).
+        spin = vehicle.rotor.inertia_kg_m2 * vehicle.geometry.normals * vehicle.geometry.handedness[:, None]
+        self._spin = [tuple(float(x) for x in spin[i]) for i in range(n)]
+        self._f_dist = tuple(float(x) for x in p.disturbance_force_world_N)
+        self._t_dist = tuple(float(x) for x in p.disturbance_torque_body_N_m)
+        motor = vehicle.motor
+        self._controller = MotorController(motor, p.motor_gains)
+        self._gain_true = motor.voltage_gain * p.motor_voltage_gain_scale
+        self._cu = (motor.cu2, motor.cu1, motor.cu0)
+        self._w_lim = motor.min_closed_loop_speed_rad_s
+        self._a_rev = p.reversal_acceleration_rad_s2
+        self._delay = motor.delay_s
+        # History rows needed for the delay at the nominal substep (plus the current output).
+        self._history_rows = int(math.floor(self._delay / self._h_max + 1e-9)) + 2
+        self._exp_cache: dict[float, float] = {}
+
+    # ------------------------------------------------------------------ states
+    def make_state(self, position_m: Sequence[float] = (0.0, 0.0, 0.0), quaternion: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+                   velocity_m_s: Sequence[float] = (0.0, 0.0, 0.0),
+                   angular_velocity_rad_s: Sequence[float] = (0.0, 0.0, 0.0),
+                   rotor_speed_rad_s: Sequence[float] | None = None, time_s: float = 0.0) -> PlantState:
+        """A plant state with rotors in steady state at ``rotor_speed_rad_s`` (zero if None)."""
+        speeds = np.zeros(self.rotor_count) if rotor_speed_rad_s is None else np.array(rotor_speed_rad_s, float)
+        if speeds.shape != (self.rotor_count,):
+            raise ValueError(f"rotor_speed_rad_s has shape {speeds.shape}; allowed: ({self.rotor_count},)")
+        q = np.array(quaternion, dtype=float)
+        q = q / np.linalg.norm(q)
+        return self._complete(PlantState(np.array(position_m, float), np.array(velocity_m_s, float), q,
+                                         np.array(angular_velocity_rad_s, float), speeds, time_s=time_s))
+
+    def _complete(self, state: RigidBodyState) -> PlantState:
+        """Fill missing rotor/firmware fields assuming steady state at the given speeds."""
+        n = self.rotor_count
+        if not isinstance(state, PlantState):
+            state = PlantState(state.position_m, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s)
+        speeds = state.rotor_speed_rad_s if state.rotor_speed_rad_s.size else np.zeros(n)
+        if speeds.shape != (n,):
+            raise ValueError(f"rotor_speed_rad_s has shape {speeds.shape}; allowed: ({n},)")
+        integral = state.motor_integral_rad if state.motor_integral_rad.size else np.zeros(n)
+        direction = state.rotor_direction if state.rotor_direction.size else np.where(speeds < 0, -1.0, 1.0)
+        open_loop = (state.rotor_open_loop if state.rotor_open_loop.size
+                     else np.abs(speeds) < self._w_lim if self._model == "motor" else np.zeros(n, bool))
+        history = state.motor_voltage_history_V
+        if history.shape != (self._history_rows, n):
+            steady = np.array([self._controller.steady_state_voltage(w) if w != 0.0 else 0.0 for w in speeds])
+            history = np.tile(steady, (self._history_rows, 1))
+        return PlantState(state.position_m, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s,
+                          speeds, integral, direction, open_loop, history, state.time_s, state.energy_J)
+
+    # ------------------------------------------------------------------ outputs
+    def rotor_thrust(self, state: PlantState) -> np.ndarray:
+        """Eq. 42 (load-cell coefficients, before efficacy): f_i = c_f sgn(W) W^2, N."""
+        w = np.asarray(state.rotor_speed_rad_s, dtype=float)
+        return self._cf * w * np.abs(w)
+
+    def wrench(self, state: PlantState) -> np.ndarray:
+        """(6,) body wrench (f; t) the rotors actually produce: efficacy-scaled B f (eq. 15), no disturbance."""
+        return self._b_eff @ self.rotor_thrust(state)
+
+    def rotor_power_W(self, state: PlantState) -> np.ndarray:
+        """App. B, eq. 94: mechanical rotor power c_t |W|^3 per rotor, W."""
+        w = np.abs(np.asarray(state.rotor_speed_rad_s, dtype=float))
+        return self._ct * w**3
+
+    def motor_speed_derivative(self, speed_rad_s: float, voltage_V: float) -> float:
+        """Eq. 47 with eq. 48-49: dW/dt = G (u - u_bar(|W|)) for |W| in the commutation direction, rad/s^2.
+
+        The same expression the motor model integrates; for open-loop studies (Fig. 10).
+        """
+        w = abs(speed_rad_s)
+        cu2, cu1, cu0 = self._cu
+        return self._gain_true * (voltage_V - ((cu2 * w + cu1) * w + cu0))
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, state: RigidBodyState, rotor_speed_cmd: Sequence[float], dt: float,
+             disturbance: Sequence[float] | None = None) -> PlantState:
+        """Advance by ``dt`` s with constant signed rotor speed commands (N,) rad/s.
+
+        ``disturbance``: optional (6,) extra (force world N; torque body N m) for
+        this step, added to the constant ones of the params.  Returns a new state.
+        """
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0.0 < dt <= 1.0):
+            raise ValueError(f"dt = {dt!r} s; allowed range (0, 1] s")
+        cmd = [float(c) for c in rotor_speed_cmd]
+        if len(cmd) != self.rotor_count:
+            raise ValueError(f"rotor_speed_cmd has {len(cmd)} entries; allowed: {self.rotor_count}")
+        if not all(math.isfinite(c) for c in cmd):
+            raise ValueError(f"rotor_speed_cmd = {cmd!r} is not finite; allowed range (-inf, inf) rad/s")
+        if not isinstance(state, PlantState) or state.rotor_speed_rad_s.size != self.rotor_count \
+                or state.motor_voltage_history_V.shape != (self._history_rows, self.rotor_count):
+            state = self._complete(state)
+        fdx, fdy, fdz = self._f_dist
+        tdx, tdy, tdz = self._t_dist
+        if disturbance is not None:
+            d = [float(x) for x in disturbance]
+            if len(d) != 6 or not all(math.isfinite(x) for x in d):
+                raise ValueError(f"disturbance = {disturbance!r}; allowed: 6 finite values (N, N m)")
+            fdx += d[0]; fdy += d[1]; fdz += d[2]
+            tdx += d[3]; tdy += d[4]; tdz += d[5]
+        substeps = max(1, int(math.ceil(dt / self._h_max - 1e-9)))
+        h = dt / substeps
+
+        px, py, pz = state.position_m.tolist()
+        vx, vy, vz = state.velocity_m_s.tolist()
+        q0, q1, q2, q3 = state.quaternion.tolist()
+        wx, wy, wz = state.angular_velocity_rad_s.tolist()
+        speeds = state.rotor_speed_rad_s.tolist()
+        integral = state.motor_integral_rad.tolist()
+        direction = state.rotor_direction.tolist()
+        open_loop = state.rotor_open_loop.tolist()
+        history = state.motor_voltage_history_V.tolist()
+        energy = state.energy_J
+        ct = self._ct
+        cf = self._cf
+        columns = self._columns
+        spin = self._spin
+        inv_m = self._inv_mass
+        jx, jy, jz = self._j
+        ijx, ijy, ijz = self._inv_j
+        gz = self._gz
+        reaction = self.params.rotor_reaction_torque
+        n = self.rotor_count
+
+        for _ in range(substeps):
+            old = speeds
+            if self._model == "motor":
+                speeds, integral, direction, open_loop, history = self._motor_substep(
+                    cmd, speeds, integral, direction, open_loop, history, h)
+            elif self._model == "perfect":
+                speeds = cmd
+            else:
+                speeds = self._first_order_substep(cmd, speeds, h)
+            # Wrench of the substep's mean speeds, rotor momentum and its change (eq. 54).
+            fx = fy = fz = tx = ty = tz = 0.0
+            hx = hy = hz = 0.0
+            dhx = dhy = dhz = 0.0
+            power = 0.0
+            for i in range(n):
+                w0 = old[i]
+                w1 = speeds[i]
+                wm = 0.5 * (w0 + w1)
+                f = cf * wm * abs(wm)
+                c = columns[i]
+                fx += f * c[0]; fy += f * c[1]; fz += f * c[2]
+                tx += f * c[3]; ty += f * c[4]; tz += f * c[5]
+                s = spin[i]
+                hx += wm * s[0]; hy += wm * s[1]; hz += wm * s[2]
+                dw = w1 - w0
+                dhx += dw * s[0]; dhy += dw * s[1]; dhz += dw * s[2]
+                power += abs(wm) ** 3
+            energy += ct * power * h
+            tx += tdx; ty += tdy; tz += tdz
+            if reaction:
+                inv_h = 1.0 / h
+                tx -= dhx * inv_h; ty -= dhy * inv_h; tz -= dhz * inv_h
+            fx *= inv_m; fy *= inv_m; fz *= inv_m
+            ax_d = fdx * inv_m; ay_d = fdy * inv_m; az_d = fdz * inv_m + gz
+
+            # RK4 on (p, v, q, w) with constant body force/torque and rotor momentum.
+            def deriv(q0, q1, q2, q3, wx, wy, wz):
+                # acceleration: R_bw(q) f/m + g (rotation of a vector by a quaternion, q may drift from unit)
+                cx = 2.0 * (q2 * fz - q3 * fy)
+                cy = 2.0 * (q3 * fx - q1 * fz)
+                cz = 2.0 * (q1 * fy - q2 * fx)
+                ax = fx + q0 * cx + (q2 * cz - q3 * cy) + ax_d
+                ay = fy + q0 * cy + (q3 * cx - q1 * cz) + ay_d
+                az = fz + q0 * cz + (q1 * cy - q2 * cx) + az_d
+                # eq. 50: q' = 1/2 q (x) [0, w]
+                dq0 = -0.5 * (q1 * wx + q2 * wy + q3 * wz)
+                dq1 = 0.5 * (q0 * wx + q2 * wz - q3 * wy)
+                dq2 = 0.5 * (q0 * wy + q3 * wx - q1 * wz)
+                dq3 = 0.5 * (q0 * wz + q1 * wy - q2 * wx)
+                # eq. 54 with diagonal J
+                lx = jx * wx + hx
+                ly = jy * wy + hy
+                lz = jz * wz + hz
+                dwx = (tx - (wy * lz - wz * ly)) * ijx
+                dwy = (ty - (wz * lx - wx * lz)) * ijy
+                dwz = (tz - (wx * ly - wy * lx)) * ijz
+                return ax, ay, az, dq0, dq1, dq2, dq3, dwx, dwy, dwz
+
+            hh = 0.5 * h
+            k1 = deriv(q0, q1, q2, q3, wx, wy, wz)
+            k2 = deriv(q0 + hh * k1[3], q1 + hh * k1[4], q2 + hh * k1[5], q3 + hh * k1[6],
+                       wx + hh * k1[7], wy + hh * k1[8], wz + hh * k1[9])
+            k3 = deriv(q0 + hh * k2[3], q1 + hh * k2[4], q2 + hh * k2[5], q3 + hh * k2[6],
+                       wx + hh * k2[7], wy + hh * k2[8], wz + hh * k2[9])
+            k4 = deriv(q0 + h * k3[3], q1 + h * k3[4], q2 + h * k3[5], q3 + h * k3[6],
+                       wx + h * k3[7], wy + h * k3[8], wz + h * k3[9])
+            h6 = h / 6.0
+            # position: p' = v with v from the stages, exactly p += h v0 + h^2/6 (a1 + a2 + a3)
+            hh6 = h * h6
+            px += h * vx + hh6 * (k1[0] + k2[0] + k3[0])
+            py += h * vy + hh6 * (k1[1] + k2[1] + k3[1])
+            pz += h * vz + hh6 * (k1[2] + k2[2] + k3[2])
+            vx += h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+            vy += h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+            vz += h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+            q0 += h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
+            q1 += h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4])
+            q2 += h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5])
+            q3 += h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6])
+            wx += h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7])
+            wy += h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8])
+            wz += h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9])
+            norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+            q0 *= norm; q1 *= norm; q2 *= norm; q3 *= norm
+
+        return PlantState(
+            np.array((px, py, pz)), np.array((vx, vy, vz)), np.array((q0, q1, q2, q3)), np.array((wx, wy, wz)),
+            np.array(speeds), np.array(integral), np.array(direction), np.array(open_loop, dtype=bool),
+            np.array(history), state.time_s + dt, energy,
+        )
+
+    # ------------------------------------------------------------------ rotors
+    def _first_order_substep(self, cmd: list[float], speeds: list[float], h: float) -> list[float]:
+        """Seed 003 dcmd (speed) / td (thrust, eq. 2) first-order models, exact over h."""
+        decay = self._exp_cache.get(h)
+        if decay is None:
+            decay = math.exp(-h / self.params.rotor_time_constant_s)
+            if len(self._exp_cache) < 64:
+                self._exp_cache[h] = decay
+        w_max = self._speed_max
+        cf = self._cf
+        out = []
+        for c, w in zip(cmd, speeds):
+            c = max(-w_max, min(w_max, c))
+            if self._model == "dcmd":
+                out.append(c + (w - c) * decay)
+            else:
+                f_cmd = cf * c * abs(c)
+                f = f_cmd + (cf * w * abs(w) - f_cmd) * decay
+                out.append(math.copysign(math.sqrt(abs(f) / cf), f))
+        return out
+
+    def _motor_substep(self, cmd: list[float], speeds: list[float], integral: list[float], direction: list[float],
+                       open_loop: list[bool], history: list[list[float]], h: float):
+        """One firmware tick and motor integration for every rotor (eq. 47-49, 80-83, reversal model)."""
+        cu2, cu1, cu0 = self._cu
+        gain = self._gain_true
+        w_lim = self._w_lim
+        a_rev = self._a_rev
+        controller = self._controller
+        # Fig. 10 delay: applied voltage = mix of the outputs `lag` and `lag + 1` ticks ago.
+        delay_ticks = self._delay / h
+        lag = int(math.floor(delay_ticks + 1e-9))
+        frac = delay_ticks - lag
+        if lag + 1 > len(history):  # a substep far below the nominal one: clamp to the longest delay kept
+            lag, frac = len(history) - 1, 1.0
+        new_speeds: list[float] = []
+        new_integral: list[float] = []
+        new_direction: list[float] = []
+        new_open: list[bool] = []
+        outputs: list[float] = []
+        for i in range(len(cmd)):
+            c = cmd[i]
+            d = direction[i]
+            ol = open_loop[i]
+            z = integral[i]
+            s = d * speeds[i]  # speed in the commutation direction
+            if s < 0.0 and not ol:
+                d = -d
+                s = -s
+            c_dir = 1.0 if c > 0.0 else (-1.0 if c < 0.0 else 0.0)
+            ramp = False
+            u = 0.0
+            if c_dir == 0.0:
+                ol = False  # motor off: 0 V, spins down along eq. 47
+                z = 0.0
+                if s < 0.0:  # switched off while passing zero in the open-loop band
+                    d = -d
+                    s = -s
+            elif ol or s < w_lim:
+                # Open-loop band (or in it already): ramp towards the commanded direction.
+                if c_dir != d:
+                    d = c_dir
+                    s = -s
+                ramp = True
+            elif c_dir != d:
+                z = 0.0  # reversal requested above the band: brake with 0 V
+            else:
+                u, z, _ = controller.voltage(max(abs(c), w_lim), s, z, h)
+            if ramp:
+                # Open-loop commutation: constant acceleration towards the commanded direction.
+                ol = True
+                z = 0.0
+                s += a_rev * h
+                if s >= w_lim:
+                    ol = False
+                a = abs(s)
+                u = (cu2 * a + cu1) * a + cu0  # the equivalent voltage, for the delay line on re-entry
+                outputs.append(u)
+            else:
+                outputs.append(u)
+                # Output u_{k-lag} = history[-lag] holds (1 - frac) of the substep, u_{k-lag-1} the rest.
+                if lag:
+                    u_applied = (1.0 - frac) * history[-lag][i] + frac * history[-lag - 1][i]
+                else:
+                    u_applied = (1.0 - frac) * u + frac * history[-1][i]
+                # Heun on W' = G (u - u_bar(W)), stops at zero (0 V cannot reverse the motor).
+                f0 = gain * (u_applied - ((cu2 * s + cu1) * s + cu0))
+                s1 = s + h * f0
+                if s1 < 0.0:
+                    s1 = 0.0
+                f1 = gain * (u_applied - ((cu2 * s1 + cu1) * s1 + cu0))
+                s = s + 0.5 * h * (f0 + f1)
+                if s < 0.0:
+                    s = 0.0
+            new_speeds.append(d * s)
+            new_integral.append(z)
+            new_direction.append(d)
+            new_open.append(ol)
+        # The current outputs join the delay line; with lag >= 1 they act from a later tick on.
+        history = history[1:] + [outputs]
+        return new_speeds, new_integral, new_direction, new_open, history
+
+
+class PerfectPlant(Plant):
+    """Same interface; the rotor speeds equal their commands at once (no motor, no reversal band).
+
+    Efficacy loss and disturbances of the params still apply.
+    """
+
+    def __init__(self, vehicle: Vehicle, params: PlantParams | None = None) -> None:
+        super().__init__(vehicle, params)
+        self._model = "perfect"
+        self._w_lim = 0.0
