@@ -74,6 +74,9 @@ $(MSGS_STAMP): $(ROS_STAMP)
 $(PROJECT_STAMP): $(ROS_STAMP)
 	@echo "==> installing the project (editable, with dev extras)"
 	$(PIP) install -q -e '.[dev]'
+	# MAVProxy is the independent MAVLink peer of the link tests; its declared GUI
+	# dependencies (about 1 GB) are not needed headless, hence --no-deps.
+	$(PIP) install -q --no-deps mavproxy pyserial
 	@rm -f $(STAMPS)/project-* && touch $@
 
 $(AMENT_STAMP): $(PROJECT_STAMP)
