@@ -1,0 +1,350 @@
+"""Luenberger observer of the vehicle's pose and its prediction over the loop latency (seed 000 §VI-A).
+
+The motion capture system measures the pose at 200 Hz; a Luenberger observer
+estimates position, velocity and attitude, and the off-board controllers run on
+the estimate predicted forward by the closed-loop latency (39 ms) "using the
+commands sent meanwhile".
+
+Model (what the observer integrates between poses), with the last commands
+the off-board controllers sent (:meth:`LuenbergerObserver.record_command`):
+
+    p' = v,   v' = R_bw(q) f_cmd / m + g_world          (eq. 53 with the commanded body thrust)
+    q' = 1/2 q (x) [0, w_cmd + b]                       (eq. 50 with the commanded body rate)
+
+``b`` is a slowly varying body-rate offset estimated from the attitude error
+(it absorbs the inner loop's lag and any rate the commands do not explain; with
+no commands at all it is the rate itself).  Until the first command arrives the
+translational model is a constant-velocity one.  A command recorded at ``t``
+is taken to act on the vehicle from ``t + prediction_horizon_s``: the horizon
+is the time from sending a command to its effect.
+
+Correction at each pose (capture time ``t_k``, interval ``T`` since the last one),
+per position axis and for the attitude (rotation-vector error in body axes)::
+
+    r = p_meas - p            p += l1 r       v += l2 r
+    d = log(q^-1 (x) q_meas)  q = q (x) exp(l1 d)   b += l2 d
+
+with ``l1 = 1 - z^2``, ``l2 = (1 - z)^2 / T``, ``z = exp(-bandwidth T)``: the
+discrete error dynamics of the sampled double integrator then have a double
+pole at ``z`` (bandwidth in rad/s, critically damped), for any ``T``; a long gap
+(a dropout) tends to the deadbeat correction instead of blowing up.
+
+Timing: the filtered state lives at the capture time of the last pose
+(:meth:`raw_estimate`).  :meth:`estimate` propagates it to any later time with
+the recorded commands; :meth:`predict` returns it at ``t_now + prediction_horizon_s``,
+the time the command computed now will act (the pose's own transport delay is
+bridged by its capture time stamp, so set ``prediction_horizon_s`` to the part
+of the loop latency after the controllers).  Poses that are not finite, have a
+zero quaternion or are not newer than the last one are rejected and counted
+(``rejected_poses``); they never touch the state.  Without poses the observer
+coasts on the model; :meth:`is_stale` says when the last pose is older than
+``stale_after_s``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from omni_model.params import ParameterError, from_mapping, spec, validate
+from omni_model.state import RigidBodyState
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    """Observer bandwidths, prediction and staleness (module docstring)."""
+
+    position_bandwidth_rad_s: float = spec("double pole of the position/velocity error dynamics", "rad/s",
+                                           0.0, 1000.0, exclusive_minimum=True, default=20.0)
+    attitude_bandwidth_rad_s: float = spec("double pole of the attitude/rate-offset error dynamics", "rad/s",
+                                           0.0, 1000.0, exclusive_minimum=True, default=20.0)
+    prediction_horizon_s: float = spec("prediction horizon: time from sending a command to its effect (§VI-A: 39 ms)",
+                                       "s", 0.0, 1.0, default=0.039)
+    stale_after_s: float = spec("the estimate is stale when the last pose is older than this", "s", 0.0, 10.0,
+                                exclusive_minimum=True, default=0.1)
+    propagation_step_s: float = spec("largest step when integrating the model", "s", 0.0, 0.1,
+                                     exclusive_minimum=True, default=0.005)
+
+    def __post_init__(self) -> None:
+        validate(self, "observer.")
+
+
+def load_observer_params(path: str | Path, node: str = "mocap_bridge") -> ObserverParams:
+    """The ``observer:`` section of a params file (``params/sim.yaml`` layout)."""
+    import yaml
+
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"params file {path} does not exist") from None
+    try:
+        section = document[node]["ros__parameters"]["observer"]
+    except (KeyError, TypeError):
+        raise ParameterError(f"{path}: no {node}.ros__parameters.observer section") from None
+    return from_mapping(ObserverParams, section or {}, f"{path}: observer: ")
+
+
+# -- float quaternion helpers (w, x, y, z), Hamilton product; numpy is slower at this size
+def _qmul(a: tuple, b: tuple) -> tuple:
+    a0, a1, a2, a3 = a
+    b0, b1, b2, b3 = b
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+def _qexp(x: float, y: float, z: float) -> tuple:
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), s * x, s * y, s * z)
+
+
+def _qlog(q: tuple) -> tuple:
+    """Rotation vector of the shortest rotation q represents."""
+    q0, q1, q2, q3 = q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
+    n = math.sqrt(q1 * q1 + q2 * q2 + q3 * q3)
+    if n < 1e-12:
+        return (2.0 * q1, 2.0 * q2, 2.0 * q3)
+    k = 2.0 * math.atan2(n, q0) / n
+    return (k * q1, k * q2, k * q3)
+
+
+def _qnorm(q: tuple) -> tuple:
+    k = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] * k, q[1] * k, q[2] * k, q[3] * k)
+
+
+def _rotate(q: tuple, v: tuple) -> tuple:
+    """R_bw(q) v for a unit quaternion."""
+    q0, q1, q2, q3 = q
+    x, y, z = v
+    cx = 2.0 * (q2 * z - q3 * y)
+    cy = 2.0 * (q3 * x - q1 * z)
+    cz = 2.0 * (q1 * y - q2 * x)
+    return (x + q0 * cx + q2 * cz - q3 * cy, y + q0 * cy + q3 * cx - q1 * cz, z + q0 * cz + q1 * cy - q2 * cx)
+
+
+@dataclass
+class _Filter:
+    t: float
+    p: tuple
+    v: tuple
+    q: tuple
+    b: tuple
+
+
+class LuenbergerObserver:
+    """Pose observer with latency prediction (module docstring)."""
+
+    def __init__(self, params: ObserverParams | None = None, mass_kg: float = 1.0,
+                 gravity: float | Sequence[float] = 9.81) -> None:
+        self.params = params if params is not None else ObserverParams()
+        if not (math.isfinite(mass_kg) and mass_kg > 0.0):
+            raise ValueError(f"mass_kg = {mass_kg!r}; allowed range (0, inf) kg")
+        g = np.atleast_1d(np.asarray(gravity, dtype=float))
+        if g.size == 1:
+            g = np.array([0.0, 0.0, -abs(float(g[0]))])
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise ValueError(f"gravity = {gravity!r}; allowed: g in m/s^2 or a finite world vector (3,)")
+        self.mass_kg = float(mass_kg)
+        self._g = tuple(float(x) for x in g)
+        self.rejected_poses = 0
+        self.rejected_commands = 0
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget every pose and command."""
+        self._filter: _Filter | None = None
+        self._last_pose_time: float | None = None
+        self._cmd_times: list[float] = []  # acting times, sorted
+        self._cmds: list[tuple[tuple, tuple]] = []  # (thrust body N, rate body rad/s)
+
+    @property
+    def initialized(self) -> bool:
+        return self._filter is not None
+
+    @property
+    def estimate_time_s(self) -> float | None:
+        """Capture time of the last pose the filtered state is based on."""
+        return None if self._filter is None else self._filter.t
+
+    def is_stale(self, t_now: float) -> bool:
+        """True if no pose was captured within ``stale_after_s`` before ``t_now`` (or none ever)."""
+        return self._last_pose_time is None or t_now - self._last_pose_time > self.params.stale_after_s
+
+    # ------------------------------------------------------------------ inputs
+    def record_command(self, t: float, thrust_body_N: Sequence[float], omega_cmd_body: Sequence[float]) -> bool:
+        """A thrust (body, N) and rate (body, rad/s) command sent at ``t``; acts from ``t + horizon``.
+
+        Non-finite or out-of-order commands are rejected (counted in
+        ``rejected_commands``); returns whether it was accepted.
+        """
+        try:
+            f = tuple(float(x) for x in thrust_body_N)
+            w = tuple(float(x) for x in omega_cmd_body)
+            t = float(t)
+        except (TypeError, ValueError):
+            self.rejected_commands += 1
+            return False
+        if len(f) != 3 or len(w) != 3 or not all(math.isfinite(x) for x in (*f, *w, t)):
+            self.rejected_commands += 1
+            return False
+        acting = t + self.params.prediction_horizon_s
+        if self._cmd_times and acting < self._cmd_times[-1]:
+            self.rejected_commands += 1
+            return False
+        self._cmd_times.append(acting)
+        self._cmds.append((f, w))
+        return True
+
+    def update_pose(self, t_capture: float, position: Sequence[float], quaternion: Sequence[float]) -> bool:
+        """Correct the estimate with a pose captured at ``t_capture``; returns whether it was used."""
+        try:
+            t = float(t_capture)
+            p = tuple(float(x) for x in position)
+            q = tuple(float(x) for x in quaternion)
+        except (TypeError, ValueError):
+            self.rejected_poses += 1
+            return False
+        if len(p) != 3 or len(q) != 4 or not all(math.isfinite(x) for x in (t, *p, *q)):
+            self.rejected_poses += 1
+            return False
+        norm = math.sqrt(sum(x * x for x in q))
+        if norm < 1e-9:
+            self.rejected_poses += 1
+            return False
+        q = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        if self._filter is None:
+            self._filter = _Filter(t, p, (0.0, 0.0, 0.0), q, (0.0, 0.0, 0.0))
+            self._last_pose_time = t
+            self._prune()
+            return True
+        if t <= self._filter.t:
+            self.rejected_poses += 1
+            return False
+        prior = self._propagate(self._filter, t)
+        interval = t - (self._last_pose_time if self._last_pose_time is not None else prior.t)
+        l1p, l2p = _gains(self.params.position_bandwidth_rad_s, interval)
+        l1q, l2q = _gains(self.params.attitude_bandwidth_rad_s, interval)
+        r = (p[0] - prior.p[0], p[1] - prior.p[1], p[2] - prior.p[2])
+        new_p = (prior.p[0] + l1p * r[0], prior.p[1] + l1p * r[1], prior.p[2] + l1p * r[2])
+        new_v = (prior.v[0] + l2p * r[0], prior.v[1] + l2p * r[1], prior.v[2] + l2p * r[2])
+        conj = (prior.q[0], -prior.q[1], -prior.q[2], -prior.q[3])
+        d = _qlog(_qmul(conj, q))
+        new_q = _qnorm(_qmul(prior.q, _qexp(l1q * d[0], l1q * d[1], l1q * d[2])))
+        new_b = (prior.b[0] + l2q * d[0], prior.b[1] + l2q * d[1], prior.b[2] + l2q * d[2])
+        self._filter = _Filter(t, new_p, new_v, new_q, new_b)
+        self._last_pose_time = t
+        self._prune()
+        return True
+
+    # ------------------------------------------------------------------ outputs
+    def raw_estimate(self) -> RigidBodyState:
+        """The filtered state at the last pose's capture time (no propagation)."""
+        return self._to_state(self._require(), self._require().t)
+
+    def estimate(self, t: float) -> RigidBodyState:
+        """The filtered state propagated with the recorded commands to ``t`` (not before the last pose)."""
+        f = self._require()
+        if not math.isfinite(t):
+            raise ValueError(f"t = {t!r} s; allowed: finite")
+        state = self._propagate(f, t) if t > f.t else f
+        return self._to_state(state, max(t, f.t))
+
+    def predict(self, t_now: float) -> RigidBodyState:
+        """The state at ``t_now + prediction_horizon_s`` (when a command computed now acts)."""
+        return self.estimate(t_now + self.params.prediction_horizon_s)
+
+    # ------------------------------------------------------------------ internals
+    def _require(self) -> _Filter:
+        if self._filter is None:
+            raise RuntimeError("observer has no pose yet; check .initialized first")
+        return self._filter
+
+    def _command_at(self, t: float) -> tuple[tuple, tuple] | None:
+        index = bisect.bisect_right(self._cmd_times, t + 1e-12) - 1
+        return self._cmds[index] if index >= 0 else None
+
+    def _prune(self) -> None:
+        """Drop commands that stopped acting before the filter time (keep the one acting then)."""
+        if self._filter is None or len(self._cmd_times) < 2:
+            return
+        index = bisect.bisect_right(self._cmd_times, self._filter.t + 1e-12) - 1
+        if index > 0:
+            del self._cmd_times[:index]
+            del self._cmds[:index]
+
+    def _propagate(self, f: _Filter, t_end: float) -> _Filter:
+        """Integrate the model from f.t to t_end with piecewise-constant commands."""
+        t = f.t
+        px, py, pz = f.p
+        vx, vy, vz = f.v
+        q = f.q
+        bx, by, bz = f.b
+        gx, gy, gz = self._g
+        inv_m = 1.0 / self.mass_kg
+        h_max = self.params.propagation_step_s
+        times = self._cmd_times
+        index = bisect.bisect_right(times, t + 1e-12) - 1
+        while t < t_end - 1e-12:
+            segment_end = t_end
+            if index + 1 < len(times) and times[index + 1] < segment_end:
+                segment_end = max(times[index + 1], t)
+            if index >= 0:
+                thrust, rate = self._cmds[index]
+                has_thrust = True
+            else:
+                thrust, rate = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+                has_thrust = False
+            wx, wy, wz = rate[0] + bx, rate[1] + by, rate[2] + bz
+            span = segment_end - t
+            n = max(1, int(math.ceil(span / h_max - 1e-9)))
+            h = span / n
+            step_rot = _qexp(wx * h, wy * h, wz * h)
+            half_rot = _qexp(0.5 * wx * h, 0.5 * wy * h, 0.5 * wz * h)
+            for _ in range(n):
+                if has_thrust:
+                    # thrust direction at the substep's midpoint attitude (second order)
+                    ax, ay, az = _rotate(_qmul(q, half_rot), thrust)
+                    ax = ax * inv_m + gx
+                    ay = ay * inv_m + gy
+                    az = az * inv_m + gz
+                else:
+                    ax = ay = az = 0.0
+                px += h * (vx + 0.5 * h * ax)
+                py += h * (vy + 0.5 * h * ay)
+                pz += h * (vz + 0.5 * h * az)
+                vx += h * ax
+                vy += h * ay
+                vz += h * az
+                q = _qmul(q, step_rot)
+            q = _qnorm(q)
+            t = segment_end
+            if index + 1 < len(times) and times[index + 1] <= t + 1e-12:
+                index += 1
+                while index + 1 < len(times) and times[index + 1] <= t + 1e-12:
+                    index += 1
+        return _Filter(t_end, (px, py, pz), (vx, vy, vz), q, (bx, by, bz))
+
+    def _to_state(self, f: _Filter, t: float) -> RigidBodyState:
+        command = self._command_at(t)
+        rate = command[1] if command is not None else (0.0, 0.0, 0.0)
+        return RigidBodyState(np.array(f.p), np.array(f.v), np.array(f.q),
+                              np.array((rate[0] + f.b[0], rate[1] + f.b[1], rate[2] + f.b[2])))
+
+
+def _gains(bandwidth_rad_s: float, interval_s: float) -> tuple[float, float]:
+    """Discrete Luenberger gains (l1, l2) placing a double pole at exp(-bandwidth T)."""
+    interval_s = max(interval_s, 1e-6)
+    z = math.exp(-bandwidth_rad_s * interval_s)
+    return 1.0 - z * z, (1.0 - z) ** 2 / interval_s
