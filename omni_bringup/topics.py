@@ -1,0 +1,179 @@
+"""The node graph's topics: names, message types, QoS, nominal rates and frames -- the one place.
+
+Every node, the recorder, the launcher and the benchmark take topic names and QoS from here,
+so a topic is renamed or re-typed by editing one line.  Names are *relative* (no leading
+slash): a node started in namespace ``/omni`` publishes ``/omni/mocap/pose``; ``/clock`` is
+the one absolute name.
+
+QoS.  Lockstep runs must not lose a single message (the plant waits for the rate loop's
+command, the rate loop for the offboard command: a dropped sample would stall the graph), so
+every topic is *reliable*.  High-rate sensor streams get the sensor-data depth and, in
+free-running real-time mode, best-effort delivery (:func:`qos`): an old sample is worth
+nothing there.  Subscribers that must accept both modes (recorder, monitors) use
+:func:`subscriber_qos`.
+
+This module imports rclpy only inside functions, so ``docs`` generation and the ROS-free
+tools can read the table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+# Frame ids (REP-103 ENU world, body frame B of Fig. 11 as base_link).
+WORLD_FRAME = "world"
+BODY_FRAME = "base_link"
+
+# Default vehicle namespace; a second vehicle runs under /omni2.
+DEFAULT_NAMESPACE = "/omni"
+
+# The paper's loop rates (DESIGN "Rates and time"), Hz.
+PLANT_RATE_HZ = 1000.0
+RATE_LOOP_HZ = 500.0
+OFFBOARD_RATE_HZ = 50.0
+MOCAP_RATE_HZ = 200.0
+STATUS_RATE_HZ = 10.0
+
+# Plant integration step and the rate loop's period in plant steps (lockstep bookkeeping).
+PLANT_STEP_S = 1.0 / PLANT_RATE_HZ
+RATE_LOOP_PERIOD_S = 1.0 / RATE_LOOP_HZ
+OFFBOARD_PERIOD_S = 1.0 / OFFBOARD_RATE_HZ
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the graph: relative name, ROS type, nominal rate and how it is delivered."""
+
+    name: str
+    msg_type: str  # "pkg/msg/Type"
+    rate_hz: float  # nominal publication rate, Hz (0 = on change)
+    kind: str  # "sensor" | "command" | "state" | "status" | "clock"
+    publisher: str  # node that publishes it
+    frame: str
+    description: str
+
+    @property
+    def depth(self) -> int:
+        # Enough history to ride out a 160 ms machine stall (ros-wheels notes) at the nominal rate.
+        return max(10, int(self.rate_hz * 0.2)) if self.rate_hz else 10
+
+
+TOPICS: dict[str, Topic] = {
+    t.name: t
+    for t in (
+        Topic("mocap/pose", "geometry_msgs/msg/PoseStamped", MOCAP_RATE_HZ, "sensor", "plant", WORLD_FRAME,
+              "measured body pose in world; stamp = capture time; quaternion body->world (x, y, z, w)"),
+        Topic("imu", "sensor_msgs/msg/Imu", RATE_LOOP_HZ, "sensor", "plant", BODY_FRAME,
+              "gyro: angular velocity of the body, rad/s, body frame; orientation unset (covariance[0] = -1)"),
+        Topic("rotor/state", "omni_msgs/msg/RotorState", RATE_LOOP_HZ, "sensor", "plant", BODY_FRAME,
+              "measured signed rotor speeds rad/s, thrusts N, open-loop flags"),
+        Topic("sim/ground_truth", "nav_msgs/msg/Odometry", MOCAP_RATE_HZ, "sensor", "plant", WORLD_FRAME,
+              "true state: pose in world, twist.linear in world m/s, twist.angular in body rad/s"),
+        Topic("state/odometry", "nav_msgs/msg/Odometry", OFFBOARD_RATE_HZ, "state", "mocap_bridge", WORLD_FRAME,
+              "observer estimate predicted forward; stamp = the time predicted for; twist.linear world m/s, "
+              "twist.angular body rad/s (child_frame_id base_link)"),
+        Topic("reference/setpoint", "omni_msgs/msg/FullState", OFFBOARD_RATE_HZ, "state", "trajectory", WORLD_FRAME,
+              "full-state reference; stamp = the time it is for (published up to lookahead_s ahead)"),
+        Topic("cmd/thrust", "geometry_msgs/msg/Vector3Stamped", OFFBOARD_RATE_HZ, "command", "position_controller",
+              BODY_FRAME, "thrust command eq. 57, N, body frame; stamp = the state/odometry stamp it answers"),
+        Topic("cmd/angular_velocity", "geometry_msgs/msg/Vector3Stamped", OFFBOARD_RATE_HZ, "command",
+              "attitude_controller", BODY_FRAME,
+              "angular velocity command eq. 65, rad/s, body frame; stamp = the state/odometry stamp it answers"),
+        Topic("rotor/command", "omni_msgs/msg/RotorCommand", RATE_LOOP_HZ, "command", "rate_loop", BODY_FRAME,
+              "allocated rotor speeds rad/s, thrusts N, biases, reversal locks; stamp = the imu sample it answers"),
+        Topic("wrench/command", "geometry_msgs/msg/WrenchStamped", RATE_LOOP_HZ, "command", "rate_loop", BODY_FRAME,
+              "body wrench after saturation (what the allocated thrusts produce), N and N m"),
+        Topic("rate_loop/status", "omni_msgs/msg/RateLoopStatus", STATUS_RATE_HZ, "status", "rate_loop", "",
+              "ticks, missed deadlines, rejected inputs, safe hold and why, compute time"),
+        Topic("/clock", "rosgraph_msgs/msg/Clock", PLANT_RATE_HZ, "clock", "plant", "",
+              "simulation time, one message per 1 ms plant step"),
+    )
+}
+
+# The topics every flight records (what `omni fly --record` and `make demo` write).
+RECORDED = tuple(TOPICS)
+
+# Node name -> (ament package, executable).  The console scripts of pyproject [project.scripts].
+NODES: dict[str, tuple[str, str]] = {
+    "plant": ("omni_sim", "plant"),
+    "mocap_bridge": ("omni_mocap_bridge", "mocap_bridge"),
+    "trajectory": ("omni_position_ctrl", "trajectory"),
+    "position_controller": ("omni_position_ctrl", "position_controller"),
+    "attitude_controller": ("omni_attitude_ctrl", "attitude_controller"),
+    "rate_loop": ("omni_allocator", "rate_loop"),
+}
+
+# Executable -> "module:function" (what the console scripts point at; `omni run` uses it too).
+ENTRY_POINTS: dict[str, str] = {
+    "plant": "omni_sim.node:main",
+    "mocap_bridge": "omni_mocap_bridge.node:main",
+    "trajectory": "omni_position_ctrl.trajectory_node:main",
+    "position_controller": "omni_position_ctrl.node:main",
+    "attitude_controller": "omni_attitude_ctrl.node:main",
+    "rate_loop": "omni_allocator.node:main",
+}
+
+TIME_MODES = ("lockstep", "realtime")
+
+
+def topic(name: str) -> Topic:
+    """The spec of a topic; an unknown name lists the valid ones."""
+    try:
+        return TOPICS[name]
+    except KeyError:
+        raise ValueError(f"unknown topic {name!r}; valid: {', '.join(TOPICS)}") from None
+
+
+def msg_class(type_name: str) -> Any:
+    """The Python message class of ``pkg/msg/Type``."""
+    import importlib
+
+    package, _, name = type_name.split("/")
+    module = importlib.import_module(f"{package}.msg")
+    return getattr(module, name)
+
+
+def qos(name: str, lockstep: bool = True) -> Any:
+    """QoS profile the publisher and the graph's own subscribers of ``name`` use."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    spec = topic(name)
+    reliability = ReliabilityPolicy.RELIABLE
+    if spec.kind == "sensor" and not lockstep:
+        reliability = ReliabilityPolicy.BEST_EFFORT
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=spec.depth if lockstep else min(spec.depth, 10),
+        reliability=reliability,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def subscriber_qos(name: str, lockstep: bool = True) -> Any:
+    """QoS for an outside subscriber (recorder, monitor): reliable in lockstep, matches any publisher otherwise.
+
+    A reliable subscriber does not match a best-effort publisher, so in real-time mode the
+    outside observers subscribe best-effort; in lockstep they take every sample reliably.
+    """
+    from rclpy.qos import ReliabilityPolicy
+
+    profile = qos(name, lockstep=True)
+    if not lockstep:
+        profile.reliability = ReliabilityPolicy.BEST_EFFORT
+    return profile
+
+
+def markdown_table() -> str:
+    """The topic table of docs/topics.md."""
+    lines = [
+        "| topic | type | rate (Hz) | publisher | frame | QoS (lockstep / realtime) | content |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for t in TOPICS.values():
+        realtime = "best effort" if t.kind == "sensor" else "reliable"
+        lines.append(
+            f"| `{t.name}` | `{t.msg_type}` | {t.rate_hz:g} | {t.publisher} | {t.frame or '-'} | "
+            f"reliable, depth {t.depth} / {realtime} | {t.description} |"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,296 @@
+"""The plant node: the simulated vehicle, its motors and the mocap system; the graph's clock.
+
+A thin wrapper of :class:`omni_sim.plant.Plant` and the sensors of :mod:`omni_sim.sensors`.
+Every plant step is 1 ms (``topics.PLANT_STEP_S``).  At step ``k`` (sim time ``t_k``) the node
+publishes ``/clock`` = t_k, then the outputs due at t_k: ``imu`` and ``rotor/state`` every
+second step (500 Hz), ``mocap/pose`` when the mocap sensor delivers a sample (stamp = capture
+time), ``sim/ground_truth`` every fifth step (200 Hz).  It then advances to t_{k+1} with the
+last rotor speed command.
+
+Time modes (parameter ``time_mode``):
+
+* ``lockstep``: at every rate-loop step (k even) the plant does not advance until the
+  ``rotor/command`` stamped t_k has arrived -- the rate loop's answer to ``imu`` at t_k.  No
+  step depends on wall-clock timing, so two runs publish identical data.  The pose captured at
+  t = 0 is delivered at t = 0 (the mocap system was running before the simulation started),
+  so the offboard chain produces a command for every offboard tick from the first one.  If the
+  awaited command does not come within a second of wall time the node republishes the step's
+  outputs (subscribers drop duplicates by stamp) and says what it waits for.
+* ``realtime``: a thread steps the plant against the monotonic clock (times
+  ``realtime_factor``), with whatever rotor command arrived last.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from omni_bringup import convert, topics
+from omni_bringup.node_main import run_node
+from omni_bringup.ros_params import NodeParameters
+from omni_model.params import spec, validate
+from omni_model.rotation import quat_to_matrix
+from omni_sim.plant import Plant, PlantParams
+from omni_sim.sensors import Gyro, GyroParams, MocapParams, MocapSensor
+
+
+@dataclass(frozen=True)
+class PlantNodeParams:
+    """How the plant node runs (the physics is in PlantParams)."""
+
+    end_time_s: float = spec("stop advancing at this simulation time; 0 runs for ever", "s", 0.0, 1e6,
+                             default=0.0)
+    realtime_factor: float = spec("simulation speed against wall time in realtime mode", "", 0.01, 100.0,
+                                  default=1.0)
+    seed: int = spec("seed of the sensor noise generators", "", 0, 2**31 - 1, default=0)
+    stall_report_s: float = spec("lockstep: wall time without progress before the node says what it waits "
+                                 "for and republishes the step's outputs", "s", 0.1, 60.0, default=1.0)
+
+    def __post_init__(self) -> None:
+        validate(self, "plant node: ")
+
+
+def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
+    """(prefix, dataclass) groups and choice parameters this node declares (for the typo check)."""
+    return ([("plant.", PlantParams), ("mocap.", MocapParams), ("gyro.", GyroParams), ("", PlantNodeParams)],
+            ["time_mode", "scenario"])
+
+
+def hover_rotor_speeds(vehicle, quaternion: np.ndarray) -> np.ndarray:
+    """Rotor speeds that hold the vehicle at rest in ``quaternion`` (the allocator's hover solution)."""
+    from omni_allocator.allocation import ControlAllocator
+
+    force_body = quat_to_matrix(quaternion).T @ (-vehicle.mass_kg * vehicle.gravity_world)
+    wrench = np.concatenate([force_body, np.zeros(3)])
+    allocator = ControlAllocator(vehicle)
+    return np.asarray(allocator.allocate(wrench, np.zeros(vehicle.rotor_count), 0.0).rotor_speed, dtype=float)
+
+
+class PlantNode(Node):
+    def __init__(self) -> None:
+        super().__init__("plant")
+        from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
+
+        self.parameters = NodeParameters(self)
+        self.vehicle = self.parameters.declare_vehicle()
+        plant_params = self.parameters.declare("plant", PlantParams, "plant.", on_change=self._on_plant_params)
+        mocap_params = self.parameters.declare("mocap", MocapParams, "mocap.", read_only=True)
+        gyro_params = self.parameters.declare("gyro", GyroParams, "gyro.", read_only=True)
+        self.node_params = self.parameters.declare("node", PlantNodeParams,
+                                                   on_change=lambda p: setattr(self, "node_params", p))
+        self.time_mode = self.parameters.declare_choice(
+            "time_mode", "lockstep", topics.TIME_MODES, "lockstep: wait for the rate loop each step; "
+            "realtime: free-running against wall time", read_only=True)
+        scenario = self.parameters.declare_choice(
+            "scenario", "hover", tuple(SCENARIOS), "scenario whose start state the plant starts in",
+            read_only=True)
+        self.parameters.check_unknown_overrides()
+        self.lockstep = self.time_mode == "lockstep"
+
+        self.plant = Plant(self.vehicle, plant_params)
+        rng = np.random.default_rng(self.node_params.seed)
+        self.mocap = MocapSensor.from_params(mocap_params, np.random.default_rng(rng.integers(2**31)))
+        self.gyro = Gyro.from_params(gyro_params, np.random.default_rng(rng.integers(2**31)))
+        start = make_scenario(scenario).start_state()
+        self.state = self.plant.make_state(start.position_m, start.quaternion, start.velocity_m_s,
+                                           start.angular_velocity_rad_s,
+                                           hover_rotor_speeds(self.vehicle, start.quaternion))
+        self.command = np.array(self.state.rotor_speed_rad_s, dtype=float)
+        self.step_index = 0
+        self.rejected = 0
+        self._last_gyro = np.array(self.state.angular_velocity_rad_s)
+        self._awaiting: int | None = None  # lockstep: stamp (ns) of the rotor command we wait for
+        self._pending: dict[int, np.ndarray] = {}
+        self._step_msgs: list[tuple[object, object]] = []
+        self._last_progress = time.monotonic()
+        self._finished = False
+        self._first_pose_sent = False
+
+        lock = self.lockstep
+        self.pub_clock = self.create_publisher(Clock, "/clock", topics.qos("/clock", lock))
+        self.pub_pose = self._publisher("mocap/pose")
+        self.pub_imu = self._publisher("imu")
+        self.pub_rotor = self._publisher("rotor/state")
+        self.pub_truth = self._publisher("sim/ground_truth")
+        self.create_subscription(topics.msg_class(topics.topic("rotor/command").msg_type), "rotor/command",
+                                 self._on_command, topics.qos("rotor/command", lock))
+        self._wall_start = time.monotonic()
+        self._report_timer = self.create_timer(5.0, self._report)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if self.lockstep:
+            self._stall_timer = self.create_timer(0.25, self._check_stall)
+            # Start once the rate loop listens: a volatile sample sent before discovery is lost.
+            self._start_timer = self.create_timer(0.05, self._start_when_ready)
+        else:
+            self._thread = threading.Thread(target=self._realtime_loop, name="plant-realtime", daemon=True)
+            self._thread.start()
+        self.get_logger().info(
+            f"plant up: {self.vehicle.name}, {self.vehicle.rotor_count} rotors, scenario {scenario}, "
+            f"{self.time_mode}, rotor model {plant_params.rotor_model}")
+
+    def _publisher(self, name: str):
+        spec = topics.topic(name)
+        return self.create_publisher(topics.msg_class(spec.msg_type), name, topics.qos(name, self.lockstep))
+
+    # -- parameters ------------------------------------------------------------------
+    def _on_plant_params(self, params: PlantParams) -> None:
+        self.plant = Plant(self.vehicle, params)  # the state carries over; takes effect next step
+
+    # -- time ----------------------------------------------------------------------------
+    @property
+    def t_ns(self) -> int:
+        return self.step_index * 1_000_000
+
+    @property
+    def t_s(self) -> float:
+        return self.step_index * topics.PLANT_STEP_S
+
+    # -- outputs ---------------------------------------------------------------------------
+    def _outputs(self) -> list[tuple[object, object]]:
+        """The messages due at the current step (clock first)."""
+        k, t = self.step_index, self.t_s
+        s = self.state
+        out: list[tuple[object, object]] = []
+        clock = Clock()
+        clock.clock = convert.to_time(self.t_ns, is_ns=True)
+        out.append((self.pub_clock, clock))
+        reading = self.gyro.poll(t, s.angular_velocity_rad_s)
+        if reading is not None:
+            self._last_gyro = reading
+        if k % 2 == 0:
+            out.append((self.pub_imu, convert.imu_msg(t, self._last_gyro)))
+            out.append((self.pub_rotor, convert.rotor_state_msg(
+                t, s.rotor_speed_rad_s, self.plant.rotor_thrust(s), s.rotor_open_loop)))
+        samples = self.mocap.poll(t, s.position_m, s.quaternion)
+        if not self._first_pose_sent:
+            self._first_pose_sent = True
+            if not any(abs(x.capture_time_s - t) < 1e-9 for x in samples):
+                samples.insert(0, self.mocap.measure(t, s.position_m, s.quaternion))
+        for sample in samples:
+            out.append((self.pub_pose, convert.pose_msg(sample.capture_time_s, sample.position_m,
+                                                        sample.quaternion)))
+        if k % 5 == 0:
+            out.append((self.pub_truth, convert.odometry_msg(t, s.rigid_body())))
+        return out
+
+    def _publish_step(self) -> None:
+        self._step_msgs = self._outputs()
+        for publisher, msg in self._step_msgs:
+            publisher.publish(msg)
+
+    def _advance_one(self) -> None:
+        self.state = self.plant.step(self.state, self.command, topics.PLANT_STEP_S)
+        self.step_index += 1
+
+    def _at_end(self) -> bool:
+        end = self.node_params.end_time_s
+        if end > 0.0 and self.t_s >= end - 1e-9:
+            if not self._finished:
+                self._finished = True
+                wall = time.monotonic() - self._wall_start
+                self.get_logger().info(f"end_time_s reached at t = {self.t_s:.3f} s ({wall:.1f} s wall)")
+            return True
+        return False
+
+    # -- lockstep -----------------------------------------------------------------------------
+    def _start_when_ready(self) -> None:
+        if self.pub_imu.get_subscription_count() == 0 or self.count_publishers("rotor/command") == 0:
+            return
+        self._start_timer.cancel()
+        self._wall_start = time.monotonic()
+        self._publish_step()
+        self._awaiting = self.t_ns
+        self._last_progress = time.monotonic()
+        self.get_logger().info("lockstep started: rate loop connected")
+
+    def _on_command(self, msg) -> None:
+        decoded = convert.rotor_speeds_from_command(msg, self.vehicle.rotor_count)
+        if decoded is None:
+            self.rejected += 1
+            self.get_logger().warning(
+                f"rotor/command dropped (non-finite or {len(msg.speed_cmd_rad_s)} entries; "
+                f"{self.rejected} so far)", throttle_duration_sec=1.0)
+            return
+        if not self.lockstep:
+            self.command = decoded[1]
+            return
+        stamp = convert.time_ns(msg.header.stamp)
+        if stamp < self.t_ns:
+            return  # a duplicate answer to a republished step
+        self._pending[stamp] = decoded[1]
+        self._advance_lockstep()
+
+    def _advance_lockstep(self) -> None:
+        """Step while the command each step needs is there (event driven: never blocks)."""
+        while self._awaiting is not None and self._awaiting in self._pending:
+            self.command = self._pending.pop(self._awaiting)
+            self._awaiting = None
+            self._last_progress = time.monotonic()
+            while True:
+                if self._at_end():
+                    return
+                self._advance_one()
+                self._publish_step()
+                if self.step_index % 2 == 0:
+                    self._awaiting = self.t_ns
+                    break
+
+    def _check_stall(self) -> None:
+        if self._awaiting is None or self._finished:
+            return
+        idle = time.monotonic() - self._last_progress
+        if idle >= self.node_params.stall_report_s:
+            self.get_logger().warning(
+                f"lockstep: waiting {idle:.1f} s for rotor/command stamped {self._awaiting * 1e-9:.3f} s; "
+                "republishing the step's outputs")
+            for publisher, msg in self._step_msgs:
+                publisher.publish(msg)
+            self._last_progress = time.monotonic()
+
+    # -- realtime -------------------------------------------------------------------------------
+    def _realtime_loop(self) -> None:
+        dt = topics.PLANT_STEP_S
+        self._wall_start = time.monotonic()
+        start = self._wall_start
+        self._publish_step()
+        while not self._stop.is_set():
+            factor = self.node_params.realtime_factor
+            due = int((time.monotonic() - start) * factor / dt)
+            behind = due - self.step_index
+            if behind > 200:  # more than 0.2 s behind (a machine stall): drop the backlog
+                start += (behind - 1) * dt / factor
+                behind = 1
+            for _ in range(max(0, behind)):
+                if self._at_end():
+                    break
+                self._advance_one()
+                self._publish_step()
+            next_wall = start + (self.step_index + 1) * dt / factor
+            delay = next_wall - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
+    def _report(self) -> None:
+        wall = time.monotonic() - self._wall_start
+        if wall > 0 and not self._finished:
+            self.get_logger().info(f"t = {self.t_s:.2f} s, {self.t_s / wall:.2f}x real time")
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(PlantNode, "plant", args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
