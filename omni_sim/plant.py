@@ -98,8 +98,8 @@ ROTOR_MODELS = ("motor", "dcmd", "td")
 PROFILES = ("ideal", "paper")
 
 # §VI-B: identified decrease in efficacy, 14.2 % thrust and 19.5 % torque.
-PAPER_THRUST_EFFICACY = 1.0 - 0.142
-PAPER_TORQUE_EFFICACY = 1.0 - 0.195
+PAPER_THRUST_EFFICACY = 0.858  # 1 - 0.142
+PAPER_TORQUE_EFFICACY = 0.805  # 1 - 0.195
 
 
 @dataclass(frozen=True)
