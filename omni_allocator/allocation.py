@@ -1,0 +1,712 @@
+"""Control allocation of seed 000 §V-E (eq. 69-79) with the saturation of §V-G.
+
+The commanded wrench ``v = (f, t)`` (body frame, N and N m) is distributed to
+rotor thrusts by eq. 72, ``f_rot = B^+ v + sum_g phi_g eta_g``, where every
+null vector ``eta_g`` is the indicator of a rotor group (eq. 17-18: rotors 1-4
+and 5-8 of the cube; ``vehicle.null_space_groups``).  Because the groups do not
+share rotors, eq. 71 splits into one scalar problem per group (eq. 76)::
+
+    minimize_phi  J(phi) = sum_i (1 - eps) |a_i + phi|^(3/2) + eps (a_i + phi - f_rot,i)^2
+    subject to    phi in Phi_hyst                      (eq. 74-75 + hysteresis)
+                  P(phi) <= P(phi~*)  if possible      (eq. 78, P = sum |a_i + phi|^(3/2))
+
+with ``a = P_g B^+ v``.  ``J`` is strictly convex, so its unconstrained minimiser
+``phi~*`` is the root of the monotone derivative (eq. 77, with the sign the
+extracted text lost: d|y|^(3/2)/dy = (3/2) sgn(y) |y|^(1/2))::
+
+    J'(phi) = sum_i 1.5 (1 - eps) sgn(y_i) |y_i|^(1/2) + 2 eps (y_i - f_rot,i),  y_i = a_i + phi
+
+which we solve by a safeguarded Newton/bisection iteration (rtsafe): Newton
+converges in two or three steps because the quadratic term dominates for
+eps = 0.95; the bracket keeps it safe at the kinks ``y_i = 0`` where the
+paper's footnote 6 needed plain bisection.
+
+The feasible set of one group is ``[L, U]`` without the open "holes"
+``(-f_min - a_i, f_min - a_i)`` in which rotor ``i`` would spin slower than
+f_min: a union of at most m + 1 intervals.  A rotor that reversed within the
+last tau_hyst seconds keeps its sign, which turns into a half-line bound on
+phi.  The constrained optimum of a convex function over a union of intervals
+is phi~* itself when feasible, otherwise one of the two feasible points
+nearest to it (left and right), so no interval list is ever built.  When the
+hysteresis leaves no feasible bias, tau_hyst is shrunk: the locks of the
+rotors that reversed longest ago are released first, exactly as lowering
+tau_hyst toward 0 would (done per group, since the groups are independent; the
+smallest tau used is reported).
+
+Saturation (§V-G): a command that no feasible rotor thrusts generate is scaled
+down along its direction.  ``saturation="paper"`` uses the paper's rule,
+the largest scale for which the spread max - min of ``P_g B^+ v`` is at most
+2 f_max - 4 f_min in every group (attainable by the Claim of §II-E when
+f_max >= 7 f_min); ``saturation="boundary"`` finds the largest attainable
+scale exactly (closed form over the sign patterns), i.e. the projection onto
+the boundary of the attainable set along the command's direction.  Attainable
+commands are never scaled in either mode.
+
+Efficacy (§VI-B): the rotors produce only ``efficacy_thrust`` of the modelled
+thrust and ``efficacy_torque`` of the modelled torque, so the thrust rows and
+torque rows of the command are divided by them before allocating; the
+reported ``wrench`` is what the rotors then produce under that model.
+
+Geometries without the block structure: with an empty null space (the
+six-rotor octahedron) ``f = B^-1 v``, scaled down until ``|f_i| <= f_max`` and
+clipped up to f_min when f_min > 0; with a null space but no rotor groups, a
+small SLSQP over the null-space coordinates in one sign pattern.
+
+Hot path: plain Python floats for the 4-element loops (cheaper than numpy
+calls on tiny arrays in CPython); numpy only for the 8 x 6 product.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import operator
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from omni_model.params import ParameterError, spec, validate
+from omni_model.vehicle import Vehicle
+
+SATURATION_MODES = ("paper", "boundary")
+
+# Newton/bisection stops when the step is below this (N); the remaining error
+# is then far below it because the iteration converges quadratically.
+_ROOT_STEP_TOL_N = 1e-11
+_ROOT_MAX_ITER = 60
+# Newton also stops when its predicted remaining error is below this (N).  A bias error of 1e-10 N
+# changes the cost by ~1e-20 (J is quadratic at its minimum), far below any tolerance of interest.
+_ROOT_ERR_TOL_N = 1e-10
+# Relative slack on the eq. 78 comparison so that a candidate whose power
+# equals the reference up to rounding counts as satisfying it.
+_POWER_REL_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class AllocatorParams:
+    """Tuning of the control allocation (Table IV) and its options."""
+
+    epsilon: float = spec("weight of the short-term objective eq. 70 against the power eq. 69 (eq. 71)", "",
+                          0.0, 1.0, default=0.95)
+    hysteresis_s: float = spec("temporal hysteresis tau_hyst on the direction of rotation (eq. 71)", "s",
+                               0.0, 60.0, default=0.75)
+    efficacy_thrust: float = spec("identified thrust efficacy; thrust rows of the command are divided by it "
+                                  "(§VI-B: 1 - 0.142)", "", 0.0, 1.0, exclusive_minimum=True, default=1.0)
+    efficacy_torque: float = spec("identified torque efficacy; torque rows of the command are divided by it "
+                                  "(§VI-B: 1 - 0.195)", "", 0.0, 1.0, exclusive_minimum=True, default=1.0)
+    power_constraint: bool = spec("add eq. 78: prefer biases that use no more power than the unconstrained "
+                                  "optimum (lets the bias jump by 2 f_min instead of wasting power)",
+                                  default=True)
+    saturation: str = spec("how unattainable commands are scaled: 'paper' (spread <= 2 f_max - 4 f_min, §V-G) "
+                           "or 'boundary' (largest attainable scale)", default="paper")
+
+    def __post_init__(self) -> None:
+        validate(self, "allocator.")
+        if self.saturation not in SATURATION_MODES:
+            raise ParameterError(
+                f"allocator.saturation = {self.saturation!r}; allowed: {', '.join(SATURATION_MODES)}"
+            )
+
+
+@dataclass(slots=True)
+class AllocationResult:
+    """What the allocator commands and what it could deliver.
+
+    rotor_thrust: (N,) N, signed thrust commands (eq. 72).
+    rotor_speed: (N,) rad/s, signed speed commands (eq. 79).
+    wrench: (6,) body [f (N); t (N m)] that these thrusts produce, efficacy included
+        (equals ``scale * wrench_cmd`` up to rounding unless f_min clipping was needed).
+    bias: (k,) N, null-space biases phi_g (eq. 72), one per rotor group.
+    saturated: the command was not attainable and was scaled (or clipped).
+    scale: factor in (0, 1] applied to the command (§V-G).
+    reversal_locked: (N,) rotors whose direction of rotation was held by the hysteresis.
+    hysteresis_s: tau_hyst actually used (below the configured value only if it had to be shrunk).
+    """
+
+    rotor_thrust: np.ndarray
+    rotor_speed: np.ndarray
+    wrench: np.ndarray
+    bias: np.ndarray
+    saturated: bool
+    scale: float
+    reversal_locked: np.ndarray
+    hysteresis_s: float
+
+
+class ControlAllocator:
+    """Eq. 69-79: wrench command -> rotor thrust and speed commands, with hysteresis state."""
+
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        epsilon: float = 0.95,
+        hysteresis_s: float = 0.75,
+        efficacy_thrust: float = 1.0,
+        efficacy_torque: float = 1.0,
+        *,
+        power_constraint: bool = True,
+        saturation: str = "paper",
+    ) -> None:
+        self.vehicle = vehicle
+        self._n = vehicle.rotor_count
+        self._b = np.array(vehicle.wrench_map, dtype=float)
+        self._pinv = np.array(vehicle.wrench_map_pinv, dtype=float)
+        groups = vehicle.null_space_groups
+        self._groups: list[list[int]] | None = [list(g) for g in groups] if groups is not None else None
+        # itemgetter pulls a group's entries out of a list as a tuple, cheaper than a comprehension.
+        self._getters = [_getter(g) for g in self._groups] if self._groups is not None else []
+        flat = [i for g in self._groups for i in g] if self._groups is not None else []
+        self._order = None if flat == list(range(self._n)) else flat
+        self._null_dim = self._n - 6
+        self._f_min = float(vehicle.rotor.f_min_N)
+        self._f_max = float(vehicle.rotor.f_max_N)
+        self._inv_cf = 1.0 / float(vehicle.rotor.thrust_coefficient)
+        self.params = AllocatorParams(epsilon, hysteresis_s, efficacy_thrust, efficacy_torque,
+                                      power_constraint, saturation)
+        self._configure()
+        self.reset()
+
+    # -- configuration and state -------------------------------------------
+    def set_params(self, params: AllocatorParams) -> None:
+        """Replace the tuning; the hysteresis state is kept."""
+        if not isinstance(params, AllocatorParams):
+            raise ValueError(f"params must be an AllocatorParams, got {type(params).__name__}")
+        self.params = params
+        self._configure()
+
+    def _configure(self) -> None:
+        p = self.params
+        self._eps = float(p.epsilon)
+        self._c_pow = 1.5 * (1.0 - self._eps)    # coefficient of sgn(y)|y|^1/2 in eq. 77
+        self._c_quad = 2.0 * self._eps            # coefficient of (y - f_rot) in eq. 77
+        self._tau = float(p.hysteresis_s)
+        efficacy = np.array([p.efficacy_thrust] * 3 + [p.efficacy_torque] * 3)
+        # v_alloc = v / e row-wise, so a = B^+ diag(1/e) v; achieved = diag(e) B f.
+        self._pinv_eff = self._pinv / efficacy[None, :]
+        self._b_eff = self._b * efficacy[:, None]
+        self._power = bool(p.power_constraint)
+        f_min, f_max = self._f_min, self._f_max
+        self._paper_rule = p.saturation == "paper" and f_max >= 7.0 * f_min
+        # Spread below which a group is feasible without checking (§II-E): all one
+        # sign if spread <= f_max - f_min; the Claim gives 2 f_max - 4 f_min when f_max >= 7 f_min.
+        self._spread_ok = max(f_max - f_min, 2.0 * f_max - 4.0 * f_min if f_max >= 7.0 * f_min else 0.0)
+        self._spread_paper = 2.0 * f_max - 4.0 * f_min
+
+    def reset(self) -> None:
+        """Forget the directions of rotation and reversal times."""
+        self._last_sign = [0.0] * self._n            # sign of the last thrust command (0: unknown)
+        self._last_reversal = [-math.inf] * self._n  # time of the last commanded reversal, s
+        self._last_t = -math.inf
+        self._latest_reversal = -math.inf             # latest entry of _last_reversal
+        self._signs_known = False
+
+    @property
+    def rotor_groups(self) -> list[list[int]] | None:
+        return None if self._groups is None else [list(g) for g in self._groups]
+
+    # -- input checks -------------------------------------------------------
+    @staticmethod
+    def _array(value: Any, size: int, name: str) -> np.ndarray:
+        """``value`` as a float array of shape (size,); ValueError naming ``name`` otherwise."""
+        if type(value) is not np.ndarray or value.dtype != np.float64:
+            try:
+                value = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a finite array of shape ({size},), got {value!r}") from None
+        if value.shape != (size,):
+            raise ValueError(f"{name} must be a finite array of shape ({size},), got shape {value.shape}")
+        return value
+
+    @staticmethod
+    def _check_finite(values: list[float], name: str, size: int) -> None:
+        total = sum(values)
+        # inf - inf and nan - nan are nan: one comparison covers every element in the common case
+        # (a sum that overflows is checked element by element).
+        if not total - total == 0.0 and not all(math.isfinite(x) for x in values):
+            raise ValueError(f"{name} must be a finite array of shape ({size},), got {values}")
+
+    # -- the allocation -----------------------------------------------------
+    def allocate(self, wrench_cmd: Any, rotor_thrust: Any, t: float) -> AllocationResult:
+        """Allocate ``wrench_cmd`` (6,) body [f N; t N m] given the current ``rotor_thrust`` (N,) N at time ``t`` s."""
+        w = self._array(wrench_cmd, 6, "wrench_cmd")
+        f_rot = self._array(rotor_thrust, self._n, "rotor_thrust").tolist()
+        self._check_finite(f_rot, "rotor_thrust", self._n)
+        if type(t) is not float:
+            try:
+                t = float(t)
+            except (TypeError, ValueError):
+                raise ValueError(f"t must be a finite time in s, got {t!r}") from None
+        if not t - t == 0.0:
+            raise ValueError(f"t must be a finite time in s, got {t}")
+        if t < self._last_t:
+            raise ValueError(
+                f"t = {t} s is before the previous call ({self._last_t} s); allowed: t >= {self._last_t} s "
+                "(call reset() after a restart)"
+            )
+        a = (self._pinv_eff @ w).tolist()   # eq. 72-73: f^ = B^+ v (efficacy-compensated)
+        total = sum(a)
+        if not total - total == 0.0:
+            # A non-finite command makes B^+ v non-finite; name the argument.
+            self._check_finite(w.tolist(), "wrench_cmd", 6)
+        if not self._signs_known:
+            # First call after reset: the directions of rotation are those of the current thrusts.
+            self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
+            self._signs_known = True
+        if self._groups is not None:
+            thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t)
+        elif self._null_dim == 0:
+            thrust, bias, saturated, scale, locked, tau_used = self._allocate_square(a, t)
+        else:
+            thrust, bias, saturated, scale, locked, tau_used = self._allocate_general(a, f_rot, t)
+        # Remember directions of rotation; a sign change of the command is a reversal at t.
+        last_sign = self._last_sign
+        for i, f in enumerate(thrust):
+            s = 1.0 if f > 0.0 else (-1.0 if f < 0.0 else last_sign[i])
+            if s != last_sign[i]:
+                if last_sign[i] != 0.0:
+                    self._last_reversal[i] = t
+                    self._latest_reversal = t
+                last_sign[i] = s
+        self._last_t = t
+        inv_cf = self._inv_cf
+        sqrt = math.sqrt
+        copysign = math.copysign
+        thrust_array = np.array(thrust)
+        return AllocationResult(
+            thrust_array,
+            np.array([copysign(sqrt(abs(f) * inv_cf), f) for f in thrust]),   # eq. 79
+            self._b_eff @ thrust_array,
+            np.array(bias),
+            saturated,
+            scale,
+            np.array(locked, dtype=bool) if locked is not None else np.zeros(self._n, dtype=bool),
+            tau_used,
+        )
+
+    def _locks(self, t: float) -> list[tuple[float, float] | None] | None:
+        """Per rotor: (required sign, age of its last reversal in s) if it reversed within tau_hyst; None if none did."""
+        tau = self._tau
+        if not t - self._latest_reversal < tau:
+            return None
+        return [
+            (sign, t - reversal) if t - reversal < tau and sign != 0.0 else None
+            for sign, reversal in zip(self._last_sign, self._last_reversal)
+        ]
+
+    # -- block-structured null space (eq. 72-78) ----------------------------
+    def _allocate_groups(self, a: list[float], f_rot: list[float], t: float):
+        f_min, f_max = self._f_min, self._f_max
+        spread_ok = self._spread_ok
+        getters = self._getters
+        group_a = [get(a) for get in getters]
+        scale = 1.0
+        saturated = False
+        # §V-G: is the command attainable?  Cheap spread test first, exact check only if needed.
+        for values in group_a:
+            if max(values) - min(values) > spread_ok and not _phi_nonempty(values, f_min, f_max):
+                saturated = True
+                break
+        if saturated:
+            scale = self._saturation_scale(group_a)
+            group_a = [tuple([scale * x for x in values]) for values in group_a]
+        locks = self._locks(t)
+        bias = []
+        tau_used = self._tau
+        thrust: list[float] = []
+        locked_out: list[bool] | None = None if locks is None else []
+        c_pow, c_quad = self._c_pow, self._c_quad
+        for get, values in zip(getters, group_a):
+            frg = get(f_rot)
+            phi_t = _root(values, frg, c_pow, c_quad)        # eq. 77: unconstrained optimum phi~*
+            base_lo = -f_max - min(values)                   # eq. 74-75: f_max bounds
+            base_hi = f_max - max(values)
+            lo, hi = base_lo, base_hi
+            group_locks = None
+            if locks is not None:
+                group_locks = get(locks)
+                for x, lock in zip(values, group_locks):
+                    if lock is not None:
+                        if lock[0] > 0.0:
+                            if f_min - x > lo:
+                                lo = f_min - x    # hysteresis: keep a_i + phi >= f_min
+                        elif -f_min - x < hi:
+                            hi = -f_min - x       # hysteresis: keep a_i + phi <= -f_min
+            feasible = lo <= phi_t <= hi
+            if feasible and f_min > 0.0:
+                for x in values:
+                    if -f_min < x + phi_t < f_min:
+                        feasible = False
+                        break
+            if feasible:
+                phi = phi_t
+                if group_locks is not None:
+                    locked_out.extend([lock is not None for lock in group_locks])
+            else:
+                phi, used, flags = self._solve_group(values, frg, group_locks, phi_t, lo, hi, base_lo, base_hi)
+                if group_locks is not None:
+                    locked_out.extend(flags)
+                    if used < tau_used:
+                        tau_used = used
+            if phi is None:
+                # Rounding at the boundary of the attainable set left no feasible bias:
+                # keep phi~* and clip magnitudes (reported as saturated).
+                phi = phi_t
+                saturated = True
+                thrust.extend([_clip_magnitude(x + phi, f_min, f_max, 1.0) for x in values])
+            else:
+                thrust.extend([x + phi for x in values])
+            bias.append(phi)
+        if self._order is not None:
+            ordered = [0.0] * self._n
+            for i, f in zip(self._order, thrust):
+                ordered[i] = f
+            thrust = ordered
+            if locked_out is not None:
+                flags_ordered = [False] * self._n
+                for i, flag in zip(self._order, locked_out):
+                    flags_ordered[i] = flag
+                locked_out = flags_ordered
+        return thrust, bias, saturated, scale, locked_out, tau_used
+
+    def _solve_group(self, a: Sequence[float], f_rot: Sequence[float],
+                     locks: Sequence[tuple[float, float] | None] | None, phi_t: float,
+                     lo: float, hi: float, base_lo: float, base_hi: float):
+        """Eq. 76-78 for one group when phi~* is not in Phi_hyst: (phi*, tau_hyst used, locked flags).
+
+        ``lo``/``hi`` bound phi by f_max and the hysteresis locks, ``base_lo``/``base_hi`` by f_max
+        only.  The optimum of the convex J over Phi_hyst (a union of intervals) is one of the two
+        feasible points next to phi~*.  phi* is None if even Phi (no hysteresis) is empty.
+        """
+        f_min = self._f_min
+        tau_used = self._tau
+        active = locks
+        while True:
+            right = _nearest_right(a, phi_t if phi_t > lo else lo, hi, f_min)
+            left = _nearest_left(a, phi_t if phi_t < hi else hi, lo, f_min)
+            if right is not None or left is not None:
+                break
+            # Phi_hyst is empty: shrink tau_hyst to the age of the oldest lock, which releases it
+            # (and any as old), as lowering tau_hyst toward 0 does (§V-E).
+            ages = [lock[1] for lock in active if lock is not None] if active is not None else []
+            if not ages:
+                return None, tau_used, [False] * len(a)
+            tau_used = max(ages)
+            active = [lock if (lock is not None and lock[1] < tau_used) else None for lock in active]
+            lo, hi = base_lo, base_hi
+            for x, lock in zip(a, active):
+                if lock is not None:
+                    if lock[0] > 0.0:
+                        lo = max(lo, f_min - x)
+                    else:
+                        hi = min(hi, -f_min - x)
+            if lo <= phi_t <= hi and all(not (-f_min < x + phi_t < f_min) for x in a):
+                return phi_t, tau_used, [lock is not None for lock in active]
+        flags = [lock is not None for lock in active] if active is not None else None
+        if left is None:
+            return right, tau_used, flags
+        if right is None:
+            return left, tau_used, flags
+        eps = self._eps
+        p_left, j_left = _power_cost(a, f_rot, left, eps)
+        p_right, j_right = _power_cost(a, f_rot, right, eps)
+        if self._power:
+            # Eq. 78: only biases needing no more power than the unconstrained optimum, if any.
+            limit = _power(a, phi_t) * (1.0 + _POWER_REL_TOL) + 1e-15
+            left_ok = p_left <= limit
+            right_ok = p_right <= limit
+            if left_ok != right_ok:
+                return (left if left_ok else right), tau_used, flags
+        return (left if j_left <= j_right else right), tau_used, flags
+
+    def _saturation_scale(self, group_a: list[list[float]]) -> float:
+        """§V-G: the factor by which an unattainable command is scaled down."""
+        f_min, f_max = self._f_min, self._f_max
+        if self._paper_rule:
+            spreads = [max(v) - min(v) for v in group_a]
+            scale = min(1.0, self._spread_paper / max(spreads))
+            return scale
+        return _boundary_scale(group_a, f_min, f_max)
+
+    # -- no null space (six rotors) -----------------------------------------
+    def _allocate_square(self, a: list[float], t: float):
+        """Empty null space: f = B^-1 v, scaled until |f_i| <= f_max, then clipped up to f_min."""
+        f_min, f_max = self._f_min, self._f_max
+        largest = max(abs(x) for x in a)
+        scale = 1.0
+        saturated = False
+        if largest > f_max:
+            scale = f_max / largest
+            saturated = True
+            a = [scale * x for x in a]
+        thrust = []
+        for i, x in enumerate(a):
+            if abs(x) < f_min:
+                saturated = True
+                x = _clip_magnitude(x, f_min, f_max, self._last_sign[i])
+            thrust.append(x)
+        tau_used = self._tau
+        locked = [False] * self._n
+        # No freedom to honour the hysteresis: report the tau_hyst that the result respects.
+        for i, f in enumerate(thrust):
+            sign = self._last_sign[i]
+            age = t - self._last_reversal[i]
+            if sign != 0.0 and age < self._tau and f * sign < 0.0:
+                tau_used = min(tau_used, age)
+        return thrust, [], saturated, scale, locked, tau_used
+
+    # -- null space without rotor groups -------------------------------------
+    def _allocate_general(self, a: list[float], f_rot: list[float], t: float):
+        """Null space without rotor groups: eq. 71 in the null-space coordinates by SLSQP, one sign pattern."""
+        from scipy.optimize import minimize  # only geometries without the block structure need scipy
+
+        f_min, f_max, eps = self._f_min, self._f_max, self._eps
+        basis = np.array(self.vehicle.null_space)
+        a0 = np.array(a)
+        fr = np.array(f_rot)
+        locks = self._locks(t) or [None] * self._n
+        z0 = basis.T @ (fr - a0)
+        guess = a0 + basis @ z0
+        signs = np.where(guess >= 0.0, 1.0, -1.0)
+        for i, lock in enumerate(locks):
+            if lock is not None:
+                signs[i] = lock[0]
+
+        def cost(z: np.ndarray) -> float:
+            f = a0 + basis @ z
+            return float(np.sum((1.0 - eps) * np.abs(f) ** 1.5 + eps * (f - fr) ** 2))
+
+        constraints = [
+            {"type": "ineq", "fun": lambda z: signs * (a0 + basis @ z) - f_min},
+            {"type": "ineq", "fun": lambda z: f_max - signs * (a0 + basis @ z)},
+        ]
+        scale = 1.0
+        saturated = False
+        solution = minimize(cost, z0, method="SLSQP", constraints=constraints, options={"ftol": 1e-12})
+        f = a0 + basis @ solution.x
+        if not solution.success or np.any(signs * f < f_min - 1e-7) or np.any(np.abs(f) > f_max + 1e-7):
+            # No feasible thrusts in that sign pattern: least-norm thrusts, scaled and clipped.
+            largest = float(np.max(np.abs(a0)))
+            if largest > f_max:
+                scale = f_max / largest
+            f = a0 * scale
+            saturated = True
+        thrust = [_clip_magnitude(x, f_min, f_max, self._last_sign[i]) for i, x in enumerate(f.tolist())]
+        locked = [lock is not None for lock in locks]
+        return thrust, basis.T @ (np.array(thrust) - a0), saturated, scale, locked, self._tau
+
+    # -- helpers for tests and tools ------------------------------------------
+    def cost(self, rotor_thrust_cmd: Any, rotor_thrust: Any) -> float:
+        """Objective of eq. 71 for thrust commands given the current thrusts."""
+        f = np.asarray(rotor_thrust_cmd, dtype=float)
+        fr = np.asarray(rotor_thrust, dtype=float)
+        return float(np.sum((1.0 - self._eps) * np.abs(f) ** 1.5 + self._eps * (f - fr) ** 2))
+
+    def is_attainable(self, wrench_cmd: Any) -> bool:
+        """Whether feasible rotor thrusts (eq. 13) produce ``wrench_cmd`` (efficacy included); block structure only."""
+        w = self._array(wrench_cmd, 6, "wrench_cmd")
+        self._check_finite(w.tolist(), "wrench_cmd", 6)
+        a = (self._pinv_eff @ w).tolist()
+        if self._groups is None:
+            if self._null_dim == 0:
+                return all(self._f_min <= abs(x) <= self._f_max for x in a)
+            raise ValueError("is_attainable needs a geometry with rotor groups or an empty null space")
+        return all(_phi_nonempty([a[i] for i in g], self._f_min, self._f_max) for g in self._groups)
+
+
+# -- scalar pieces (plain floats: 4-element loops) ------------------------------
+def _getter(indices: Sequence[int]):
+    """A function returning the entries ``indices`` of a sequence as a tuple."""
+    if len(indices) == 1:
+        index = indices[0]
+        return lambda values: (values[index],)
+    return operator.itemgetter(*indices)
+
+
+def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: float) -> float:
+    """Root of eq. 77 (with the sign): the unconstrained minimiser phi~* of eq. 76.
+
+    J'(phi) = c_pow sum sgn(y_i) |y_i|^1/2 + c_quad sum (y_i - f_rot,i), y_i = a_i + phi, is strictly
+    increasing.  Safeguarded Newton (Numerical Recipes' rtsafe): a Newton step is taken when it stays
+    inside the bracket and shrinks the step fast enough, else the bracket is bisected.  Newton stops
+    when the predicted error after the step, |J'''| step^2 / (2 J''), is below 1e-10 N.
+    """
+    m = len(a)
+    phi_q = (sum(f_rot) - sum(a)) / m        # minimiser of the quadratic part alone
+    slope_q = c_quad * m
+    if c_pow == 0.0:
+        return phi_q
+    sqrt = math.sqrt
+    # Bracket: below min(phi_q, -max a) both parts of J' are <= 0, above max(phi_q, -min a) both >= 0.
+    lo = min(phi_q, -max(a))
+    hi = max(phi_q, -min(a))
+    x = phi_q
+    dx_old = hi - lo
+    dx = dx_old
+    for _ in range(_ROOT_MAX_ITER):
+        g = 0.0   # sum sgn(y)|y|^1/2
+        h = 0.0   # sum 1/(2|y|^1/2), the derivative of g
+        q = 0.0   # sum (1/(2|y|^1/2))^3, bounds the second derivative of g: |g''| <= 2 q
+        kink = False
+        for ai in a:
+            y = ai + x
+            if y > 0.0:
+                r = sqrt(y)
+                g += r
+            elif y < 0.0:
+                r = sqrt(-y)
+                g -= r
+            else:
+                kink = True
+                continue
+            u = 0.5 / r
+            h += u
+            q += u * u * u
+        d = c_pow * g + slope_q * (x - phi_q)
+        if d == 0.0:
+            return x
+        if d < 0.0:
+            lo = x
+        else:
+            hi = x
+        if hi - lo <= _ROOT_STEP_TOL_N:
+            return 0.5 * (lo + hi)
+        if kink:
+            dd = math.inf
+            step = 0.0
+            newton = lo   # infinite curvature: force a bisection
+        else:
+            dd = c_pow * h + slope_q
+            step = d / dd
+            newton = x - step
+        # Bisect when Newton leaves the bracket, stalls at a kink or does not halve the step
+        # (near the sqrt kinks plain Newton can oscillate).
+        if not (lo < newton < hi) or abs(2.0 * step) > abs(dx_old):
+            dx_old = dx
+            dx = 0.5 * (hi - lo)
+            x = lo + dx
+        else:
+            dx_old = dx
+            dx = step
+            x = newton
+            # Newton's error after this step is about |J'''| step^2 / (2 J'') <= c_pow q step^2 / dd.
+            if c_pow * q * step * step <= _ROOT_ERR_TOL_N * dd and abs(step) < 1e-3:
+                return x
+    return x
+
+
+def _nearest_right(a: Sequence[float], x: float, hi: float, f_min: float) -> float | None:
+    """Smallest phi >= x, phi <= hi, outside every hole (-f_min - a_i, f_min - a_i); None if none."""
+    moved = True
+    while moved:
+        moved = False
+        for ai in a:
+            if -f_min - ai < x < f_min - ai:
+                x = f_min - ai
+                moved = True
+    return x if x <= hi else None
+
+
+def _nearest_left(a: Sequence[float], x: float, lo: float, f_min: float) -> float | None:
+    """Largest phi <= x, phi >= lo, outside every hole; None if none."""
+    moved = True
+    while moved:
+        moved = False
+        for ai in a:
+            if -f_min - ai < x < f_min - ai:
+                x = -f_min - ai
+                moved = True
+    return x if x >= lo else None
+
+
+def _phi_nonempty(a: Sequence[float], f_min: float, f_max: float) -> bool:
+    """Eq. 74-75: is there a bias phi with f_min <= |a_i + phi| <= f_max for every rotor of the group?"""
+    lo = -f_max - min(a)
+    hi = f_max - max(a)
+    if lo > hi:
+        return False
+    return _nearest_right(a, lo, hi, f_min) is not None
+
+
+def _power(a: Sequence[float], phi: float) -> float:
+    """Eq. 69 for one group: sum |a_i + phi|^(3/2)."""
+    total = 0.0
+    for ai in a:
+        y = abs(ai + phi)
+        total += y * math.sqrt(y)
+    return total
+
+
+def _power_cost(a: Sequence[float], f_rot: Sequence[float], phi: float, eps: float) -> tuple[float, float]:
+    """Eq. 69 and eq. 76 for one group at bias phi, in one pass."""
+    power = 0.0
+    track = 0.0
+    for ai, fr in zip(a, f_rot):
+        y = ai + phi
+        ya = abs(y)
+        power += ya * math.sqrt(ya)
+        track += (y - fr) * (y - fr)
+    return power, (1.0 - eps) * power + eps * track
+
+
+def _cost(a: Sequence[float], f_rot: Sequence[float], phi: float, eps: float) -> float:
+    """Eq. 76: the objective of one group at bias phi."""
+    total = 0.0
+    for ai, fr in zip(a, f_rot):
+        y = ai + phi
+        ya = abs(y)
+        total += (1.0 - eps) * ya * math.sqrt(ya) + eps * (y - fr) * (y - fr)
+    return total
+
+
+def _clip_magnitude(x: float, f_min: float, f_max: float, sign_hint: float) -> float:
+    """Clip |x| into [f_min, f_max]; a zero thrust takes the last direction of rotation (or +)."""
+    sign = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else (sign_hint or 1.0))
+    return sign * min(max(abs(x), f_min), f_max)
+
+
+def _pattern_scale_intervals(a: Sequence[float], f_min: float, f_max: float) -> list[tuple[float, float]]:
+    """Scales s > 0 for which s*a has a feasible bias, as intervals, one per sign pattern.
+
+    With a sorted ascending (b_1..b_m), the only sign patterns worth trying put the k smallest rotors
+    negative.  Pattern k is feasible iff the negatives and the positives each spread by at most
+    f_max - f_min, the whole group by at most 2 f_max (both present), and the gap between the largest
+    negative and the smallest positive is at least 2 f_min: linear conditions in s.
+    """
+    b = sorted(a)
+    m = len(b)
+    out = []
+    for k in range(m + 1):
+        s_lo, s_hi = 0.0, math.inf
+        if k >= 1 and b[k - 1] > b[0]:
+            s_hi = min(s_hi, (f_max - f_min) / (b[k - 1] - b[0]))
+        if k < m and b[m - 1] > b[k]:
+            s_hi = min(s_hi, (f_max - f_min) / (b[m - 1] - b[k]))
+        if 0 < k < m:
+            if b[m - 1] > b[0]:
+                s_hi = min(s_hi, 2.0 * f_max / (b[m - 1] - b[0]))
+            gap = b[k] - b[k - 1]
+            if gap <= 0.0:
+                if f_min > 0.0:
+                    continue
+            else:
+                s_lo = max(s_lo, 2.0 * f_min / gap)
+        if s_lo <= s_hi:
+            out.append((s_lo, s_hi))
+    return out
+
+
+def _boundary_scale(group_a: Sequence[Sequence[float]], f_min: float, f_max: float) -> float:
+    """Largest s in (0, 1] such that s*v is attainable (every group has a feasible bias)."""
+    per_group = [_pattern_scale_intervals(values, f_min, f_max) for values in group_a]
+    candidates = sorted({min(1.0, hi) for intervals in per_group for _, hi in intervals}, reverse=True)
+    for s in candidates:
+        if s <= 0.0:
+            continue
+        if all(any(lo <= s <= hi for lo, hi in intervals) for intervals in per_group):
+            # Step inside by a hair so rounding does not put the bias set on the wrong side of empty.
+            inside = s * (1.0 - 1e-12)
+            if all(_phi_nonempty([inside * x for x in values], f_min, f_max) for values in group_a):
+                return inside
+            return s
+    return 0.0
