@@ -82,3 +82,188 @@ class AngularVelocityController:
         if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
             raise ValueError(f"AngularVelocityController.torque: non-finite input omega_cmd={omega_cmd}, omega={omega}")
         return np.array([tx, ty, tz])
+
+
+# ---------------------------------------------------------------------------------------------
+# The onboard 500 Hz loop as one reusable step: the rate_loop node and omni_sim.runner both
+# drive this class, so the simulation flies exactly the code the node runs.
+
+RATE_LOOP_LAWS = ("cascaded", "geometric")
+
+
+@dataclass(frozen=True)
+class RateLoopParams:
+    """Safety limits and timing of the onboard loop."""
+
+    rate_hz: float = spec("rate of the onboard loop (§VI-A: 500 Hz)", "Hz", 1.0, 1e5, default=500.0)
+    command_timeout_s: float = spec("offboard commands older than this put the loop into safe hold", "s",
+                                    0.0, 10.0, exclusive_minimum=True, default=0.25)
+    max_rate_cmd_rad_s: float = spec("commanded angular velocities are clipped to this magnitude per axis",
+                                     "rad/s", 0.0, 1e3, exclusive_minimum=True, default=20.0)
+    max_thrust_cmd_N: float = spec("commanded thrust vectors are clipped to this norm", "N", 0.0, 1e4,
+                                   exclusive_minimum=True, default=200.0)
+
+    def __post_init__(self) -> None:
+        validate(self, "rate_loop.")
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """What the geometric (seed 003) law needs onboard: the reference and the offboard attitude estimate.
+
+    ``quaternion_est`` is the (predicted) attitude at ``time_s``; the loop propagates it, and
+    ``quaternion_des``, with the gyro and ``omega_des`` until the next setpoint arrives.
+    """
+
+    time_s: float
+    quaternion_des: np.ndarray
+    omega_des: np.ndarray
+    omega_dot_des: np.ndarray
+    quaternion_est: np.ndarray
+
+
+@dataclass
+class RateLoopStatus:
+    """Counters mirrored in omni_msgs/RateLoopStatus."""
+
+    ticks: int = 0
+    rejected_inputs: int = 0
+    safe_hold: bool = False
+    reason: str = ""
+
+
+class OnboardRateLoop:
+    """One onboard tick: (offboard thrust + rate command, gyro, rotor speeds) -> rotor speed commands.
+
+    ``law='cascaded'``: eq. 68 then the allocator.  ``law='geometric'``: seed 003's moment law
+    (omni_allocator.geometric) from an :class:`AttitudeSetpoint` then the allocator.  Inputs
+    that are not finite are rejected (the last good command is kept, ``status.rejected_inputs``
+    counts them); without a fresh command for ``command_timeout_s`` the loop holds the last
+    thrust and commands zero body rate (``status.safe_hold``).
+    """
+
+    def __init__(self, vehicle: Vehicle, allocator, rate_gains: RateGains | None = None, law: str = "cascaded",
+                 geometric_gains=None, params: RateLoopParams | None = None) -> None:
+        if law not in RATE_LOOP_LAWS:
+            raise ValueError(f"unknown law {law!r}; valid: {', '.join(RATE_LOOP_LAWS)}")
+        self.vehicle = vehicle
+        self.law = law
+        self.allocator = allocator
+        self.params = params or RateLoopParams()
+        self.rate_controller = AngularVelocityController(vehicle, rate_gains)
+        self.geometric = None
+        if law == "geometric":
+            from omni_allocator.geometric import GeometricAttitudeController
+
+            self.geometric = GeometricAttitudeController(vehicle.inertia, geometric_gains)
+        self.status = RateLoopStatus()
+        self._hover = np.array([0.0, 0.0, vehicle.hover_thrust_N])
+        self.reset()
+
+    def reset(self) -> None:
+        self._thrust_cmd = self._hover.copy()
+        self._omega_cmd = np.zeros(3)
+        self._command_time = -math.inf
+        self._setpoint: AttitudeSetpoint | None = None
+        self._q_est: np.ndarray | None = None
+        self._q_des: np.ndarray | None = None
+        self._last_thrust = np.zeros(self.vehicle.rotor_count)
+        self.last_result = None
+        self.last_wrench_cmd = np.zeros(6)
+        self.status = RateLoopStatus()
+        self.rate_controller.reset()
+        if self.geometric is not None:
+            self.geometric.reset()
+        if hasattr(self.allocator, "reset"):
+            self.allocator.reset()
+
+    # -- inputs -------------------------------------------------------------
+    def _reject(self, reason: str) -> bool:
+        self.status.rejected_inputs += 1
+        self.status.reason = reason
+        return False
+
+    def set_command(self, t: float, thrust_body_N, omega_cmd_rad_s=None) -> bool:
+        """The offboard command (cmd/thrust + cmd/angular_velocity); False if rejected."""
+        thrust = np.asarray(thrust_body_N, dtype=float)
+        if thrust.shape != (3,) or not np.all(np.isfinite(thrust)):
+            return self._reject(f"non-finite or malformed thrust command {thrust_body_N!r}")
+        if omega_cmd_rad_s is not None:
+            omega = np.asarray(omega_cmd_rad_s, dtype=float)
+            if omega.shape != (3,) or not np.all(np.isfinite(omega)):
+                return self._reject(f"non-finite or malformed angular velocity command {omega_cmd_rad_s!r}")
+            limit = self.params.max_rate_cmd_rad_s
+            self._omega_cmd = np.clip(omega, -limit, limit)
+        norm = float(np.linalg.norm(thrust))
+        if norm > self.params.max_thrust_cmd_N:
+            thrust = thrust * (self.params.max_thrust_cmd_N / norm)
+        self._thrust_cmd = thrust
+        self._command_time = float(t)
+        return True
+
+    def set_attitude_setpoint(self, setpoint: AttitudeSetpoint) -> bool:
+        """The geometric law's attitude reference and estimate; False if rejected."""
+        values = (setpoint.quaternion_des, setpoint.omega_des, setpoint.omega_dot_des, setpoint.quaternion_est)
+        if not all(np.all(np.isfinite(v)) for v in values) or not math.isfinite(setpoint.time_s):
+            return self._reject("non-finite attitude setpoint")
+        self._setpoint = setpoint
+        self._q_est = np.asarray(setpoint.quaternion_est, dtype=float).copy()
+        self._q_des = np.asarray(setpoint.quaternion_des, dtype=float).copy()
+        self._setpoint_t = float(setpoint.time_s)
+        self._q_est_fresh = True
+        return True
+
+    # -- the tick -----------------------------------------------------------
+    def step(self, t: float, omega_meas, rotor_speed_meas, dt: float, attitude=None):
+        """One tick at time ``t``; returns the allocator's result (rotor_speed are the commands).
+
+        ``attitude``: a measured attitude for the geometric law (perfect-state runs); otherwise
+        the loop's own estimate, propagated with ``omega_meas``.
+        """
+        self.status.ticks += 1
+        stale = (t - self._command_time) > self.params.command_timeout_s
+        if stale != self.status.safe_hold:
+            self.status.safe_hold = stale
+            self.status.reason = "no offboard command for longer than command_timeout_s" if stale else ""
+        omega_cmd = self._omega_cmd if not stale else np.zeros(3)
+        if self.law == "cascaded" or self._setpoint is None:
+            torque = self.rate_controller.torque(omega_cmd, omega_meas, rotor_speed_meas)
+        else:
+            torque = self._geometric_moment(t, omega_meas, dt, attitude)
+        wrench = np.concatenate((self._thrust_cmd, torque))
+        self.last_wrench_cmd = wrench
+        result = self.allocator.allocate(wrench, self._last_thrust, t)
+        # The short-term objective (eq. 70) is taken w.r.t. the thrusts last commanded: the
+        # motor loop tracks them, and this keeps the bias a smooth first-order filter.
+        self._last_thrust = result.rotor_thrust
+        self.last_result = result
+        return result
+
+    def _geometric_moment(self, t, omega_meas, dt, attitude):
+        from omni_model.rotation import quat_exp, quat_integrate, quat_multiply
+
+        sp = self._setpoint
+        omega_meas = np.asarray(omega_meas, dtype=float)
+        # Reference at t, extrapolated from the setpoint with its rate and acceleration (exact for a
+        # rotation about a fixed body axis, the case of every scenario): the 50 Hz hold of omega_des
+        # would otherwise feed a 20 ms stale rate into e_omega.
+        ahead = t - sp.time_s
+        w0 = np.asarray(sp.omega_des, dtype=float)
+        dw = np.asarray(sp.omega_dot_des, dtype=float)
+        omega_des = w0 + dw * ahead
+        self._q_des = quat_multiply(sp.quaternion_des, quat_exp(w0 * ahead + 0.5 * dw * ahead * ahead))
+        if attitude is not None:
+            q = np.asarray(attitude, dtype=float)
+        else:
+            # Onboard estimate: the offboard (predicted) attitude, propagated with the gyro.
+            last = getattr(self, "_q_est_t", None)
+            if last is None or last < sp.time_s - 1e-12 or self._q_est_fresh:
+                self._q_est_fresh = False
+                span = ahead
+            else:
+                span = t - last
+            if span > 0.0:
+                self._q_est = quat_integrate(self._q_est, omega_meas, span)
+            self._q_est_t = t
+            q = self._q_est
+        return self.geometric.moment(q, omega_meas, self._q_des, omega_des, dw, dt)

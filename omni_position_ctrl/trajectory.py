@@ -340,8 +340,11 @@ class FlipX(Trajectory):
 class LeeCircle(Trajectory):
     """Seed 003 §V: circle (radius 1 m, height 1 m, counter-clockwise) while rotating about x at 1 rad/s.
 
-    Seed 003 starts the vehicle at p = 0, R = I, off the reference; so does this scenario
-    (``initial_state``).  Flown on params/hexarotor_lee.yaml with seed 003's geometric law.
+    Flown on params/hexarotor_lee.yaml with seed 003's geometric law.  By default the vehicle
+    starts hovering on the reference and circle and spin are entered through the smooth ramp
+    of :class:`TimeWarp` (``ramp_s``), so what is measured is tracking under rotor dynamics;
+    ``abrupt=True`` is seed 003's literal set-up instead: the vehicle at rest at p = 0, R = I
+    and the reference moving at full rate from t = 0 (a 1.4 m initial error dominates then).
     """
 
     name = "lee-circle"
@@ -350,22 +353,34 @@ class LeeCircle(Trajectory):
     default_profile = "ideal"
 
     def __init__(self, radius_m: float = 1.0, height_m: float = 1.0, circle_rate_rad_s: float = 1.0,
-                 spin_rate_rad_s: float = 1.0, duration_s: float = 20.0, start_at_origin: bool = True) -> None:
+                 spin_rate_rad_s: float = 1.0, duration_s: float = 20.0, abrupt: bool = False,
+                 lead_s: float = 1.0, ramp_s: float = 2.0) -> None:
         self.radius = float(radius_m)
         self.height = float(height_m)
         self.circle_rate = float(circle_rate_rad_s)
         self.spin_rate = float(spin_rate_rad_s)
         self.duration_s = float(duration_s)
         self.rotation = FixedAxisRotation(IDENTITY_QUAT, np.array([1.0, 0.0, 0.0]))
-        self.initial_state = RigidBodyState() if start_at_origin else None
+        if abrupt:
+            self.warp = None
+            self.initial_state = RigidBodyState()
+        else:
+            # Ramp up, cruise, and ramp down again so the run ends in hover at duration_s.
+            cruise = self.duration_s - float(lead_s) - 2.0 * float(ramp_s) - 1.0
+            if cruise <= 0:
+                raise ValueError(f"lee-circle: duration_s = {duration_s} s is too short for the ramps")
+            self.warp = TimeWarp(float(lead_s), float(ramp_s), cruise)
 
     def sample(self, t: float) -> Reference:
+        s, ds, dds = (t, 1.0, 0.0) if self.warp is None else self.warp(t)
         r, w = self.radius, self.circle_rate
-        c, s = math.cos(w * t), math.sin(w * t)
-        p = np.array([r * c, r * s, self.height])
-        v = np.array([-r * w * s, r * w * c, 0.0])
-        a = np.array([-r * w * w * c, -r * w * w * s, 0.0])
-        q, om, dom = self.rotation(self.spin_rate * t, self.spin_rate, 0.0)
+        c, sn = math.cos(w * s), math.sin(w * s)
+        p = np.array([r * c, r * sn, self.height])
+        dp = np.array([-r * w * sn, r * w * c, 0.0])
+        ddp = np.array([-r * w * w * c, -r * w * w * sn, 0.0])
+        v = dp * ds
+        a = ddp * ds * ds + dp * dds
+        q, om, dom = self.rotation(self.spin_rate * s, self.spin_rate * ds, self.spin_rate * dds)
         return Reference(float(t), p, v, a, q, om, dom)
 
 

@@ -1,0 +1,441 @@
+"""The ROS-free closed loop at the paper's rates (seed 000 §VI-A), used by `omni sim`.
+
+Loops and rates (one simulated millisecond is the base tick):
+
+* plant with its 1 kHz motor controller (omni_sim.plant) -- integration substeps of 1 ms;
+* onboard, 500 Hz: gyro, then :class:`omni_allocator.rate.OnboardRateLoop` (eq. 68 or seed 003's
+  moment law, then the allocator eq. 69-79) -- the class the rate_loop node runs;
+* mocap, 200 Hz: pose with noise, delivered after ``mocap_delay_s``;
+* offboard, 50 Hz: :class:`OffboardController` (observer + position + attitude control), the
+  commands reaching the vehicle ``latency_s - mocap_delay_s`` later, so the loop sees
+  ``latency_s`` (39 ms) from pose capture to command on board; the observer predicts its
+  estimate forward by that latency (§VI-A).
+
+Profiles (:data:`PROFILES`): ``ideal`` -- no noise, no latency, no efficacy loss, the
+controllers see the true state; ``paper`` -- mocap and gyro noise, 39 ms latency and the
+§VI-B efficacy loss in the plant, compensated in the allocator with the identified values.
+
+A run stops early, with ``diverged`` set and the time and reason reported, when the state is
+not finite or leaves the bounds of :class:`SimConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from omni_allocator.allocation import ControlAllocator
+from omni_allocator.geometric import GeometricGains, check_gain_conditions
+from omni_allocator.rate import AttitudeSetpoint, OnboardRateLoop, RateGains, RateLoopParams
+from omni_attitude_ctrl.attitude import AttitudeController, AttitudeGains
+from omni_model import load_vehicle, params_file
+from omni_model.params import spec, validate
+from omni_model.state import Reference, RigidBodyState
+from omni_model.vehicle import Vehicle
+from omni_position_ctrl.geometric import GeometricPositionController
+from omni_position_ctrl.position import PositionController, PositionGains
+from omni_position_ctrl.trajectory import Trajectory, make_scenario
+from omni_sim import metrics as metrics_mod
+from omni_sim.plant import PAPER_THRUST_EFFICACY, PAPER_TORQUE_EFFICACY, Plant, PlantParams
+
+LAWS = ("cascaded", "geometric")
+
+
+@dataclass(frozen=True)
+class SimProfile:
+    """Sensing, latency and efficacy of a run."""
+
+    name: str
+    perfect_state: bool
+    latency_s: float = spec("pose capture to command on board (§VI-A: 39 ms)", "s", 0.0, 1.0, default=0.0)
+    mocap_delay_s: float = spec("pose capture to pose at the observer (part of latency_s)", "s", 0.0, 1.0,
+                                default=0.0)
+    mocap_position_noise_m: float = spec("mocap position noise (std dev per axis)", "m", 0.0, 1.0, default=0.0)
+    mocap_attitude_noise_rad: float = spec("mocap attitude noise (std dev per axis)", "rad", 0.0, 1.0,
+                                           default=0.0)
+    gyro_noise_rad_s: float = spec("gyro noise (std dev per axis, per sample)", "rad/s", 0.0, 10.0, default=0.0)
+    thrust_efficacy: float = spec("plant thrust efficacy and the allocator's identified value (§VI-B)", "",
+                                  0.0, 2.0, exclusive_minimum=True, default=1.0)
+    torque_efficacy: float = spec("plant torque efficacy and the allocator's identified value (§VI-B)", "",
+                                  0.0, 2.0, exclusive_minimum=True, default=1.0)
+
+    def __post_init__(self) -> None:
+        validate(self, f"profile {self.name}: ")
+        if self.mocap_delay_s > self.latency_s:
+            raise ValueError(f"profile {self.name}: mocap_delay_s = {self.mocap_delay_s} s exceeds "
+                             f"latency_s = {self.latency_s} s")
+
+
+PROFILES: dict[str, SimProfile] = {
+    "ideal": SimProfile("ideal", perfect_state=True),
+    "paper": SimProfile(
+        "paper", perfect_state=False, latency_s=0.039, mocap_delay_s=0.010,
+        mocap_position_noise_m=3e-4, mocap_attitude_noise_rad=2e-3, gyro_noise_rad_s=5e-3,
+        thrust_efficacy=PAPER_THRUST_EFFICACY, torque_efficacy=PAPER_TORQUE_EFFICACY,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """One run: scenario, law, profile, rates and divergence bounds."""
+
+    scenario: str = "hover"
+    law: str | None = None                # None: the scenario's default (cascaded for the octorotor)
+    rotor_compensation: bool = True       # seed 003's alpha term (geometric law only)
+    profile: str | None = None            # None: the scenario's default
+    seed: int = 0
+    duration_s: float | None = None       # None: the trajectory's duration
+    trajectory_options: dict = field(default_factory=dict)
+    plant_rate_hz: int = 1000
+    rate_loop_hz: int = 500
+    mocap_hz: int = 200
+    offboard_hz: int = 50
+    record_hz: int = 100                  # reference/error sampling for the metrics
+    max_position_error_m: float = 10.0    # divergence bounds
+    max_attitude_rate_rad_s: float = 100.0
+    vehicle_file: str | None = None       # None: the scenario's vehicle
+    position_gains: PositionGains = field(default_factory=PositionGains)
+    attitude_gains: AttitudeGains = field(default_factory=AttitudeGains)
+    rate_gains: RateGains = field(default_factory=RateGains)
+    geometric_gains: GeometricGains | None = None  # None: seed 003 §V defaults with rotor_compensation
+    allocator_epsilon: float = 0.95
+    allocator_hysteresis_s: float = 0.75
+    plant_overrides: dict = field(default_factory=dict)
+
+
+@dataclass
+class OffboardCommand:
+    """What the offboard side sends: cmd/thrust, cmd/angular_velocity (and the geometric setpoint)."""
+
+    time_s: float                      # when it was computed
+    thrust_body_N: np.ndarray
+    omega_cmd_rad_s: np.ndarray
+    attitude_setpoint: AttitudeSetpoint | None = None
+
+
+class OffboardController:
+    """The 50 Hz offboard step: state estimate -> reference -> thrust and angular velocity commands.
+
+    ``observer``: a LuenbergerObserver (omni_mocap_bridge.observer) or None for perfect state.
+    With an observer the controllers act on the state predicted ``latency_s`` ahead, and the
+    reference is taken at that same time (the time the command takes effect on board).
+    """
+
+    def __init__(self, vehicle: Vehicle, law: str = "cascaded", position_gains: PositionGains | None = None,
+                 attitude_gains: AttitudeGains | None = None, geometric_gains: GeometricGains | None = None,
+                 observer=None, command_delay_s: float = 0.0) -> None:
+        if law not in LAWS:
+            raise ValueError(f"unknown law {law!r}; valid: {', '.join(LAWS)}")
+        self.law = law
+        self.vehicle = vehicle
+        self.observer = observer
+        self.command_delay_s = float(command_delay_s)
+        mass, g = vehicle.body.mass_kg, vehicle.body.gravity_m_s2
+        if law == "cascaded":
+            self.position = PositionController(position_gains, mass, g)
+        else:
+            self.position = GeometricPositionController(geometric_gains, mass, g)
+        self.attitude = AttitudeController(attitude_gains)
+        self._last_t: float | None = None
+
+    def saturation_feedback(self, saturated: bool) -> None:
+        self.position.saturation_feedback(saturated)
+        self.attitude.saturation_feedback(saturated)
+
+    def on_pose(self, capture_time_s: float, position_m: np.ndarray, quaternion: np.ndarray) -> None:
+        if self.observer is not None:
+            self.observer.update_pose(capture_time_s, position_m, quaternion)
+
+    def estimate(self, t: float, true_state: RigidBodyState | None = None) -> tuple[RigidBodyState, float]:
+        """(state the controllers act on, the time it is for)."""
+        if self.observer is None:
+            if true_state is None:
+                raise ValueError("OffboardController without an observer needs the true state")
+            return true_state, t + self.command_delay_s
+        return self.observer.predict(t), t + self.command_delay_s
+
+    def tick(self, t: float, trajectory: Trajectory, true_state: RigidBodyState | None = None,
+             dt: float | None = None) -> OffboardCommand:
+        if dt is None:
+            dt = 0.02 if self._last_t is None else max(1e-6, t - self._last_t)
+        self._last_t = t
+        state, t_for = self.estimate(t, true_state)
+        ref = trajectory.sample(min(t_for, trajectory.duration_s))
+        thrust = self.position.update(state, ref, dt)
+        setpoint = None
+        if self.law == "cascaded":
+            omega = self.attitude.update(state.quaternion, ref, dt)
+        else:
+            omega = np.asarray(ref.angular_velocity_rad_s, dtype=float).copy()
+            setpoint = AttitudeSetpoint(t_for, ref.quaternion, ref.angular_velocity_rad_s,
+                                        ref.angular_acceleration_rad_s2, state.quaternion.copy())
+        if self.observer is not None and hasattr(self.observer, "record_command"):
+            self.observer.record_command(t_for, thrust, omega)
+        return OffboardCommand(t, thrust, omega, setpoint)
+
+
+@dataclass
+class SimResult:
+    metrics: dict
+    record: dict[str, np.ndarray]
+    config: SimConfig
+    warnings: list[str]
+
+
+class Divergence(Exception):
+    def __init__(self, time_s: float, reason: str) -> None:
+        super().__init__(f"diverged at t = {time_s:.3f} s: {reason}")
+        self.time_s = time_s
+        self.reason = reason
+
+
+def resolve(config: SimConfig) -> tuple[Trajectory, str, SimProfile, Vehicle]:
+    trajectory = make_scenario(config.scenario, seed=config.seed, **config.trajectory_options)
+    law = config.law or trajectory.default_law
+    if law not in LAWS:
+        raise ValueError(f"unknown law {law!r}; valid: {', '.join(LAWS)}")
+    profile_name = config.profile or trajectory.default_profile
+    if profile_name not in PROFILES:
+        raise ValueError(f"unknown profile {profile_name!r}; valid: {', '.join(PROFILES)}")
+    vehicle = load_vehicle(params_file(config.vehicle_file or trajectory.vehicle_file))
+    return trajectory, law, PROFILES[profile_name], vehicle
+
+
+def geometric_gains_for(config: SimConfig, trajectory: Trajectory) -> GeometricGains:
+    gains = config.geometric_gains or GeometricGains()
+    return dataclasses.replace(gains, rotor_compensation=bool(config.rotor_compensation))
+
+
+def plant_params_for(profile: SimProfile, trajectory: Trajectory, overrides: dict) -> PlantParams:
+    base: dict[str, Any] = {"thrust_efficacy": profile.thrust_efficacy, "torque_efficacy": profile.torque_efficacy}
+    if trajectory.vehicle_file == "hexarotor_lee.yaml":
+        # Seed 003 §V simulates its rotors with the DCMD model, alpha_m = 0.1 s.
+        base.update(rotor_model="dcmd", rotor_time_constant_s=0.1)
+    base.update(overrides)
+    return PlantParams(**base)
+
+
+def _make_sensors(profile: SimProfile, rng: np.random.Generator, config: SimConfig):
+    """Mocap sensor and gyro of omni_sim.sensors for the noisy profile."""
+    from omni_sim import sensors
+
+    mocap = sensors.MocapSensor(rate_hz=config.mocap_hz, position_noise_m=profile.mocap_position_noise_m,
+                                attitude_noise_rad=profile.mocap_attitude_noise_rad,
+                                delay_s=profile.mocap_delay_s, rng=rng)
+    gyro = sensors.Gyro(rate_hz=config.rate_loop_hz, noise_rad_s=profile.gyro_noise_rad_s, rng=rng)
+    return mocap, gyro
+
+
+def _make_observer(profile: SimProfile, vehicle: Vehicle):
+    from omni_mocap_bridge import observer as obs
+
+    params = obs.ObserverParams(prediction_horizon_s=profile.latency_s)
+    return obs.LuenbergerObserver(params, vehicle.body.mass_kg, vehicle.body.gravity_m_s2)
+
+
+def run(config: SimConfig) -> SimResult:
+    """Fly ``config.scenario`` and return metrics and the recorded signals."""
+    trajectory, law, profile, vehicle = resolve(config)
+    warnings: list[str] = []
+    geometric_gains = geometric_gains_for(config, trajectory)
+    if law == "geometric":
+        for problem in check_gain_conditions(geometric_gains, vehicle.body.mass_kg, vehicle.inertia):
+            warnings.append(f"gain condition not met: {problem}")
+    rng = np.random.default_rng(config.seed)
+
+    base_hz = config.plant_rate_hz
+    for name, hz in (("rate_loop_hz", config.rate_loop_hz), ("mocap_hz", config.mocap_hz),
+                     ("offboard_hz", config.offboard_hz), ("record_hz", config.record_hz)):
+        if hz <= 0 or base_hz % hz:
+            raise ValueError(f"{name} = {hz} must divide plant_rate_hz = {base_hz}")
+    base_dt = 1.0 / base_hz
+    div_rate = base_hz // config.rate_loop_hz
+    div_mocap = base_hz // config.mocap_hz
+    div_off = base_hz // config.offboard_hz
+    div_rec = base_hz // config.record_hz
+    rate_dt = div_rate * base_dt
+
+    plant = Plant(vehicle, plant_params_for(profile, trajectory, config.plant_overrides))
+    allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,
+                                 profile.thrust_efficacy, profile.torque_efficacy)
+    onboard = OnboardRateLoop(vehicle, allocator, config.rate_gains, law, geometric_gains,
+                              RateLoopParams(rate_hz=float(config.rate_loop_hz)))
+    if profile.perfect_state:
+        mocap = gyro = observer = None
+        command_delay = 0.0
+    else:
+        mocap, gyro = _make_sensors(profile, rng, config)
+        observer = _make_observer(profile, vehicle)
+        command_delay = profile.latency_s - profile.mocap_delay_s
+    offboard = OffboardController(vehicle, law, config.position_gains, config.attitude_gains, geometric_gains,
+                                  observer, command_delay)
+
+    # Initial state: rotors at the allocation of the nominal wrench there (hover in place).
+    start = trajectory.start_state()
+    ref0 = trajectory.sample(0.0)
+    r_bw0 = _matrix(start.quaternion)
+    f0 = vehicle.body.mass_kg * (r_bw0.T @ (ref0.acceleration_m_s2 + np.array([0.0, 0.0, vehicle.body.gravity_m_s2])))
+    init = allocator.allocate(np.concatenate((f0, np.zeros(3))), np.zeros(vehicle.rotor_count), 0.0)
+    allocator.reset()
+    state = plant.make_state(start.position_m, start.quaternion, start.velocity_m_s, start.angular_velocity_rad_s,
+                             init.rotor_speed)
+    onboard.reset()
+    onboard._last_thrust = init.rotor_thrust.copy()
+    onboard.set_command(0.0, f0, np.zeros(3))
+    rotor_cmd = init.rotor_speed.copy()
+
+    duration = float(config.duration_s if config.duration_s is not None else trajectory.duration_s)
+    n_ticks = int(round(duration * base_hz))
+    n_rate = n_ticks // div_rate + 1
+    n_rec = n_ticks // div_rec + 1
+    n = vehicle.rotor_count
+    rec_rate = {
+        "t": np.zeros(n_rate), "rotor_speed_cmd": np.zeros((n_rate, n)), "rotor_thrust_cmd": np.zeros((n_rate, n)),
+        "rotor_speed": np.zeros((n_rate, n)), "wrench_cmd": np.zeros((n_rate, 6)), "wrench_alloc": np.zeros((n_rate, 6)),
+        "bias": np.zeros((n_rate, max(1, len(init.bias)))), "saturated": np.zeros(n_rate, bool),
+        "reversal_locked": np.zeros((n_rate, n), bool), "hysteresis_s": np.zeros(n_rate),
+    }
+    rec = {"t": np.zeros(n_rec), "p": np.zeros((n_rec, 3)), "q": np.zeros((n_rec, 4)), "p_ref": np.zeros((n_rec, 3)),
+           "q_ref": np.zeros((n_rec, 4)), "omega": np.zeros((n_rec, 3)), "q_err": np.zeros((n_rec, 4))}
+    i_rate = i_rec = 0
+    pending: deque[tuple[float, OffboardCommand]] = deque()
+    pending_poses: deque = deque()
+    saturated_since_offboard = False
+    diverged: Divergence | None = None
+    omega_meas = state.angular_velocity_rad_s
+    wall0 = time.perf_counter()
+    tick = 0
+    try:
+        while tick <= n_ticks:
+            t = tick * base_dt
+            # -- sensors and offboard (the order within a tick: measure, then act) --
+            if tick % div_mocap == 0 and mocap is not None:
+                for sample in _mocap_samples(mocap, t, state):
+                    pending_poses.append(sample)
+            if mocap is not None:
+                while pending_poses and _available_time(pending_poses[0], profile) <= t + 1e-9:
+                    s = pending_poses.popleft()
+                    offboard.on_pose(s.capture_time_s, s.position_m, s.quaternion)
+            if tick % div_off == 0:
+                offboard.saturation_feedback(saturated_since_offboard)
+                saturated_since_offboard = False
+                truth = state if profile.perfect_state else None
+                cmd = offboard.tick(t, trajectory, truth, div_off * base_dt)
+                pending.append((t + command_delay, cmd))
+            if tick % div_rec == 0:
+                ref = trajectory.sample(min(t, trajectory.duration_s))
+                _check(state, ref, t, config)
+                rec["t"][i_rec] = t
+                rec["p"][i_rec] = state.position_m
+                rec["q"][i_rec] = state.quaternion
+                rec["p_ref"][i_rec] = ref.position_m
+                rec["q_ref"][i_rec] = ref.quaternion
+                rec["omega"][i_rec] = state.angular_velocity_rad_s
+                i_rec += 1
+            # -- onboard 500 Hz --
+            if tick % div_rate == 0:
+                while pending and pending[0][0] <= t + 1e-9:
+                    _, cmd = pending.popleft()
+                    onboard.set_command(t, cmd.thrust_body_N, cmd.omega_cmd_rad_s)
+                    if cmd.attitude_setpoint is not None:
+                        onboard.set_attitude_setpoint(cmd.attitude_setpoint)
+                omega_meas = (state.angular_velocity_rad_s if gyro is None
+                              else _gyro_sample(gyro, t, state.angular_velocity_rad_s))
+                attitude = state.quaternion if profile.perfect_state else None
+                result = onboard.step(t, omega_meas, state.rotor_speed_rad_s, rate_dt, attitude)
+                rotor_cmd = result.rotor_speed
+                saturated_since_offboard |= bool(result.saturated)
+                k = i_rate
+                rec_rate["t"][k] = t
+                rec_rate["rotor_speed_cmd"][k] = rotor_cmd
+                rec_rate["rotor_thrust_cmd"][k] = result.rotor_thrust
+                rec_rate["rotor_speed"][k] = state.rotor_speed_rad_s
+                rec_rate["wrench_cmd"][k] = onboard.last_wrench_cmd
+                rec_rate["wrench_alloc"][k] = result.wrench
+                if len(result.bias):
+                    rec_rate["bias"][k] = result.bias
+                rec_rate["saturated"][k] = result.saturated
+                rec_rate["reversal_locked"][k] = result.reversal_locked
+                rec_rate["hysteresis_s"][k] = result.hysteresis_s
+                i_rate += 1
+            if tick == n_ticks:
+                break
+            # -- plant up to the next event --
+            step_ticks = _ticks_to_next_event(tick, (div_rate, div_mocap if mocap is not None else div_rate,
+                                                     div_off, div_rec))
+            state = plant.step(state, rotor_cmd, step_ticks * base_dt)
+            tick += step_ticks
+    except Divergence as error:
+        diverged = error
+    wall = time.perf_counter() - wall0
+
+    record = {k: v[:i_rec] for k, v in rec.items()}
+    record.update({"rate_" + k: v[:i_rate] for k, v in rec_rate.items()})
+    sim_s = record["t"][-1] if i_rec else 0.0
+    m = metrics_mod.summarize(record["t"], record["p_ref"], record["p"], record["q_ref"], record["q"],
+                              record["rate_rotor_speed_cmd"], state.energy_J, wall, sim_s)
+    m.update({"scenario": config.scenario, "law": law, "profile": profile.name, "vehicle": vehicle.name,
+              "rotor_compensation": bool(config.rotor_compensation) if law == "geometric" else None,
+              "seed": config.seed, "diverged": diverged is not None,
+              "rate_loop_rejected_inputs": onboard.status.rejected_inputs})
+    if diverged is not None:
+        m["diverged_at_s"] = diverged.time_s
+        m["divergence_reason"] = diverged.reason
+    if hasattr(trajectory, "attitudes"):
+        m["attitudes"] = int(sum(1 for s in trajectory.segments if s.start_s <= sim_s))
+    if warnings:
+        m["warnings"] = warnings
+    return SimResult(m, record, config, warnings)
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+
+
+def _matrix(q: np.ndarray) -> np.ndarray:
+    from omni_model.rotation import quat_to_matrix
+
+    return quat_to_matrix(q)
+
+
+def _ticks_to_next_event(tick: int, periods: tuple[int, ...]) -> int:
+    return min(p - tick % p for p in periods)
+
+
+def _check(state, ref: Reference, t: float, config: SimConfig) -> None:
+    if not state.is_finite():
+        raise Divergence(t, "state not finite")
+    err = float(np.linalg.norm(state.position_m - ref.position_m))
+    if err > config.max_position_error_m:
+        raise Divergence(t, f"position error {err:.2f} m exceeds {config.max_position_error_m} m")
+    rate = float(np.max(np.abs(state.angular_velocity_rad_s)))
+    if rate > config.max_attitude_rate_rad_s:
+        raise Divergence(t, f"angular velocity {rate:.1f} rad/s exceeds {config.max_attitude_rate_rad_s} rad/s")
+
+
+def _mocap_samples(mocap, t: float, state) -> list:
+    """The sensor's pose samples captured at ``t`` (adapter over omni_sim.sensors.MocapSensor)."""
+    sample = mocap.sample(t, state.position_m, state.quaternion)
+    if sample is None:
+        return []
+    return sample if isinstance(sample, list) else [sample]
+
+
+def _available_time(sample, profile: SimProfile) -> float:
+    return getattr(sample, "available_time_s", sample.capture_time_s + profile.mocap_delay_s)
+
+
+def _gyro_sample(gyro, t: float, omega: np.ndarray) -> np.ndarray:
+    return gyro.sample(t, omega)
+
+
+def run_scenario(scenario: str, **kwargs) -> SimResult:
+    """Convenience: ``run(SimConfig(scenario=..., **kwargs))``."""
+    return run(SimConfig(scenario=scenario, **kwargs))
