@@ -268,6 +268,8 @@ class OffboardBridge:
                                    f"connected: mode {fc.mode or '?'}, {'armed' if fc.armed else 'disarmed'}")
             self._set_state(t, STREAMING, "flight computer heartbeat received")
             self._pending = None
+            # Setpoints (re)start flowing now: the pre-stream period counts from here.
+            self._fresh_since = float(t)
         if self.state == ACTIVE and not self._fc_offboard_armed():
             self._set_state(t, STREAMING, f"flight computer left offboard: mode {fc.mode}, "
                                           f"{'armed' if fc.armed else 'disarmed'}")

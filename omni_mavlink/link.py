@@ -80,7 +80,8 @@ def parse_url(url: str) -> LinkAddress:
                 port = int(port_text)
             except ValueError:
                 raise LinkError(f"link URL {url!r}: port {port_text!r} is not an integer") from None
-            if not 1 <= port <= 65535:
+            # udpin may bind port 0 (the OS picks one: tests); a destination needs a real port.
+            if not (0 if kind == "udpin" else 1) <= port <= 65535:
                 raise LinkError(f"link URL {url!r}: port {port} outside 1..65535")
             return LinkAddress(kind, host=host, port=port, url=text)
     raise LinkError(f"link URL {url!r}: unknown scheme; expected udpin:HOST:PORT, udpout:HOST:PORT or serial:DEVICE[:BAUD]")
@@ -199,6 +200,10 @@ class Link:
         self._sock = sock
 
     # -- I/O ---------------------------------------------------------------------------------
+    @property
+    def local_port(self) -> int:
+        return self._sock.getsockname()[1] if self._sock is not None else 0
+
     def fileno(self) -> int:
         return self._sock.fileno() if self._sock is not None else self._serial.fileno()
 
