@@ -187,7 +187,8 @@ class PlantState(RigidBodyState):
     ``rotor_speed_rad_s`` (N,) signed speeds of eq. 42; ``motor_integral_rad``
     (N,) eq. 81 integrals; ``rotor_direction`` (N,) commutation direction +-1;
     ``rotor_open_loop`` (N,) bool, in the open-loop band; ``motor_voltage_history_V``
-    (L, N) the last controller outputs, oldest first (for the Fig. 10 delay);
+    the last L controller outputs, oldest first, a tuple of L tuples of N volts
+    (for the Fig. 10 delay; tuples, not an array: the step is cheaper so);
     ``time_s``; ``energy_J`` rotor mechanical energy so far (App. B).  Empty
     rotor arrays mean "all zero, steady state" and are filled by the plant.
     """
@@ -196,7 +197,7 @@ class PlantState(RigidBodyState):
     motor_integral_rad: np.ndarray = field(default_factory=_empty)
     rotor_direction: np.ndarray = field(default_factory=_empty)
     rotor_open_loop: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    motor_voltage_history_V: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    motor_voltage_history_V: tuple = ()
     time_s: float = 0.0
     energy_J: float = 0.0
 
@@ -204,7 +205,7 @@ class PlantState(RigidBodyState):
         return PlantState(
             self.position_m.copy(), self.velocity_m_s.copy(), self.quaternion.copy(),
             self.angular_velocity_rad_s.copy(), self.rotor_speed_rad_s.copy(), self.motor_integral_rad.copy(),
-            self.rotor_direction.copy(), self.rotor_open_loop.copy(), self.motor_voltage_history_V.copy(),
+            self.rotor_direction.copy(), self.rotor_open_loop.copy(), self.motor_voltage_history_V,
             self.time_s, self.energy_J,
         )
 
@@ -286,9 +287,9 @@ class Plant:
         open_loop = (state.rotor_open_loop if state.rotor_open_loop.size
                      else np.abs(speeds) < self._w_lim if self._model == "motor" else np.zeros(n, bool))
         history = state.motor_voltage_history_V
-        if history.shape != (self._history_rows, n):
+        if len(history) != self._history_rows or any(len(row) != n for row in history):
             steady = np.array([self._controller.steady_state_voltage(w) if w != 0.0 else 0.0 for w in speeds])
-            history = np.tile(steady, (self._history_rows, 1))
+            history = tuple(tuple(steady.tolist()) for _ in range(self._history_rows))
         return PlantState(state.position_m, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s,
                           speeds, integral, direction, open_loop, history, state.time_s, state.energy_J)
 
@@ -332,7 +333,7 @@ class Plant:
         if not all(math.isfinite(c) for c in cmd):
             raise ValueError(f"rotor_speed_cmd = {cmd!r} is not finite; allowed range (-inf, inf) rad/s")
         if not isinstance(state, PlantState) or state.rotor_speed_rad_s.size != self.rotor_count \
-                or state.motor_voltage_history_V.shape != (self._history_rows, self.rotor_count):
+                or len(state.motor_voltage_history_V) != self._history_rows:
             state = self._complete(state)
         fdx, fdy, fdz = self._f_dist
         tdx, tdy, tdz = self._t_dist
@@ -353,7 +354,7 @@ class Plant:
         integral = state.motor_integral_rad.tolist()
         direction = state.rotor_direction.tolist()
         open_loop = state.rotor_open_loop.tolist()
-        history = state.motor_voltage_history_V.tolist()
+        history = state.motor_voltage_history_V
         energy = state.energy_J
         ct = self._ct
         cf = self._cf
@@ -380,19 +381,16 @@ class Plant:
             hx = hy = hz = 0.0
             dhx = dhy = dhz = 0.0
             power = 0.0
-            for i in range(n):
-                w0 = old[i]
-                w1 = speeds[i]
+            for w0, w1, (c0, c1, c2, c3, c4, c5), (s0, s1, s2) in zip(old, speeds, columns, spin):
                 wm = 0.5 * (w0 + w1)
-                f = cf * wm * abs(wm)
-                c = columns[i]
-                fx += f * c[0]; fy += f * c[1]; fz += f * c[2]
-                tx += f * c[3]; ty += f * c[4]; tz += f * c[5]
-                s = spin[i]
-                hx += wm * s[0]; hy += wm * s[1]; hz += wm * s[2]
+                a = wm if wm >= 0.0 else -wm
+                f = cf * wm * a
+                fx += f * c0; fy += f * c1; fz += f * c2
+                tx += f * c3; ty += f * c4; tz += f * c5
+                hx += wm * s0; hy += wm * s1; hz += wm * s2
                 dw = w1 - w0
-                dhx += dw * s[0]; dhy += dw * s[1]; dhz += dw * s[2]
-                power += abs(wm) ** 3
+                dhx += dw * s0; dhy += dw * s1; dhz += dw * s2
+                power += a * a * a
             energy += ct * power * h
             tx += tdx; ty += tdy; tz += tdz
             if reaction:
@@ -425,36 +423,36 @@ class Plant:
                 return ax, ay, az, dq0, dq1, dq2, dq3, dwx, dwy, dwz
 
             hh = 0.5 * h
-            k1 = deriv(q0, q1, q2, q3, wx, wy, wz)
-            k2 = deriv(q0 + hh * k1[3], q1 + hh * k1[4], q2 + hh * k1[5], q3 + hh * k1[6],
-                       wx + hh * k1[7], wy + hh * k1[8], wz + hh * k1[9])
-            k3 = deriv(q0 + hh * k2[3], q1 + hh * k2[4], q2 + hh * k2[5], q3 + hh * k2[6],
-                       wx + hh * k2[7], wy + hh * k2[8], wz + hh * k2[9])
-            k4 = deriv(q0 + h * k3[3], q1 + h * k3[4], q2 + h * k3[5], q3 + h * k3[6],
-                       wx + h * k3[7], wy + h * k3[8], wz + h * k3[9])
+            a1x, a1y, a1z, d10, d11, d12, d13, e1x, e1y, e1z = deriv(q0, q1, q2, q3, wx, wy, wz)
+            a2x, a2y, a2z, d20, d21, d22, d23, e2x, e2y, e2z = deriv(
+                q0 + hh * d10, q1 + hh * d11, q2 + hh * d12, q3 + hh * d13, wx + hh * e1x, wy + hh * e1y, wz + hh * e1z)
+            a3x, a3y, a3z, d30, d31, d32, d33, e3x, e3y, e3z = deriv(
+                q0 + hh * d20, q1 + hh * d21, q2 + hh * d22, q3 + hh * d23, wx + hh * e2x, wy + hh * e2y, wz + hh * e2z)
+            a4x, a4y, a4z, d40, d41, d42, d43, e4x, e4y, e4z = deriv(
+                q0 + h * d30, q1 + h * d31, q2 + h * d32, q3 + h * d33, wx + h * e3x, wy + h * e3y, wz + h * e3z)
             h6 = h / 6.0
             # position: p' = v with v from the stages, exactly p += h v0 + h^2/6 (a1 + a2 + a3)
             hh6 = h * h6
-            px += h * vx + hh6 * (k1[0] + k2[0] + k3[0])
-            py += h * vy + hh6 * (k1[1] + k2[1] + k3[1])
-            pz += h * vz + hh6 * (k1[2] + k2[2] + k3[2])
-            vx += h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-            vy += h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-            vz += h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
-            q0 += h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
-            q1 += h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4])
-            q2 += h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5])
-            q3 += h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6])
-            wx += h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7])
-            wy += h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8])
-            wz += h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9])
+            px += h * vx + hh6 * (a1x + a2x + a3x)
+            py += h * vy + hh6 * (a1y + a2y + a3y)
+            pz += h * vz + hh6 * (a1z + a2z + a3z)
+            vx += h6 * (a1x + 2.0 * (a2x + a3x) + a4x)
+            vy += h6 * (a1y + 2.0 * (a2y + a3y) + a4y)
+            vz += h6 * (a1z + 2.0 * (a2z + a3z) + a4z)
+            q0 += h6 * (d10 + 2.0 * (d20 + d30) + d40)
+            q1 += h6 * (d11 + 2.0 * (d21 + d31) + d41)
+            q2 += h6 * (d12 + 2.0 * (d22 + d32) + d42)
+            q3 += h6 * (d13 + 2.0 * (d23 + d33) + d43)
+            wx += h6 * (e1x + 2.0 * (e2x + e3x) + e4x)
+            wy += h6 * (e1y + 2.0 * (e2y + e3y) + e4y)
+            wz += h6 * (e1z + 2.0 * (e2z + e3z) + e4z)
             norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
             q0 *= norm; q1 *= norm; q2 *= norm; q3 *= norm
 
         return PlantState(
             np.array((px, py, pz)), np.array((vx, vy, vz)), np.array((q0, q1, q2, q3)), np.array((wx, wy, wz)),
             np.array(speeds), np.array(integral), np.array(direction), np.array(open_loop, dtype=bool),
-            np.array(history), state.time_s + dt, energy,
+            history, state.time_s + dt, energy,
         )
 
     # ------------------------------------------------------------------ rotors
@@ -479,13 +477,16 @@ class Plant:
         return out
 
     def _motor_substep(self, cmd: list[float], speeds: list[float], integral: list[float], direction: list[float],
-                       open_loop: list[bool], history: list[list[float]], h: float):
+                       open_loop: list[bool], history: tuple, h: float):
         """One firmware tick and motor integration for every rotor (eq. 47-49, 80-83, reversal model)."""
         cu2, cu1, cu0 = self._cu
         gain = self._gain_true
         w_lim = self._w_lim
         a_rev = self._a_rev
-        controller = self._controller
+        inv_g = self._controller._inv_gain
+        kp = self._controller._kp
+        ki = self._controller._ki
+        u_max = self._controller._u_max
         # Fig. 10 delay: applied voltage = mix of the outputs `lag` and `lag + 1` ticks ago.
         delay_ticks = self._delay / h
         lag = int(math.floor(delay_ticks + 1e-9))
@@ -524,7 +525,23 @@ class Plant:
             elif c_dir != d:
                 z = 0.0  # reversal requested above the band: brake with 0 V
             else:
-                u, z, _ = controller.voltage(max(abs(c), w_lim), s, z, h)
+                # eq. 81 inline (MotorController.voltage, the same law; a call per rotor costs too much here)
+                target = -c if c < 0.0 else c
+                if target < w_lim:
+                    target = w_lim
+                e = target - s
+                z_new = z + e * h
+                u = inv_g * (kp * e + ki * z_new) + ((cu2 * s + cu1) * s + cu0)
+                if u > u_max:
+                    u = u_max
+                    if e <= 0.0:
+                        z = z_new
+                elif u < 0.0:
+                    u = 0.0
+                    if e >= 0.0:
+                        z = z_new
+                else:
+                    z = z_new
             if ramp:
                 # Open-loop commutation: constant acceleration towards the commanded direction.
                 ol = True
@@ -556,7 +573,7 @@ class Plant:
             new_direction.append(d)
             new_open.append(ol)
         # The current outputs join the delay line; with lag >= 1 they act from a later tick on.
-        history = history[1:] + [outputs]
+        history = history[1:] + (tuple(outputs),)
         return new_speeds, new_integral, new_direction, new_open, history
 
 
