@@ -260,14 +260,17 @@ class ControlAllocator:
         else:
             thrust, bias, saturated, scale, locked, tau_used = self._allocate_general(a, f_rot, t)
         # Remember directions of rotation; a sign change of the command is a reversal at t.
+        signs = [1.0 if f > 0.0 else -1.0 for f in thrust]
         last_sign = self._last_sign
-        for i, f in enumerate(thrust):
-            s = 1.0 if f > 0.0 else (-1.0 if f < 0.0 else last_sign[i])
-            if s != last_sign[i]:
-                if last_sign[i] != 0.0:
-                    self._last_reversal[i] = t
-                    self._latest_reversal = t
-                last_sign[i] = s
+        if signs != last_sign:
+            for i, (s, f) in enumerate(zip(signs, thrust)):
+                if f == 0.0:
+                    continue          # no thrust (f_min = 0): direction unchanged
+                if s != last_sign[i]:
+                    if last_sign[i] != 0.0:
+                        self._last_reversal[i] = t
+                        self._latest_reversal = t
+                    last_sign[i] = s
         self._last_t = t
         inv_cf = self._inv_cf
         sqrt = math.sqrt
@@ -300,27 +303,29 @@ class ControlAllocator:
         spread_ok = self._spread_ok
         getters = self._getters
         group_a = [get(a) for get in getters]
+        extremes = [(min(values), max(values)) for values in group_a]
         scale = 1.0
         saturated = False
         # §V-G: is the command attainable?  Cheap spread test first, exact check only if needed.
-        for values in group_a:
-            if max(values) - min(values) > spread_ok and not _phi_nonempty(values, f_min, f_max):
+        for values, (a_min, a_max) in zip(group_a, extremes):
+            if a_max - a_min > spread_ok and not _phi_nonempty(values, f_min, f_max):
                 saturated = True
                 break
         if saturated:
             scale = self._saturation_scale(group_a)
             group_a = [tuple([scale * x for x in values]) for values in group_a]
+            extremes = [(scale * lo, scale * hi) for lo, hi in extremes]
         locks = self._locks(t)
         bias = []
         tau_used = self._tau
         thrust: list[float] = []
         locked_out: list[bool] | None = None if locks is None else []
         c_pow, c_quad = self._c_pow, self._c_quad
-        for get, values in zip(getters, group_a):
+        for get, values, (a_min, a_max) in zip(getters, group_a, extremes):
             frg = get(f_rot)
-            phi_t = _root(values, frg, c_pow, c_quad)        # eq. 77: unconstrained optimum phi~*
-            base_lo = -f_max - min(values)                   # eq. 74-75: f_max bounds
-            base_hi = f_max - max(values)
+            phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max)   # eq. 77: unconstrained optimum phi~*
+            base_lo = -f_max - a_min                                  # eq. 74-75: f_max bounds
+            base_hi = f_max - a_max
             lo, hi = base_lo, base_hi
             group_locks = None
             if locks is not None:
@@ -523,7 +528,8 @@ def _getter(indices: Sequence[int]):
     return operator.itemgetter(*indices)
 
 
-def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: float) -> float:
+def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: float,
+          a_min: float | None = None, a_max: float | None = None) -> float:
     """Root of eq. 77 (with the sign): the unconstrained minimiser phi~* of eq. 76.
 
     J'(phi) = c_pow sum sgn(y_i) |y_i|^1/2 + c_quad sum (y_i - f_rot,i), y_i = a_i + phi, is strictly
@@ -537,9 +543,11 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
     if c_pow == 0.0:
         return phi_q
     sqrt = math.sqrt
+    if a_min is None or a_max is None:
+        a_min, a_max = min(a), max(a)
     # Bracket: below min(phi_q, -max a) both parts of J' are <= 0, above max(phi_q, -min a) both >= 0.
-    lo = min(phi_q, -max(a))
-    hi = max(phi_q, -min(a))
+    lo = phi_q if phi_q < -a_max else -a_max
+    hi = phi_q if phi_q > -a_min else -a_min
     x = phi_q
     dx_old = hi - lo
     dx = dx_old
