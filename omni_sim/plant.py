@@ -516,7 +516,7 @@ class Plant:
                 if s < 0.0:  # switched off while passing zero in the open-loop band
                     d = -d
                     s = -s
-            elif ol or s < w_lim:
+            elif ol or s < w_lim or (c_dir != d and s <= w_lim):
                 # Open-loop band (or in it already): ramp towards the commanded direction.
                 if c_dir != d:
                     d = c_dir
@@ -547,7 +547,8 @@ class Plant:
                 ol = True
                 z = 0.0
                 s += a_rev * h
-                if s >= w_lim:
+                if s >= w_lim:  # the ramp ends at the threshold, closed loop from the next tick
+                    s = w_lim
                     ol = False
                 a = abs(s)
                 u = (cu2 * a + cu1) * a + cu0  # the equivalent voltage, for the delay line on re-entry

@@ -294,6 +294,13 @@ def test_spin_up_from_rest_goes_through_the_open_loop_band(vehicle):
     assert np.all(np.abs(stopped.rotor_speed_rad_s) < 1.0)
 
 
+def test_motor_without_open_loop_band_reverses_through_zero():
+    lee = load_vehicle(params_file("hexarotor_lee.yaml"))  # min_closed_loop_speed_rad_s = 0
+    plant = Plant(lee)
+    final, _ = run(plant, plant.make_state(rotor_speed_rad_s=np.full(6, 300.0)), np.full(6, -300.0), 1500)
+    np.testing.assert_allclose(final.rotor_speed_rad_s, -300.0, atol=1.0)
+
+
 # ----------------------------------------------------------------------------- seed 003 variants
 def test_td_model_thrust_follows_seed003_eq2():
     lee = load_vehicle(params_file("hexarotor_lee.yaml"))
