@@ -123,6 +123,15 @@ def test_non_finite_and_stale_poses_are_rejected_without_corrupting_the_state():
     assert observer.estimate_time_s == 0.005
 
 
+def test_quaternion_sign_of_the_pose_does_not_matter():
+    observer = LuenbergerObserver(ObserverParams(), MASS_KG, G)
+    q = quat_exp(np.array([0.0, 0.0, 3.0]))  # close to pi: the two signs are far apart as 4-vectors
+    for k in range(20):
+        observer.update_pose(k / MOCAP_HZ, [0.0, 0.0, 1.0], q if k % 2 else -q)
+        assert rotation_angle(observer.raw_estimate().quaternion, q) < 1e-9
+    assert np.linalg.norm(observer.raw_estimate().angular_velocity_rad_s) < 1e-6
+
+
 def test_error_decays_at_the_configured_bandwidth():
     bandwidth = 20.0
     observer = LuenbergerObserver(ObserverParams(position_bandwidth_rad_s=bandwidth,
