@@ -7,10 +7,11 @@ the one absolute name.
 
 QoS.  Lockstep runs must not lose a single message (the plant waits for the rate loop's
 command, the rate loop for the offboard command: a dropped sample would stall the graph), so
-every topic is *reliable*.  High-rate sensor streams get the sensor-data depth and, in
-free-running real-time mode, best-effort delivery (:func:`qos`): an old sample is worth
-nothing there.  Subscribers that must accept both modes (recorder, monitors) use
-:func:`subscriber_qos`.
+in lockstep every topic is *reliable* and *transient local* with 0.2 s of history: a reader
+whose endpoint matches a little after a sample was written (discovery is per endpoint pair)
+still gets it.  In free-running real-time mode, high-rate sensor streams are best effort and
+nothing is kept for late joiners: an old sample is worth nothing there.  Outside subscribers
+(recorder, monitors) use :func:`subscriber_qos`, which is compatible with both.
 
 This module imports rclpy only inside functions, so ``docs`` generation and the ROS-free
 tools can read the table.
@@ -116,6 +117,31 @@ ENTRY_POINTS: dict[str, str] = {
 
 TIME_MODES = ("lockstep", "realtime")
 
+# Who must be subscribed where before a lockstep run starts (the plant checks it): the chain
+# plant -> mocap_bridge -> controllers -> rate_loop -> plant, and the trajectory feeding it.
+LOCKSTEP_SUBSCRIBERS: dict[str, tuple[str, ...]] = {
+    "mocap/pose": ("mocap_bridge",),
+    "imu": ("rate_loop",),
+    "rotor/state": ("rate_loop",),
+    "state/odometry": ("position_controller", "attitude_controller"),
+    "reference/setpoint": ("position_controller", "attitude_controller"),
+    "cmd/thrust": ("rate_loop", "mocap_bridge"),
+    "cmd/angular_velocity": ("rate_loop", "mocap_bridge"),
+    "rotor/command": ("plant",),
+}
+
+
+def missing_subscribers(node, namespace: str) -> list[str]:
+    """``topic <- node`` links of :data:`LOCKSTEP_SUBSCRIBERS` that ``node``'s graph view lacks."""
+    missing = []
+    ns = namespace.rstrip("/")
+    for name, subscribers in LOCKSTEP_SUBSCRIBERS.items():
+        fqn = name if name.startswith("/") else f"{ns}/{name}"
+        present = {info.node_name for info in node.get_subscriptions_info_by_topic(fqn)
+                   if info.node_namespace.rstrip("/") == ns}
+        missing.extend(f"{name} <- {sub}" for sub in subscribers if sub not in present)
+    return missing
+
 
 def topic(name: str) -> Topic:
     """The spec of a topic; an unknown name lists the valid ones."""
@@ -146,7 +172,7 @@ def qos(name: str, lockstep: bool = True) -> Any:
         history=HistoryPolicy.KEEP_LAST,
         depth=spec.depth if lockstep else min(spec.depth, 10),
         reliability=reliability,
-        durability=DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if lockstep else DurabilityPolicy.VOLATILE,
     )
 
 
@@ -156,9 +182,10 @@ def subscriber_qos(name: str, lockstep: bool = True) -> Any:
     A reliable subscriber does not match a best-effort publisher, so in real-time mode the
     outside observers subscribe best-effort; in lockstep they take every sample reliably.
     """
-    from rclpy.qos import ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
     profile = qos(name, lockstep=True)
+    profile.durability = DurabilityPolicy.VOLATILE
     if not lockstep:
         profile.reliability = ReliabilityPolicy.BEST_EFFORT
     return profile
@@ -174,6 +201,6 @@ def markdown_table() -> str:
         realtime = "best effort" if t.kind == "sensor" else "reliable"
         lines.append(
             f"| `{t.name}` | `{t.msg_type}` | {t.rate_hz:g} | {t.publisher} | {t.frame or '-'} | "
-            f"reliable, depth {t.depth} / {realtime} | {t.description} |"
+            f"reliable, transient local, depth {t.depth} / {realtime} | {t.description} |"
         )
     return "\n".join(lines)

@@ -201,14 +201,18 @@ class PlantNode(Node):
 
     # -- lockstep -----------------------------------------------------------------------------
     def _start_when_ready(self) -> None:
-        if self.pub_imu.get_subscription_count() == 0 or self.count_publishers("rotor/command") == 0:
+        missing = topics.missing_subscribers(self, self.get_namespace())
+        if missing:
+            if time.monotonic() - self._last_progress > 5.0:
+                self._last_progress = time.monotonic()
+                self.get_logger().info(f"lockstep: waiting for the graph: {', '.join(missing)}")
             return
         self._start_timer.cancel()
         self._wall_start = time.monotonic()
         self._publish_step()
         self._awaiting = self.t_ns
         self._last_progress = time.monotonic()
-        self.get_logger().info("lockstep started: rate loop connected")
+        self.get_logger().info("lockstep started: the whole graph is connected")
 
     def _on_command(self, msg) -> None:
         decoded = convert.rotor_speeds_from_command(msg, self.vehicle.rotor_count)

@@ -1,0 +1,334 @@
+"""The rate_loop node: the onboard 500 Hz loop -- eq. 68 (or seed 003's moment law) and the allocator.
+
+A thin wrapper of :class:`omni_allocator.rate.OnboardRateLoop` (the class the ROS-free runner
+flies) around :class:`omni_allocator.allocation.ControlAllocator`.  Inputs: ``imu`` (gyro) and
+``rotor/state`` at 500 Hz from the vehicle, ``cmd/thrust`` + ``cmd/angular_velocity`` at 50 Hz
+from offboard.  Outputs per tick: ``rotor/command`` and ``wrench/command`` (the wrench the
+allocated thrusts produce, after saturation), stamped with the gyro sample's time; at 10 Hz
+``rate_loop/status``.
+
+Timing.  Like PX4's rate controller, a tick runs on each gyro sample (paired with the rotor
+state of the same stamp).  An offboard command acts ``command_delay_s`` after it was sent (the
+radio and processing latency of the paper's loop; 0 on a real vehicle, where the link itself
+is the delay).  In lockstep the i-th command is the answer to offboard tick i (sent at
+``i * 20 ms``) and acts from ``i * 20 ms + command_delay_s``: a tick at t waits until every
+command acting by t has arrived, so what a tick computes never depends on arrival order.  In
+realtime a steady-clock timer runs the ticks at ``rate_hz`` with the newest inputs; a tick that
+starts more than half a period late, or computes for longer than a period, is a missed
+deadline.
+
+Safety (STYLE item 4): non-finite inputs are dropped and counted (``rejected_inputs``), never
+passed to a rotor; a command older than ``command_timeout_s`` makes OnboardRateLoop hold the
+safe command (last thrust, zero body rate), which this node reports (log + status).
+Parameter changes reach the allocator and the rate controller at the next tick.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from omni_allocator.allocation import AllocatorParams, ControlAllocator
+from omni_allocator.geometric import GeometricGains
+from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, RateLoopParams
+from omni_bringup import convert, topics
+from omni_bringup.node_main import run_node
+from omni_bringup.ros_params import NodeParameters
+from omni_model.params import spec, validate
+
+
+@dataclass(frozen=True)
+class RateNodeParams:
+    command_delay_s: float = spec("an offboard command acts this long after it was sent (modelled link "
+                                  "latency; 0 on a real vehicle)", "s", 0.0, 1.0, default=0.0)
+    stats_file: str = spec("write tick periods and compute times (JSON) here at shutdown; empty: don't",
+                           default="")
+
+    def __post_init__(self) -> None:
+        validate(self, "rate_loop.")
+
+
+def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
+    return ([("", RateGains), ("", RateLoopParams), ("allocator.", AllocatorParams), ("geometric.", GeometricGains),
+             ("", RateNodeParams)], ["law", "time_mode"])
+
+
+class RateLoopNode(Node):
+    def __init__(self) -> None:
+        super().__init__("rate_loop")
+        self.parameters = NodeParameters(self)
+        self.vehicle = self.parameters.declare_vehicle()
+        self.law = self.parameters.declare_choice("law", "cascaded", RATE_LOOP_LAWS,
+                                                  "cascaded: eq. 68; geometric: seed 003 eq. 10-11", read_only=True)
+        self.time_mode = self.parameters.declare_choice("time_mode", "lockstep", topics.TIME_MODES,
+                                                        "lockstep: tick on each gyro sample, wait for the commands "
+                                                        "due; realtime: steady-clock timer", read_only=True)
+        self._pending: dict[str, object] = {}
+        rate_gains = self.parameters.declare("rate", RateGains, on_change=lambda v: self._defer("rate", v))
+        loop_params = self.parameters.declare("loop", RateLoopParams, on_change=lambda v: self._defer("loop", v))
+        alloc = self.parameters.declare("allocator", AllocatorParams, "allocator.",
+                                        on_change=lambda v: self._defer("allocator", v))
+        geometric = self.parameters.declare("geometric", GeometricGains, "geometric.",
+                                            on_change=lambda v: self._defer("geometric", v))
+        self.settings = self.parameters.declare("node", RateNodeParams,
+                                                on_change=lambda v: setattr(self, "settings", v))
+        self.parameters.check_unknown_overrides()
+        self.lockstep = self.time_mode == "lockstep"
+
+        allocator = ControlAllocator(self.vehicle, alloc.epsilon, alloc.hysteresis_s, alloc.efficacy_thrust,
+                                     alloc.efficacy_torque, power_constraint=alloc.power_constraint,
+                                     saturation=alloc.saturation)
+        self.onboard = OnboardRateLoop(self.vehicle, allocator, rate_gains, self.law, geometric, loop_params)
+        n = self.vehicle.rotor_count
+        self._imu: dict[int, np.ndarray | None] = {}
+        self._rotor: dict[int, np.ndarray | None] = {}
+        self._latest_imu: np.ndarray | None = None
+        self._latest_rotor: np.ndarray | None = None
+        self._thrusts: list[np.ndarray | None] = []
+        self._omegas: list[np.ndarray | None] = []
+        self._applied = 0
+        self._realtime_queue: list[tuple[float, str, np.ndarray]] = []
+        self._last_tick_ns: int | None = None
+        self._last_msgs: tuple = ()
+        self._initialised = False
+        self._safe_hold_reported = False
+        self.rejected = 0
+        self.missed_deadlines = 0
+        self._periods: list[float] = []
+        self._computes: list[float] = []
+        self._last_wall: float | None = None
+        self._last_compute = 0.0
+        self._n = n
+
+        lock = self.lockstep
+        self.pub_rotor = self._publisher("rotor/command")
+        self.pub_wrench = self._publisher("wrench/command")
+        self.pub_status = self._publisher("rate_loop/status")
+        self.create_subscription(topics.msg_class(topics.topic("imu").msg_type), "imu", self._on_imu,
+                                 topics.qos("imu", lock))
+        self.create_subscription(topics.msg_class(topics.topic("rotor/state").msg_type), "rotor/state",
+                                 self._on_rotor_state, topics.qos("rotor/state", lock))
+        vec = topics.msg_class(topics.topic("cmd/thrust").msg_type)
+        self.create_subscription(vec, "cmd/thrust", lambda m: self._on_command(m, "thrust"),
+                                 topics.qos("cmd/thrust", lock))
+        self.create_subscription(vec, "cmd/angular_velocity", lambda m: self._on_command(m, "omega"),
+                                 topics.qos("cmd/angular_velocity", lock))
+        if not lock:
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.create_timer(1.0 / loop_params.rate_hz, self._on_timer, clock=steady)
+            self.create_timer(1.0 / topics.STATUS_RATE_HZ, self._publish_status_now, clock=steady)
+        self.get_logger().info(f"rate loop up: law {self.law}, {self.time_mode}, {loop_params.rate_hz:g} Hz, "
+                               f"command delay {self.settings.command_delay_s * 1e3:.0f} ms")
+
+    def _publisher(self, name: str):
+        return self.create_publisher(topics.msg_class(topics.topic(name).msg_type), name,
+                                     topics.qos(name, self.lockstep))
+
+    # -- parameters: taken at the next tick ------------------------------------------------------
+    def _defer(self, key: str, value: object) -> None:
+        self._pending[key] = value
+
+    def _apply_pending(self) -> None:
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, {}
+        for key, value in pending.items():
+            if key == "rate":
+                self.onboard.rate_controller.set_gains(value)
+            elif key == "loop":
+                self.onboard.params = value
+            elif key == "allocator":
+                self.onboard.allocator.set_params(value)
+            elif key == "geometric" and self.onboard.geometric is not None:
+                self.onboard.geometric.set_gains(value)
+
+    # -- inputs ------------------------------------------------------------------------------------
+    def _reject(self, what: str) -> None:
+        self.rejected += 1
+        self.onboard.status.rejected_inputs += 1
+        self.onboard.status.reason = f"{what} dropped"
+        self.get_logger().warning(f"{what} dropped ({self.rejected} so far)", throttle_duration_sec=1.0)
+
+    def _on_imu(self, msg) -> None:
+        stamp = convert.time_ns(msg.header.stamp)
+        decoded = convert.omega_from_imu(msg)
+        if decoded is None:
+            self._reject("non-finite imu")
+        value = None if decoded is None else decoded[1]
+        if not self.lockstep:
+            if value is not None:
+                self._latest_imu = value
+            return
+        self._imu[stamp] = value
+        self._try_lockstep(stamp)
+
+    def _on_rotor_state(self, msg) -> None:
+        stamp = convert.time_ns(msg.header.stamp)
+        decoded = convert.rotor_speeds_from_state(msg, self._n)
+        if decoded is None:
+            self._reject("non-finite or malformed rotor/state")
+        value = None if decoded is None else decoded[1]
+        if not self.lockstep:
+            if value is not None:
+                self._latest_rotor = value
+            return
+        self._rotor[stamp] = value
+        self._try_lockstep(stamp)
+
+    def _on_command(self, msg, kind: str) -> None:
+        decoded = convert.vector3_from_msg(msg)
+        if decoded is None:
+            self._reject(f"non-finite cmd/{'thrust' if kind == 'thrust' else 'angular_velocity'}")
+        value = None if decoded is None else decoded[1]
+        if self.lockstep:
+            (self._thrusts if kind == "thrust" else self._omegas).append(value)
+            if self._imu:
+                self._try_lockstep(min(self._imu))
+            return
+        if value is not None:
+            now = self.get_clock().now().nanoseconds * 1e-9
+            self._realtime_queue.append((now + self.settings.command_delay_s, kind, value))
+
+    # -- lockstep ------------------------------------------------------------------------------------
+    def _commands_due(self, t_ns: int) -> int:
+        """How many offboard commands act by t (the i-th acts from i * period + command_delay_s)."""
+        delay_ns = int(round(self.settings.command_delay_s * 1e9))
+        period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
+        if t_ns < delay_ns:
+            return 0
+        return (t_ns - delay_ns) // period_ns + 1
+
+    def _try_lockstep(self, stamp: int) -> None:
+        while True:
+            if self._last_tick_ns is not None and stamp <= self._last_tick_ns:
+                self._imu.pop(stamp, None)
+                self._rotor.pop(stamp, None)
+                if stamp == self._last_tick_ns and self._last_msgs:
+                    for publisher, m in self._last_msgs:  # the plant republished a stalled step
+                        publisher.publish(m)
+                return
+            if stamp not in self._imu or stamp not in self._rotor:
+                return
+            due = self._commands_due(stamp)
+            if len(self._thrusts) < due or len(self._omegas) < due:
+                return
+            period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
+            delay_ns = int(round(self.settings.command_delay_s * 1e9))
+            while self._applied < due:
+                i = self._applied
+                f, w = self._thrusts[i], self._omegas[i]
+                if f is not None:
+                    self.onboard.set_command((i * period_ns + delay_ns) * 1e-9, f, w)
+                self._applied += 1
+            omega, speeds = self._imu.pop(stamp), self._rotor.pop(stamp)
+            self._tick(stamp, omega, speeds)
+            if stamp % int(1e9 / topics.STATUS_RATE_HZ) == 0:
+                self._publish_status(stamp)
+            if not self._imu:
+                return
+            stamp = min(self._imu)
+
+    # -- realtime --------------------------------------------------------------------------------------
+    def _on_timer(self) -> None:
+        wall = time.perf_counter()
+        period = 1.0 / self.onboard.params.rate_hz
+        if self._last_wall is not None:
+            elapsed = wall - self._last_wall
+            self._periods.append(elapsed)
+            if elapsed > 1.5 * period:
+                self.missed_deadlines += max(1, int(round(elapsed / period)) - 1)
+        self._last_wall = wall
+        if self._latest_imu is None or self._latest_rotor is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        if self._realtime_queue:
+            due = [c for c in self._realtime_queue if c[0] <= now * 1e-9 + 1e-9]
+            self._realtime_queue = [c for c in self._realtime_queue if c[0] > now * 1e-9 + 1e-9]
+            for t_apply, kind, value in due:
+                if kind == "thrust":
+                    self._rt_thrust = value
+                else:
+                    self._rt_omega = value
+                thrust = getattr(self, "_rt_thrust", None)
+                if thrust is not None:
+                    self.onboard.set_command(t_apply, thrust, getattr(self, "_rt_omega", None))
+        self._tick(now, self._latest_imu, self._latest_rotor)
+        if self._last_compute > period:
+            self.missed_deadlines += 1
+
+    # -- the tick --------------------------------------------------------------------------------------
+    def _tick(self, t_ns: int, omega, speeds) -> None:
+        t = t_ns * 1e-9
+        self._apply_pending()
+        if not self._initialised:
+            # Hover until the first offboard command (the runner starts the same way).
+            self._initialised = True
+            self.onboard.set_command(t, np.array([0.0, 0.0, self.vehicle.hover_thrust_N]), np.zeros(3))
+        if omega is None or speeds is None:
+            omega = np.zeros(3) if omega is None else omega  # the gyro sample was dropped: assume no rate
+            speeds = np.zeros(self._n) if speeds is None else speeds
+        dt = 1.0 / self.onboard.params.rate_hz
+        start = time.perf_counter()
+        try:
+            result = self.onboard.step(t, omega, speeds, dt)
+        except ValueError as error:
+            self._reject(f"tick at {t:.3f} s ({error})")
+            result = self.onboard.last_result
+        compute = time.perf_counter() - start
+        self._last_compute = compute
+        self._computes.append(compute)
+        self._last_tick_ns = t_ns
+        if self.onboard.status.safe_hold != self._safe_hold_reported:
+            self._safe_hold_reported = self.onboard.status.safe_hold
+            if self._safe_hold_reported:
+                self.get_logger().warning(f"SAFE HOLD at t = {t:.3f} s: {self.onboard.status.reason}")
+            else:
+                self.get_logger().info(f"safe hold left at t = {t:.3f} s: offboard commands are back")
+        if result is None or not np.all(np.isfinite(result.rotor_speed)):
+            self._reject(f"non-finite allocation at {t:.3f} s")
+            return
+        msgs = ((self.pub_rotor, convert.rotor_command_msg(t, result)),
+                (self.pub_wrench, convert.wrench_msg(t, result.wrench)))
+        for publisher, m in msgs:
+            publisher.publish(m)
+        self._last_msgs = msgs
+
+    def _publish_status(self, t_ns: int) -> None:
+        from omni_msgs.msg import RateLoopStatus
+
+        s = self.onboard.status
+        msg = RateLoopStatus()
+        msg.header.stamp = convert.to_time(t_ns, is_ns=True)
+        msg.ticks = int(s.ticks)
+        msg.missed_deadlines = int(self.missed_deadlines)
+        msg.rejected_inputs = int(s.rejected_inputs)
+        msg.safe_hold = bool(s.safe_hold)
+        msg.reason = str(s.reason)
+        msg.compute_time_s = float(self._last_compute)
+        self.pub_status.publish(msg)
+
+    def _publish_status_now(self) -> None:
+        if self._last_tick_ns is not None:
+            self._publish_status(self._last_tick_ns)
+
+    def close(self) -> None:
+        path = self.settings.stats_file
+        if path:
+            with open(path, "w") as f:
+                json.dump({"periods_s": self._periods, "compute_s": self._computes,
+                           "missed_deadlines": self.missed_deadlines, "ticks": self.onboard.status.ticks,
+                           "rejected_inputs": self.onboard.status.rejected_inputs}, f)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(RateLoopNode, "rate_loop", args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

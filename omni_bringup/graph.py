@@ -1,0 +1,307 @@
+"""Process supervisor for the node graph: used by `omni launch`, `omni fly`, the graph tests and the bench.
+
+Each node runs in its own process (``python -m <module> --ros-args ...``, the same code the
+console scripts run), with the namespace remapped, the params files, and per-node ``-p``
+overrides for the time mode, scenario and profile.  The supervisor forwards every line a node
+prints with a ``[node]`` prefix, notices when a node is up (it logs ``<what> up:`` at the end of
+its constructor), and when one process ends it says which, with what exit code and its last
+error line -- then the caller stops the others.
+
+Profiles map the ROS-free runner's profiles (omni_sim.runner.PROFILES) onto node parameters,
+so that the graph flies what `omni sim --profile` flies: efficacy loss in the plant and its
+compensation in the allocator, sensor noise, mocap delay, and the command latency split into
+the part before the observer (mocap delay, bridged by capture stamps) and after it
+(``observer.prediction_horizon_s`` = ``rate_loop.command_delay_s``).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, TextIO
+
+from omni_bringup import topics
+
+GRAPH_NODES = tuple(topics.NODES)
+
+
+def module_of(node: str) -> str:
+    return topics.ENTRY_POINTS[topics.NODES[node][1]].split(":")[0]
+
+
+def profile_overrides(profile: str) -> dict[str, dict[str, Any]]:
+    """Per-node parameter values of a runner profile (``ideal`` / ``paper``)."""
+    from omni_sim.runner import PROFILES
+
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; valid: {', '.join(PROFILES)}")
+    p = PROFILES[profile]
+    after_observer = max(0.0, p.latency_s - p.mocap_delay_s)
+    return {
+        "plant": {
+            "plant.thrust_efficacy": p.thrust_efficacy,
+            "plant.torque_efficacy": p.torque_efficacy,
+            "mocap.position_noise_m": p.mocap_position_noise_m,
+            "mocap.attitude_noise_rad": p.mocap_attitude_noise_rad,
+            "mocap.delay_s": p.mocap_delay_s,
+            "gyro.noise_rad_s": p.gyro_noise_rad_s,
+            "gyro.rate_hz": topics.RATE_LOOP_HZ,
+        },
+        "mocap_bridge": {
+            "observer.prediction_horizon_s": after_observer,
+            "lockstep_pose_delay_s": p.mocap_delay_s,
+        },
+        "rate_loop": {
+            "allocator.efficacy_thrust": min(1.0, p.thrust_efficacy),
+            "allocator.efficacy_torque": min(1.0, p.torque_efficacy),
+            "command_delay_s": after_observer,
+        },
+    }
+
+
+def _yaml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_yaml_value(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    argv: list[str]
+    process: subprocess.Popen | None = None
+    up: bool = False
+    tail: deque = field(default_factory=lambda: deque(maxlen=20))
+    reader: threading.Thread | None = None
+
+
+class Graph:
+    """Start, watch and stop the graph's node processes."""
+
+    def __init__(
+        self,
+        namespace: str = topics.DEFAULT_NAMESPACE,
+        params_files: list[str] | None = None,
+        time_mode: str = "lockstep",
+        scenario: str = "hover",
+        profile: str | None = "paper",
+        law: str | None = None,
+        overrides: dict[str, dict[str, Any]] | None = None,
+        nodes: tuple[str, ...] = GRAPH_NODES,
+        domain_id: int | None = None,
+        output: TextIO | None = sys.stdout,
+        on_line: Callable[[str, str], None] | None = None,
+        end_time_s: float | None = None,
+    ) -> None:
+        from omni_position_ctrl.trajectory import SCENARIOS
+
+        if time_mode not in topics.TIME_MODES:
+            raise ValueError(f"unknown time mode {time_mode!r}; valid: {', '.join(topics.TIME_MODES)}")
+        if scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
+        for node in nodes:
+            if node not in topics.NODES:
+                raise ValueError(f"unknown node {node!r}; valid: {', '.join(topics.NODES)}")
+        if not namespace.startswith("/"):
+            namespace = "/" + namespace
+        self.namespace = namespace.rstrip("/") or "/"
+        self.time_mode = time_mode
+        self.scenario = scenario
+        self.output = output
+        self.on_line = on_line
+        files = [str(Path(f)) for f in (params_files if params_files is not None else default_params_files())]
+        for f in files:
+            if not Path(f).is_file():
+                raise ValueError(f"params file {f} does not exist")
+        self.params_files = files
+        per_node: dict[str, dict[str, Any]] = {n: {} for n in topics.NODES}
+        if profile:
+            for node, values in profile_overrides(profile).items():
+                per_node[node].update(values)
+        for node in topics.NODES:
+            per_node[node]["time_mode"] = time_mode
+            if node != "plant":
+                per_node[node]["use_sim_time"] = True
+        per_node["plant"]["scenario"] = scenario
+        per_node["trajectory"]["scenario"] = scenario
+        if end_time_s is not None:
+            per_node["plant"]["end_time_s"] = float(end_time_s)
+        if law:
+            for node in ("position_controller", "attitude_controller", "rate_loop"):
+                per_node[node]["law"] = law
+        for node, values in (overrides or {}).items():
+            if node not in per_node:
+                raise ValueError(f"unknown node {node!r}; valid: {', '.join(topics.NODES)}")
+            per_node[node].update(values)
+        self.parameters = per_node
+        self.env = dict(os.environ)
+        self.env.update(PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0", RCUTILS_LOGGING_BUFFERED_STREAM="0",
+                        RCUTILS_CONSOLE_OUTPUT_FORMAT="[{severity}] [{time}] {message}")
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # no traffic off this host
+        root = str(Path(__file__).resolve().parents[1])
+        self.env["PYTHONPATH"] = root + (os.pathsep + self.env["PYTHONPATH"] if self.env.get("PYTHONPATH") else "")
+        if domain_id is not None:
+            self.env["ROS_DOMAIN_ID"] = str(domain_id)
+        self.domain_id = self.env.get("ROS_DOMAIN_ID")
+        self.processes = {name: NodeProcess(name, self.argv(name)) for name in nodes}
+        self._lock = threading.Lock()
+        self.exited: list[tuple[str, int, str]] = []
+
+    def argv(self, node: str) -> list[str]:
+        args = [sys.executable, "-m", module_of(node), "--ros-args", "-r", f"__ns:={self.namespace}"]
+        for f in self.params_files:
+            args += ["--params-file", f]
+        for key, value in self.parameters[node].items():
+            args += ["-p", f"{key}:={_yaml_value(value)}"]
+        return args
+
+    # -- running ---------------------------------------------------------------------------
+    def _emit(self, name: str, line: str) -> None:
+        if self.on_line is not None:
+            self.on_line(name, line)
+        if self.output is not None:
+            with self._lock:
+                self.output.write(f"[{name}] {line}\n")
+                self.output.flush()
+
+    def _read(self, proc: NodeProcess) -> None:
+        assert proc.process is not None and proc.process.stdout is not None
+        for raw in proc.process.stdout:
+            line = raw.rstrip("\n")
+            proc.tail.append(line)
+            if not proc.up and " up:" in line:
+                proc.up = True
+            self._emit(proc.name, line)
+
+    def start(self) -> None:
+        for proc in self.processes.values():
+            proc.process = subprocess.Popen(proc.argv, env=self.env, stdout=subprocess.PIPE,
+                                            stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                            start_new_session=True)
+            proc.reader = threading.Thread(target=self._read, args=(proc,), daemon=True)
+            proc.reader.start()
+
+    def up(self) -> list[str]:
+        return [p.name for p in self.processes.values() if p.up]
+
+    def wait_up(self, timeout_s: float = 60.0, report: bool = True) -> bool:
+        """Wait until every node said it is up; False (after a report) if one died or time ran out."""
+        reported: set[str] = set()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for name in self.up():
+                if name not in reported and report:
+                    reported.add(name)
+                    pid = self.processes[name].process.pid
+                    self._emit("omni", f"up: {name} (pid {pid}) [{len(reported)}/{len(self.processes)}]")
+            if self.poll():
+                return False
+            if len(self.up()) == len(self.processes):
+                return True
+            time.sleep(0.05)
+        missing = [p.name for p in self.processes.values() if not p.up]
+        self._emit("omni", f"not up after {timeout_s:.0f} s: {', '.join(missing)}")
+        return False
+
+    def poll(self) -> list[tuple[str, int, str]]:
+        """Processes that ended since the start: (name, exit code, why)."""
+        for proc in self.processes.values():
+            if proc.process is None or any(e[0] == proc.name for e in self.exited):
+                continue
+            code = proc.process.poll()
+            if code is not None:
+                if proc.reader is not None:
+                    proc.reader.join(timeout=1.0)
+                why = next((l for l in reversed(proc.tail) if "error" in l.lower() or "crash" in l.lower()
+                            or "Traceback" in l), proc.tail[-1] if proc.tail else "no output")
+                self.exited.append((proc.name, code, why))
+        return list(self.exited)
+
+    def describe_exit(self) -> str:
+        lines = []
+        for name, code, why in self.exited:
+            how = f"signal {-code}" if code < 0 else f"exit code {code}"
+            lines.append(f"node {name} stopped ({how}): {why}")
+        return "; ".join(lines)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """SIGINT every node (clean rclpy shutdown), then SIGTERM, then SIGKILL the stragglers."""
+        live = [p for p in self.processes.values() if p.process is not None and p.process.poll() is None]
+        for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            for p in live:
+                if p.process.poll() is None:
+                    try:
+                        p.process.send_signal(sig)
+                    except ProcessLookupError:
+                        pass
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.process.poll() is None for p in live):
+                time.sleep(0.05)
+            live = [p for p in live if p.process.poll() is None]
+            if not live:
+                break
+        for p in self.processes.values():
+            if p.reader is not None:
+                p.reader.join(timeout=1.0)
+
+    def __enter__(self) -> "Graph":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+
+def default_params_files() -> list[str]:
+    """The shipped params files every node loads: vehicle, control (if present), sim."""
+    from omni_model.paths import default_params_dir
+
+    directory = default_params_dir()
+    return [str(directory / n) for n in ("vehicle.yaml", "control.yaml", "sim.yaml") if (directory / n).is_file()]
+
+
+def free_domain_id() -> int:
+    """A ROS domain for an isolated graph (tests, bench): other graphs on this machine stay apart."""
+    return random.Random(os.getpid() ^ time.time_ns()).randint(120, 220)
+
+
+def add_graph_arguments(parser: Any) -> None:
+    """The options `omni launch` and `omni fly` share."""
+    parser.add_argument("--params", nargs="+", metavar="FILE", default=None,
+                        help="params files for every node (default: params/vehicle.yaml, control.yaml, sim.yaml)")
+    parser.add_argument("--namespace", default=topics.DEFAULT_NAMESPACE, help="vehicle namespace (default /omni)")
+    parser.add_argument("--time", choices=topics.TIME_MODES, default="lockstep", dest="time_mode",
+                        help="lockstep (deterministic, faster than real time) or realtime")
+    parser.add_argument("--profile", default="paper", help="runner profile mapped onto the nodes: ideal | paper")
+    parser.add_argument("--law", choices=("cascaded", "geometric"), default=None, help="control law")
+    parser.add_argument("-p", "--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                        help="override one node parameter, e.g. -p position_controller.tau_pos_s=0.4")
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the graph")
+
+
+def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``NODE.PARAM=VALUE`` items -> {node: {param: value}} (values parsed as YAML)."""
+    import yaml
+
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        node, dot, param = key.partition(".")
+        if not sep or not dot:
+            raise ValueError(f"-p {item!r}: expected NODE.PARAM=VALUE")
+        if node not in topics.NODES:
+            raise ValueError(f"-p {item!r}: unknown node {node!r}; valid: {', '.join(topics.NODES)}")
+        out.setdefault(node, {})[param] = yaml.safe_load(value)
+    return out

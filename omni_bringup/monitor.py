@@ -1,0 +1,98 @@
+"""A subscriber to the graph's topics for tests, `omni fly` and the bench: counts, stamps, arrival times.
+
+It subscribes with :func:`omni_bringup.topics.subscriber_qos` (compatible with both time
+modes), spins in a background thread, and keeps for every topic the header stamps, the wall
+arrival times (``time.perf_counter``) and, for the topics asked for, the messages themselves.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict
+from typing import Any, Iterable
+
+from omni_bringup import convert, topics
+
+
+class Monitor:
+    def __init__(self, namespace: str = topics.DEFAULT_NAMESPACE, topic_names: Iterable[str] = topics.RECORDED,
+                 keep: Iterable[str] = (), lockstep: bool = True, node_name: str = "omni_monitor",
+                 domain_id: int | None = None) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        self.context = Context()
+        kwargs = {} if domain_id is None else {"domain_id": int(domain_id)}
+        rclpy.init(context=self.context, **kwargs)
+        self.node = Node(node_name, namespace=namespace, context=self.context)
+        self.keep = set(keep)
+        self.stamps: dict[str, list[int]] = defaultdict(list)
+        self.arrivals: dict[str, list[float]] = defaultdict(list)
+        self.messages: dict[str, list[Any]] = defaultdict(list)
+        self._lock = threading.Lock()
+        for name in topic_names:
+            spec = topics.topic(name)
+            self.node.create_subscription(topics.msg_class(spec.msg_type), name,
+                                          lambda msg, n=name: self._on(n, msg),
+                                          topics.subscriber_qos(name, lockstep))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 -- shutdown races end the thread quietly
+            pass
+
+    def _on(self, name: str, msg: Any) -> None:
+        now = time.perf_counter()
+        stamp = convert.time_ns(msg.clock if name == "/clock" else msg.header.stamp)
+        with self._lock:
+            self.stamps[name].append(stamp)
+            self.arrivals[name].append(now)
+            if name in self.keep:
+                self.messages[name].append(msg)
+
+    def latest_stamp(self, name: str) -> int | None:
+        with self._lock:
+            values = self.stamps.get(name)
+            return values[-1] if values else None
+
+    def sim_time_s(self) -> float:
+        stamp = self.latest_stamp("/clock")
+        return 0.0 if stamp is None else stamp * 1e-9
+
+    def wait_sim_time(self, t_s: float, timeout_s: float, alive: Any = None) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.sim_time_s() >= t_s - 1e-9:
+                return True
+            if alive is not None and not alive():
+                return False
+            time.sleep(0.02)
+        return False
+
+    def snapshot(self) -> tuple[dict[str, list[int]], dict[str, list[float]], dict[str, list[Any]]]:
+        with self._lock:
+            return ({k: list(v) for k, v in self.stamps.items()}, {k: list(v) for k, v in self.arrivals.items()},
+                    {k: list(v) for k, v in self.messages.items()})
+
+    def rate_hz(self, name: str, t0_s: float, t1_s: float) -> float:
+        """Messages per second of simulation time with stamps in [t0, t1)."""
+        with self._lock:
+            stamps = [s * 1e-9 for s in self.stamps.get(name, [])]
+        n = sum(1 for s in stamps if t0_s <= s < t1_s)
+        return n / (t1_s - t0_s) if t1_s > t0_s else 0.0
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)

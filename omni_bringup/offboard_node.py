@@ -1,0 +1,155 @@
+"""What the two offboard controller nodes share: the reference buffer and the odometry-driven tick.
+
+Both controllers run once per ``state/odometry`` message (50 Hz, stamped with the time the state
+is predicted for, i.e. when the command computed from it acts on board) and answer it with one
+command stamped with the same time.  The reference is taken at that time from the
+``reference/setpoint`` stream, which the trajectory node publishes ahead of the clock.
+
+Lockstep determinism: a state is processed only once the reference stream covers its stamp
+(a setpoint stamped at or after it has arrived -- the trajectory publishes in order, so the
+setpoint the state needs is then there too).  The inputs of every computation are thus fixed
+by stamps, never by arrival order.  In realtime mode a state is processed at once with the
+newest reference available.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+
+from omni_bringup import convert, topics
+from omni_bringup.ros_params import NodeParameters
+from omni_model.rotation import quat_integrate
+from omni_model.state import Reference, RigidBodyState
+
+# Beyond this a setpoint is not extrapolated (the stream has a gap; hold it instead).
+MAX_EXTRAPOLATION_S = 0.1
+
+
+class ReferenceBuffer:
+    """The last setpoints by stamp; ``sample(t)`` takes the newest one not after ``t``, advanced to ``t``."""
+
+    def __init__(self, keep: int = 64) -> None:
+        self._items: deque[tuple[int, Reference]] = deque(maxlen=keep)
+
+    def add(self, stamp_ns: int, ref: Reference) -> None:
+        if self._items and stamp_ns <= self._items[-1][0]:
+            return  # duplicate or out of order (a republished step)
+        self._items.append((stamp_ns, ref))
+
+    def covers(self, stamp_ns: int) -> bool:
+        return bool(self._items) and self._items[-1][0] >= stamp_ns
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def sample(self, t_ns: int) -> Reference | None:
+        if not self._items:
+            return None
+        chosen = self._items[0]
+        for item in self._items:
+            if item[0] <= t_ns:
+                chosen = item
+            else:
+                break
+        stamp, ref = chosen
+        dt = (t_ns - stamp) * 1e-9
+        if dt <= 0.0 or dt > MAX_EXTRAPOLATION_S:
+            return ref
+        # Second-order Taylor step along the setpoint's own derivatives (exact for the
+        # constant-acceleration / constant-angular-acceleration segment between two samples).
+        w_mid = ref.angular_velocity_rad_s + 0.5 * dt * ref.angular_acceleration_rad_s2
+        return Reference(
+            time_s=t_ns * 1e-9,
+            position_m=ref.position_m + dt * ref.velocity_m_s + 0.5 * dt * dt * ref.acceleration_m_s2,
+            velocity_m_s=ref.velocity_m_s + dt * ref.acceleration_m_s2,
+            acceleration_m_s2=ref.acceleration_m_s2.copy(),
+            quaternion=quat_integrate(ref.quaternion, w_mid, dt),
+            angular_velocity_rad_s=ref.angular_velocity_rad_s + dt * ref.angular_acceleration_rad_s2,
+            angular_acceleration_rad_s2=ref.angular_acceleration_rad_s2.copy(),
+        )
+
+
+class OffboardCommandNode(Node):
+    """Base of position_controller and attitude_controller: odometry + reference -> one Vector3 command."""
+
+    output_topic = ""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.parameters = NodeParameters(self)
+        self.time_mode = self.parameters.declare_choice(
+            "time_mode", "lockstep", topics.TIME_MODES,
+            "lockstep: wait for the reference covering each state; realtime: use the newest", read_only=True)
+        self.lockstep = self.time_mode == "lockstep"
+        self.references = ReferenceBuffer()
+        self._queue: deque[tuple[int, RigidBodyState]] = deque()
+        self._last_stamp: int | None = None
+        self.rejected = 0
+        self.ticks = 0
+        lock = self.lockstep
+        self.publisher = self.create_publisher(
+            topics.msg_class(topics.topic(self.output_topic).msg_type), self.output_topic,
+            topics.qos(self.output_topic, lock))
+        self.create_subscription(topics.msg_class(topics.topic("state/odometry").msg_type), "state/odometry",
+                                 self._on_odometry, topics.qos("state/odometry", lock))
+        self.create_subscription(topics.msg_class(topics.topic("reference/setpoint").msg_type),
+                                 "reference/setpoint", self._on_reference, topics.qos("reference/setpoint", lock))
+
+    # -- to be provided by the controller -----------------------------------------------
+    def compute(self, state: RigidBodyState, ref: Reference, dt: float) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    # -- inputs --------------------------------------------------------------------------
+    def _reject(self, what: str) -> None:
+        self.rejected += 1
+        self.get_logger().warning(f"{what} dropped ({self.rejected} rejected so far)", throttle_duration_sec=1.0)
+
+    def _on_reference(self, msg: Any) -> None:
+        ref = convert.reference_from_msg(msg)
+        if ref is None:
+            self._reject("non-finite reference/setpoint")
+            return
+        self.references.add(convert.time_ns(msg.header.stamp), ref)
+        self._process()
+
+    def _on_odometry(self, msg: Any) -> None:
+        decoded = convert.state_from_odometry(msg)
+        if decoded is None:
+            self._reject("non-finite state/odometry")
+            return
+        stamp = convert.time_ns(msg.header.stamp)
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            return  # duplicate
+        if self._queue and stamp <= self._queue[-1][0]:
+            return
+        self._queue.append((stamp, decoded[1]))
+        self._process()
+
+    def _process(self) -> None:
+        while self._queue:
+            stamp, state = self._queue[0]
+            if self.lockstep and not self.references.covers(stamp):
+                return
+            if not self.lockstep and len(self.references) == 0:
+                self._queue.popleft()
+                self.get_logger().warning("no reference/setpoint yet: state ignored", throttle_duration_sec=2.0)
+                continue
+            self._queue.popleft()
+            ref = self.references.sample(stamp)
+            dt = topics.OFFBOARD_PERIOD_S if self._last_stamp is None else (stamp - self._last_stamp) * 1e-9
+            dt = min(max(dt, 1e-4), 1.0)
+            self._last_stamp = stamp
+            try:
+                out = np.asarray(self.compute(state, ref, dt), dtype=float)
+            except ValueError as error:  # a core refusing its input: never raise from a callback
+                self._reject(f"state at {stamp * 1e-9:.3f} s ({error})")
+                continue
+            if out.shape != (3,) or not np.all(np.isfinite(out)):
+                self._reject(f"non-finite command {out!r}")
+                continue
+            self.ticks += 1
+            self.publisher.publish(convert.vector3_msg(stamp * 1e-9, out))

@@ -1,0 +1,84 @@
+"""The trajectory node: the scenario's full-state reference on ``reference/setpoint`` at 50 Hz.
+
+A thin wrapper of :func:`omni_position_ctrl.trajectory.make_scenario`.  Setpoints are sampled
+on the 50 Hz grid of simulation time (stamps k * 20 ms, trajectory time = stamp - start_time_s,
+held at the end) and published up to ``lookahead_s`` ahead of the clock: the controllers take
+the reference at the time their command acts (the odometry stamp, 29-39 ms ahead), so the
+stream must lead the clock.  The stamps do not depend on when the node runs, so the stream is
+the same in every lockstep run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rclpy.node import Node
+
+from omni_bringup import convert, topics
+from omni_bringup.node_main import run_node
+from omni_bringup.ros_params import NodeParameters
+from omni_model.params import spec, validate
+from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
+
+
+@dataclass(frozen=True)
+class TrajectoryNodeParams:
+    lookahead_s: float = spec("setpoints are published this far ahead of the clock (> the prediction horizon)",
+                              "s", 0.02, 1.0, default=0.1)
+    start_time_s: float = spec("simulation time at which the trajectory starts (before it: its start)", "s",
+                               0.0, 1e6, default=0.0)
+    seed: int = spec("seed of random scenarios (hover-attitudes)", "", 0, 2**31 - 1, default=0)
+
+    def __post_init__(self) -> None:
+        validate(self, "trajectory.")
+
+
+def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
+    return [("", TrajectoryNodeParams)], ["scenario", "time_mode"]
+
+
+class TrajectoryNode(Node):
+    def __init__(self) -> None:
+        super().__init__("trajectory")
+        self.parameters = NodeParameters(self)
+        self.scenario_name = self.parameters.declare_choice("scenario", "hover", tuple(SCENARIOS),
+                                                            "the scenario flown", read_only=True)
+        self.time_mode = self.parameters.declare_choice("time_mode", "lockstep", topics.TIME_MODES,
+                                                        "lockstep | realtime (only the QoS differs)",
+                                                        read_only=True)
+        self.settings = self.parameters.declare("node", TrajectoryNodeParams,
+                                                on_change=lambda p: setattr(self, "settings", p))
+        self.parameters.check_unknown_overrides()
+        self.trajectory = make_scenario(self.scenario_name, seed=self.settings.seed)
+        lock = self.time_mode == "lockstep"
+        self.publisher = self.create_publisher(topics.msg_class(topics.topic("reference/setpoint").msg_type),
+                                               "reference/setpoint", topics.qos("reference/setpoint", lock))
+        self._next_index = 0
+        self._period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
+        self._publish_until(0)
+        self.create_timer(topics.OFFBOARD_PERIOD_S / 2, self._on_timer)  # ROS (simulation) time
+        self.get_logger().info(f"trajectory up: {self.scenario_name}, {self.trajectory.duration_s:.1f} s")
+
+    def _on_timer(self) -> None:
+        self._publish_until(self.get_clock().now().nanoseconds)
+
+    def _publish_until(self, now_ns: int) -> None:
+        horizon = now_ns + int(round(self.settings.lookahead_s * 1e9))
+        start = self.settings.start_time_s
+        if horizon - self._next_index * self._period_ns > 10 * 1_000_000_000:
+            # Far behind the clock (wall time without use_sim_time, or a jump): skip to now.
+            self._next_index = now_ns // self._period_ns
+        while self._next_index * self._period_ns <= horizon:
+            stamp_s = self._next_index * self._period_ns * 1e-9
+            t = min(max(stamp_s - start, 0.0), self.trajectory.duration_s)
+            ref = self.trajectory.sample(t)
+            self.publisher.publish(convert.full_state_msg(ref, stamp_s))
+            self._next_index += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(TrajectoryNode, "trajectory", args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
