@@ -261,7 +261,8 @@ class Plant:
         self._exp_cache: dict[float, float] = {}
 
     # ------------------------------------------------------------------ states
-    def make_state(self, position_m: Sequence[float] = (0.0, 0.0, 0.0), quaternion: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+    def make_state(self, position_m: Sequence[float] = (0.0, 0.0, 0.0),
+                   quaternion: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
                    velocity_m_s: Sequence[float] = (0.0, 0.0, 0.0),
                    angular_velocity_rad_s: Sequence[float] = (0.0, 0.0, 0.0),
                    rotor_speed_rad_s: Sequence[float] | None = None, time_s: float = 0.0) -> PlantState:

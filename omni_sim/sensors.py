@@ -24,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-from omni_model.params import ParameterError, from_mapping, spec, validate
+from omni_model.params import from_mapping, spec, validate
 from omni_model.rotation import quat_exp, quat_multiply
 
 
@@ -174,5 +174,4 @@ class Gyro:
         return self.measure(angular_velocity_rad_s)
 
 
-__all__ = ["Gyro", "GyroParams", "MocapParams", "MocapSample", "MocapSensor", "load_sensor_params",
-           "ParameterError"]
+__all__ = ["Gyro", "GyroParams", "MocapParams", "MocapSample", "MocapSensor", "load_sensor_params"]

@@ -1,4 +1,4 @@
-"""The plant (omni_sim.plant) and the motor controller (omni_sim.motor_control) against seed 000 §IV-§V-F and seed 003."""
+"""The plant (omni_sim.plant) and motor controller (omni_sim.motor_control) against seed 000 §IV-V and seed 003."""
 
 from __future__ import annotations
 
@@ -53,7 +53,8 @@ def test_zero_input_conserves_energy_and_angular_momentum(vehicle, plant_class):
     j = weightless.inertia
 
     def energy(s):
-        return 0.5 * weightless.mass_kg * s.velocity_m_s @ s.velocity_m_s + 0.5 * s.angular_velocity_rad_s @ j @ s.angular_velocity_rad_s
+        w = s.angular_velocity_rad_s
+        return 0.5 * weightless.mass_kg * s.velocity_m_s @ s.velocity_m_s + 0.5 * w @ j @ w
 
     def momentum_world(s):
         return quat_to_matrix(s.quaternion) @ (j @ s.angular_velocity_rad_s)
@@ -277,7 +278,8 @@ def test_reversal_takes_the_documented_time_without_thrust_control(vehicle):
     # no thrust control: the commanded magnitude changes nothing until the band is left
     other = np.array([s.rotor_speed_rad_s[0] for s in runs[900.0]])
     np.testing.assert_array_equal(speed[:last], other[:last])
-    assert np.all(np.abs(vehicle.speed_to_thrust(speed[first:last])) <= vehicle.rotor.thrust_coefficient * W_LIM**2 * 1.01)
+    band_thrust = np.abs(vehicle.speed_to_thrust(speed[first:last]))
+    assert np.all(band_thrust <= vehicle.rotor.thrust_coefficient * W_LIM**2 * 1.01)
     # after it, closed loop in the new direction
     assert speed[-1] == pytest.approx(-400.0, abs=1.0)
     assert other[-1] < -850.0
