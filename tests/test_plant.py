@@ -331,3 +331,12 @@ def test_perfect_plant_rotors_follow_commands_at_once(vehicle):
     command = np.array([700.0, -500.0, 300.0, 900.0, -800.0, 600.0, 100.0, -30.0])
     state = plant.step(plant.make_state(), command, DT)
     np.testing.assert_array_equal(state.rotor_speed_rad_s, command)
+
+
+def test_energy_is_the_rotor_mechanical_power_of_app_b(vehicle):
+    plant = Plant(vehicle)
+    speeds = hover_speeds(vehicle)
+    final, _ = run(plant, plant.make_state(rotor_speed_rad_s=speeds), speeds, 1000)
+    power = vehicle.rotor.torque_coefficient * np.abs(speeds) ** 3  # eq. 94, P ~ Omega^3
+    np.testing.assert_allclose(plant.rotor_power_W(final), power, rtol=1e-9)
+    assert final.energy_J == pytest.approx(power.sum() * 1.0, rel=1e-9)
