@@ -242,13 +242,13 @@ class Link:
             return f"link {self.url}: connection refused (nothing listening at {self.address.host}:{self.address.port})"
         return f"link {self.url}: {error.strerror or error}"
 
-    def read_bytes(self) -> list[bytes]:
-        chunks: list[bytes] = []
+    def _read_chunks(self) -> list[tuple[bytes, Any]]:
+        chunks: list[tuple[bytes, Any]] = []
         if self._serial is not None:
             try:
                 waiting = self._serial.in_waiting
                 if waiting:
-                    chunks.append(self._serial.read(waiting))
+                    chunks.append((self._serial.read(waiting), None))
             except OSError as error:
                 self.last_error = f"link {self.url}: {error}"
             return chunks
@@ -261,10 +261,15 @@ class Link:
             except OSError as error:
                 self.last_error = self._describe(error)
                 break
-            if self.address.kind == "udpin":
-                self._peer = source
-            chunks.append(data)
+            chunks.append((data, source))
         return chunks
+
+    def read_bytes(self) -> list[bytes]:
+        """Raw bytes (relays): on udpin the reply address follows whoever sent last."""
+        chunks = self._read_chunks()
+        if self.address.kind == "udpin" and chunks:
+            self._peer = chunks[-1][1]
+        return [data for data, _ in chunks]
 
     def wait(self, timeout_s: float) -> None:
         """Block until data may be readable or ``timeout_s`` passed."""
@@ -279,8 +284,13 @@ class Link:
         """Decoded messages now readable (waiting up to ``timeout_s`` for the first byte)."""
         self.wait(timeout_s)
         out = []
-        for chunk in self.read_bytes():
-            out.extend(self.decode(chunk))
+        for chunk, source in self._read_chunks():
+            good = self.decode(chunk)
+            # On udpin only a sender of valid (and, when signing, correctly signed) frames becomes the
+            # reply address: garbage or unsigned injections cannot hijack the link.
+            if good and self.address.kind == "udpin":
+                self._peer = source
+            out.extend(good)
         return out
 
     def decode(self, data: bytes) -> list[Any]:
