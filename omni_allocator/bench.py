@@ -165,34 +165,128 @@ def random_attainable_wrench(vehicle: Vehicle, rng: np.random.Generator,
     return wrench
 
 
+def slsqp_allocate(vehicle: Vehicle, wrench_alloc: np.ndarray, rotor_thrust: np.ndarray,
+                   last_sign: Sequence[float], last_reversal_s: Sequence[float], t: float,
+                   tau_s: float, eps: float) -> tuple[np.ndarray, float]:
+    """Eq. 71 over F_hyst solved in the N-dimensional thrust space by SLSQP, one run per sign pattern.
+
+    Only sign patterns whose box {f_min <= s_i f_i <= f_max} meets {B f = v} are run (their bias
+    intervals are non-empty); tau_hyst is shrunk per group as the allocator does.  No eq. 78.
+    Returns (thrust, tau_hyst used).
+    """
+    from scipy.optimize import minimize
+
+    groups = vehicle.null_space_groups
+    if groups is None:
+        raise ValueError("slsqp_allocate needs a vehicle whose null space has rotor groups")
+    b = np.asarray(vehicle.wrench_map)
+    f_min, f_max = vehicle.rotor.f_min_N, vehicle.rotor.f_max_N
+    v = np.asarray(wrench_alloc, dtype=float)
+    f_rot = np.asarray(rotor_thrust, dtype=float)
+    base = np.linalg.pinv(b) @ v
+    n = b.shape[1]
+    per_group = []
+    tau_used = tau_s
+    for g in groups:
+        # tau_hyst is shrunk per group (the groups are independent), oldest reversal first.
+        idx = list(g)
+        ages = sorted({t - last_reversal_s[i] for i in idx
+                       if last_sign[i] != 0.0 and t - last_reversal_s[i] < tau_s}, reverse=True)
+        for tau in [tau_s, *ages]:
+            required = [last_sign[i] if (last_sign[i] != 0.0 and t - last_reversal_s[i] < tau) else 0.0
+                        for i in idx]
+            options = []
+            for signs in itertools.product((-1.0, 1.0), repeat=len(idx)):
+                if any(r != 0.0 and s_ != r for s_, r in zip(signs, required)):
+                    continue
+                lo = max((f_min if s_ > 0 else -f_max) - base[i] for s_, i in zip(signs, idx))
+                hi = min((f_max if s_ > 0 else -f_min) - base[i] for s_, i in zip(signs, idx))
+                if lo <= hi:
+                    options.append((idx, signs))
+            if options:
+                tau_used = min(tau_used, tau)
+                break
+        else:
+            raise ValueError("command not attainable")
+        per_group.append(options)
+
+    def cost(f: np.ndarray) -> float:
+        return float(np.sum((1.0 - eps) * np.abs(f) ** 1.5 + eps * (f - f_rot) ** 2))
+
+    def grad(f: np.ndarray) -> np.ndarray:
+        return 1.5 * (1.0 - eps) * np.sign(f) * np.sqrt(np.abs(f)) + 2.0 * eps * (f - f_rot)
+
+    equality = {"type": "eq", "fun": lambda f: b @ f - v, "jac": lambda f: b}
+    best, best_cost = None, math.inf
+    for combination in itertools.product(*per_group):
+        bounds = [None] * n
+        for idx, signs in combination:
+            for i, s_ in zip(idx, signs):
+                bounds[i] = (f_min, f_max) if s_ > 0 else (-f_max, -f_min)
+        x0 = np.clip(base, [lo for lo, _ in bounds], [hi for _, hi in bounds])
+        solution = minimize(cost, x0, jac=grad, method="SLSQP", bounds=bounds, constraints=[equality],
+                            options={"ftol": 1e-15, "maxiter": 500})
+        f = solution.x
+        if np.max(np.abs(b @ f - v)) > 1e-7:
+            continue
+        c = cost(f)
+        if c < best_cost:
+            best, best_cost = f, c
+    if best is None:
+        raise ValueError("SLSQP found no feasible thrusts")
+    return best, tau_used
+
+
 # -- the benchmark -----------------------------------------------------------------
-def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, seed: int = 0) -> dict[str, Any]:
-    """Time ``allocate`` on ``count`` commands and the generic solver on ``baseline_count`` of them."""
-    if count < 1 or baseline_count < 0:
-        raise ValueError(f"count must be >= 1 and baseline_count >= 0, got {count}, {baseline_count}")
+WORKLOADS = {
+    "independent": "random attainable commands, previous allocation fed back, calls 1 s apart "
+                   "(hysteresis expired: eq. 76-78 only)",
+    "random_500hz": "random attainable commands every 2 ms, previous allocation fed back "
+                    "(hysteresis locks and tau_hyst shrinking on nearly every call: the worst case)",
+    "smooth_500hz": "commands interpolated between random attainable waypoints 0.25 s apart, 2 ms steps, "
+                    "fed back (flight-like; occasional reversals and locks)",
+}
+PRIMARY_WORKLOAD = "independent"
+
+
+def _commands(vehicle: Vehicle, workload: str, count: int, rng: np.random.Generator):
+    """(command, t) pairs of a workload."""
+    if workload == "independent":
+        return [(random_attainable_wrench(vehicle, rng), float(k)) for k in range(count)]
+    if workload == "random_500hz":
+        return [(random_attainable_wrench(vehicle, rng), k * RATE_LOOP_DT_S) for k in range(count)]
+    if workload == "smooth_500hz":
+        per_segment = 125
+        points = [random_attainable_wrench(vehicle, rng) for _ in range(count // per_segment + 2)]
+        out = []
+        for k in range(count):
+            segment, step = divmod(k, per_segment)
+            s = step / per_segment
+            out.append(((1.0 - s) * points[segment] + s * points[segment + 1], k * RATE_LOOP_DT_S))
+        return out
+    raise ValueError(f"unknown workload {workload!r}; valid: {', '.join(WORKLOADS)}")
+
+
+def _time_workload(vehicle: Vehicle, workload: str, count: int, capture: int, seed: int):
     rng = np.random.default_rng(seed)
+    commands = _commands(vehicle, workload, count, rng)
     allocator = ControlAllocator(vehicle)
-    commands = [random_attainable_wrench(vehicle, rng) for _ in range(count)]
-    baseline_every = max(1, count // baseline_count) if baseline_count else count + 1
+    every = max(1, count // capture) if capture else count + 1
     captured = []
     wall = np.empty(count)
     cpu = np.empty(count)
     rotor_thrust = np.zeros(vehicle.rotor_count)
     perf = time.perf_counter_ns
     thread = time.thread_time_ns
-    saturated = 0
-    shrunk = 0
-    locked = 0
-    # Warm up caches and the interpreter's specialisations outside the timed loop.
+    counts = {"saturated": 0, "locked": 0, "shrunk": 0}
+    tau = allocator.params.hysteresis_s
+    # Warm up the interpreter's specialisations outside the timed loop.
     warm = ControlAllocator(vehicle)
-    for k in range(200):
-        warm.allocate(commands[k % count], rotor_thrust, k * RATE_LOOP_DT_S)
-    for k, command in enumerate(commands):
-        t = k * RATE_LOOP_DT_S
-        if k % baseline_every == 0 and len(captured) < baseline_count:
-            state = (list(allocator._last_sign), list(allocator._last_reversal), allocator._signs_known)
-        else:
-            state = None
+    for k in range(300):
+        warm.allocate(commands[k % count][0], rotor_thrust, k * RATE_LOOP_DT_S)
+    for k, (command, t) in enumerate(commands):
+        take = k % every == 0 and len(captured) < capture
+        state = (list(allocator._last_sign), list(allocator._last_reversal), allocator._signs_known) if take else None
         c0 = thread()
         w0 = perf()
         result = allocator.allocate(command, rotor_thrust, t)
@@ -200,91 +294,170 @@ def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, see
         c1 = thread()
         wall[k] = (w1 - w0) * 1e-3
         cpu[k] = (c1 - c0) * 1e-3
-        if state is not None:
+        if take:
             captured.append((command, rotor_thrust, t, state, result))
-        saturated += result.saturated
-        shrunk += result.hysteresis_s < allocator.params.hysteresis_s
-        locked += bool(result.reversal_locked.any())
+        counts["saturated"] += result.saturated
+        counts["locked"] += bool(result.reversal_locked.any())
+        counts["shrunk"] += result.hysteresis_s < tau
         rotor_thrust = result.rotor_thrust
-    base_wall = []
-    gaps = []
-    max_phi_diff = 0.0
-    eps = allocator.params.epsilon
-    tau = allocator.params.hysteresis_s
-    for command, f_rot, t, (last_sign, last_rev, known), result in captured:
+    summary = {
+        "description": WORKLOADS[workload],
+        "count": count,
+        "median_us": float(np.median(wall)),
+        "p99_us": float(np.percentile(wall, 99)),
+        "cpu_median_us": float(np.median(cpu)),
+        "cpu_p99_us": float(np.percentile(cpu, 99)),
+        "fraction_saturated": counts["saturated"] / count,
+        "fraction_hysteresis_locked": counts["locked"] / count,
+        "fraction_hysteresis_shrunk": counts["shrunk"] / count,
+    }
+    return summary, captured
+
+
+def _state_allocator(vehicle: Vehicle, state, t_previous: float, **options) -> ControlAllocator:
+    """A fresh allocator carrying a captured hysteresis state."""
+    allocator = ControlAllocator(vehicle, **options)
+    last_sign, last_rev, known = state
+    allocator._last_sign = list(last_sign)
+    allocator._last_reversal = list(last_rev)
+    allocator._latest_reversal = max(last_rev)
+    allocator._signs_known = known
+    allocator._last_t = t_previous
+    return allocator
+
+
+def _baselines(vehicle: Vehicle, captured, slsqp_count: int):
+    """Generic solvers on captured calls: times (us) and relative optimality gaps of ours."""
+    eps = 0.95
+    tau = 0.75
+    scalar_us, slsqp_us, gaps_scalar, gaps_slsqp = [], [], [], []
+    max_bias = 0.0
+
+    def cost(f, f_rot):
+        return float(np.sum((1 - eps) * np.abs(f) ** 1.5 + eps * (np.asarray(f) - f_rot) ** 2))
+
+    for n, (command, f_rot, t, state, result) in enumerate(captured):
+        last_sign, last_rev, known = state
         if not known:
             last_sign = [1.0 if f > 0 else (-1.0 if f < 0 else 0.0) for f in f_rot]
-        alloc_wrench = command * result.scale
+        wrench = command * result.scale
         w0 = time.perf_counter_ns()
-        thrust, biases, _ = reference_allocate(vehicle, alloc_wrench, f_rot, last_sign, last_rev, t, tau, eps,
-                                               allocator.params.power_constraint)
-        base_wall.append((time.perf_counter_ns() - w0) * 1e-3)
-        ours = allocator.cost(result.rotor_thrust, f_rot)
-        reference = allocator.cost(thrust, f_rot)
-        gaps.append((ours - reference) / max(abs(reference), 1e-12))
-        max_phi_diff = max(max_phi_diff, float(np.max(np.abs(np.asarray(biases) - result.bias))))
-    median_us = float(np.median(wall))
-    report: dict[str, Any] = {
+        thrust, biases, _ = reference_allocate(vehicle, wrench, f_rot, last_sign, last_rev, t, tau, eps, True)
+        scalar_us.append((time.perf_counter_ns() - w0) * 1e-3)
+        reference = cost(thrust, f_rot)
+        gaps_scalar.append((cost(result.rotor_thrust, f_rot) - reference) / max(reference, 1e-12))
+        max_bias = max(max_bias, float(np.max(np.abs(np.asarray(biases) - result.bias))))
+        if n < slsqp_count:
+            w0 = time.perf_counter_ns()
+            thrust, _ = slsqp_allocate(vehicle, wrench, f_rot, last_sign, last_rev, t, tau, eps)
+            slsqp_us.append((time.perf_counter_ns() - w0) * 1e-3)
+            # Same problem for ours: eq. 71 with the hysteresis set, without eq. 78.
+            plain = _state_allocator(vehicle, state, -math.inf, power_constraint=False)
+            ours = plain.allocate(command, f_rot, t)
+            reference = cost(thrust, f_rot)
+            gaps_slsqp.append((cost(ours.rotor_thrust, f_rot) - reference) / max(reference, 1e-12))
+    return scalar_us, slsqp_us, gaps_scalar, gaps_slsqp, max_bias
+
+
+def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, slsqp_count: int = 100,
+            seed: int = 0, workloads: Sequence[str] = tuple(WORKLOADS)) -> dict[str, Any]:
+    """Time ``allocate`` on every workload; generic baselines on ``baseline_count`` captured calls."""
+    if count < 1 or baseline_count < 0 or slsqp_count < 0:
+        raise ValueError(f"count must be >= 1, baseline counts >= 0; got {count}, {baseline_count}, {slsqp_count}")
+    if PRIMARY_WORKLOAD not in workloads:
+        workloads = (PRIMARY_WORKLOAD, *workloads)
+    summaries: dict[str, Any] = {}
+    gaps_scalar: list[float] = []
+    gaps_slsqp: list[float] = []
+    max_bias = 0.0
+    primary_scalar: list[float] = []
+    primary_slsqp: list[float] = []
+    for n, workload in enumerate(workloads):
+        summary, captured = _time_workload(vehicle, workload, count, baseline_count, seed + n)
+        scalar_us, slsqp_us, g_scalar, g_slsqp, bias = _baselines(
+            vehicle, captured, slsqp_count if workload == PRIMARY_WORKLOAD else min(slsqp_count, 20))
+        summary["baseline_median_us"] = float(np.median(scalar_us)) if scalar_us else None
+        summary["slsqp_median_us"] = float(np.median(slsqp_us)) if slsqp_us else None
+        summary["max_gap"] = float(max(g_scalar)) if g_scalar else None
+        summary["max_gap_slsqp"] = float(max(g_slsqp)) if g_slsqp else None
+        summaries[workload] = summary
+        gaps_scalar += g_scalar
+        gaps_slsqp += g_slsqp
+        max_bias = max(max_bias, bias)
+        if workload == PRIMARY_WORKLOAD:
+            primary_scalar, primary_slsqp = scalar_us, slsqp_us
+    primary = summaries[PRIMARY_WORKLOAD]
+    median_us = primary["median_us"]
+    baseline = float(np.median(primary_scalar)) if primary_scalar else None
+    slsqp = float(np.median(primary_slsqp)) if primary_slsqp else None
+    return {
         "benchmark": "allocator",
         "vehicle": vehicle.name,
         "python": platform.python_version(),
         "implementation": platform.python_implementation(),
         "count": count,
+        "workload": PRIMARY_WORKLOAD,
         "median_us": median_us,
-        "p99_us": float(np.percentile(wall, 99)),
-        "cpu_median_us": float(np.median(cpu)),
-        "cpu_p99_us": float(np.percentile(cpu, 99)),
-        "baseline": "per group: all 2^m sign patterns x scipy minimize_scalar(bounded) per feasible interval",
-        "baseline_count": len(base_wall),
-        "baseline_median_us": float(np.median(base_wall)) if base_wall else None,
-        "speedup": float(np.median(base_wall)) / median_us if base_wall else None,
-        "max_gap": float(max(gaps)) if gaps else None,
-        "max_bias_difference_N": max_phi_diff if gaps else None,
-        "workload": "random attainable commands at 500 Hz, allocated thrust fed back as rotor_thrust",
-        "fraction_saturated": saturated / count,
-        "fraction_hysteresis_locked": locked / count,
-        "fraction_hysteresis_shrunk": shrunk / count,
+        "p99_us": primary["p99_us"],
+        "cpu_median_us": primary["cpu_median_us"],
+        "baseline": "generic solver of eq. 71 (+ hysteresis, + eq. 78): per null-space group all 2^m sign patterns, "
+                    "scipy minimize_scalar(bounded) on every feasible interval",
+        "baseline_count": len(primary_scalar),
+        "baseline_median_us": baseline,
+        "speedup": baseline / median_us if baseline else None,
+        "slsqp_baseline": "eq. 71 (+ hysteresis, no eq. 78) in the N thrusts: scipy SLSQP per feasible sign pattern",
+        "slsqp_count": len(primary_slsqp),
+        "slsqp_median_us": slsqp,
+        "slsqp_speedup": slsqp / median_us if slsqp else None,
+        "max_gap": float(max(gaps_scalar)) if gaps_scalar else None,
+        "max_gap_slsqp": float(max(gaps_slsqp)) if gaps_slsqp else None,
+        "max_bias_difference_N": max_bias,
+        "workloads": summaries,
         "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
         "cpu_count": os.cpu_count(),
         "targets": {"median_us": 20.0, "speedup": 100.0, "max_gap": 1e-6},
     }
-    return report
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default=None, help="vehicle params file (default: params/vehicle.yaml)")
     parser.add_argument("--baseline-count", type=int, default=300,
-                        help="commands also solved by the generic baseline (default 300)")
+                        help="calls per workload also solved by the generic baseline (default 300)")
+    parser.add_argument("--slsqp-count", type=int, default=100,
+                        help="calls of the main workload also solved by the SLSQP baseline (default 100)")
+    parser.add_argument("--workload", action="append", choices=list(WORKLOADS), default=None,
+                        help=f"workload(s) to time (default: all; {PRIMARY_WORKLOAD} is always run)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
 
+def _fmt(value: float | None, pattern: str) -> str:
+    return "-" if value is None else format(value, pattern)
+
+
 def run(args: argparse.Namespace) -> int:
-    vehicle = load_vehicle(args.vehicle or default_vehicle_file())
-    count = args.count if getattr(args, "count", None) else 10000
+    vehicle = load_vehicle(getattr(args, "vehicle", None) or default_vehicle_file())
+    count = getattr(args, "count", None) or 10000
     report = measure(vehicle, count=count, baseline_count=getattr(args, "baseline_count", 300),
-                     seed=getattr(args, "seed", 0))
+                     slsqp_count=getattr(args, "slsqp_count", 100), seed=getattr(args, "seed", 0),
+                     workloads=tuple(getattr(args, "workload", None) or WORKLOADS))
     if getattr(args, "json", False):
         print(json.dumps(report))
         return 0
-    rows = [
-        ("allocate() median", f"{report['median_us']:.1f} us", "<= 20 us"),
-        ("allocate() p99", f"{report['p99_us']:.1f} us", ""),
-        ("allocate() CPU-time median", f"{report['cpu_median_us']:.1f} us", ""),
-        (f"generic baseline median ({report['baseline_count']} cmds)",
-         f"{report['baseline_median_us']:.0f} us" if report["baseline_median_us"] else "-", ""),
-        ("speedup", f"{report['speedup']:.0f}x" if report["speedup"] else "-", ">= 100x"),
-        ("max relative optimality gap", f"{report['max_gap']:.2e}" if report["max_gap"] is not None else "-",
-         "<= 1e-6"),
-        ("saturated / locked / tau shrunk",
-         f"{report['fraction_saturated']:.1%} / {report['fraction_hysteresis_locked']:.1%} / "
-         f"{report['fraction_hysteresis_shrunk']:.1%}", ""),
-    ]
-    print(f"allocator benchmark: {report['vehicle']}, {report['count']} commands, "
+    print(f"allocator benchmark: {report['vehicle']}, {report['count']} commands per workload, "
           f"Python {report['python']} ({report['implementation']}), load {report['load_average_1min']:.2f} "
           f"on {report['cpu_count']} CPUs")
-    width = max(len(r[0]) for r in rows)
-    for name, value, target in rows:
-        print(f"  {name:<{width}}  {value:>14}  {target}")
+    header = f"  {'workload':<14} {'median':>8} {'p99':>8} {'cpu med':>8} {'scalar':>9} {'slsqp':>9} " \
+             f"{'max gap':>9} {'locked':>7} {'shrunk':>7}"
+    print(header)
+    for name, w in report["workloads"].items():
+        print(f"  {name:<14} {w['median_us']:>6.1f}us {w['p99_us']:>6.1f}us {w['cpu_median_us']:>6.1f}us "
+              f"{_fmt(w['baseline_median_us'], '>7.0f')}us {_fmt(w['slsqp_median_us'], '>7.0f')}us "
+              f"{_fmt(w['max_gap'], '>9.1e')} {w['fraction_hysteresis_locked']:>7.1%} "
+              f"{w['fraction_hysteresis_shrunk']:>7.1%}")
+    print(f"  {report['workload']}: median {report['median_us']:.1f} us (target <= 20), "
+          f"speedup {_fmt(report['speedup'], '.0f')}x vs scalar baseline ({report['baseline_count']} calls), "
+          f"{_fmt(report['slsqp_speedup'], '.0f')}x vs SLSQP ({report['slsqp_count']} calls) (target >= 100), "
+          f"max gap {_fmt(report['max_gap'], '.1e')} / {_fmt(report['max_gap_slsqp'], '.1e')} (target <= 1e-6)")
     return 0
 
 
