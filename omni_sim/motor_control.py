@@ -74,6 +74,16 @@ class MotorController:
         self._u_max = motor.battery_voltage_V
         self._cu = (motor.cu2, motor.cu1, motor.cu0)
 
+    @property
+    def inverse_gain(self) -> float:
+        """R J_rot / k_e of eq. 81, V per (rad/s^2)."""
+        return self._inv_gain
+
+    @property
+    def max_voltage_V(self) -> float:
+        """Upper voltage limit (battery)."""
+        return self._u_max
+
     def steady_state_voltage(self, speed_rad_s: float) -> float:
         """Eq. 49 on a float: u_bar(|W|) in V."""
         w = abs(speed_rad_s)

@@ -251,6 +251,8 @@ class Plant:
         self._t_dist = tuple(float(x) for x in p.disturbance_torque_body_N_m)
         motor = vehicle.motor
         self._controller = MotorController(motor, p.motor_gains)
+        self._kp = p.motor_gains.k_p  # eq. 82
+        self._ki = p.motor_gains.k_i  # eq. 83
         self._gain_true = motor.voltage_gain * p.motor_voltage_gain_scale
         self._cu = (motor.cu2, motor.cu1, motor.cu0)
         self._w_lim = motor.min_closed_loop_speed_rad_s
@@ -484,10 +486,10 @@ class Plant:
         gain = self._gain_true
         w_lim = self._w_lim
         a_rev = self._a_rev
-        inv_g = self._controller._inv_gain
-        kp = self._controller._kp
-        ki = self._controller._ki
-        u_max = self._controller._u_max
+        inv_g = self._controller.inverse_gain
+        kp = self._kp
+        ki = self._ki
+        u_max = self._controller.max_voltage_V
         # Fig. 10 delay: applied voltage = mix of the outputs `lag` and `lag + 1` ticks ago.
         delay_ticks = self._delay / h
         lag = int(math.floor(delay_ticks + 1e-9))
