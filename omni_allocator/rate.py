@@ -25,7 +25,6 @@ class RateGains:
                               exclusive_minimum=True, default=0.044)
     rotor_momentum: bool = spec("include the rotors' angular momentum in the gyroscopic term of eq. 68", "",
                                 default=True)
-
     def __post_init__(self) -> None:
         validate(self, "rate_loop.")
 
@@ -46,6 +45,7 @@ class AngularVelocityController:
             vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
         )
         self.set_gains(gains or RateGains())
+        self.reset()
 
     @property
     def gains(self) -> RateGains:
@@ -102,6 +102,11 @@ class RateLoopParams:
                                      "rad/s", 0.0, 1e3, exclusive_minimum=True, default=20.0)
     max_thrust_cmd_N: float = spec("commanded thrust vectors are clipped to this norm", "N", 0.0, 1e4,
                                    exclusive_minimum=True, default=200.0)
+    reaction_lead_s: float = spec(
+        "rotor-momentum lead T (cascaded law): add J_rot sum_i h_i n_i (Omega_cmd,i - Omega_i) / T to the eq. 68 "
+        "torque, the angular momentum the motors are about to move from the body into the rotors (the "
+        "J_rot dOmega_i/dt n_i term eq. 54 keeps and eq. 68 neglects, §VII); 0 disables", "s",
+        0.0, 10.0, default=0.2)
 
     def __post_init__(self) -> None:
         validate(self, "rate_loop.")
@@ -158,6 +163,7 @@ class OnboardRateLoop:
             self.geometric = GeometricAttitudeController(vehicle.inertia, geometric_gains)
         self.status = RateLoopStatus()
         self._hover = np.array([0.0, 0.0, vehicle.hover_thrust_N])
+        self._spin = vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
         self.reset()
 
     def reset(self) -> None:
@@ -230,6 +236,14 @@ class OnboardRateLoop:
             torque = self.rate_controller.torque(omega_cmd, omega_meas, rotor_speed_meas)
         else:
             torque = self._geometric_moment(t, omega_meas, dt, attitude)
+        lead = self.params.reaction_lead_s
+        if self.law == "cascaded" and lead > 0.0 and rotor_speed_meas is not None and self.last_result is not None:
+            # The motors drive Omega towards the last command (eq. 80); the reaction of that spin-up acts on
+            # the body.  Leading the torque by the momentum still to be transferred cancels it over ~T.
+            # The lead's own spin-up feeds back with a gain ~ J_rot / (2 c_f |Omega| arm T), largest for
+            # rotors near f_min: T <= 0.1 s made the loop diverge in simulation, 0.2 s is the default.
+            # Without it the rotor reaction torque destabilises eq. 68 at Table IV's tau_omega.
+            torque = torque + (self._spin @ (self.last_result.rotor_speed - np.asarray(rotor_speed_meas))) / lead
         wrench = np.concatenate((self._thrust_cmd, torque))
         self.last_wrench_cmd = wrench
         result = self.allocator.allocate(wrench, self._last_thrust, t)

@@ -104,6 +104,7 @@ class SimConfig:
     position_gains: PositionGains = field(default_factory=PositionGains)
     attitude_gains: AttitudeGains = field(default_factory=AttitudeGains)
     rate_gains: RateGains = field(default_factory=RateGains)
+    rate_loop_params: RateLoopParams = field(default_factory=RateLoopParams)
     geometric_gains: GeometricGains | None = None  # None: seed 003 §V defaults with rotor_compensation
     allocator_epsilon: float = 0.95
     allocator_hysteresis_s: float = 0.75
@@ -162,7 +163,10 @@ class OffboardController:
         return self.observer.predict(t), t + self.command_delay_s
 
     def tick(self, t: float, trajectory: Trajectory, true_state: RigidBodyState | None = None,
-             dt: float | None = None) -> OffboardCommand:
+             dt: float | None = None) -> OffboardCommand | None:
+        """The commands computed at ``t``; None while the observer has no pose yet."""
+        if self.observer is not None and not self.observer.initialized:
+            return None
         if dt is None:
             dt = 0.02 if self._last_t is None else max(1e-6, t - self._last_t)
         self._last_t = t
@@ -176,8 +180,8 @@ class OffboardController:
             omega = np.asarray(ref.angular_velocity_rad_s, dtype=float).copy()
             setpoint = AttitudeSetpoint(t_for, ref.quaternion, ref.angular_velocity_rad_s,
                                         ref.angular_acceleration_rad_s2, state.quaternion.copy())
-        if self.observer is not None and hasattr(self.observer, "record_command"):
-            self.observer.record_command(t_for, thrust, omega)
+        if self.observer is not None:
+            self.observer.record_command(t, thrust, omega)  # sent now, acts at t_for
         return OffboardCommand(t, thrust, omega, setpoint)
 
 
@@ -236,7 +240,9 @@ def _make_sensors(profile: SimProfile, rng: np.random.Generator, config: SimConf
 def _make_observer(profile: SimProfile, vehicle: Vehicle):
     from omni_mocap_bridge import observer as obs
 
-    params = obs.ObserverParams(prediction_horizon_s=profile.latency_s)
+    # The observer bridges the pose's own delay with its capture stamp; its horizon is the rest of
+    # the latency, from sending a command to its effect on board.
+    params = obs.ObserverParams(prediction_horizon_s=profile.latency_s - profile.mocap_delay_s)
     return obs.LuenbergerObserver(params, vehicle.body.mass_kg, vehicle.body.gravity_m_s2)
 
 
@@ -266,7 +272,7 @@ def run(config: SimConfig) -> SimResult:
     allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,
                                  profile.thrust_efficacy, profile.torque_efficacy)
     onboard = OnboardRateLoop(vehicle, allocator, config.rate_gains, law, geometric_gains,
-                              RateLoopParams(rate_hz=float(config.rate_loop_hz)))
+                              dataclasses.replace(config.rate_loop_params, rate_hz=float(config.rate_loop_hz)))
     if profile.perfect_state:
         mocap = gyro = observer = None
         command_delay = 0.0
@@ -306,7 +312,6 @@ def run(config: SimConfig) -> SimResult:
            "q_ref": np.zeros((n_rec, 4)), "omega": np.zeros((n_rec, 3)), "q_err": np.zeros((n_rec, 4))}
     i_rate = i_rec = 0
     pending: deque[tuple[float, OffboardCommand]] = deque()
-    pending_poses: deque = deque()
     saturated_since_offboard = False
     diverged: Divergence | None = None
     omega_meas = state.angular_velocity_rad_s
@@ -317,18 +322,16 @@ def run(config: SimConfig) -> SimResult:
             t = tick * base_dt
             # -- sensors and offboard (the order within a tick: measure, then act) --
             if tick % div_mocap == 0 and mocap is not None:
-                for sample in _mocap_samples(mocap, t, state):
-                    pending_poses.append(sample)
-            if mocap is not None:
-                while pending_poses and _available_time(pending_poses[0], profile) <= t + 1e-9:
-                    s = pending_poses.popleft()
+                # Captures every 5 ms; the sensor releases each one mocap_delay_s later.
+                for s in mocap.poll(t, state.position_m, state.quaternion):
                     offboard.on_pose(s.capture_time_s, s.position_m, s.quaternion)
             if tick % div_off == 0:
                 offboard.saturation_feedback(saturated_since_offboard)
                 saturated_since_offboard = False
                 truth = state if profile.perfect_state else None
                 cmd = offboard.tick(t, trajectory, truth, div_off * base_dt)
-                pending.append((t + command_delay, cmd))
+                if cmd is not None:
+                    pending.append((t + command_delay, cmd))
             if tick % div_rec == 0:
                 ref = trajectory.sample(min(t, trajectory.duration_s))
                 _check(state, ref, t, config)
@@ -347,7 +350,7 @@ def run(config: SimConfig) -> SimResult:
                     if cmd.attitude_setpoint is not None:
                         onboard.set_attitude_setpoint(cmd.attitude_setpoint)
                 omega_meas = (state.angular_velocity_rad_s if gyro is None
-                              else _gyro_sample(gyro, t, state.angular_velocity_rad_s))
+                              else gyro.measure(state.angular_velocity_rad_s))
                 attitude = state.quaternion if profile.perfect_state else None
                 result = onboard.step(t, omega_meas, state.rotor_speed_rad_s, rate_dt, attitude)
                 rotor_cmd = result.rotor_speed
@@ -418,22 +421,6 @@ def _check(state, ref: Reference, t: float, config: SimConfig) -> None:
     rate = float(np.max(np.abs(state.angular_velocity_rad_s)))
     if rate > config.max_attitude_rate_rad_s:
         raise Divergence(t, f"angular velocity {rate:.1f} rad/s exceeds {config.max_attitude_rate_rad_s} rad/s")
-
-
-def _mocap_samples(mocap, t: float, state) -> list:
-    """The sensor's pose samples captured at ``t`` (adapter over omni_sim.sensors.MocapSensor)."""
-    sample = mocap.sample(t, state.position_m, state.quaternion)
-    if sample is None:
-        return []
-    return sample if isinstance(sample, list) else [sample]
-
-
-def _available_time(sample, profile: SimProfile) -> float:
-    return getattr(sample, "available_time_s", sample.capture_time_s + profile.mocap_delay_s)
-
-
-def _gyro_sample(gyro, t: float, omega: np.ndarray) -> np.ndarray:
-    return gyro.sample(t, omega)
 
 
 def run_scenario(scenario: str, **kwargs) -> SimResult:

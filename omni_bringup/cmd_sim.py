@@ -1,0 +1,77 @@
+"""`omni sim <scenario>`: fly a scenario in the ROS-free cores and print its metrics.
+
+    omni sim figure8 [--law cascaded|geometric] [--rotor-compensation on|off]
+                     [--profile ideal|paper] [--json] [--plot out.png] [--seed S]
+
+The loop is omni_sim.runner: the same controller, rate-loop and allocator classes the nodes
+run.  Geometric gains that violate seed 003's conditions eq. 12 / eq. 21 are reported as
+warnings naming the inequality; a divergent run reports when and why (exit status 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from omni_position_ctrl.trajectory import SCENARIOS
+
+LAW_CHOICES = ("cascaded", "geometric")
+PROFILE_CHOICES = ("ideal", "paper")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help=f"one of: {', '.join(SCENARIOS)}")
+    parser.add_argument("--law", default=None, help="cascaded (seed 000, default for the octorotor) or geometric "
+                                                    "(seed 003, default for lee-circle)")
+    parser.add_argument("--rotor-compensation", default="on", help="geometric law: on (alpha dF/dt, alpha dM/dt) "
+                                                                   "or off (seed 003's conventional law)")
+    parser.add_argument("--profile", default=None, help="ideal or paper (default: the scenario's; paper for "
+                                                        "the octorotor scenarios, ideal for lee-circle)")
+    parser.add_argument("--seed", type=int, default=0, help="noise and random-attitude seed")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--count", type=int, default=None, help="hover-attitudes: number of attitudes (default 100)")
+    parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    parser.add_argument("--plot", default=None, metavar="OUT.png", help="write Fig. 15-17 style plots of the run")
+
+
+def _choice(value: str | None, valid: tuple[str, ...], what: str) -> str | None:
+    if value is not None and value not in valid:
+        raise ValueError(f"unknown {what} {value!r}; valid: {', '.join(valid)}")
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    from omni_sim.runner import SimConfig, run as run_sim
+
+    if args.scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {args.scenario!r}; valid: {', '.join(SCENARIOS)}")
+    law = _choice(args.law, LAW_CHOICES, "law")
+    profile = _choice(args.profile, PROFILE_CHOICES, "profile")
+    compensation = _choice(args.rotor_compensation, ("on", "off"), "--rotor-compensation value")
+    options = {}
+    if args.count is not None:
+        if args.scenario != "hover-attitudes":
+            raise ValueError("--count applies to hover-attitudes only")
+        options["count"] = args.count
+    config = SimConfig(scenario=args.scenario, law=law, rotor_compensation=compensation == "on", profile=profile,
+                       seed=args.seed, duration_s=args.duration, trajectory_options=options)
+    result = run_sim(config)
+    for warning in result.warnings:
+        print(f"omni sim: warning: {warning}", file=sys.stderr)
+    metrics = result.metrics
+    if args.plot:
+        from omni_bringup.sim_plot import plot_run
+
+        plot_run(result, args.plot)
+        metrics["plot"] = args.plot
+    if args.json:
+        print(json.dumps(metrics, default=float))
+    else:
+        for key, value in metrics.items():
+            print(f"{key}: {value:.6g}" if isinstance(value, float) else f"{key}: {value}")
+    if metrics.get("diverged"):
+        print(f"omni sim: run diverged at t = {metrics['diverged_at_s']:.3f} s: {metrics['divergence_reason']}",
+              file=sys.stderr)
+        return 1
+    return 0
