@@ -1,0 +1,222 @@
+"""The recorder node: subscribes to topics generically (serialized, ``raw=True``) and writes a bag.
+
+Topics are found by graph discovery, so the recorder needs no list of types: given names it
+subscribes to each as soon as a publisher of it appears; given none it records every topic
+that appears (except ROS' own /rosout and /parameter_events), like ``ros2 bag record -a``.
+The subscription QoS follows the publishers' offered QoS the way rosbag2 does (reliable only
+if every publisher is reliable, transient-local only if every publisher is), with a deep
+queue so 500 Hz topics are not dropped while the writer flushes a chunk.
+
+Timestamps: log time = the node clock at reception (sim time under ``use_sim_time``, like
+rosbag2), publish time = the middleware's source timestamp.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from collections.abc import Sequence
+
+import rclpy
+import rclpy.clock
+import rclpy.executors
+import rclpy.parameter
+from rclpy.node import Node
+from rclpy.task import Future
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from omni_bringup.bag import INFINITE_DURATION, BagWriter, qos_dict
+
+IGNORED_BY_DEFAULT = ("/rosout", "/parameter_events")
+SUBSCRIPTION_DEPTH = 1000
+
+
+def message_class(type_name: str):
+    """'pkg/msg/Type' -> the generated Python class (imported from pkg.msg)."""
+    pkg, _, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def _duration(d) -> dict:
+    ns = d.nanoseconds
+    if ns >= 2**63 - 1 or ns < 0 or ns // 1_000_000_000 >= 2147483647:
+        return dict(INFINITE_DURATION)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _name(enum_value) -> str:
+    return enum_value.name.lower()
+
+
+def offered_qos(profile: QoSProfile) -> dict:
+    """An rclpy QoSProfile as rosbag2's v9 QoS mapping."""
+    return qos_dict(
+        reliability=_name(profile.reliability),
+        durability=_name(profile.durability),
+        history=_name(profile.history),
+        depth=profile.depth,
+        deadline=_duration(profile.deadline),
+        lifespan=_duration(profile.lifespan),
+        liveliness=_name(profile.liveliness),
+        liveliness_lease_duration=_duration(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
+    )
+
+
+class Recorder(Node):
+    """Record ``topics`` (absolute names; None = everything discovered) into ``writer``."""
+
+    def __init__(
+        self,
+        writer: BagWriter,
+        topics: Sequence[str] | None = None,
+        *,
+        node_name: str = "omni_recorder",
+        discovery_period_s: float = 0.1,
+        use_sim_time: bool = False,
+    ):
+        super().__init__(
+            node_name,
+            parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=use_sim_time)],
+        )
+        self.writer = writer
+        self.requested = list(topics) if topics else None
+        self._subs: dict[str, object] = {}
+        self.received: dict[str, int] = {}
+        self.dropped_errors = 0
+        self._started = time.monotonic()
+        self._timer = self.create_timer(discovery_period_s, self._on_timer)
+        self._discover()
+
+    # -- discovery -----------------------------------------------------------------------------
+
+    def _wanted(self, topic: str) -> bool:
+        if self.requested is not None:
+            return topic in self.requested
+        return topic not in IGNORED_BY_DEFAULT
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or not self._wanted(topic) or not types:
+                continue
+            type_name = types[0]
+            pubs = self.get_publishers_info_by_topic(topic)
+            if not pubs:
+                continue
+            try:
+                cls = message_class(type_name)
+                self.writer.add_topic(topic, type_name, [offered_qos(p.qos_profile) for p in pubs])
+            except Exception as error:  # noqa: BLE001 -- one bad topic must not stop the recording
+                self.get_logger().warning(f"not recording {topic} ({type_name}): {error}")
+                self._subs[topic] = None
+                continue
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=SUBSCRIPTION_DEPTH,
+                reliability=ReliabilityPolicy.RELIABLE
+                if all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
+                else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL
+                if all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
+                else DurabilityPolicy.VOLATILE,
+            )
+            self._subs[topic] = self.create_subscription(
+                cls, topic, self._callback_for(topic), qos, raw=True
+            )
+            self.received[topic] = 0
+            self.get_logger().info(f"recording {topic} [{type_name}]")
+
+    def _callback_for(self, topic: str):
+        writer, clock, received = self.writer, self.get_clock(), self.received
+
+        def on_message(data: bytes, info: dict) -> None:
+            try:
+                writer.write(topic, data, clock.now().nanoseconds, info.get("source_timestamp"))
+                received[topic] += 1
+            except Exception:  # noqa: BLE001 -- callbacks never raise
+                self.dropped_errors += 1
+
+        return on_message
+
+    def _on_timer(self) -> None:
+        try:
+            self.writer.tick()
+            if self.requested is None or len(self._subs) < len(self.requested):
+                self._discover()
+        except Exception as error:  # noqa: BLE001
+            self.get_logger().error(f"recorder tick failed: {error}")
+
+    @property
+    def missing(self) -> list[str]:
+        """Requested topics not (yet) subscribed."""
+        return [t for t in (self.requested or []) if self._subs.get(t) is None]
+
+
+def record(
+    bag_dir: str,
+    topics: Sequence[str] | None = None,
+    *,
+    duration_s: float | None = None,
+    use_sim_time: bool = False,
+    overwrite: bool = False,
+    progress_period_s: float = 0.0,
+    args: list[str] | None = None,
+) -> dict:
+    """Record until SIGINT/SIGTERM (or ``duration_s`` of wall time); returns per-topic counts.
+
+    The bag is closed cleanly on every exit path that Python sees; a SIGKILL leaves it readable
+    up to the last flush (see omni_bringup.bag).
+    """
+    rclpy.init(args=args)
+    writer = BagWriter(bag_dir, overwrite=overwrite)
+    node = None
+    executor = make_executor()
+    try:
+        node = Recorder(writer, topics, use_sim_time=use_sim_time)
+        executor.add_node(node)
+        done = Future()
+        start = last_print = time.monotonic()
+
+        def watch() -> None:
+            nonlocal last_print
+            now = time.monotonic()
+            if duration_s is not None and now - start >= duration_s:
+                done.set_result(True)
+            if progress_period_s > 0 and now - last_print >= progress_period_s:
+                last_print = now
+                print(f"[record] {now - start:6.1f} s  {writer.message_count} messages  "
+                      f"{len(node.received)} topics", flush=True)
+
+        node.create_timer(0.05, watch, clock=rclpy.clock.Clock())  # wall clock even under sim time
+        executor.spin_until_future_complete(done)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        writer.close()
+        counts = dict(node.received) if node is not None else {}
+        missing = node.missing if node is not None else []
+        if node is not None:
+            executor.remove_node(node)
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return {"counts": counts, "missing": missing, "messages": writer.message_count}
+
+
+def make_executor():
+    """The executor for the recorder: EventsExecutor (far less overhead per message) if present."""
+    import os
+
+    if os.environ.get("OMNI_RECORDER_EXECUTOR", "") == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    return rclpy.executors.SingleThreadedExecutor()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry: ``recorder BAG_DIR [TOPIC...]`` (same as ``omni record``)."""
+    from omni_bringup import cli
+
+    return cli.main(["record", *(sys.argv[1:] if argv is None else argv)])
