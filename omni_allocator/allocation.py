@@ -461,44 +461,163 @@ class ControlAllocator:
         return thrust, [], saturated, scale, locked, tau_used
 
     # -- null space without rotor groups -------------------------------------
+    def _allocate_line(self, a0: np.ndarray, direction: np.ndarray, fr: np.ndarray, active: list) -> float | None:
+        """One-dimensional null space f = a0 + z n: exact optimum of eq. 71 over the feasible z.
+
+        The feasible z form a union of intervals whose ends are the breakpoints (+-f_min - a_i)/n_i,
+        (+-f_max - a_i)/n_i; J is convex in z and J'(z) = sum n_i (1.5 (1-eps) sgn(y_i)|y_i|^1/2 +
+        2 eps (y_i - f_rot,i)) is monotone, so each interval is solved by bisection on J'.
+        """
+        f_min, f_max, eps = self._f_min, self._f_max, self._eps
+        a = a0.tolist()
+        n = direction.tolist()
+        f_rot = fr.tolist()
+        required = [lock[0] if lock is not None else 0.0 for lock in active]
+        points = []
+        for ai, ni in zip(a, n):
+            if abs(ni) > 1e-12:
+                points += [(f_min - ai) / ni, (f_max - ai) / ni, (-f_min - ai) / ni, (-f_max - ai) / ni]
+        points = sorted(points)
+
+        def feasible(z: float) -> bool:
+            for ai, ni, r in zip(a, n, required):
+                y = ai + ni * z
+                if not (f_min - 1e-12 <= abs(y) <= f_max + 1e-12) or (r != 0.0 and y * r < 0.0):
+                    return False
+            return True
+
+        def slope(z: float) -> float:
+            total = 0.0
+            for ai, ni, fi in zip(a, n, f_rot):
+                y = ai + ni * z
+                total += ni * (1.5 * (1.0 - eps) * math.copysign(math.sqrt(abs(y)), y) + 2.0 * eps * (y - fi))
+            return total
+
+        intervals = []
+        for lo, hi in zip(points, points[1:]):
+            if hi > lo and feasible(0.5 * (lo + hi)):
+                if intervals and abs(intervals[-1][1] - lo) < 1e-12:
+                    intervals[-1] = (intervals[-1][0], hi)
+                else:
+                    intervals.append((lo, hi))
+        intervals += [(p, p) for p in points if feasible(p) and not any(l <= p <= h for l, h in intervals)]
+        best, best_cost = None, math.inf
+        for lo, hi in intervals:
+            if slope(lo) >= 0.0:
+                z = lo
+            elif slope(hi) <= 0.0:
+                z = hi
+            else:
+                l, h = lo, hi
+                while h - l > 1e-13 * max(1.0, abs(l)):
+                    m = 0.5 * (l + h)
+                    if slope(m) < 0.0:
+                        l = m
+                    else:
+                        h = m
+                    if m in (l, h) and h - l <= 1e-13:
+                        break
+                z = 0.5 * (l + h)
+            f = a0 + direction * z
+            c = float(np.sum((1.0 - eps) * np.abs(f) ** 1.5 + eps * (f - fr) ** 2))
+            if c < best_cost:
+                best, best_cost = z, c
+        return best
+
     def _allocate_general(self, a: list[float], f_rot: list[float], t: float):
-        """Null space without rotor groups: eq. 71 in the null-space coordinates by SLSQP, one sign pattern."""
+        """Null space without rotor groups: eq. 71 in the null-space coordinates z, f = B^+ v + N z.
+
+        The feasible set is a union of convex polytopes, one per sign pattern.  With dim z = 1 it is
+        solved exactly (:meth:`_allocate_line`).  Otherwise patterns are found by sampling z (a grid
+        for dim z = 2, random points beyond) and SLSQP solves the convex problem of the three
+        cheapest sampled patterns (a heuristic: a polytope thinner than the sampling can be missed).
+        Eq. 78 is not applied here.  Milliseconds per call, not the
+        microseconds of the block-structured path: a fallback for unusual geometries.
+        """
         from scipy.optimize import minimize  # only geometries without the block structure need scipy
 
         f_min, f_max, eps = self._f_min, self._f_max, self._eps
         basis = np.array(self.vehicle.null_space)
+        k = basis.shape[1]
         a0 = np.array(a)
         fr = np.array(f_rot)
         locks = self._locks(t) or [None] * self._n
-        z0 = basis.T @ (fr - a0)
-        guess = a0 + basis @ z0
-        signs = np.where(guess >= 0.0, 1.0, -1.0)
-        for i, lock in enumerate(locks):
-            if lock is not None:
-                signs[i] = lock[0]
+        radius = 2.0 * f_max * math.sqrt(self._n)
+        z_track = basis.T @ (fr - a0)
+        if k <= 2:
+            axis = np.linspace(-radius, radius, 81 if k == 1 else 61)
+            grid = np.stack([g.ravel() for g in np.meshgrid(*([axis] * k), indexing="ij")])
+        else:
+            grid = np.random.default_rng(0).uniform(-radius, radius, (k, 4000))
+        samples = np.hstack([grid, z_track[:, None], np.zeros((k, 1))])
+        thrusts = a0[:, None] + basis @ samples
+        magnitude = np.abs(thrusts)
+        costs = np.sum((1.0 - eps) * magnitude ** 1.5 + eps * (thrusts - fr[:, None]) ** 2, axis=0)
+        in_box = np.all(magnitude <= f_max, axis=0)
+        tau_used = self._tau
+        active = list(locks)
+        while True:
+            required = np.array([lock[0] if lock is not None else 0.0 for lock in active])
+            ok = in_box & np.all(magnitude >= f_min, axis=0)
+            ok &= np.all((required[:, None] == 0.0) | (np.sign(thrusts) == required[:, None]), axis=0)
+            ages = [lock[1] for lock in active if lock is not None]
+            z_line = self._allocate_line(a0, basis[:, 0], fr, active) if k == 1 else None
+            if (z_line is not None if k == 1 else ok.any()) or not ages:
+                break
+            tau_used = max(ages)   # shrink tau_hyst, releasing the oldest reversal (§V-E)
+            active = [lock if (lock is not None and lock[1] < tau_used) else None for lock in active]
 
         def cost(z: np.ndarray) -> float:
             f = a0 + basis @ z
             return float(np.sum((1.0 - eps) * np.abs(f) ** 1.5 + eps * (f - fr) ** 2))
 
-        constraints = [
-            {"type": "ineq", "fun": lambda z: signs * (a0 + basis @ z) - f_min},
-            {"type": "ineq", "fun": lambda z: f_max - signs * (a0 + basis @ z)},
-        ]
         scale = 1.0
         saturated = False
-        solution = minimize(cost, z0, method="SLSQP", constraints=constraints, options={"ftol": 1e-12})
-        f = a0 + basis @ solution.x
-        if not solution.success or np.any(signs * f < f_min - 1e-7) or np.any(np.abs(f) > f_max + 1e-7):
-            # No feasible thrusts in that sign pattern: least-norm thrusts, scaled and clipped.
+        best, best_cost = None, math.inf
+        patterns: list[tuple] = []
+        if k == 1:
+            if z_line is not None:
+                best, best_cost = np.array([z_line]), 0.0
+            ok = np.zeros_like(ok)       # exact: no sampled patterns needed
+        for index in np.flatnonzero(ok)[np.argsort(costs[ok])]:
+            pattern = tuple(np.where(thrusts[:, index] >= 0.0, 1.0, -1.0))
+            if pattern not in patterns:
+                patterns.append(pattern)
+                if len(patterns) == 3:
+                    break
+            if best is None or costs[index] < best_cost:
+                best, best_cost = samples[:, index], float(costs[index])
+        for pattern in patterns:
+            signs = np.array(pattern)
+            constraints = [
+                {"type": "ineq", "fun": lambda z, s=signs: s * (a0 + basis @ z) - f_min,
+                 "jac": lambda z, s=signs: s[:, None] * basis},
+                {"type": "ineq", "fun": lambda z, s=signs: f_max - s * (a0 + basis @ z),
+                 "jac": lambda z, s=signs: -s[:, None] * basis},
+            ]
+            start = samples[:, np.flatnonzero(ok)[np.argmin(np.where(
+                np.all(np.sign(thrusts[:, ok]) == signs[:, None], axis=0), costs[ok], np.inf))]]
+            solution = minimize(cost, start, method="SLSQP", constraints=constraints,
+                                options={"ftol": 1e-14, "maxiter": 200})
+            f = a0 + basis @ solution.x
+            if np.all(signs * f >= f_min - 1e-9) and np.all(signs * f <= f_max + 1e-9):
+                c = cost(solution.x)
+                if c < best_cost:
+                    best, best_cost = solution.x, c
+        if best is None:
+            # Nothing feasible found: least-norm thrusts, scaled into f_max and clipped up to f_min.
             largest = float(np.max(np.abs(a0)))
             if largest > f_max:
                 scale = f_max / largest
             f = a0 * scale
             saturated = True
+            z = np.zeros(k)
+        else:
+            z = best
+            f = a0 + basis @ z
         thrust = [_clip_magnitude(x, f_min, f_max, self._last_sign[i]) for i, x in enumerate(f.tolist())]
-        locked = [lock is not None for lock in locks]
-        return thrust, basis.T @ (np.array(thrust) - a0), saturated, scale, locked, self._tau
+        locked = [lock is not None for lock in active]
+        return thrust, z.tolist(), saturated, scale, locked, tau_used
 
     # -- helpers for tests and tools ------------------------------------------
     def cost(self, rotor_thrust_cmd: Any, rotor_thrust: Any) -> float:

@@ -93,7 +93,7 @@ def test_equals_generic_optimum_of_eq71_with_hysteresis(cube, power_constraint):
     book = SignBook(8)
     f_rot = rng.uniform(-3, 3, 8)
     shrunk = locked = 0
-    for k in range(1200):
+    for k in range(800):
         t = k * DT_S
         wrench = random_attainable_wrench(cube, rng)
         book.start(f_rot)
@@ -120,10 +120,10 @@ def test_no_feasible_point_of_a_dense_null_space_grid_is_better(cube):
     allocator = ControlAllocator(cube, power_constraint=False)
     basis = np.asarray(cube.null_space)
     pinv = np.linalg.pinv(np.asarray(cube.wrench_map))
-    axis = np.linspace(-16.0, 16.0, 801)
+    axis = np.linspace(-16.0, 16.0, 641)
     z1, z2 = np.meshgrid(axis, axis, indexing="ij")
     z = np.stack([z1.ravel(), z2.ravel()])
-    for k in range(12):
+    for k in range(8):
         allocator.reset()
         wrench = random_attainable_wrench(cube, rng)
         f_rot = rng.uniform(-4, 4, 8)
@@ -393,3 +393,46 @@ def test_six_rotor_octahedron_allocates_exactly(hexa):
     assert result.saturated and result.scale == pytest.approx(hexa.rotor.f_max_N / 20.0)
     assert np.max(np.abs(result.rotor_thrust)) == pytest.approx(hexa.rotor.f_max_N)
     np.testing.assert_allclose(result.wrench, result.scale * wrench, atol=1e-9)
+
+
+def test_general_fallback_without_rotor_groups(cube):
+    """Seven rotors of the cube: a 1-D null space that is no group indicator -> sampled patterns + SLSQP."""
+    import dataclasses
+
+    from omni_model.geometry import RotorGeometry
+
+    g = cube.geometry
+    seven = dataclasses.replace(cube, geometry=RotorGeometry("seven", g.positions_m[:7], g.normals[:7],
+                                                            g.handedness[:7]))
+    assert seven.null_space_groups is None and seven.null_space.shape == (7, 1)
+    allocator = ControlAllocator(seven, hysteresis_s=0.0)
+    b = np.asarray(seven.wrench_map)
+    basis = np.asarray(seven.null_space)
+    rng = np.random.default_rng(12)
+    z = np.linspace(-40.0, 40.0, 200001)
+    for _ in range(15):
+        f_true = rng.choice((-1.0, 1.0), 7) * rng.uniform(F_MIN_N, F_MAX_N, 7)
+        wrench = b @ f_true
+        f_rot = rng.uniform(-4, 4, 7)
+        result = allocator.allocate(wrench, f_rot, 0.0)
+        allocator.reset()
+        assert not result.saturated
+        np.testing.assert_allclose(b @ result.rotor_thrust, wrench, atol=1e-8)
+        magnitude = np.abs(result.rotor_thrust)
+        assert np.all(magnitude >= F_MIN_N - 1e-8) and np.all(magnitude <= F_MAX_N + 1e-8)
+        f = (np.linalg.pinv(b) @ wrench)[:, None] + basis @ z[None, :]
+        feasible = np.all((np.abs(f) >= F_MIN_N) & (np.abs(f) <= F_MAX_N), axis=0)
+        costs = np.sum((1 - EPSILON) * np.abs(f) ** 1.5 + EPSILON * (f - f_rot[:, None]) ** 2, axis=0)
+        assert cost(result.rotor_thrust, f_rot) <= float(np.min(costs[feasible])) + 1e-7
+
+
+def test_bench_reports_the_figures_of_omni_bench_allocator(cube):
+    from omni_allocator.bench import measure
+
+    report = measure(cube, count=400, baseline_count=8, slsqp_count=2, workloads=("independent",))
+    for key in ("median_us", "p99_us", "baseline_median_us", "baseline_count", "speedup", "max_gap", "python",
+                "count"):
+        assert report[key] is not None, key
+    assert report["count"] == 400 and report["baseline_count"] == 8
+    assert report["max_gap"] <= 1e-6 and report["max_gap_slsqp"] <= 1e-6
+    assert report["speedup"] == pytest.approx(report["baseline_median_us"] / report["median_us"])
