@@ -1,0 +1,392 @@
+"""Real motion-capture sources for ``mocap_bridge``: the ``motioncapture`` library and ``qtm-rt``.
+
+``make_source(kind, options)`` returns an opened :class:`MocapSource`; ``read(timeout_s)`` gives the
+next :class:`MocapFrame` of the configured body, in the stack's frame (world z-up, metres,
+quaternion (w, x, y, z) body -> world) whatever the system's up axis and units.
+
+Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` clock):
+
+* ``qtm`` -- Qualisys through ``qtm-rt`` (TCP, default port 22223, 6D component).  QTM stamps every
+  frame with its camera clock (microseconds); the source maps it to the host clock with the offset of
+  the least-delayed frame seen (``offset = min(receive - qtm_time)``, allowed to grow by 10 ppm to
+  follow clock drift), so ``capture_time_s`` is the capture instant, not the arrival.  Positions
+  arrive in millimetres (``units`` default ``mm``); rotation is a 3x3 matrix stored column by column.
+  A body QTM does not see comes as NaN: ``valid`` is False.  A lost connection is re-opened every
+  0.5 s (``reconnects`` counts it); frames resume on their own.
+* ``vicon``, ``qualisys``, ``optitrack``, ``vrpn``, ``mock`` -- the ``motioncapture`` library
+  (libmotioncapture).  Its Python binding (1.1) exposes no frame timestamp, so ``capture_time_s`` is
+  the receive time minus ``latency_s`` (set it to the system's known latency, e.g. 0.5 ms for
+  OptiTrack at 120 fps).  A body missing from a frame gives ``valid`` False.  ``mock`` streams the
+  static poses given in ``rigid_bodies`` ("name(x,y,z,qw,qx,qy,qz)") -- plumbing only.
+
+Axes: ``up_axis='y'`` (OptiTrack Motive's default) converts a right-handed y-up frame to z-up by the
+rotation of +90 deg about x, applied to the world and to the body frame (bodies defined level in the
+y-up system are level here): p_z = (x, -z, y), R_z = C R_y C^T.
+
+Errors raise :class:`MocapError` (a ValueError) naming the kind, host, port or body: a server that
+cannot be reached, a body not in the stream (with the bodies that are), an unknown option.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+import queue
+import threading
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from omni_model.params import spec, validate
+from omni_model.rotation import matrix_to_quat, quat_multiply, quat_normalize
+
+KINDS = ("qtm", "vicon", "qualisys", "optitrack", "vrpn", "mock")
+LIBMOTIONCAPTURE_KINDS = ("vicon", "qualisys", "optitrack", "vrpn", "mock")
+DEFAULT_PORTS = {"qtm": 22223}
+
+# +90 deg about x: y-up -> z-up.
+_C_YUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+_Q_YUP = np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0])
+
+
+class MocapError(ValueError):
+    """A motion-capture source cannot deliver; the message names kind, host, port or body."""
+
+
+@dataclass(frozen=True)
+class SourceOptions:
+    """Parameters of a motion-capture source (ROS parameters of mocap_bridge with the ``mocap.`` prefix)."""
+
+    body: str = spec("rigid-body name in the motion-capture system", "", default="omni")
+    host: str = spec("host of the motion-capture server", "", default="127.0.0.1")
+    port: int = spec("port (0 = the kind's default: QTM 22223)", "", 0, 65535, default=0)
+    up_axis: str = spec("up axis of the system's frame: z or y", "", default="z")
+    units: str = spec("position units of the system: m or mm ('' = the kind's: QTM mm, others m)", "",
+                      default="")
+    timeout_s: float = spec("connect / first-frame / body-presence timeout", "s", 0.0, 60.0,
+                            exclusive_minimum=True, default=3.0)
+    latency_s: float = spec("subtracted from receive times where the system gives no capture time", "s",
+                            0.0, 1.0, default=0.0)
+    qtm_version: str = spec("QTM RT protocol version requested", "", default="1.25")
+    rigid_bodies: str = spec("mock backend: 'name(x,y,z,qw,qx,qy,qz)' list", "", default="")
+    frequency_hz: float = spec("mock backend: frame rate", "Hz", 1.0, 10000.0, default=200.0)
+
+    def __post_init__(self) -> None:
+        if self.up_axis not in ("z", "y"):
+            raise MocapError(f"mocap.up_axis = {self.up_axis!r}; valid: z, y")
+        if self.units not in ("", "m", "mm"):
+            raise MocapError(f"mocap.units = {self.units!r}; valid: m, mm")
+        if not self.body:
+            raise MocapError("mocap.body is empty; give the rigid-body name")
+        validate(self, "mocap.")
+
+
+@dataclass(frozen=True)
+class MocapFrame:
+    body: str
+    capture_time_s: float
+    receive_time_s: float
+    position_m: np.ndarray
+    quaternion: np.ndarray
+    valid: bool
+    frame_number: int = 0
+
+
+def convert_pose(position, rotation_matrix, up_axis: str = "z", scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """System pose -> (position m z-up, quaternion (w,x,y,z) body->world z-up)."""
+    p = np.asarray(position, dtype=float) * scale
+    r = np.asarray(rotation_matrix, dtype=float)
+    if up_axis == "y":
+        p = _C_YUP @ p
+        r = _C_YUP @ r @ _C_YUP.T
+    return p, quat_normalize(matrix_to_quat(r))
+
+
+def convert_quaternion(position, quaternion_wxyz, up_axis: str = "z", scale: float = 1.0):
+    """As :func:`convert_pose` for a quaternion input."""
+    p = np.asarray(position, dtype=float) * scale
+    q = quat_normalize(np.asarray(quaternion_wxyz, dtype=float))
+    if up_axis == "y":
+        p = _C_YUP @ p
+        q = quat_multiply(quat_multiply(_Q_YUP, q), _Q_YUP * np.array([1.0, -1.0, -1.0, -1.0]))
+    return p, quat_normalize(q)
+
+
+class MocapSource:
+    """Base: a background thread fills a queue; ``read`` pops from it."""
+
+    kind = ""
+
+    def __init__(self, options: SourceOptions) -> None:
+        self.options = options
+        self.frames = 0
+        self.invalid_frames = 0
+        self.reconnects = 0
+        self.last_error = ""
+        self._queue: "queue.Queue[MocapFrame]" = queue.Queue(maxsize=1000)
+        self._stop = threading.Event()
+        self._opened = threading.Event()
+        self._open_error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+
+    @property
+    def where(self) -> str:
+        o = self.options
+        port = o.port or DEFAULT_PORTS.get(self.kind, 0)
+        return f"{self.kind}://{o.host}" + (f":{port}" if port else "")
+
+    def open(self) -> "MocapSource":
+        self._thread = threading.Thread(target=self._run, name=f"mocap-{self.kind}", daemon=True)
+        self._thread.start()
+        if not self._opened.wait(self.options.timeout_s + 2.0):
+            self.close()
+            raise MocapError(f"{self.where}: no frame within {self.options.timeout_s:g} s")
+        if self._open_error is not None:
+            self.close()
+            raise self._open_error
+        return self
+
+    def _fail_open(self, error: BaseException) -> None:
+        self._open_error = error
+        self._opened.set()
+
+    def _put(self, frame: MocapFrame) -> None:
+        self.frames += 1
+        if not frame.valid:
+            self.invalid_frames += 1
+        try:
+            self._queue.put_nowait(frame)
+        except queue.Full:  # a reader that stalls loses the oldest frames, never blocks the client
+            try:
+                self._queue.get_nowait()
+            except queue.Empty:
+                pass
+            self._queue.put_nowait(frame)
+
+    def read(self, timeout_s: float = 0.0) -> MocapFrame | None:
+        """The next frame, or None if none arrived within ``timeout_s``."""
+        try:
+            return self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
+        except queue.Empty:
+            return None
+
+    def read_all(self) -> list[MocapFrame]:
+        out = []
+        while True:
+            frame = self.read()
+            if frame is None:
+                return out
+            out.append(frame)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(3.0)
+
+    def _run(self) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def __enter__(self) -> "MocapSource":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class QtmSource(MocapSource):
+    """Qualisys QTM through qtm-rt (module docstring)."""
+
+    kind = "qtm"
+
+    def __init__(self, options: SourceOptions) -> None:
+        super().__init__(options)
+        self.scale = 1e-3 if (options.units or "mm") == "mm" else 1.0
+        self._offset: float | None = None
+        self._offset_t = 0.0
+        self._index: int | None = None
+        self._body_names: list[str] = []
+
+    def _run(self) -> None:
+        try:
+            import qtm_rt
+        except ImportError:
+            self._fail_open(MocapError("qtm source needs the qtm-rt package (pip install qtm-rt)"))
+            return
+        loop = asyncio.new_event_loop()
+        try:
+            loop.run_until_complete(self._main(qtm_rt))
+        except BaseException as error:  # never let the thread die silently
+            self.last_error = str(error)
+            if not self._opened.is_set():
+                self._fail_open(MocapError(f"{self.where}: {error}"))
+        finally:
+            loop.close()
+
+    async def _connect(self, qtm_rt: Any, first: bool):
+        o = self.options
+        port = o.port or DEFAULT_PORTS["qtm"]
+        lost = asyncio.Event()
+        conn = await qtm_rt.connect(o.host, port, version=o.qtm_version, timeout=o.timeout_s,
+                                    on_disconnect=lambda *_: lost.set())
+        if conn is None:
+            raise MocapError(f"cannot connect to QTM at {o.host}:{port} (connection refused, host unreachable "
+                             f"or no QTM RT server there)")
+        xml = await conn.get_parameters(parameters=["6d"])
+        names = [el.text or "" for el in ET.fromstring(xml).findall(".//The_6D/Body/Name")]
+        self._body_names = names
+        if o.body not in names:
+            conn.disconnect()
+            raise MocapError(f"rigid body {o.body!r} is not in the 6D stream of QTM at {o.host}:{port}; "
+                             f"bodies: {', '.join(names) or '(none)'}")
+        self._index = names.index(o.body)
+        await conn.stream_frames(components=["6d"], on_packet=self._on_packet)
+        return conn, lost
+
+    async def _main(self, qtm_rt: Any) -> None:
+        try:
+            conn, lost = await self._connect(qtm_rt, True)
+        except MocapError as error:
+            self._fail_open(error)
+            return
+        except (OSError, asyncio.TimeoutError) as error:
+            self._fail_open(MocapError(f"{self.where}: {error or 'timeout'}"))
+            return
+        while not self._stop.is_set():
+            while not self._stop.is_set() and not lost.is_set():
+                await asyncio.sleep(0.05)
+            if self._stop.is_set():
+                break
+            # Connection lost: try again every 0.5 s until it comes back or we are closed.
+            self.last_error = f"connection to QTM at {self.where} lost; reconnecting"
+            while not self._stop.is_set():
+                await asyncio.sleep(0.5)
+                try:
+                    conn, lost = await self._connect(qtm_rt, False)
+                    self.reconnects += 1
+                    self.last_error = ""
+                    break
+                except (MocapError, OSError, asyncio.TimeoutError) as error:
+                    self.last_error = str(error)
+        try:
+            await conn.stream_frames_stop()
+        except Exception:
+            pass
+        conn.disconnect()
+
+    def _capture_time(self, receive: float, qtm_us: int) -> float:
+        qtm_s = qtm_us * 1e-6
+        candidate = receive - qtm_s
+        if self._offset is None:
+            self._offset = candidate
+        else:
+            # Least-delayed frame wins; let the offset grow 10 ppm of elapsed time (clock drift).
+            self._offset = min(self._offset + 1e-5 * max(0.0, receive - self._offset_t), candidate)
+        self._offset_t = receive
+        return qtm_s + self._offset
+
+    def _on_packet(self, packet: Any) -> None:
+        receive = time.monotonic()
+        got = packet.get_6d()
+        if got is None:
+            return
+        _, bodies = got
+        if self._index is None or self._index >= len(bodies):
+            return
+        position, rotation = bodies[self._index]
+        values = list(position) + list(rotation.matrix)
+        t_cap = self._capture_time(receive, int(packet.timestamp))
+        if not all(math.isfinite(v) for v in values):
+            frame = MocapFrame(self.options.body, t_cap, receive, np.full(3, np.nan), np.full(4, np.nan), False,
+                               int(packet.framenumber))
+        else:
+            r = np.array(rotation.matrix, dtype=float).reshape(3, 3).T  # stored column by column
+            p, q = convert_pose(position, r, self.options.up_axis, self.scale)
+            frame = MocapFrame(self.options.body, t_cap, receive, p, q, True, int(packet.framenumber))
+        self._put(frame)
+        self._opened.set()
+
+
+class MotionCaptureLibSource(MocapSource):
+    """Backends of the motioncapture library (module docstring)."""
+
+    def __init__(self, kind: str, options: SourceOptions) -> None:
+        super().__init__(options)
+        self.kind = kind
+        self.scale = 1e-3 if options.units == "mm" else 1.0
+        self.bodies_seen: set[str] = set()
+
+    def _config(self) -> dict[str, str]:
+        o = self.options
+        if self.kind == "mock":
+            bodies = o.rigid_bodies or f"{o.body}(0,0,1,1,0,0,0)"
+            return {"rigid_bodies": bodies, "frequency": f"{o.frequency_hz:g}"}
+        config = {"hostname": o.host if not o.port else f"{o.host}:{o.port}"}
+        return config
+
+    def _run(self) -> None:
+        try:
+            import motioncapture
+        except ImportError:
+            self._fail_open(MocapError(f"{self.kind} source needs the motioncapture package (pip install "
+                                       "motioncapture)"))
+            return
+        try:
+            mc = motioncapture.connect(self.kind, self._config())
+        except Exception as error:
+            self._fail_open(MocapError(f"cannot connect to {self.where} through motioncapture: {error}"))
+            return
+        o = self.options
+        started = time.monotonic()
+        n = 0
+        while not self._stop.is_set():
+            try:
+                mc.waitForNextFrame()
+            except Exception as error:
+                self.last_error = f"{self.where}: {error}"
+                if not self._opened.is_set():
+                    self._fail_open(MocapError(self.last_error))
+                    return
+                time.sleep(0.1)
+                continue
+            receive = time.monotonic()
+            n += 1
+            bodies = mc.rigidBodies
+            self.bodies_seen.update(bodies.keys())
+            body = bodies.get(o.body)
+            if body is None:
+                if not self._opened.is_set() and receive - started > o.timeout_s:
+                    self._fail_open(MocapError(
+                        f"rigid body {o.body!r} is not in the stream of {self.where}; bodies: "
+                        f"{', '.join(sorted(self.bodies_seen)) or '(none)'}"))
+                    return
+                if self._opened.is_set():
+                    self._put(MocapFrame(o.body, receive - o.latency_s, receive, np.full(3, np.nan),
+                                         np.full(4, np.nan), False, n))
+                continue
+            r = body.rotation
+            p, q = convert_quaternion(np.asarray(body.position, dtype=float), [r.w, r.x, r.y, r.z],
+                                      o.up_axis, self.scale)
+            valid = bool(np.all(np.isfinite(p)) and np.all(np.isfinite(q)))
+            self._put(MocapFrame(o.body, receive - o.latency_s, receive, p, q, valid, n))
+            self._opened.set()
+
+
+def make_source(kind: str, options: Mapping[str, Any] | SourceOptions | None = None, open: bool = True) -> MocapSource:
+    """An (opened) source of ``kind`` (one of :data:`KINDS`); ``options`` as :class:`SourceOptions` fields."""
+    if kind not in KINDS:
+        raise MocapError(f"unknown motion-capture source {kind!r}; valid: {', '.join(KINDS)}")
+    if isinstance(options, SourceOptions):
+        opts = options
+    else:
+        values = dict(options or {})
+        names = {f.name for f in dataclasses.fields(SourceOptions)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise MocapError(f"unknown mocap option(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
+        opts = SourceOptions(**values)
+    source: MocapSource = QtmSource(opts) if kind == "qtm" else MotionCaptureLibSource(kind, opts)
+    return source.open() if open else source
