@@ -45,6 +45,7 @@ from omni_model.params import spec, validate
 from omni_model.rotation import matrix_to_quat, quat_multiply, quat_normalize
 
 KINDS = ("qtm", "vicon", "qualisys", "optitrack", "vrpn", "mock")
+SOURCES = KINDS  # the names mocap_bridge offers for its ``source`` parameter besides "topic"
 LIBMOTIONCAPTURE_KINDS = ("vicon", "qualisys", "optitrack", "vrpn", "mock")
 DEFAULT_PORTS = {"qtm": 22223}
 
@@ -375,8 +376,17 @@ class MotionCaptureLibSource(MocapSource):
             self._opened.set()
 
 
-def make_source(kind: str, options: Mapping[str, Any] | SourceOptions | None = None, open: bool = True) -> MocapSource:
-    """An (opened) source of ``kind`` (one of :data:`KINDS`); ``options`` as :class:`SourceOptions` fields."""
+def make_source(kind: str, options: Any = None, callback: Any = None, open: bool = True) -> Any:
+    """An (opened) source of ``kind`` (one of :data:`KINDS`); ``options`` as :class:`SourceOptions` fields.
+
+    Node form, ``make_source(kind, node, callback)`` (what mocap_bridge calls): the options are the
+    node's ``mocap.*`` parameters (declared here if the node has not declared them), the source is
+    opened, and a 400 Hz timer of the node hands every frame to ``callback(capture_ns, (p, q) | None)``
+    in the node's executor thread, with the capture time moved onto the node's clock.  Returns a
+    :class:`NodeSourceAdapter` (``close()``).
+    """
+    if options is not None and not isinstance(options, (Mapping, SourceOptions)) and hasattr(options, "create_timer"):
+        return NodeSourceAdapter(kind, options, callback)
     if kind not in KINDS:
         raise MocapError(f"unknown motion-capture source {kind!r}; valid: {', '.join(KINDS)}")
     if isinstance(options, SourceOptions):
@@ -390,3 +400,46 @@ def make_source(kind: str, options: Mapping[str, Any] | SourceOptions | None = N
         opts = SourceOptions(**values)
     source: MocapSource = QtmSource(opts) if kind == "qtm" else MotionCaptureLibSource(kind, opts)
     return source.open() if open else source
+
+
+def declare_source_parameters(node: Any) -> SourceOptions:
+    """Declare ``mocap.*`` (SourceOptions) on a node with an omni_bringup NodeParameters ``parameters``."""
+    params = getattr(node, "parameters", None)
+    if params is not None and hasattr(params, "declare"):
+        try:
+            return params.value("mocap")
+        except KeyError:
+            return params.declare("mocap", SourceOptions, "mocap.")
+    return SourceOptions()
+
+
+class NodeSourceAdapter:
+    """Feeds a node from a source without threads touching the node (see :func:`make_source`)."""
+
+    def __init__(self, kind: str, node: Any, callback: Any) -> None:
+        self.node = node
+        self.callback = callback
+        options = declare_source_parameters(node)
+        self.source = make_source(kind, options)
+        # Host monotonic -> node clock (wall time in realtime link mode, sim time otherwise).
+        self.offset_ns = node.get_clock().now().nanoseconds - time.monotonic_ns()
+        self.timer = node.create_timer(0.0025, self._drain)
+        self._stale_reported = False
+        node.get_logger().info(f"mocap source {self.source.where} body {options.body!r} open")
+
+    def _drain(self) -> None:
+        for frame in self.source.read_all():
+            capture_ns = int(frame.capture_time_s * 1e9) + self.offset_ns
+            self.callback(capture_ns, (frame.position_m, frame.quaternion) if frame.valid else None)
+        if self.source.last_error and not self._stale_reported:
+            self._stale_reported = True
+            self.node.get_logger().warning(self.source.last_error)
+        elif not self.source.last_error:
+            self._stale_reported = False
+
+    def close(self) -> None:
+        try:
+            self.node.destroy_timer(self.timer)
+        except Exception:
+            pass
+        self.source.close()
