@@ -174,6 +174,7 @@ class ControlAllocator:
             raise ValueError(f"params must be an AllocatorParams, got {type(params).__name__}")
         self.params = params
         self._configure()
+        self._lock_stale = True
 
     def _configure(self) -> None:
         p = self.params
@@ -200,6 +201,10 @@ class ControlAllocator:
         self._last_t = -math.inf
         self._latest_reversal = -math.inf             # latest entry of _last_reversal
         self._signs_known = False
+        self._offsets = [0.0] * len(self._getters)     # last phi~* - phi_q per group (warm start)
+        self._lock_cache: list[list[tuple[int, float, float]]] = []
+        self._lock_cache_until = -math.inf
+        self._lock_stale = True
 
     @property
     def rotor_groups(self) -> list[list[int]] | None:
@@ -270,6 +275,7 @@ class ControlAllocator:
                     if last_sign[i] != 0.0:
                         self._last_reversal[i] = t
                         self._latest_reversal = t
+                        self._lock_stale = True
                     last_sign[i] = s
         self._last_t = t
         inv_cf = self._inv_cf
@@ -297,6 +303,30 @@ class ControlAllocator:
             for sign, reversal in zip(self._last_sign, self._last_reversal)
         ]
 
+    def _group_locks(self, t: float) -> list[list[tuple[int, float, float]]]:
+        """Per group, the rotors that reversed within tau_hyst: (position in group, sign, reversal time).
+
+        Cached: it changes only when a rotor reverses (commit marks it stale) or a lock expires.
+        """
+        if t < self._lock_cache_until and not self._lock_stale:
+            return self._lock_cache
+        tau = self._tau
+        until = math.inf
+        cache = []
+        for g in self._groups or ():
+            entries = []
+            for pos, i in enumerate(g):
+                reversal = self._last_reversal[i]
+                if t - reversal < tau and self._last_sign[i] != 0.0:
+                    entries.append((pos, self._last_sign[i], reversal))
+                    # Recompute a little before the expiry so the test above decides it.
+                    until = min(until, reversal + tau - 1e-9)
+            cache.append(entries)
+        self._lock_cache = cache
+        self._lock_cache_until = until
+        self._lock_stale = False
+        return cache
+
     # -- block-structured null space (eq. 72-78) ----------------------------
     def _allocate_groups(self, a: list[float], f_rot: list[float], t: float):
         f_min, f_max = self._f_min, self._f_max
@@ -315,28 +345,28 @@ class ControlAllocator:
             scale = self._saturation_scale(group_a)
             group_a = [tuple([scale * x for x in values]) for values in group_a]
             extremes = [(scale * lo, scale * hi) for lo, hi in extremes]
-        locks = self._locks(t)
+        group_locks = self._group_locks(t)
         bias = []
         tau_used = self._tau
         thrust: list[float] = []
-        locked_out: list[bool] | None = None if locks is None else []
+        locked_out: list[bool] | None = None
         c_pow, c_quad = self._c_pow, self._c_quad
-        for get, values, (a_min, a_max) in zip(getters, group_a, extremes):
+        offsets = self._offsets
+        for k, (get, values, (a_min, a_max)) in enumerate(zip(getters, group_a, extremes)):
             frg = get(f_rot)
-            phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max)   # eq. 77: unconstrained optimum phi~*
+            phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[k])   # eq. 77: phi~*
+            offsets[k] = phi_t - (sum(frg) - sum(values)) / len(values)
             base_lo = -f_max - a_min                                  # eq. 74-75: f_max bounds
             base_hi = f_max - a_max
             lo, hi = base_lo, base_hi
-            group_locks = None
-            if locks is not None:
-                group_locks = get(locks)
-                for x, lock in zip(values, group_locks):
-                    if lock is not None:
-                        if lock[0] > 0.0:
-                            if f_min - x > lo:
-                                lo = f_min - x    # hysteresis: keep a_i + phi >= f_min
-                        elif -f_min - x < hi:
-                            hi = -f_min - x       # hysteresis: keep a_i + phi <= -f_min
+            locks = group_locks[k]
+            for pos, sign, _ in locks:
+                x = values[pos]
+                if sign > 0.0:
+                    if f_min - x > lo:
+                        lo = f_min - x    # hysteresis: keep a_i + phi >= f_min
+                elif -f_min - x < hi:
+                    hi = -f_min - x       # hysteresis: keep a_i + phi <= -f_min
             feasible = lo <= phi_t <= hi
             if feasible and f_min > 0.0:
                 for x in values:
@@ -345,14 +375,16 @@ class ControlAllocator:
                         break
             if feasible:
                 phi = phi_t
-                if group_locks is not None:
-                    locked_out.extend([lock is not None for lock in group_locks])
             else:
-                phi, used, flags = self._solve_group(values, frg, group_locks, phi_t, lo, hi, base_lo, base_hi)
-                if group_locks is not None:
-                    locked_out.extend(flags)
-                    if used < tau_used:
-                        tau_used = used
+                phi, used, locks = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t)
+                if used < tau_used:
+                    tau_used = used
+            if locks:
+                if locked_out is None:
+                    locked_out = [False] * self._n
+                group = self._groups[k]
+                for pos, _, _ in locks:
+                    locked_out[group[pos]] = True
             if phi is None:
                 # Rounding at the boundary of the attainable set left no feasible bias:
                 # keep phi~* and clip magnitudes (reported as saturated).
@@ -367,51 +399,41 @@ class ControlAllocator:
             for i, f in zip(self._order, thrust):
                 ordered[i] = f
             thrust = ordered
-            if locked_out is not None:
-                flags_ordered = [False] * self._n
-                for i, flag in zip(self._order, locked_out):
-                    flags_ordered[i] = flag
-                locked_out = flags_ordered
         return thrust, bias, saturated, scale, locked_out, tau_used
 
-    def _solve_group(self, a: Sequence[float], f_rot: Sequence[float],
-                     locks: Sequence[tuple[float, float] | None] | None, phi_t: float,
-                     lo: float, hi: float, base_lo: float, base_hi: float):
-        """Eq. 76-78 for one group when phi~* is not in Phi_hyst: (phi*, tau_hyst used, locked flags).
+    def _solve_group(self, a: Sequence[float], f_rot: Sequence[float], locks: list[tuple[int, float, float]],
+                     phi_t: float, lo: float, hi: float, base_lo: float, base_hi: float, t: float):
+        """Eq. 76-78 for one group when phi~* is not in Phi_hyst: (phi*, tau_hyst used, locks kept).
 
-        ``lo``/``hi`` bound phi by f_max and the hysteresis locks, ``base_lo``/``base_hi`` by f_max
-        only.  The optimum of the convex J over Phi_hyst (a union of intervals) is one of the two
-        feasible points next to phi~*.  phi* is None if even Phi (no hysteresis) is empty.
+        ``lo``/``hi`` bound phi by f_max and the hysteresis ``locks``, ``base_lo``/``base_hi`` by
+        f_max only.  The optimum of the convex J over Phi_hyst (a union of intervals) is one of the
+        two feasible points next to phi~*.  phi* is None if even Phi (no hysteresis) is empty.
         """
         f_min = self._f_min
         tau_used = self._tau
-        active = locks
         while True:
             right = _nearest_right(a, phi_t if phi_t > lo else lo, hi, f_min)
             left = _nearest_left(a, phi_t if phi_t < hi else hi, lo, f_min)
             if right is not None or left is not None:
                 break
+            if not locks:
+                return None, tau_used, locks
             # Phi_hyst is empty: shrink tau_hyst to the age of the oldest lock, which releases it
             # (and any as old), as lowering tau_hyst toward 0 does (§V-E).
-            ages = [lock[1] for lock in active if lock is not None] if active is not None else []
-            if not ages:
-                return None, tau_used, [False] * len(a)
-            tau_used = max(ages)
-            active = [lock if (lock is not None and lock[1] < tau_used) else None for lock in active]
+            tau_used = max(t - reversal for _, _, reversal in locks)
+            locks = [lock for lock in locks if t - lock[2] < tau_used]
             lo, hi = base_lo, base_hi
-            for x, lock in zip(a, active):
-                if lock is not None:
-                    if lock[0] > 0.0:
-                        lo = max(lo, f_min - x)
-                    else:
-                        hi = min(hi, -f_min - x)
+            for pos, sign, _ in locks:
+                if sign > 0.0:
+                    lo = max(lo, f_min - a[pos])
+                else:
+                    hi = min(hi, -f_min - a[pos])
             if lo <= phi_t <= hi and all(not (-f_min < x + phi_t < f_min) for x in a):
-                return phi_t, tau_used, [lock is not None for lock in active]
-        flags = [lock is not None for lock in active] if active is not None else None
+                return phi_t, tau_used, locks
         if left is None:
-            return right, tau_used, flags
+            return right, tau_used, locks
         if right is None:
-            return left, tau_used, flags
+            return left, tau_used, locks
         eps = self._eps
         p_left, j_left = _power_cost(a, f_rot, left, eps)
         p_right, j_right = _power_cost(a, f_rot, right, eps)
@@ -421,8 +443,8 @@ class ControlAllocator:
             left_ok = p_left <= limit
             right_ok = p_right <= limit
             if left_ok != right_ok:
-                return (left if left_ok else right), tau_used, flags
-        return (left if j_left <= j_right else right), tau_used, flags
+                return (left if left_ok else right), tau_used, locks
+        return (left if j_left <= j_right else right), tau_used, locks
 
     def _saturation_scale(self, group_a: list[list[float]]) -> float:
         """§V-G: the factor by which an unattainable command is scaled down."""
@@ -648,13 +670,15 @@ def _getter(indices: Sequence[int]):
 
 
 def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: float,
-          a_min: float | None = None, a_max: float | None = None) -> float:
+          a_min: float | None = None, a_max: float | None = None, offset: float = 0.0) -> float:
     """Root of eq. 77 (with the sign): the unconstrained minimiser phi~* of eq. 76.
 
     J'(phi) = c_pow sum sgn(y_i) |y_i|^1/2 + c_quad sum (y_i - f_rot,i), y_i = a_i + phi, is strictly
     increasing.  Safeguarded Newton (Numerical Recipes' rtsafe): a Newton step is taken when it stays
     inside the bracket and shrinks the step fast enough, else the bracket is bisected.  Newton stops
-    when the predicted error after the step, |J'''| step^2 / (2 J''), is below 1e-10 N.
+    when the predicted error after the step, |J'''| step^2 / (2 J''), is below 1e-10 N.  The
+    iteration starts at phi_q + ``offset``, phi_q being the minimiser of the quadratic part alone: the
+    caller passes the previous call's phi~* - phi_q, which is nearly unchanged between 2 ms steps.
     """
     m = len(a)
     phi_q = (sum(f_rot) - sum(a)) / m        # minimiser of the quadratic part alone
@@ -667,7 +691,9 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
     # Bracket: below min(phi_q, -max a) both parts of J' are <= 0, above max(phi_q, -min a) both >= 0.
     lo = phi_q if phi_q < -a_max else -a_max
     hi = phi_q if phi_q > -a_min else -a_min
-    x = phi_q
+    x = phi_q + offset
+    if not lo <= x <= hi:
+        x = phi_q
     dx_old = hi - lo
     dx = dx_old
     for _ in range(_ROOT_MAX_ITER):
