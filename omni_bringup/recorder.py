@@ -162,6 +162,7 @@ def record(
     overwrite: bool = False,
     progress_period_s: float = 0.0,
     args: list[str] | None = None,
+    custom_data: dict[str, str] | None = None,
 ) -> dict:
     """Record until SIGINT/SIGTERM (or ``duration_s`` of wall time); returns per-topic counts.
 
@@ -169,7 +170,7 @@ def record(
     up to the last flush (see omni_bringup.bag).
     """
     rclpy.init(args=args)
-    writer = BagWriter(bag_dir, overwrite=overwrite)
+    writer = BagWriter(bag_dir, overwrite=overwrite, custom_data=custom_data)
     node = None
     executor = make_executor()
     try:
@@ -185,8 +186,9 @@ def record(
                 done.set_result(True)
             if progress_period_s > 0 and now - last_print >= progress_period_s:
                 last_print = now
-                print(f"[record] {now - start:6.1f} s  {writer.message_count} messages  "
-                      f"{len(node.received)} topics", flush=True)
+                # The last log time is sim time under use_sim_time: the demo's progress line reads it.
+                print(f"[record] wall {now - start:6.1f} s  t {writer.end_ns * 1e-9:8.2f} s  "
+                      f"{writer.message_count} messages  {len(node.received)} topics", flush=True)
 
         node.create_timer(0.05, watch, clock=rclpy.clock.Clock())  # wall clock even under sim time
         executor.spin_until_future_complete(done)
