@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import linprog, minimize
 from scipy.spatial import ConvexHull, QhullError
 
 from omni_model.geometry import RotorGeometry, simplified_wrench_map
@@ -283,3 +283,357 @@ def attainable_summary(vehicle, samples: int = 400) -> AttainableSummary:
     hover_value, hover_direction = worst_thrust_direction(b, bound, hover, samples=samples)
     zero = torque_set_at_thrust(b, bound, np.zeros(3)).inradius
     return AttainableSummary(thrust_set.inradius, hover_value, zero, hover_direction, hover, bound, thrust_set)
+
+
+# ---------------------------------------------------------------------------
+# Eq. 9: rotor-configuration optimisation
+# ---------------------------------------------------------------------------
+
+
+def tangent_bases(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors e1, e2 (each (N, 3)) spanning the plane perpendicular to each position."""
+    p = positions / np.linalg.norm(positions, axis=1, keepdims=True)
+    helper = np.where(np.abs(p[:, [0]]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    e1 = np.cross(p, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(p, e1)
+    return e1, e2
+
+
+class TangentNormals:
+    """Design variables of eq. 9 with ``n_i ⊥ p_i``: one angle theta_i per rotor.
+
+    ``n_i = cos(theta_i) e1_i + sin(theta_i) e2_i`` with (e1_i, e2_i) a basis of
+    the plane perpendicular to ``p_i``; then ``p_i x n_i`` is a unit vector too
+    and every column of B~ has norm sqrt(2), so trace(B~ B~^T) = 2N and equal
+    singular values means sqrt(N/3).  With ``rotate_group`` the positions of
+    those rotors are additionally rotated by a rotation vector (3 more
+    variables): the free relative orientation of two tetrahedra (Fig. 3e).
+    """
+
+    def __init__(self, positions: np.ndarray, rotate_group: np.ndarray | None = None) -> None:
+        self.base_positions = np.asarray(positions, dtype=float)
+        self.rotor_count = self.base_positions.shape[0]
+        self.e1, self.e2 = tangent_bases(self.base_positions)
+        self.rotate_group = None if rotate_group is None else np.asarray(rotate_group, dtype=np.intp)
+        self.size = self.rotor_count + (0 if self.rotate_group is None else 3)
+
+    def _rotations(self, x: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) rotation applied to each rotor's base position and tangent basis."""
+        rotations = np.repeat(np.eye(3)[None], self.rotor_count, axis=0)
+        if self.rotate_group is not None:
+            rotations[self.rotate_group] = quat_to_matrix(quat_exp(x[self.rotor_count:]))
+        return rotations
+
+    def positions_normals(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        theta = x[: self.rotor_count]
+        rotations = self._rotations(x)
+        normals = np.cos(theta)[:, None] * self.e1 + np.sin(theta)[:, None] * self.e2
+        positions = np.einsum("nij,nj->ni", rotations, self.base_positions)
+        return positions, np.einsum("nij,nj->ni", rotations, normals)
+
+    def wrench_map(self, x: np.ndarray) -> np.ndarray:
+        """B~ (eq. 4) of the design x, unit arms."""
+        positions, normals = self.positions_normals(x)
+        return np.vstack((normals.T, np.cross(positions, normals).T))
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """d B~ / d x_p as (size, 6, N); angles exactly, the rotation vector by central differences."""
+        jac = np.zeros((self.size, 6, self.rotor_count))
+        theta = x[: self.rotor_count]
+        positions = np.einsum("nij,nj->ni", self._rotations(x), self.base_positions)
+        rotations = self._rotations(x)
+        d_normals = -np.sin(theta)[:, None] * self.e1 + np.cos(theta)[:, None] * self.e2
+        d_normals = np.einsum("nij,nj->ni", rotations, d_normals)
+        columns = np.vstack((d_normals.T, np.cross(positions, d_normals).T))
+        index = np.arange(self.rotor_count)
+        jac[index, :, index] = columns.T
+        for k in range(self.rotor_count, self.size):
+            step = np.zeros(self.size)
+            step[k] = 1e-6
+            jac[k] = (self.wrench_map(x + step) - self.wrench_map(x - step)) / 2e-6
+        return jac
+
+    def random(self, rng: np.random.Generator) -> np.ndarray:
+        x = rng.uniform(-np.pi, np.pi, self.size)
+        if self.rotate_group is not None:
+            axis = rng.normal(size=3)
+            x[self.rotor_count:] = axis / np.linalg.norm(axis) * rng.uniform(0.0, np.pi)
+        return x
+
+
+def facet_offsets_and_gradients(
+    b: np.ndarray, jac: np.ndarray, subsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Facet offsets h_S = sum_j |u_S . b_j| of eq. 10 for the given subsets, and dh_S/dx (F, size).
+
+    With unit normal u_S ⊥ b_k (k in S): for j not in S, dh/db_j = sgn(u.b_j) u;
+    u moves with the spanning columns, du = B_S a with G_S a = -(u . db_k)_k
+    (G_S = B_S^T B_S), so the k in S terms are -y_k u . db_k with
+    y = G_S^-1 B_S^T w, w = sum_{j not in S} sgn(u.b_j) b_j.  Invalid
+    (rank-deficient) subsets get offset +inf.
+    """
+    data = _facets(b, subsets)
+    signs = np.sign(data.projections)
+    w = signs @ b.T  # (F, 6)
+    # G_S^-1 B_S^T w = R^-1 Q^T w with B_S = Q R.
+    qtw = np.einsum("fij,fi->fj", data.q_span, w)
+    safe_r = np.where(data.valid[:, None, None], data.r_span, np.eye(b.shape[0] - 1))
+    y = np.linalg.solve(safe_r, qtw[:, :, None])[:, :, 0]
+    weights = signs.copy()
+    np.put_along_axis(weights, subsets, -y, axis=1)
+    # dh/dx_p = sum_j weights_j u . dB_p[:, j]
+    grad = np.einsum("fk,pkj,fj->fp", data.normals, jac, weights, optimize=True)
+    offsets = np.where(data.valid, data.offsets, np.inf)
+    return offsets, grad
+
+
+def _gram_residual(design: TangentNormals, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 9's singular-value equality as B~ B~^T - (N/3) I = 0: upper triangle (21,) and its Jacobian (21, size)."""
+    b = design.wrench_map(x)
+    jac = design.jacobian(x)
+    rows, cols = np.triu_indices(6)
+    gram = b @ b.T - (design.rotor_count / 3.0) * np.eye(6)
+    d_gram = np.einsum("pij,kj->pik", jac, b)
+    d_gram = d_gram + np.transpose(d_gram, (0, 2, 1))
+    return gram[rows, cols], d_gram[:, rows, cols].T
+
+
+def _min_offset(design: TangentNormals, x: np.ndarray, subsets: np.ndarray) -> tuple[float, np.ndarray]:
+    data = _facets(design.wrench_map(x), subsets)
+    offsets = np.where(data.valid, data.offsets, np.inf)
+    return float(np.min(offsets)), offsets
+
+
+def _local_maximin(
+    design: TangentNormals,
+    x: np.ndarray,
+    subsets: np.ndarray,
+    active_size: int = 300,
+    trust_rad: float = 0.4,
+    penalties: tuple[float, ...] = (1.0, 10.0, 100.0, 1e3, 1e4, 1e4),
+    rounds: int = 8,
+    tol: float = 1e-9,
+) -> tuple[np.ndarray, float, float]:
+    """Maximise min_S h_S(x) subject to B~ B~^T = (N/3) I from the start x.
+
+    Augmented Lagrangian for the equality (it has more equations than the
+    design has variables, so it cannot go to SLSQP directly; it is consistent
+    at the optimum): each subproblem maximises ``t - lam.c - mu/2 |c|^2`` with
+    ``h_S(x) >= t`` for the ``active_size`` smallest facets, by SLSQP within a
+    box of ``trust_rad``; the active set is refreshed from all facets between
+    SLSQP runs.  Returns x, the true min over all facets, and max |c|.
+    """
+    multipliers = np.zeros(21)
+    for mu in penalties:
+        radius = trust_rad
+        for _ in range(rounds):
+            current, offsets = _min_offset(design, x, subsets)
+            active = subsets[np.argsort(offsets)[:active_size]]
+
+            def objective(z: np.ndarray) -> tuple[float, np.ndarray]:
+                c, dc = _gram_residual(design, z[:-1])
+                value = -z[-1] + multipliers @ c + 0.5 * mu * c @ c
+                grad = np.append(dc.T @ (multipliers + mu * c), -1.0)
+                return value, grad
+
+            cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+            def facet_terms(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                # SLSQP asks for values and Jacobian at the same point separately.
+                key = z.tobytes()
+                if key not in cache:
+                    cache.clear()
+                    cache[key] = facet_offsets_and_gradients(design.wrench_map(z[:-1]), design.jacobian(z[:-1]), active)
+                return cache[key]
+
+            def constraint(z: np.ndarray) -> np.ndarray:
+                h, _ = facet_terms(z)
+                return np.where(np.isfinite(h), h, 1e6) - z[-1]
+
+            def constraint_jac(z: np.ndarray) -> np.ndarray:
+                _, g = facet_terms(z)
+                return np.hstack((g, -np.ones((g.shape[0], 1))))
+
+            z0 = np.append(x, current)
+            bounds = [(xi - radius, xi + radius) for xi in x] + [(None, None)]
+            result = minimize(
+                objective, z0, jac=True, method="SLSQP", bounds=bounds,
+                constraints=[{"type": "ineq", "fun": constraint, "jac": constraint_jac}],
+                options={"maxiter": 300, "ftol": 1e-13},
+            )
+            candidate = result.x[:-1]
+            value, _ = _min_offset(design, candidate, subsets)
+            c_old, _ = _gram_residual(design, x)
+            c_new, _ = _gram_residual(design, candidate)
+            merit_old = -current + multipliers @ c_old + 0.5 * mu * c_old @ c_old
+            merit_new = -value + multipliers @ c_new + 0.5 * mu * c_new @ c_new
+            if merit_new < merit_old - tol:
+                x = candidate
+                if merit_old - merit_new < tol * 10:
+                    break
+            else:
+                radius *= 0.5
+                if radius < 1e-5:
+                    break
+        c, _ = _gram_residual(design, x)
+        multipliers = multipliers + mu * c
+    value, _ = _min_offset(design, x, subsets)
+    c, _ = _gram_residual(design, x)
+    return x, value, float(np.max(np.abs(c)))
+
+
+def _equality_basis(design: TangentNormals, rng: np.random.Generator) -> np.ndarray:
+    """Orthonormal (21, r) basis of the span of the Gram residual's Jacobian rows.
+
+    With n_i ⊥ p_i the Gram matrix B~ B~^T is affine in (cos 2 theta_i,
+    sin 2 theta_i), so its residual always lies in a fixed subspace (r = 10
+    for every solid: trace and the antisymmetric part are constant); the
+    equality is then the r equations U^T c = 0.
+    """
+    stacked = np.vstack([_gram_residual(design, design.random(rng))[1].T for _ in range(4)])
+    _, sv, vt = np.linalg.svd(stacked)
+    rank = int(np.sum(sv > 1e-9 * sv[0]))
+    return vt[:rank].T
+
+
+def _restore(design: TangentNormals, basis: np.ndarray, x: np.ndarray, iterations: int = 30) -> tuple[np.ndarray, bool]:
+    """Gauss-Newton (minimum-norm steps) onto U^T c(x) = 0: eq. 9's singular-value equality."""
+    for _ in range(iterations):
+        c, jac = _gram_residual(design, x)
+        e = basis.T @ c
+        if np.max(np.abs(e)) < 1e-13:
+            return x, True
+        x = x - np.linalg.lstsq(basis.T @ jac, e, rcond=None)[0]
+    c, _ = _gram_residual(design, x)
+    return x, bool(np.max(np.abs(c)) < 1e-10)
+
+
+def _slp_maximin(
+    design: TangentNormals,
+    basis: np.ndarray,
+    x: np.ndarray,
+    subsets: np.ndarray,
+    active_size: int = 150,
+    radius: float = 0.2,
+    max_iterations: int = 300,
+) -> tuple[np.ndarray, float]:
+    """Maximise min_S h_S(x) on {U^T c(x) = 0} by sequential linear programming with a trust region.
+
+    Each step solves the LP ``max t : h_S + g_S dx >= t (S active), J dx = 0,
+    |dx|_inf <= radius`` (HiGHS), returns to the constraint manifold with
+    :func:`_restore` and is accepted when the true minimum over all facets
+    improves.  Max-min optima are typically vertices of the linearisation,
+    where this converges fast.
+    """
+    x, _ = _restore(design, basis, x)
+    value, offsets = _min_offset(design, x, subsets)
+    extra = np.empty(0, dtype=np.intp)
+    for _ in range(max_iterations):
+        order = np.argsort(offsets)
+        chosen = np.union1d(order[:active_size], extra)
+        active = subsets[chosen]
+        h, g = facet_offsets_and_gradients(design.wrench_map(x), design.jacobian(x), active)
+        keep = np.isfinite(h)
+        h, g = h[keep], g[keep]
+        _, jac_c = _gram_residual(design, x)
+        a_eq = np.hstack((basis.T @ jac_c, np.zeros((basis.shape[1], 1))))
+        n = x.size
+        result = linprog(
+            np.append(np.zeros(n), -1.0),
+            A_ub=np.hstack((-g, np.ones((g.shape[0], 1)))), b_ub=h,
+            A_eq=a_eq, b_eq=np.zeros(a_eq.shape[0]),
+            bounds=[(-radius, radius)] * n + [(None, None)], method="highs",
+        )
+        if result.status != 0:
+            radius *= 0.25
+            if radius < 1e-8:
+                break
+            continue
+        predicted = -result.fun - value
+        if predicted < 1e-11:
+            break
+        trial, ok = _restore(design, basis, x + result.x[:n])
+        trial_value, trial_offsets = _min_offset(design, trial, subsets)
+        actual = trial_value - value
+        # The facets that went below the LP's promise join the active set.
+        extra = np.union1d(extra, np.argsort(trial_offsets)[:10])
+        if ok and actual > 0.1 * predicted:
+            x, value, offsets = trial, trial_value, trial_offsets
+            if actual > 0.75 * predicted and np.max(np.abs(result.x[:n])) > 0.99 * radius:
+                radius = min(2.0 * radius, 1.0)
+        else:
+            radius *= 0.25
+            if radius < 1e-8:
+                break
+    return x, value
+
+
+@dataclass(frozen=True)
+class DesignResult:
+    """An eq. 9 solution: unit-arm positions and normals, r_max (f_max = 1), singular values."""
+
+    positions_name: str
+    r_max: float
+    positions: np.ndarray
+    normals: np.ndarray
+    singular_values: np.ndarray
+    seconds: float
+    starts: int
+    best_start: int
+    start_values: tuple[float, ...]
+
+    @property
+    def singular_value_residual(self) -> float:
+        """max |sigma_i - sqrt(N/3)|: distance from eq. 9's equality constraint."""
+        return float(np.max(np.abs(self.singular_values - np.sqrt(self.positions.shape[0] / 3.0))))
+
+
+# Default multi-start counts, chosen so that each case reproduces Fig. 3 from seed 0.
+DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 300, "dodecahedron": 30}
+
+
+def design_space(positions_name: str) -> TangentNormals:
+    """The eq. 9 design variables for a rotor position set of :mod:`omni_model.solids`."""
+    positions = solid_vertices(positions_name)
+    if positions_name == "two-tetrahedra":
+        return TangentNormals(positions, rotate_group=np.arange(4, 8))
+    return TangentNormals(positions)
+
+
+def optimize_configuration(
+    positions_name: str,
+    starts: int | None = None,
+    seed: int = 0,
+    progress: Callable[[int, int, float, float], None] | None = None,
+) -> DesignResult:
+    """Eq. 9 for rotors on a regular solid (or two tetrahedra): best of ``starts`` local solutions.
+
+    ``progress(start, starts, best_so_far, elapsed_s)`` is called after every start.
+    """
+    started = time.perf_counter()
+    design = design_space(positions_name)
+    starts = DEFAULT_STARTS.get(positions_name, 20) if starts is None else int(starts)
+    if starts < 1:
+        raise ValueError(f"starts = {starts} must be >= 1")
+    rng = np.random.default_rng(seed)
+    subsets = facet_subsets(design.rotor_count)
+    basis = _equality_basis(design, rng)
+    best_x, best_value, best_start = None, -np.inf, 0
+    values = []
+    for start in range(starts):
+        x0 = design.random(rng)
+        x, value = _slp_maximin(design, basis, x0, subsets)
+        if np.max(np.abs(_gram_residual(design, x)[0])) > 1e-9:
+            value = -np.inf  # the start did not reach eq. 9's feasible set
+        values.append(float(value))
+        if value > best_value:
+            best_x, best_value, best_start = x, value, start
+        if progress is not None:
+            progress(start + 1, starts, best_value, time.perf_counter() - started)
+    positions, normals = design.positions_normals(best_x)
+    b = design.wrench_map(best_x)
+    return DesignResult(
+        positions_name, float(best_value), positions, normals, singular_values(b),
+        time.perf_counter() - started, starts, best_start, tuple(values),
+    )
