@@ -359,7 +359,7 @@ def _baselines(vehicle: Vehicle, captured, slsqp_count: int):
     return scalar_us, slsqp_us, gaps_scalar, gaps_slsqp, max_bias
 
 
-def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, slsqp_count: int = 100,
+def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, slsqp_count: int = 300,
             seed: int = 0, workloads: Sequence[str] = tuple(WORKLOADS)) -> dict[str, Any]:
     """Time ``allocate`` on every workload; generic baselines on ``baseline_count`` captured calls."""
     if count < 1 or baseline_count < 0 or slsqp_count < 0:
@@ -376,9 +376,9 @@ def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, sls
         summary, captured = _time_workload(vehicle, workload, count, baseline_count, seed + n)
         scalar_us, slsqp_us, g_scalar, g_slsqp, bias = _baselines(
             vehicle, captured, slsqp_count if workload == PRIMARY_WORKLOAD else min(slsqp_count, 20))
-        summary["baseline_median_us"] = float(np.median(scalar_us)) if scalar_us else None
+        summary["scalar_median_us"] = float(np.median(scalar_us)) if scalar_us else None
         summary["slsqp_median_us"] = float(np.median(slsqp_us)) if slsqp_us else None
-        summary["max_gap"] = float(max(g_scalar)) if g_scalar else None
+        summary["max_gap_scalar"] = float(max(g_scalar)) if g_scalar else None
         summary["max_gap_slsqp"] = float(max(g_slsqp)) if g_slsqp else None
         summaries[workload] = summary
         gaps_scalar += g_scalar
@@ -400,17 +400,21 @@ def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, sls
         "median_us": median_us,
         "p99_us": primary["p99_us"],
         "cpu_median_us": primary["cpu_median_us"],
-        "baseline": "generic solver of eq. 71 (+ hysteresis, + eq. 78): per null-space group all 2^m sign patterns, "
-                    "scipy minimize_scalar(bounded) on every feasible interval",
-        "baseline_count": len(primary_scalar),
-        "baseline_median_us": baseline,
-        "speedup": baseline / median_us if baseline else None,
-        "slsqp_baseline": "eq. 71 (+ hysteresis, no eq. 78) in the N thrusts: scipy SLSQP per feasible sign pattern",
-        "slsqp_count": len(primary_slsqp),
-        "slsqp_median_us": slsqp,
-        "slsqp_speedup": slsqp / median_us if slsqp else None,
-        "max_gap": float(max(gaps_scalar)) if gaps_scalar else None,
+        "baseline": "generic solver of eq. 71 with the hysteresis set: scipy SLSQP over the N rotor thrusts "
+                    "(B f = v, f_min <= s_i f_i <= f_max) for every sign pattern s whose box meets B f = v; "
+                    "compared with our allocator without eq. 78 on the same calls",
+        "baseline_count": len(primary_slsqp),
+        "baseline_median_us": slsqp,
+        "speedup": slsqp / median_us if slsqp else None,
+        "max_gap": _max_gap(*gaps_slsqp, *gaps_scalar),
+        "scalar_baseline": "the reduced problem (eq. 76 + hysteresis + eq. 78) by generic numerics: per group all "
+                           "2^m sign patterns, scipy minimize_scalar(bounded) on every feasible interval",
+        "scalar_baseline_count": len(primary_scalar),
+        "scalar_baseline_median_us": baseline,
+        "scalar_speedup": baseline / median_us if baseline else None,
         "max_gap_slsqp": float(max(gaps_slsqp)) if gaps_slsqp else None,
+        "max_gap_scalar": float(max(gaps_scalar)) if gaps_scalar else None,
+        "gap_definition": "(J_ours - J_baseline) / J_baseline, J = eq. 71 objective; max over all compared calls",
         "max_bias_difference_N": max_bias,
         "workloads": summaries,
         "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
@@ -423,11 +427,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default=None, help="vehicle params file (default: params/vehicle.yaml)")
     parser.add_argument("--baseline-count", type=int, default=300,
                         help="calls per workload also solved by the generic baseline (default 300)")
-    parser.add_argument("--slsqp-count", type=int, default=100,
-                        help="calls of the main workload also solved by the SLSQP baseline (default 100)")
+    parser.add_argument("--slsqp-count", type=int, default=300,
+                        help="calls of the main workload also solved by the SLSQP baseline (default 300)")
     parser.add_argument("--workload", action="append", choices=list(WORKLOADS), default=None,
                         help=f"workload(s) to time (default: all; {PRIMARY_WORKLOAD} is always run)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _max_gap(*gaps: float | None) -> float | None:
+    values = [float(g) for g in gaps if g is not None]
+    return max(values) if values else None
 
 
 def _fmt(value: float | None, pattern: str) -> str:
@@ -438,7 +447,7 @@ def run(args: argparse.Namespace) -> int:
     vehicle = load_vehicle(getattr(args, "vehicle", None) or default_vehicle_file())
     count = getattr(args, "count", None) or 10000
     report = measure(vehicle, count=count, baseline_count=getattr(args, "baseline_count", 300),
-                     slsqp_count=getattr(args, "slsqp_count", 100), seed=getattr(args, "seed", 0),
+                     slsqp_count=getattr(args, "slsqp_count", 300), seed=getattr(args, "seed", 0),
                      workloads=tuple(getattr(args, "workload", None) or WORKLOADS))
     if getattr(args, "json", False):
         print(json.dumps(report))
@@ -446,18 +455,21 @@ def run(args: argparse.Namespace) -> int:
     print(f"allocator benchmark: {report['vehicle']}, {report['count']} commands per workload, "
           f"Python {report['python']} ({report['implementation']}), load {report['load_average_1min']:.2f} "
           f"on {report['cpu_count']} CPUs")
+    print("  per workload: allocate() wall-clock median / p99 and CPU-time median; generic baselines' medians on "
+          "captured calls; locked/shrunk: share of calls with a hysteresis lock / a shrunk tau_hyst")
     header = f"  {'workload':<14} {'median':>8} {'p99':>8} {'cpu med':>8} {'scalar':>9} {'slsqp':>9} " \
              f"{'max gap':>9} {'locked':>7} {'shrunk':>7}"
     print(header)
     for name, w in report["workloads"].items():
         print(f"  {name:<14} {w['median_us']:>6.1f}us {w['p99_us']:>6.1f}us {w['cpu_median_us']:>6.1f}us "
-              f"{_fmt(w['baseline_median_us'], '>7.0f')}us {_fmt(w['slsqp_median_us'], '>7.0f')}us "
-              f"{_fmt(w['max_gap'], '>9.1e')} {w['fraction_hysteresis_locked']:>7.1%} "
+              f"{_fmt(w['scalar_median_us'], '>7.0f')}us {_fmt(w['slsqp_median_us'], '>7.0f')}us "
+              f"{_fmt(_max_gap(w['max_gap_scalar'], w['max_gap_slsqp']), '>9.1e')} "
+              f"{w['fraction_hysteresis_locked']:>7.1%} "
               f"{w['fraction_hysteresis_shrunk']:>7.1%}")
-    print(f"  {report['workload']}: median {report['median_us']:.1f} us (target <= 20), "
-          f"speedup {_fmt(report['speedup'], '.0f')}x vs scalar baseline ({report['baseline_count']} calls), "
-          f"{_fmt(report['slsqp_speedup'], '.0f')}x vs SLSQP ({report['slsqp_count']} calls) (target >= 100), "
-          f"max gap {_fmt(report['max_gap'], '.1e')} / {_fmt(report['max_gap_slsqp'], '.1e')} (target <= 1e-6)")
+    print(f"  {report['workload']}: median {report['median_us']:.1f} us (target <= 20); "
+          f"speedup {_fmt(report['speedup'], '.0f')}x vs SLSQP on eq. 71 ({report['baseline_count']} calls), "
+          f"{_fmt(report['scalar_speedup'], '.0f')}x vs the scalar baseline ({report['scalar_baseline_count']} calls) "
+          f"(target >= 100); max gap {_fmt(report['max_gap'], '.1e')} (target <= 1e-6)")
     return 0
 
 

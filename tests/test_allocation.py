@@ -433,6 +433,6 @@ def test_bench_reports_the_figures_of_omni_bench_allocator(cube):
     for key in ("median_us", "p99_us", "baseline_median_us", "baseline_count", "speedup", "max_gap", "python",
                 "count"):
         assert report[key] is not None, key
-    assert report["count"] == 400 and report["baseline_count"] == 8
-    assert report["max_gap"] <= 1e-6 and report["max_gap_slsqp"] <= 1e-6
+    assert report["count"] == 400 and report["baseline_count"] == 2 and report["scalar_baseline_count"] == 8
+    assert report["max_gap"] <= 1e-6 and report["max_gap_slsqp"] <= 1e-6 and report["max_gap_scalar"] <= 1e-6
     assert report["speedup"] == pytest.approx(report["baseline_median_us"] / report["median_us"])
