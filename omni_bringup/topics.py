@@ -7,7 +7,7 @@ the one absolute name.
 
 QoS.  Lockstep runs must not lose a single message (the plant waits for the rate loop's
 command, the rate loop for the offboard command: a dropped sample would stall the graph), so
-in lockstep every topic is *reliable* and *transient local* with 0.2 s of history: a reader
+in lockstep every topic is *reliable* and *transient local* with 1 s of history: a reader
 whose endpoint matches a little after a sample was written (discovery is per endpoint pair)
 still gets it.  In free-running real-time mode, high-rate sensor streams are best effort and
 nothing is kept for late joiners: an old sample is worth nothing there.  Outside subscribers
@@ -56,8 +56,10 @@ class Topic:
 
     @property
     def depth(self) -> int:
-        # Enough history to ride out a 160 ms machine stall (ros-wheels notes) at the nominal rate.
-        return max(10, int(self.rate_hz * 0.2)) if self.rate_hz else 10
+        # One second of history: in lockstep a reader (recorder) whose endpoint matches late
+        # still gets the run from its first sample (transient local), and a 160 ms machine stall
+        # (ros-wheels notes) never overflows it.
+        return max(10, int(self.rate_hz * 1.0)) if self.rate_hz else 10
 
 
 TOPICS: dict[str, Topic] = {
@@ -177,16 +179,18 @@ def qos(name: str, lockstep: bool = True) -> Any:
 
 
 def subscriber_qos(name: str, lockstep: bool = True) -> Any:
-    """QoS for an outside subscriber (recorder, monitor): reliable in lockstep, matches any publisher otherwise.
+    """QoS for an outside subscriber (recorder, monitor).
 
-    A reliable subscriber does not match a best-effort publisher, so in real-time mode the
-    outside observers subscribe best-effort; in lockstep they take every sample reliably.
+    Lockstep: the publishers' profile (reliable, transient local), so a recorder whose endpoint
+    matches a moment after the first samples still gets them.  Realtime: best effort and
+    volatile, which matches any publisher (a reliable or transient-local reader would not match
+    a best-effort or volatile writer).
     """
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
     profile = qos(name, lockstep=True)
-    profile.durability = DurabilityPolicy.VOLATILE
     if not lockstep:
+        profile.durability = DurabilityPolicy.VOLATILE
         profile.reliability = ReliabilityPolicy.BEST_EFFORT
     return profile
 

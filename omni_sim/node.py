@@ -49,6 +49,13 @@ class PlantNodeParams:
     realtime_factor: float = spec("simulation speed against wall time in realtime mode", "", 0.01, 100.0,
                                   default=1.0)
     seed: int = spec("seed of the sensor noise generators", "", 0, 2**31 - 1, default=0)
+    wait_for_nodes: str = spec("lockstep: comma-separated names of further nodes (recorder, monitor) that must "
+                               "be up in the namespace before the run starts", default="")
+    start_settle_s: float = spec("lockstep: wall time to wait after the graph is connected before the first "
+                                 "step (endpoint discovery settles; late samples would be missed by recorders)",
+                                 "s", 0.0, 10.0, default=0.5)
+    clock_rate_hz: float = spec("rate of /clock messages (a divisor of the 1 kHz step rate); every node with "
+                                "use_sim_time wakes up for each one", "Hz", 1.0, 1000.0, default=1000.0)
     stall_report_s: float = spec("lockstep: wall time without progress before the node says what it waits "
                                  "for and republishes the step's outputs", "s", 0.1, 60.0, default=1.0)
 
@@ -111,6 +118,7 @@ class PlantNode(Node):
         self._last_progress = time.monotonic()
         self._finished = False
         self._first_pose_sent = False
+        self._connected_at: float | None = None
 
         lock = self.lockstep
         self.pub_clock = self.create_publisher(Clock, "/clock", topics.qos("/clock", lock))
@@ -158,9 +166,11 @@ class PlantNode(Node):
         k, t = self.step_index, self.t_s
         s = self.state
         out: list[tuple[object, object]] = []
-        clock = Clock()
-        clock.clock = convert.to_time(self.t_ns, is_ns=True)
-        out.append((self.pub_clock, clock))
+        clock_every = max(1, int(round(topics.PLANT_RATE_HZ / self.node_params.clock_rate_hz)))
+        if k % clock_every == 0:
+            clock = Clock()
+            clock.clock = convert.to_time(self.t_ns, is_ns=True)
+            out.append((self.pub_clock, clock))
         reading = self.gyro.poll(t, s.angular_velocity_rad_s)
         if reading is not None:
             self._last_gyro = reading
@@ -202,8 +212,18 @@ class PlantNode(Node):
     # -- lockstep -----------------------------------------------------------------------------
     def _start_when_ready(self) -> None:
         missing = topics.missing_subscribers(self, self.get_namespace())
-        if missing:
-            if time.monotonic() - self._last_progress > 5.0:
+        wanted = [n.strip() for n in self.node_params.wait_for_nodes.split(",") if n.strip()]
+        if wanted:
+            ns = self.get_namespace().rstrip("/")
+            present = {name for name, namespace in self.get_node_names_and_namespaces()
+                       if namespace.rstrip("/") == ns}
+            missing += [f"node {n}" for n in wanted if n not in present]
+        if not missing and self._connected_at is None:
+            self._connected_at = time.monotonic()
+        if missing or time.monotonic() - self._connected_at < self.node_params.start_settle_s:
+            if missing:
+                self._connected_at = None
+            if missing and time.monotonic() - self._last_progress > 5.0:
                 self._last_progress = time.monotonic()
                 self.get_logger().info(f"lockstep: waiting for the graph: {', '.join(missing)}")
             return
