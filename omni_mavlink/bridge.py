@@ -156,6 +156,8 @@ class OffboardBridge:
         self._timesync_sent: dict[int, float] = {}
         self._outbox_list: list[Any] = []
         self._last_streaming = False
+        self._new_command = False
+        self._last_sp_t = -math.inf
 
     # -- inputs from the stack ------------------------------------------------------------------
     def set_rates_thrust(self, t: float, thrust_body_N, omega_cmd_rad_s=None) -> bool:
@@ -172,6 +174,7 @@ class OffboardBridge:
             self._fresh_since = float(t)
         self._thrust_flu = thrust.copy()
         self._cmd_t = float(t)
+        self._new_command = True
         return True
 
     def set_angular_velocity(self, t: float, omega_cmd_rad_s) -> bool:
@@ -322,11 +325,16 @@ class OffboardBridge:
                 self._timesync_sent[ts1] = float(t)
                 out.append(self.mod.MAVLink_timesync_message(0, ts1, p.target_system, p.target_component))
                 self._next_ts = _advance(self._next_ts, t, 1.0 / p.timesync_rate_hz)
-            if t >= self._next_sp:
-                self._next_sp = _advance(self._next_sp, t, 1.0 / p.setpoint_rate_hz)
+            # A new command goes out at once (no added sampling delay), the grid keeps the stream alive
+            # at setpoint_rate_hz; never faster than twice that rate (radio budget).
+            period = 1.0 / p.setpoint_rate_hz
+            if t >= self._next_sp or (self._new_command and t - self._last_sp_t >= 0.5 * period):
+                self._next_sp = t + period if self._new_command else _advance(self._next_sp, t, period)
+                self._new_command = False
                 sp = self._setpoint_message(t)
                 if sp is not None:
                     out.append(sp)
+                    self._last_sp_t = float(t)
             if p.odometry_rate_hz > 0 and t >= self._next_odom:
                 self._next_odom = _advance(self._next_odom, t, 1.0 / p.odometry_rate_hz)
                 odom = self._odometry_message(t)
