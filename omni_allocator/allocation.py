@@ -70,6 +70,7 @@ from omni_model.params import ParameterError, spec, validate
 from omni_model.vehicle import Vehicle
 
 SATURATION_MODES = ("paper", "boundary")
+_FLOAT64 = np.dtype(np.float64)
 
 # Newton/bisection stops when the step is below this (N); the remaining error
 # is then far below it because the iteration converges quadratically.
@@ -150,6 +151,7 @@ class ControlAllocator:
     ) -> None:
         self.vehicle = vehicle
         self._n = vehicle.rotor_count
+        self._shape = (self._n,)
         self._b = np.array(vehicle.wrench_map, dtype=float)
         self._pinv = np.array(vehicle.wrench_map_pinv, dtype=float)
         groups = vehicle.null_space_groups
@@ -234,9 +236,17 @@ class ControlAllocator:
     # -- the allocation -----------------------------------------------------
     def allocate(self, wrench_cmd: Any, rotor_thrust: Any, t: float) -> AllocationResult:
         """Allocate ``wrench_cmd`` (6,) body [f N; t N m] given the current ``rotor_thrust`` (N,) N at time ``t`` s."""
-        w = self._array(wrench_cmd, 6, "wrench_cmd")
-        f_rot = self._array(rotor_thrust, self._n, "rotor_thrust").tolist()
-        self._check_finite(f_rot, "rotor_thrust", self._n)
+        # Fast path for float64 arrays of the right shape; anything else goes through the full check.
+        w = wrench_cmd
+        if type(w) is not np.ndarray or w.dtype is not _FLOAT64 or w.shape != (6,):
+            w = self._array(w, 6, "wrench_cmd")
+        f_arr = rotor_thrust
+        if type(f_arr) is not np.ndarray or f_arr.dtype is not _FLOAT64 or f_arr.shape != self._shape:
+            f_arr = self._array(f_arr, self._n, "rotor_thrust")
+        f_rot = f_arr.tolist()
+        total = sum(f_rot)
+        if not total - total == 0.0:
+            self._check_finite(f_rot, "rotor_thrust", self._n)
         if type(t) is not float:
             try:
                 t = float(t)
