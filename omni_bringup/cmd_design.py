@@ -1,0 +1,214 @@
+"""`omni design`: rotor-configuration analysis of seed 000 §II.
+
+    omni design inradius   --geometry <name|file> [--json]
+    omni design attainable [--vehicle <file>] [--json] [--plot file.png]
+    omni design optimize   --positions octahedron|cube|icosahedron|dodecahedron|two-tetrahedra
+                           [--starts K] [--seed S] [--json]
+
+The mathematics lives in :mod:`omni_model.design`; this module parses
+arguments and prints.  ``--json`` prints exactly one JSON object on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from omni_model import default_vehicle_file, load_vehicle, resolve_geometry
+from omni_model import design
+from omni_model.geometry import simplified_wrench_map
+from omni_model.solids import SOLIDS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="design_command", metavar="ANALYSIS", required=True)
+
+    p = sub.add_parser("inradius", help="inradius of the simplified attainable set (eq. 5, f_max = 1, unit arms)")
+    p.add_argument("--geometry", required=True, help="built-in geometry name or a geometry YAML file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("attainable", help="Fig. 6 figures of a vehicle: V_conv (eq. 16) sections with drag (eq. 15)")
+    p.add_argument("--vehicle", default=None, help="vehicle params file (default: params/vehicle.yaml)")
+    p.add_argument("--samples", type=int, default=400,
+                   help="thrust directions sampled before local refinement of the worst hover direction")
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="write a Fig. 6 style plot of both sets")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("optimize", help="solve eq. 9 for rotor positions on a regular solid (Fig. 3)")
+    p.add_argument("--positions", required=True, choices=list(SOLIDS), help="rotor position set")
+    p.add_argument("--starts", type=int, default=None,
+                   help=f"random starts (default per set: {design.DEFAULT_STARTS})")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the starts")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    handlers = {"inradius": _inradius, "attainable": _attainable, "optimize": _optimize}
+    result = handlers[args.design_command](args)
+    if args.json:
+        print(json.dumps(result, indent=None, sort_keys=False))
+    else:
+        _print_text(result)
+    return 0
+
+
+# ---------------------------------------------------------------------------
+
+
+def _rounded(array: np.ndarray, digits: int = 12) -> list:
+    return np.round(np.asarray(array, dtype=float), digits).tolist()
+
+
+def _inradius(args: argparse.Namespace) -> dict[str, Any]:
+    geometry = resolve_geometry(args.geometry, 1.0)
+    b = simplified_wrench_map(geometry)
+    normals, _ = design.zonotope_facets(b)
+    count = geometry.rotor_count
+    return {
+        "analysis": "inradius",
+        "geometry": geometry.name,
+        "rotor_count": count,
+        "f_max": 1.0,
+        "arm_length_m": 1.0,
+        "inradius": design.zonotope_inradius(b),
+        "facets": 2 * _distinct_hyperplanes(normals),
+        "singular_values": _rounded(design.singular_values(b)),
+        "sqrt_n_over_3": math.sqrt(count / 3.0),
+    }
+
+
+def _distinct_hyperplanes(normals: np.ndarray) -> int:
+    """Facet pairs +-u: hyperplanes spanned by more than five columns appear once."""
+    if normals.size == 0:
+        return 0
+    pivot = np.argmax(np.abs(normals) > 1e-9, axis=1)
+    signs = np.sign(normals[np.arange(normals.shape[0]), pivot])
+    return int(np.unique(np.round(normals * signs[:, None], 8), axis=0).shape[0])
+
+
+def _attainable(args: argparse.Namespace) -> dict[str, Any]:
+    vehicle = load_vehicle(args.vehicle or default_vehicle_file())
+    if args.samples < 10:
+        raise ValueError(f"--samples = {args.samples} must be >= 10")
+    summary = design.attainable_summary(vehicle, samples=args.samples)
+    result = {
+        "analysis": "attainable",
+        "vehicle": vehicle.name,
+        "thrust_inradius_N": summary.thrust_inradius_N,
+        "torque_inradius_hover_Nm": summary.torque_inradius_hover_Nm,
+        "torque_inradius_zero_thrust_Nm": summary.torque_inradius_zero_thrust_Nm,
+        "worst_hover_thrust_direction": _rounded(summary.worst_hover_thrust_direction, 9),
+        "hover_thrust_N": summary.hover_thrust_N,
+        "rotor_thrust_bound_N": summary.rotor_thrust_bound_N,
+        "thrust_set_vertices": int(summary.thrust_set.vertices.shape[0]),
+    }
+    if args.plot:
+        _plot_attainable(vehicle, summary, args.plot)
+        result["plot"] = str(args.plot)
+    return result
+
+
+def _optimize(args: argparse.Namespace) -> dict[str, Any]:
+    def progress(start: int, starts: int, best: float, elapsed: float) -> None:
+        print(f"omni design optimize {args.positions}: start {start}/{starts}, best r_max {best:.5f}, "
+              f"{elapsed:.1f} s", file=sys.stderr, flush=True)
+
+    result = design.optimize_configuration(args.positions, starts=args.starts, seed=args.seed, progress=progress)
+    return {
+        "analysis": "optimize",
+        "positions_name": result.positions_name,
+        "rotor_count": int(result.positions.shape[0]),
+        "r_max": result.r_max,
+        "normals": _rounded(result.normals),
+        "positions": _rounded(result.positions),
+        "singular_values": _rounded(result.singular_values),
+        "singular_value_residual": result.singular_value_residual,
+        "starts": result.starts,
+        "best_start": result.best_start,
+        "seed": args.seed,
+        "seconds": round(result.seconds, 3),
+    }
+
+
+def _print_text(result: dict[str, Any]) -> None:
+    for key, value in result.items():
+        if key == "analysis":
+            continue
+        if isinstance(value, list) and value and isinstance(value[0], list):
+            print(f"{key}:")
+            for row in value:
+                print("  " + "  ".join(f"{v:+.6f}" for v in row))
+        elif isinstance(value, list):
+            print(f"{key}: " + "  ".join(f"{v:.6f}" for v in value))
+        elif isinstance(value, float):
+            print(f"{key}: {value:.6g}")
+        else:
+            print(f"{key}: {value}")
+
+
+# ---------------------------------------------------------------------------
+
+
+def _faces(section: design.PolytopeInradius) -> list[np.ndarray]:
+    """The polygons of a 3-D hull: coplanar triangles merged, corners ordered around the face."""
+    hull = section.hull
+    if hull is None:
+        return []
+    faces = []
+    keys = np.round(hull.equations, 7)
+    _, labels = np.unique(keys, axis=0, return_inverse=True)
+    for label in np.unique(labels):
+        corner_ids = np.unique(hull.simplices[labels.ravel() == label])
+        corners = hull.points[corner_ids]
+        normal = hull.equations[np.flatnonzero(labels.ravel() == label)[0], :3]
+        centre = corners.mean(axis=0)
+        axis_u = corners[0] - centre
+        axis_u /= np.linalg.norm(axis_u)
+        axis_v = np.cross(normal, axis_u)
+        angles = np.arctan2((corners - centre) @ axis_v, (corners - centre) @ axis_u)
+        faces.append(corners[np.argsort(angles)])
+    return faces
+
+
+def _plot_attainable(vehicle, summary: design.AttainableSummary, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    b = np.asarray(vehicle.wrench_map)
+    torque_set = design.torque_set_at_thrust(
+        b, summary.rotor_thrust_bound_N, summary.hover_thrust_N * summary.worst_hover_thrust_direction
+    )
+    panels = [
+        (summary.thrust_set, "(a) thrust at zero torque", "N", summary.thrust_inradius_N),
+        (torque_set, "(b) torque at thrust mg (worst direction)", "N m", summary.torque_inradius_hover_Nm),
+    ]
+    figure = plt.figure(figsize=(11, 5.2))
+    for index, (section, title, unit, inradius) in enumerate(panels):
+        axes = figure.add_subplot(1, 2, index + 1, projection="3d")
+        faces = _faces(section)
+        axes.add_collection3d(Poly3DCollection(faces, facecolor="tab:blue", edgecolor="k", alpha=0.35, linewidth=0.6))
+        # The insphere, whose radius is the reported figure.
+        u, v = np.mgrid[0 : 2 * np.pi : 30j, 0 : np.pi : 15j]
+        axes.plot_wireframe(inradius * np.cos(u) * np.sin(v), inradius * np.sin(u) * np.sin(v),
+                            inradius * np.cos(v), color="tab:red", linewidth=0.3)
+        extent = np.max(np.abs(section.vertices)) * 1.05
+        for setter in (axes.set_xlim, axes.set_ylim, axes.set_zlim):
+            setter(-extent, extent)
+        axes.set_box_aspect((1, 1, 1))
+        labels = ("f_x", "f_y", "f_z") if index == 0 else ("t_x", "t_y", "t_z")
+        axes.set_xlabel(f"{labels[0]} [{unit}]")
+        axes.set_ylabel(f"{labels[1]} [{unit}]")
+        axes.set_zlabel(f"{labels[2]} [{unit}]")
+        axes.set_title(f"{title}\ninradius {inradius:.2f} {unit}")
+    figure.suptitle(f"{vehicle.name}: attainable set V_conv (|f_i| <= {summary.rotor_thrust_bound_N:.2f} N, drag included)")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
