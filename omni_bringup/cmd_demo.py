@@ -118,7 +118,16 @@ class _RecorderProcess:
             elif "recording /" in line:
                 self.subscribed.append(line.split("recording ", 1)[1].split()[0])
 
+    def cpu_s(self) -> float | None:
+        """CPU time (user + system) the recorder used so far, from /proc."""
+        try:
+            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            return None
+
     def stop(self, timeout_s: float = 20.0) -> int:
+        self.cpu_at_stop_s = self.cpu_s()
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
             try:
@@ -191,6 +200,7 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float) -> di
         rc = recorder.stop()
         g.stop()
     facts["recorder_exit"] = rc
+    facts["recorder_cpu_s"] = recorder.cpu_at_stop_s
     facts["node_errors"] = node_errors[:10]
     return facts
 

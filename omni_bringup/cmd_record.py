@@ -19,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--use-sim-time", action="store_true", help="stamp messages with /clock time (like rosbag2)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing bag directory")
     parser.add_argument("--progress", type=float, default=0.0, metavar="S", help="print a progress line every S seconds")
+    parser.add_argument("--time", choices=("lockstep", "realtime"), default="lockstep", dest="time_mode",
+                        help="the graph's time mode: its topics are subscribed at start with the matching QoS "
+                             "(lockstep: reliable + transient local; realtime: best effort)")
     parser.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                         help="store KEY=VALUE in the bag's custom_data (metadata.yaml), e.g. scenario=figure8")
     parser.add_argument("--recover", action="store_true",
@@ -41,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {topic:40s} {n:8d}")
         return 0
 
-    from omni_bringup.recorder import record
+    from omni_bringup.recorder import graph_topics, record
 
     topics = resolve_topics(args.topics, args.namespace) or None
     custom = {}
@@ -51,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--meta {item!r}: expected KEY=VALUE")
         custom[key] = value
     result = record(args.bag, topics, duration_s=args.duration, use_sim_time=args.use_sim_time,
-                    overwrite=args.overwrite, progress_period_s=args.progress, custom_data=custom)
+                    overwrite=args.overwrite, progress_period_s=args.progress, custom_data=custom,
+                    known=graph_topics(args.namespace, lockstep=args.time_mode == "lockstep"))
     size = sum(f.stat().st_size for f in Path(args.bag).glob("*.mcap"))
     print(f"recorded {result['messages']} messages, {size / 1024:.1f} KiB, into {args.bag}")
     for topic, n in sorted(result["counts"].items()):

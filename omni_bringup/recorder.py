@@ -75,6 +75,7 @@ class Recorder(Node):
         node_name: str = "omni_recorder",
         discovery_period_s: float = 0.1,
         use_sim_time: bool = False,
+        known: dict[str, tuple[str, QoSProfile]] | None = None,
     ):
         super().__init__(
             node_name,
@@ -83,10 +84,18 @@ class Recorder(Node):
         self.writer = writer
         self.requested = list(topics) if topics else None
         self._subs: dict[str, object] = {}
+        self._types: dict[str, str] = {}
         self.received: dict[str, int] = {}
         self.dropped_errors = 0
         self._started = time.monotonic()
         self._timer = self.create_timer(discovery_period_s, self._on_timer)
+        # Topics whose type and QoS are known beforehand (the graph's, from omni_bringup.topics)
+        # are subscribed at once, before any publisher exists: the first samples of a flight are
+        # then not lost to discovery.  Their bag channel is registered at the first message,
+        # with the publishers' offered QoS as discovered by then.
+        for topic, (type_name, qos) in (known or {}).items():
+            if self._wanted(topic):
+                self._subscribe(topic, type_name, qos)
         self._discover()
 
     # -- discovery -----------------------------------------------------------------------------
@@ -98,18 +107,16 @@ class Recorder(Node):
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subs or not self._wanted(topic) or not types:
+            if not self._wanted(topic) or not types:
                 continue
-            type_name = types[0]
+            if topic in self._subs:
+                if not self._incompatible(topic):
+                    continue
+                # A pre-subscribed topic whose publishers offer less (e.g. best effort in a
+                # realtime graph): subscribe again with QoS that matches them.
+                self.destroy_subscription(self._subs.pop(topic))
             pubs = self.get_publishers_info_by_topic(topic)
             if not pubs:
-                continue
-            try:
-                cls = message_class(type_name)
-                self.writer.add_topic(topic, type_name, [offered_qos(p.qos_profile) for p in pubs])
-            except Exception as error:  # noqa: BLE001 -- one bad topic must not stop the recording
-                self.get_logger().warning(f"not recording {topic} ({type_name}): {error}")
-                self._subs[topic] = None
                 continue
             qos = QoSProfile(
                 history=HistoryPolicy.KEEP_LAST,
@@ -121,17 +128,51 @@ class Recorder(Node):
                 if all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
                 else DurabilityPolicy.VOLATILE,
             )
-            self._subs[topic] = self.create_subscription(
-                cls, topic, self._callback_for(topic), qos, raw=True
-            )
-            self.received[topic] = 0
-            self.get_logger().info(f"recording {topic} [{type_name}]")
+            self._subscribe(topic, types[0], qos)
+
+    def _incompatible(self, topic: str) -> bool:
+        sub = self._subs.get(topic)
+        if sub is None or self.received.get(topic):
+            return False
+        qos = sub.qos_profile
+        for p in self.get_publishers_info_by_topic(topic):
+            offered = p.qos_profile
+            if qos.reliability == ReliabilityPolicy.RELIABLE and offered.reliability != ReliabilityPolicy.RELIABLE:
+                return True
+            if (qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                    and offered.durability != DurabilityPolicy.TRANSIENT_LOCAL):
+                return True
+        return False
+
+    def _subscribe(self, topic: str, type_name: str, qos: QoSProfile) -> None:
+        try:
+            cls = message_class(type_name)
+        except Exception as error:  # noqa: BLE001 -- one bad topic must not stop the recording
+            self.get_logger().warning(f"not recording {topic} ({type_name}): {error}")
+            self._subs[topic] = None
+            return
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(qos.depth, SUBSCRIPTION_DEPTH),
+                         reliability=qos.reliability, durability=qos.durability)
+        self._types[topic] = type_name
+        self._subs[topic] = self.create_subscription(cls, topic, self._callback_for(topic), qos, raw=True)
+        self.received[topic] = 0
+        self.get_logger().info(f"recording {topic} [{type_name}]")
+
+    def _register(self, topic: str) -> None:
+        """Add the bag channel of ``topic`` with its publishers' offered QoS (rosbag2 does the same)."""
+        pubs = self.get_publishers_info_by_topic(topic)
+        self.writer.add_topic(topic, self._types[topic], [offered_qos(p.qos_profile) for p in pubs] or None)
 
     def _callback_for(self, topic: str):
         writer, clock, received = self.writer, self.get_clock(), self.received
+        registered = False
 
         def on_message(data: bytes, info: dict) -> None:
+            nonlocal registered
             try:
+                if not registered:
+                    self._register(topic)
+                    registered = True
                 writer.write(topic, data, clock.now().nanoseconds, info.get("source_timestamp"))
                 received[topic] += 1
             except Exception:  # noqa: BLE001 -- callbacks never raise
@@ -142,7 +183,7 @@ class Recorder(Node):
     def _on_timer(self) -> None:
         try:
             self.writer.tick()
-            if self.requested is None or len(self._subs) < len(self.requested):
+            if self.requested is None or any(not self.received.get(t) for t in self.requested):
                 self._discover()
         except Exception as error:  # noqa: BLE001
             self.get_logger().error(f"recorder tick failed: {error}")
@@ -150,7 +191,7 @@ class Recorder(Node):
     @property
     def missing(self) -> list[str]:
         """Requested topics not (yet) subscribed."""
-        return [t for t in (self.requested or []) if self._subs.get(t) is None]
+        return [t for t in (self.requested or []) if not self.received.get(t)]
 
 
 def record(
@@ -163,6 +204,7 @@ def record(
     progress_period_s: float = 0.0,
     args: list[str] | None = None,
     custom_data: dict[str, str] | None = None,
+    known: dict[str, tuple[str, QoSProfile]] | None = None,
 ) -> dict:
     """Record until SIGINT/SIGTERM (or ``duration_s`` of wall time); returns per-topic counts.
 
@@ -174,7 +216,7 @@ def record(
     node = None
     executor = make_executor()
     try:
-        node = Recorder(writer, topics, use_sim_time=use_sim_time)
+        node = Recorder(writer, topics, use_sim_time=use_sim_time, known=known)
         executor.add_node(node)
         done = Future()
         start = last_print = time.monotonic()
@@ -204,6 +246,18 @@ def record(
         if rclpy.ok():
             rclpy.shutdown()
     return {"counts": counts, "missing": missing, "messages": writer.message_count}
+
+
+def graph_topics(namespace: str, lockstep: bool = True) -> dict[str, tuple[str, QoSProfile]]:
+    """The node graph's topics (omni_bringup.topics) under ``namespace``: name -> (type, QoS to subscribe with)."""
+    from omni_bringup import topics as graph
+
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    out = {}
+    for rel, spec in graph.TOPICS.items():
+        name = rel if rel.startswith("/") else f"{ns}/{rel}"
+        out[name] = (spec.msg_type, graph.subscriber_qos(rel, lockstep=lockstep))
+    return out
 
 
 def make_executor():
