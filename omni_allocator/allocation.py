@@ -58,7 +58,6 @@ calls on tiny arrays in CPython); numpy only for the 8 x 6 product.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import operator
 from dataclasses import dataclass
@@ -364,8 +363,9 @@ class ControlAllocator:
         offsets = self._offsets
         for k, (get, values, (a_min, a_max)) in enumerate(zip(getters, group_a, extremes)):
             frg = get(f_rot)
-            phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[k])   # eq. 77: phi~*
-            offsets[k] = phi_t - (sum(frg) - sum(values)) / len(values)
+            phi_q = (sum(frg) - sum(values)) / len(values)
+            phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[k], phi_q)   # eq. 77: phi~*
+            offsets[k] = phi_t - phi_q
             base_lo = -f_max - a_min                                  # eq. 74-75: f_max bounds
             base_hi = f_max - a_max
             lo, hi = base_lo, base_hi
@@ -680,7 +680,8 @@ def _getter(indices: Sequence[int]):
 
 
 def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: float,
-          a_min: float | None = None, a_max: float | None = None, offset: float = 0.0) -> float:
+          a_min: float | None = None, a_max: float | None = None, offset: float = 0.0,
+          phi_q: float | None = None) -> float:
     """Root of eq. 77 (with the sign): the unconstrained minimiser phi~* of eq. 76.
 
     J'(phi) = c_pow sum sgn(y_i) |y_i|^1/2 + c_quad sum (y_i - f_rot,i), y_i = a_i + phi, is strictly
@@ -691,7 +692,8 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
     caller passes the previous call's phi~* - phi_q, which is nearly unchanged between 2 ms steps.
     """
     m = len(a)
-    phi_q = (sum(f_rot) - sum(a)) / m        # minimiser of the quadratic part alone
+    if phi_q is None:
+        phi_q = (sum(f_rot) - sum(a)) / m    # minimiser of the quadratic part alone
     slope_q = c_quad * m
     if c_pow == 0.0:
         return phi_q
@@ -810,16 +812,6 @@ def _power_cost(a: Sequence[float], f_rot: Sequence[float], phi: float, eps: flo
         power += ya * math.sqrt(ya)
         track += (y - fr) * (y - fr)
     return power, (1.0 - eps) * power + eps * track
-
-
-def _cost(a: Sequence[float], f_rot: Sequence[float], phi: float, eps: float) -> float:
-    """Eq. 76: the objective of one group at bias phi."""
-    total = 0.0
-    for ai, fr in zip(a, f_rot):
-        y = ai + phi
-        ya = abs(y)
-        total += (1.0 - eps) * ya * math.sqrt(ya) + eps * (y - fr) * (y - fr)
-    return total
 
 
 def _clip_magnitude(x: float, f_min: float, f_max: float, sign_hint: float) -> float:
