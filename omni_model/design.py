@@ -515,25 +515,37 @@ def _slp_maximin(
     x: np.ndarray,
     subsets: np.ndarray,
     active_size: int = 150,
+    guard_size: int = 2500,
     radius: float = 0.2,
-    max_iterations: int = 300,
+    max_iterations: int = 400,
 ) -> tuple[np.ndarray, float]:
     """Maximise min_S h_S(x) on {U^T c(x) = 0} by sequential linear programming with a trust region.
 
     Each step solves the LP ``max t : h_S + g_S dx >= t (S active), J dx = 0,
     |dx|_inf <= radius`` (HiGHS), returns to the constraint manifold with
-    :func:`_restore` and is accepted when the true minimum over all facets
-    improves.  Max-min optima are typically vertices of the linearisation,
-    where this converges fast.
+    :func:`_restore` and is accepted when the minimum improves by at least a
+    tenth of the LP's promise.  Max-min optima are typically vertices of the
+    linearisation, where this converges fast.  Trial points are judged on a
+    guard set (the ``guard_size`` smallest facets at the last full
+    evaluation); all C(N, 5) facets are evaluated again every few steps and
+    before returning, so the value returned is the exact minimum.
     """
     x, _ = _restore(design, basis, x)
-    value, offsets = _min_offset(design, x, subsets)
+    full = subsets.shape[0] <= guard_size
+
+    def evaluate_all(point: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        value, offsets = _min_offset(design, point, subsets)
+        guard = np.argsort(offsets)[:guard_size]
+        return value, offsets, guard
+
+    value, offsets, guard = evaluate_all(x)
+    guard_offsets = offsets[guard]
     extra = np.empty(0, dtype=np.intp)
+    since_full = 0
     for _ in range(max_iterations):
-        order = np.argsort(offsets)
-        chosen = np.union1d(order[:active_size], extra)
-        active = subsets[chosen]
-        h, g = facet_offsets_and_gradients(design.wrench_map(x), design.jacobian(x), active)
+        order = guard[np.argsort(guard_offsets)[:active_size]]
+        chosen = np.union1d(order, extra)
+        h, g = facet_offsets_and_gradients(design.wrench_map(x), design.jacobian(x), subsets[chosen])
         keep = np.isfinite(h)
         h, g = h[keep], g[keep]
         _, jac_c = _gram_residual(design, x)
@@ -545,28 +557,48 @@ def _slp_maximin(
             A_eq=a_eq, b_eq=np.zeros(a_eq.shape[0]),
             bounds=[(-radius, radius)] * n + [(None, None)], method="highs",
         )
+        converged = False
         if result.status != 0:
             radius *= 0.25
-            if radius < 1e-8:
-                break
-            continue
-        predicted = -result.fun - value
-        if predicted < 1e-11:
-            break
-        trial, ok = _restore(design, basis, x + result.x[:n])
-        trial_value, trial_offsets = _min_offset(design, trial, subsets)
-        actual = trial_value - value
-        # The facets that went below the LP's promise join the active set.
-        extra = np.union1d(extra, np.argsort(trial_offsets)[:10])
-        if ok and actual > 0.1 * predicted:
-            x, value, offsets = trial, trial_value, trial_offsets
-            if actual > 0.75 * predicted and np.max(np.abs(result.x[:n])) > 0.99 * radius:
-                radius = min(2.0 * radius, 1.0)
+            converged = radius < 1e-8
         else:
-            radius *= 0.25
-            if radius < 1e-8:
-                break
-    return x, value
+            predicted = -result.fun - value
+            converged = predicted < 1e-11
+            if not converged:
+                trial, ok = _restore(design, basis, x + result.x[:n])
+                if full:
+                    trial_value, trial_all, trial_guard = evaluate_all(trial)
+                    trial_offsets = trial_all[trial_guard]
+                else:
+                    trial_guard = guard
+                    _, trial_offsets = _min_offset(design, trial, subsets[guard])
+                    trial_value = float(np.min(trial_offsets))
+                # Facets that fell below the LP's promise join the active set.
+                extra = np.union1d(extra, trial_guard[np.argsort(trial_offsets)[:10]])
+                actual = trial_value - value
+                if ok and actual > 0.1 * predicted:
+                    x, value, guard, guard_offsets = trial, trial_value, trial_guard, trial_offsets
+                    since_full += 1
+                    if actual > 0.75 * predicted and np.max(np.abs(result.x[:n])) > 0.99 * radius:
+                        radius = min(2.0 * radius, 1.0)
+                else:
+                    radius *= 0.25
+                    converged = radius < 1e-8
+        if not full and (converged or since_full >= 8):
+            since_full = 0
+            true_value, offsets, guard = evaluate_all(x)
+            guard_offsets = offsets[guard]
+            if true_value < value - 1e-12:
+                # A facet outside the guard set was the minimum: keep going.
+                value = true_value
+                extra = np.union1d(extra, guard[:10])
+                radius = max(radius, 1e-3)
+                converged = False
+            value = true_value
+        if converged:
+            break
+    final_value, _ = _min_offset(design, x, subsets)
+    return x, final_value
 
 
 @dataclass(frozen=True)
