@@ -183,14 +183,17 @@ def test_no_rotor_reverses_twice_within_tau_hyst_in_the_flip(cube):
     allocator = ControlAllocator(cube)
     run = flip_about_x(cube, allocator, duration_s=2 * math.pi / 0.6)   # a full turn: more reversals
     book = SignBook(8)
+    reversals = 0
     for t, wrench, f_rot, result in run:
         book.start(f_rot)
         before = list(book.reversal)
         reversed_now = book.record(result.rotor_thrust, t)
+        reversals += len(reversed_now)
         for i in reversed_now:
             if t - before[i] < TAU_HYST_S:
                 # Allowed only if no non-reversing solution existed: the allocator shrank tau_hyst.
                 assert result.hysteresis_s <= t - before[i]
+    assert reversals >= 8      # a full turn reverses every rotor at least once
 
 
 def _find_reversal(cube, rng):
