@@ -8,6 +8,7 @@ floats: numpy's per-call overhead on 3-vectors costs more than the arithmetic.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -102,6 +103,14 @@ class RateLoopParams:
                                      "rad/s", 0.0, 1e3, exclusive_minimum=True, default=20.0)
     max_thrust_cmd_N: float = spec("commanded thrust vectors are clipped to this norm", "N", 0.0, 1e4,
                                    exclusive_minimum=True, default=200.0)
+    reversal_redistribution: bool = spec(
+        "while the ESC cannot control a rotor (braking against its command, or below the back-EMF limit "
+        "min_closed_loop_speed: open-loop commutation, §III-B), give the thrust it fails to deliver and its "
+        "reaction torque J_rot h_i dOmega_i/dt n_i to the controlled rotors (§VII: allocate only to "
+        "controllable rotors)", "", default=True)
+    uncontrolled_speed_ratio: float = spec(
+        "a rotor spinning below this fraction of min_closed_loop_speed counts as uncontrolled (below 1: "
+        "rotors held at f_min sit at the limit)", "", 0.0, 10.0, default=0.97)
     reaction_lead_s: float = spec(
         "rotor-momentum lead T (cascaded law): add J_rot sum_i h_i n_i (Omega_cmd,i - Omega_i) / T to the eq. 68 "
         "torque, the angular momentum the motors are about to move from the body into the rotors (the "
@@ -164,6 +173,12 @@ class OnboardRateLoop:
         self.status = RateLoopStatus()
         self._hover = np.array([0.0, 0.0, vehicle.hover_thrust_N])
         self._spin = vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
+        self._w_lim = float(vehicle.motor.min_closed_loop_speed_rad_s)
+        self._b = np.array(vehicle.wrench_map, dtype=float)
+        self._cf = float(vehicle.rotor.thrust_coefficient)
+        self._f_min = float(vehicle.rotor.f_min_N)
+        self._f_max = float(vehicle.rotor.f_max_N)
+        self._pinv_cache: dict[bytes, np.ndarray | None] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -174,6 +189,8 @@ class OnboardRateLoop:
         self._q_est: np.ndarray | None = None
         self._q_des: np.ndarray | None = None
         self._last_thrust = np.zeros(self.vehicle.rotor_count)
+        self._last_speed: np.ndarray | None = None
+        self.uncontrolled = np.zeros(self.vehicle.rotor_count, dtype=bool)
         self.last_result = None
         self.last_wrench_cmd = np.zeros(6)
         self.status = RateLoopStatus()
@@ -236,22 +253,82 @@ class OnboardRateLoop:
             torque = self.rate_controller.torque(omega_cmd, omega_meas, rotor_speed_meas)
         else:
             torque = self._geometric_moment(t, omega_meas, dt, attitude)
+        speed = None if rotor_speed_meas is None else np.asarray(rotor_speed_meas, dtype=float)
+        unc = self._uncontrolled(speed)
         lead = self.params.reaction_lead_s
-        if self.law == "cascaded" and lead > 0.0 and rotor_speed_meas is not None and self.last_result is not None:
+        if self.law == "cascaded" and lead > 0.0 and speed is not None and self.last_result is not None:
             # The motors drive Omega towards the last command (eq. 80); the reaction of that spin-up acts on
             # the body.  Leading the torque by the momentum still to be transferred cancels it over ~T.
             # The lead's own spin-up feeds back with a gain ~ J_rot / (2 c_f |Omega| arm T), largest for
             # rotors near f_min: T <= 0.1 s made the loop diverge in simulation, 0.2 s is the default.
             # Without it the rotor reaction torque destabilises eq. 68 at Table IV's tau_omega.
-            torque = torque + (self._spin @ (self.last_result.rotor_speed - np.asarray(rotor_speed_meas))) / lead
+            # Uncontrolled rotors are left out: their spin-up does not follow the command.
+            lag = np.where(unc, 0.0, self.last_result.rotor_speed - speed)
+            torque = torque + (self._spin @ lag) / lead
         wrench = np.concatenate((self._thrust_cmd, torque))
         self.last_wrench_cmd = wrench
         result = self.allocator.allocate(wrench, self._last_thrust, t)
-        # The short-term objective (eq. 70) is taken w.r.t. the thrusts last commanded: the
+        # The short-term objective (eq. 70) is taken w.r.t. the thrusts the allocator last chose: the
         # motor loop tracks them, and this keeps the bias a smooth first-order filter.
         self._last_thrust = result.rotor_thrust
         self.last_result = result
+        if unc.any():
+            result = self._redistribute(result, speed, unc, dt)
+        self._last_speed = speed
         return result
+
+    TORQUE_PRIORITY = 30.0  # weight of the torque rows (per N m) against the force rows (per N)
+
+    def _uncontrolled(self, speed: np.ndarray | None) -> np.ndarray:
+        """Rotors whose thrust the ESC does not control now (see ``reversal_redistribution``)."""
+        n = self.vehicle.rotor_count
+        if speed is None or not self.params.reversal_redistribution or self._w_lim <= 0.0 \
+                or self.last_result is None:
+            self.uncontrolled = np.zeros(n, dtype=bool)
+            return self.uncontrolled
+        cmd = self._last_thrust
+        self.uncontrolled = (np.abs(speed) < self.params.uncontrolled_speed_ratio * self._w_lim) | (speed * cmd < 0.0)
+        return self.uncontrolled
+
+    def _redistribute(self, result, speed: np.ndarray, unc: np.ndarray, dt: float):
+        """Move the wrench the uncontrolled rotors miss (thrust deficit, reaction torque) to the others.
+
+        The correction is the least-norm change of the controlled rotors' thrusts that produces it
+        (B_c^+ of eq. 73 for the controlled columns; a torque-first weighted least-squares fit when
+        fewer than six rotors are controlled); signs stay the allocator's (no new reversal),
+        magnitudes stay within [f_min, f_max].  The uncontrolled rotors keep their commands, so they
+        finish their reversal.
+        """
+        ctrl = ~unc
+        n_ctrl = int(ctrl.sum())
+        if n_ctrl < 3:
+            return result
+        key = unc.tobytes()
+        pinv = self._pinv_cache.get(key)
+        if pinv is None:
+            b_c = self._b[:, ctrl]
+            if n_ctrl >= 6 and np.linalg.matrix_rank(b_c, tol=1e-9) == 6:
+                pinv = np.linalg.pinv(b_c)
+            else:
+                # Too few controlled rotors for the whole wrench: weighted least squares that puts the
+                # torque first (losing the attitude costs more than a brief thrust deficit).
+                weights = np.array([1.0, 1.0, 1.0] + [self.TORQUE_PRIORITY] * 3)
+                pinv = np.linalg.pinv(weights[:, None] * b_c) * weights[None, :]
+            if len(self._pinv_cache) < 256:
+                self._pinv_cache[key] = pinv
+        thrust = np.array(result.rotor_thrust, dtype=float)
+        actual = self._cf * speed * np.abs(speed)
+        missing = self._b[:, unc] @ (thrust[unc] - actual[unc])
+        if self._last_speed is not None and dt > 0.0:
+            # Eq. 54: the body feels -J_rot h_i dOmega_i/dt n_i from the reversing rotors.
+            missing[3:] += self._spin[:, unc] @ ((speed[unc] - self._last_speed[unc]) / dt)
+        corrected = thrust[ctrl] + pinv @ missing
+        sign = np.where(thrust[ctrl] >= 0.0, 1.0, -1.0)
+        corrected = sign * np.clip(sign * corrected, self._f_min, self._f_max)
+        thrust[ctrl] = corrected
+        speed_cmd = np.array(result.rotor_speed, dtype=float)
+        speed_cmd[ctrl] = np.sign(corrected) * np.sqrt(np.abs(corrected) / self._cf)
+        return dataclasses.replace(result, rotor_thrust=thrust, rotor_speed=speed_cmd)
 
     def _geometric_moment(self, t, omega_meas, dt, attitude):
         from omni_model.rotation import quat_exp, quat_integrate, quat_multiply
