@@ -225,7 +225,7 @@ def slsqp_allocate(vehicle: Vehicle, wrench_alloc: np.ndarray, rotor_thrust: np.
                 bounds[i] = (f_min, f_max) if s_ > 0 else (-f_max, -f_min)
         x0 = np.clip(base, [lo for lo, _ in bounds], [hi for _, hi in bounds])
         solution = minimize(cost, x0, jac=grad, method="SLSQP", bounds=bounds, constraints=[equality],
-                            options={"ftol": 1e-15, "maxiter": 500})
+                            options={"ftol": 1e-12, "maxiter": 500})
         f = solution.x
         if np.max(np.abs(b @ f - v)) > 1e-7:
             continue
