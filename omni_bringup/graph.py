@@ -125,7 +125,8 @@ class Graph:
         for f in files:
             if not Path(f).is_file():
                 raise ValueError(f"params file {f} does not exist")
-        self.params_files = files
+        self.source_params_files = files
+        self.params_files = [namespaced_params_file(f) for f in files]
         per_node: dict[str, dict[str, Any]] = {n: {} for n in topics.NODES}
         if profile:
             for node, values in profile_overrides(profile).items():
@@ -160,12 +161,28 @@ class Graph:
         self.exited: list[tuple[str, int, str]] = []
 
     def argv(self, node: str) -> list[str]:
+        """The node's command line: namespace, the params files, then its overrides file.
+
+        Overrides go in a params file of their own, loaded last, not in ``-p``: rcl ranks a
+        ``-p`` value like a ``/**`` section, below a ``/**/node`` section of a params file.
+        """
         args = [sys.executable, "-m", module_of(node), "--ros-args", "-r", f"__ns:={self.namespace}"]
         for f in self.params_files:
             args += ["--params-file", f]
-        for key, value in self.parameters[node].items():
-            args += ["-p", f"{key}:={_yaml_value(value)}"]
+        args += ["--params-file", self._overrides_file(node)]
         return args
+
+    def _overrides_file(self, node: str) -> str:
+        import tempfile
+
+        import yaml
+
+        if not hasattr(self, "_override_dir"):
+            self._override_dir = Path(tempfile.mkdtemp(prefix="omni-overrides-"))
+        path = self._override_dir / f"{node}.yaml"
+        values = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.parameters[node].items()}
+        path.write_text(yaml.safe_dump({f"/**/{node}": {"ros__parameters": values}}, sort_keys=False))
+        return str(path)
 
     # -- running ---------------------------------------------------------------------------
     def _emit(self, name: str, line: str) -> None:
@@ -262,6 +279,33 @@ class Graph:
 
     def __exit__(self, *exc: Any) -> None:
         self.stop()
+
+
+def namespaced_params_file(path: str) -> str:
+    """``path``, or a copy whose bare node keys (``plant:``) read ``/**/plant:``.
+
+    rcl matches a bare key only against a node in the root namespace, so a section meant for
+    ``plant`` would silently not reach ``/omni/plant``.  The copy (same file name, in a
+    temporary directory) is what the nodes load; everything else is unchanged.
+    """
+    import tempfile
+
+    import yaml
+
+    try:
+        document = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as error:
+        raise ValueError(f"params file {path} is not valid YAML: {error}") from None
+    if not isinstance(document, dict):
+        raise ValueError(f"params file {path}: expected a mapping of node names")
+    if all(str(k).startswith("/") for k in document):
+        return path
+    fixed = {(k if str(k).startswith("/") else f"/**/{k}"): v for k, v in document.items()}
+    directory = Path(tempfile.mkdtemp(prefix="omni-params-"))
+    target = directory / Path(path).name
+    target.write_text(f"# {path} with node keys matching in any namespace (omni_bringup.graph)\n"
+                      + yaml.safe_dump(fixed, sort_keys=False))
+    return str(target)
 
 
 def default_params_files() -> list[str]:
