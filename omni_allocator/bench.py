@@ -423,6 +423,40 @@ def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, sls
     }
 
 
+def flip_demo(vehicle: Vehicle, rate_rad_s: float = 0.6, angle_rad: float = math.pi) -> dict[str, Any]:
+    """Fig. 17 / §VI-D: rotate about body x at 0.6 rad/s for pi rad producing m g upward in world.
+
+    Zero torque is commanded and the allocated thrusts are fed back as the current rotor thrusts
+    (perfect rotors).  Returns the bias jumps (time, group, size) and the rotor reversals.
+    """
+    from omni_model.rotation import quat_from_axis_angle, quat_to_matrix
+
+    allocator = ControlAllocator(vehicle)
+    mg = vehicle.mass_kg * vehicle.body.gravity_m_s2
+    steps = int(round(angle_rad / rate_rad_s / RATE_LOOP_DT_S))
+    f_rot = np.zeros(vehicle.rotor_count)
+    previous = None
+    jumps, reversals = [], []
+    bias_range = [math.inf, -math.inf]
+    for k in range(steps + 1):
+        t = k * RATE_LOOP_DT_S
+        r_bw = quat_to_matrix(quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), rate_rad_s * t))
+        wrench = np.concatenate([r_bw.T @ np.array([0.0, 0.0, mg]), np.zeros(3)])
+        result = allocator.allocate(wrench, f_rot, t)
+        if previous is not None:
+            for group, (old, new) in enumerate(zip(previous.bias, result.bias)):
+                if abs(new - old) > vehicle.rotor.f_min_N:
+                    jumps.append({"t_s": round(t, 3), "group": group + 1, "jump_N": round(float(new - old), 4)})
+            for i in np.flatnonzero(np.sign(previous.rotor_thrust) != np.sign(result.rotor_thrust)):
+                reversals.append({"t_s": round(t, 3), "rotor": int(i) + 1})
+        if len(result.bias):
+            bias_range = [min(bias_range[0], float(np.min(result.bias))), max(bias_range[1], float(np.max(result.bias)))]
+        previous = result
+        f_rot = result.rotor_thrust
+    return {"duration_s": steps * RATE_LOOP_DT_S, "two_f_min_N": 2 * vehicle.rotor.f_min_N,
+            "bias_jumps": jumps, "reversals": reversals, "bias_range_N": bias_range}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default=None, help="vehicle params file (default: params/vehicle.yaml)")
     parser.add_argument("--baseline-count", type=int, default=300,
@@ -432,6 +466,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workload", action="append", choices=list(WORKLOADS), default=None,
                         help=f"workload(s) to time (default: all; {PRIMARY_WORKLOAD} is always run)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--flip", action="store_true",
+                        help="instead: the Fig. 17 half turn about body x (bias jumps of 2 f_min, reversals)")
 
 
 def _max_gap(*gaps: float | None) -> float | None:
@@ -445,6 +481,17 @@ def _fmt(value: float | None, pattern: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     vehicle = load_vehicle(getattr(args, "vehicle", None) or default_vehicle_file())
+    if getattr(args, "flip", False):
+        demo = flip_demo(vehicle)
+        if getattr(args, "json", False):
+            print(json.dumps(demo))
+            return 0
+        print(f"Fig. 17 half turn about body x at 0.6 rad/s ({demo['duration_s']:.2f} s), m g up, zero torque:")
+        for jump in demo["bias_jumps"]:
+            print(f"  t = {jump['t_s']:5.3f} s  bias phi_{jump['group']} jumps by {jump['jump_N']:+.3f} N "
+                  f"(2 f_min = {demo['two_f_min_N']:.2f} N)")
+        print("  reversals: " + ", ".join(f"rotor {r['rotor']} at {r['t_s']:.3f} s" for r in demo["reversals"]))
+        return 0
     count = getattr(args, "count", None) or 10000
     report = measure(vehicle, count=count, baseline_count=getattr(args, "baseline_count", 300),
                      slsqp_count=getattr(args, "slsqp_count", 300), seed=getattr(args, "seed", 0),
