@@ -139,13 +139,18 @@ class _RecorderProcess:
         return self.proc.returncode
 
 
-def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float) -> dict:
-    """Fly ``scenario`` through the graph in lockstep while recording; returns timing facts."""
+def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, duration_s: float | None = None,
+                 quiet: bool = False) -> dict:
+    """Fly ``scenario`` through the graph in lockstep while recording ``out/bag``; returns timing facts.
+
+    ``duration_s`` cuts the scenario short (tests); ``quiet`` drops the progress lines.
+    """
     from omni_bringup import graph as graphmod
     from omni_bringup import topics
     from omni_position_ctrl.trajectory import make_scenario
 
-    duration_s = float(make_scenario(scenario).duration_s)
+    if duration_s is None:
+        duration_s = float(make_scenario(scenario).duration_s)
     bag = out / "bag"
     domain = graphmod.free_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
@@ -185,7 +190,7 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float) -> di
             now = time.monotonic()
             if now - fly_start > timeout_s:
                 raise RuntimeError(f"flight not finished after {timeout_s:.0f} s (sim t = {recorder.sim_time_s:.1f} s)")
-            if now - last >= 2.0:
+            if now - last >= 2.0 and not quiet:
                 last = now
                 frac = min(1.0, recorder.sim_time_s / duration_s) if duration_s else 0.0
                 bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))

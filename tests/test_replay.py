@@ -1,0 +1,94 @@
+"""omni replay: republishing keeps every message byte for byte; --rerun reproduces a lockstep flight exactly."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from omni_bringup import bag
+
+REPO = Path(__file__).resolve().parents[1]
+PY = sys.executable
+
+
+def test_compare_reports_field_differences():
+    from geometry_msgs.msg import Vector3Stamped
+
+    from omni_bringup.cmd_replay import compare
+
+    def msg(t, x):
+        m = Vector3Stamped()
+        m.header.stamp.sec, m.header.stamp.nanosec = t, 0
+        m.vector.x = x
+        return m
+
+    same = compare([msg(1, 0.5), msg(2, 1.0)], [msg(1, 0.5), msg(2, 1.0)])
+    assert same["messages_differing"] == 0 and same["max_abs_diff"] == 0.0 and same["stamps_compared"] == 2
+    diff = compare([msg(1, 0.5), msg(2, 1.0), msg(3, 0.0)], [msg(1, 0.5), msg(2, 1.25)])
+    assert diff["messages_differing"] == 1 and diff["max_abs_diff"] == 0.25
+    assert diff["worst_field"] == "vector.x" and diff["only_recorded"] == 1
+
+
+def _env():
+    return dict(os.environ, PYTHONPATH=str(REPO), ROS_DOMAIN_ID=str(100 + os.getpid() % 20),
+                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+
+
+@pytest.mark.graph
+def test_replay_then_record_gives_the_same_messages(tmp_path):
+    """Record what `omni replay --rate 2` publishes: same bytes, same order, half the time span."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+
+    src = tmp_path / "src"
+    payloads = []
+    with bag.BagWriter(src) as w:
+        w.add_topic("/replay_test/pose", "geometry_msgs/msg/PoseStamped")
+        for i in range(200):
+            m = PoseStamped()
+            m.pose.position.x = float(i)
+            payloads.append(serialize_message(m))
+            w.write("/replay_test/pose", payloads[-1], 1_000_000_000 + i * 10_000_000)  # 100 Hz, 1.99 s
+    env = _env()
+    out = tmp_path / "again"
+    rec = subprocess.Popen([PY, "-m", "omni_bringup.cli", "record", str(out), "/replay_test/pose"], env=env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(3.0)  # recorder up (interpreter start, discovery)
+        play = subprocess.run([PY, "-m", "omni_bringup.cli", "replay", str(src), "--rate", "2", "--wait", "30"],
+                              env=env, capture_output=True, text=True, timeout=60)
+        assert play.returncode == 0, play.stderr
+        assert "republished 200 messages" in play.stdout
+        time.sleep(1.0)
+    finally:
+        rec.send_signal(signal.SIGINT)
+        rec.wait(timeout=20)
+    got = list(bag.iter_raw(out))
+    assert [m.data for m in got] == payloads
+    span_s = (got[-1].log_time_ns - got[0].log_time_ns) * 1e-9
+    assert 0.9 < span_s < 1.5, span_s  # 1.99 s of bag time at rate 2 (plus the machine's stalls)
+
+
+@pytest.mark.graph
+def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
+    """Fly 2 s of hover in lockstep, then re-run each controller node and the rate loop on the bag."""
+    from omni_bringup.cmd_demo import graph_flight
+    from omni_bringup.cmd_replay import rerun_node
+
+    facts = graph_flight(tmp_path, "hover-attitudes", "paper", timeout_s=150.0, duration_s=2.0, quiet=True)
+    assert facts["recorder_exit"] == 0
+    summary = bag.bag_summary(tmp_path / "bag")
+    assert summary["/omni/rotor/command"]["count"] >= 900
+    for node in ("position_controller", "attitude_controller", "rate_loop"):
+        result = rerun_node(tmp_path / "bag", node, None, None, [])
+        for topic, c in result["outputs"].items():
+            assert c["stamps_compared"] > 0, (node, topic, c)
+            assert c["messages_differing"] == 0 and c["max_abs_diff"] == 0.0, (node, topic, c)
+            assert c["only_recorded"] == 0 and c["only_rerun"] == 0, (node, topic, c)
+        assert result["identical"], result
