@@ -151,6 +151,9 @@ class ControlAllocator:
         self.vehicle = vehicle
         self._n = vehicle.rotor_count
         self._shape = (self._n,)
+        # Shared by every result without locks; read-only so that no caller can change it.
+        self._no_locks = np.zeros(self._n, dtype=bool)
+        self._no_locks.setflags(write=False)
         self._b = np.array(vehicle.wrench_map, dtype=float)
         self._pinv = np.array(vehicle.wrench_map_pinv, dtype=float)
         groups = vehicle.null_space_groups
@@ -298,7 +301,7 @@ class ControlAllocator:
             np.array(bias),
             saturated,
             scale,
-            np.array(locked, dtype=bool) if locked is not None else np.zeros(self._n, dtype=bool),
+            np.array(locked, dtype=bool) if locked is not None else self._no_locks,
             tau_used,
         )
 
@@ -354,7 +357,10 @@ class ControlAllocator:
             scale = self._saturation_scale(group_a)
             group_a = [tuple([scale * x for x in values]) for values in group_a]
             extremes = [(scale * lo, scale * hi) for lo, hi in extremes]
-        group_locks = self._group_locks(t)
+        if t < self._lock_cache_until and not self._lock_stale:
+            group_locks = self._lock_cache
+        else:
+            group_locks = self._group_locks(t)
         bias = []
         tau_used = self._tau
         thrust: list[float] = []
@@ -377,14 +383,24 @@ class ControlAllocator:
                         lo = f_min - x    # hysteresis: keep a_i + phi >= f_min
                 elif -f_min - x < hi:
                     hi = -f_min - x       # hysteresis: keep a_i + phi <= -f_min
+            ys = [x + phi_t for x in values]
             feasible = lo <= phi_t <= hi
             if feasible and f_min > 0.0:
-                for x in values:
-                    if -f_min < x + phi_t < f_min:
+                for y in ys:
+                    if -f_min < y < f_min:
                         feasible = False
                         break
             if feasible:
                 phi = phi_t
+                thrust.extend(ys)
+                bias.append(phi)
+                if locks:
+                    if locked_out is None:
+                        locked_out = [False] * self._n
+                    group = self._groups[k]
+                    for pos, _, _ in locks:
+                        locked_out[group[pos]] = True
+                continue
             else:
                 phi, used, locks = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t)
                 if used < tau_used:

@@ -439,3 +439,17 @@ def test_bench_reports_the_figures_of_omni_bench_allocator(cube):
     assert report["count"] == 400 and report["baseline_count"] == 2 and report["scalar_baseline_count"] == 8
     assert report["max_gap"] <= 1e-6 and report["max_gap_slsqp"] <= 1e-6 and report["max_gap_scalar"] <= 1e-6
     assert report["speedup"] == pytest.approx(report["baseline_median_us"] / report["median_us"])
+
+
+def test_bench_registry_reports_missing_benchmarks_cleanly(monkeypatch, capsys):
+    import argparse
+
+    from omni_bringup import cmd_bench
+
+    assert cmd_bench.BENCHMARKS["allocator"][:2] == ("omni_allocator.bench", "run")
+    monkeypatch.setitem(cmd_bench.BENCHMARKS, "nothing", ("omni_bringup.bench_does_not_exist", "run", "none"))
+    code = cmd_bench.run(argparse.Namespace(benchmark="nothing", count=None, json=False))
+    assert code == 2
+    assert "not available" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--count"):
+        cmd_bench.run(argparse.Namespace(benchmark="allocator", count=0, json=False))
