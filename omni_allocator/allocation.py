@@ -120,7 +120,8 @@ class AllocationResult:
     bias: (k,) N, null-space biases phi_g (eq. 72), one per rotor group.
     saturated: the command was not attainable and was scaled (or clipped).
     scale: factor in (0, 1] applied to the command (§V-G).
-    reversal_locked: (N,) rotors whose direction of rotation was held by the hysteresis.
+    reversal_locked: (N,) rotors whose direction of rotation was held by the hysteresis
+        (a shared read-only array when none was).
     hysteresis_s: tau_hyst actually used (below the configured value only if it had to be shrunk).
     """
 
