@@ -127,47 +127,65 @@ def singular_values(b: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
-def section_vertices(
-    b: np.ndarray, fixed_rows: np.ndarray | list[int], fixed_value: np.ndarray, bound: float
-) -> np.ndarray:
-    """Vertices (superset) of ``{b[free] f : b[fixed] f = fixed_value, |f_i| <= bound}``.
+class SectionVertices:
+    """Vertices of sections ``{b[free] f : b[fixed] f = w, |f_i| <= bound}`` for any w (eq. 16 sections).
 
     The constraint polytope in rotor-thrust space has its vertices at basic
     feasible solutions: with k fixed rows, N - k thrusts at +-bound and the
-    remaining k solved from the equality.  All C(N, k) 2^(N-k) candidates are
-    solved at once; infeasible ones are dropped.  Returns (M, d - k) points.
+    remaining k solved from the equality.  For every choice of basic rotors and
+    signs the solution is affine in w, so all C(N, k) 2^(N-k) candidates are
+    precomputed once; :meth:`points` evaluates them for a w and keeps the
+    feasible ones (a superset of the section's vertices).
     """
-    b = np.asarray(b, dtype=float)
-    fixed_rows = np.asarray(fixed_rows, dtype=np.intp)
-    free_rows = np.setdiff1d(np.arange(b.shape[0]), fixed_rows)
-    fixed_value = np.asarray(fixed_value, dtype=float).reshape(-1)
-    if fixed_value.shape != (fixed_rows.size,):
-        raise ValueError(f"fixed_value must have {fixed_rows.size} entries, got {fixed_value.shape}")
-    if not bound > 0:
-        raise ValueError(f"bound = {bound} must be > 0 (f_max - 2 f_min of eq. 16)")
-    count = b.shape[1]
-    k = fixed_rows.size
-    if math.comb(count, k) * 2 ** (count - k) > 5_000_000:
-        raise ValueError(f"{count} rotors: too many basic solutions to enumerate (limit 5e6)")
-    m_fixed = b[fixed_rows]
-    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=count - k)))  # (2^(N-k), N-k)
-    points = []
-    for basic in itertools.combinations(range(count), k):
-        basic = list(basic)
-        nonbasic = [i for i in range(count) if i not in basic]
-        m_basic = m_fixed[:, basic]
-        if abs(np.linalg.det(m_basic)) < 1e-12:
-            continue
-        thrust = np.empty((signs.shape[0], count))
-        thrust[:, nonbasic] = bound * signs
-        rhs = fixed_value[None, :] - thrust[:, nonbasic] @ m_fixed[:, nonbasic].T
-        thrust[:, basic] = np.linalg.solve(m_basic, rhs.T).T
-        feasible = np.all(np.abs(thrust[:, basic]) <= bound * (1.0 + 1e-12), axis=1)
-        if np.any(feasible):
-            points.append(thrust[feasible] @ b[free_rows].T)
-    if not points:
-        return np.empty((0, free_rows.size))
-    return np.vstack(points)
+
+    def __init__(self, b: np.ndarray, fixed_rows: np.ndarray | list[int], bound: float) -> None:
+        b = np.asarray(b, dtype=float)
+        fixed_rows = np.asarray(fixed_rows, dtype=np.intp)
+        if not bound > 0:
+            raise ValueError(f"bound = {bound} must be > 0 (f_max - 2 f_min of eq. 16)")
+        count, k = b.shape[1], fixed_rows.size
+        if math.comb(count, k) * 2 ** (count - k) > 2_000_000:
+            raise ValueError(f"{count} rotors: too many basic solutions to enumerate (limit 2e6)")
+        self.bound = float(bound)
+        self.k = k
+        free_rows = np.setdiff1d(np.arange(b.shape[0]), fixed_rows)
+        m_fixed, m_free = b[fixed_rows], b[free_rows]
+        signs = np.array(list(itertools.product((-1.0, 1.0), repeat=count - k)))
+        basic_const, basic_lin, point_const, point_lin = [], [], [], []
+        for basic in itertools.combinations(range(count), k):
+            basic = list(basic)
+            nonbasic = [i for i in range(count) if i not in basic]
+            m_basic = m_fixed[:, basic]
+            if abs(np.linalg.det(m_basic)) < 1e-12:
+                continue
+            inverse = np.linalg.inv(m_basic)
+            f_nonbasic = bound * signs  # (S, N-k)
+            # f_basic = inverse (w - m_fixed[:, nonbasic] f_nonbasic): affine in w.
+            const = -(f_nonbasic @ m_fixed[:, nonbasic].T) @ inverse.T  # (S, k)
+            basic_const.append(const)
+            basic_lin.append(np.broadcast_to(inverse, (signs.shape[0], k, k)))
+            # free-row image: m_free[:, nonbasic] f_nb + m_free[:, basic] f_basic
+            point_const.append(f_nonbasic @ m_free[:, nonbasic].T + const @ m_free[:, basic].T)
+            point_lin.append(np.broadcast_to(m_free[:, basic] @ inverse, (signs.shape[0], free_rows.size, k)))
+        self.basic_const = np.vstack(basic_const)
+        self.basic_lin = np.concatenate(basic_lin)
+        self.point_const = np.vstack(point_const)
+        self.point_lin = np.concatenate(point_lin)
+
+    def points(self, w: np.ndarray) -> np.ndarray:
+        w = np.asarray(w, dtype=float).reshape(-1)
+        if w.shape != (self.k,):
+            raise ValueError(f"fixed value must have {self.k} entries, got {w.shape}")
+        basic = self.basic_const + self.basic_lin @ w
+        feasible = np.all(np.abs(basic) <= self.bound * (1.0 + 1e-12), axis=1)
+        return self.point_const[feasible] + self.point_lin[feasible] @ w
+
+
+def section_vertices(
+    b: np.ndarray, fixed_rows: np.ndarray | list[int], fixed_value: np.ndarray, bound: float
+) -> np.ndarray:
+    """Vertices (superset) of ``{b[free] f : b[fixed] f = fixed_value, |f_i| <= bound}``; see :class:`SectionVertices`."""
+    return SectionVertices(b, fixed_rows, bound).points(fixed_value)
 
 
 @dataclass(frozen=True)
@@ -241,10 +259,11 @@ def worst_thrust_direction(
     """
     if thrust_N < 0:
         raise ValueError(f"thrust_N = {thrust_N} must be >= 0")
+    sections = SectionVertices(b, [0, 1, 2], bound)
 
     def value(direction: np.ndarray) -> float:
         direction = direction / np.linalg.norm(direction)
-        return torque_set_at_thrust(b, bound, thrust_N * direction).inradius
+        return polytope_inradius(sections.points(thrust_N * direction)).inradius
 
     directions = fibonacci_sphere(samples)
     values = np.array([value(d) for d in directions])
