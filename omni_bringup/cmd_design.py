@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     p = sub.add_parser("attainable", help="Fig. 6 figures of a vehicle: V_conv (eq. 16) sections with drag (eq. 15)")
     p.add_argument("--vehicle", default=None, help="vehicle params file (default: params/vehicle.yaml)")
-    p.add_argument("--samples", type=int, default=400,
+    p.add_argument("--samples", type=int, default=1000,
                    help="thrust directions sampled before local refinement of the worst hover direction")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="write a Fig. 6 style plot of both sets")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -20,10 +20,12 @@ Three things, all exact up to floating point:
 * :func:`optimize_configuration` -- eq. 9 for rotor positions on a regular
   solid: maximise the inradius of eq. 5 over the disk normals.  Normals are
   parametrised perpendicular to the positions (one angle per rotor, §II-D:
-  every optimum found has ``n_i ⊥ p_i``); the max-min is solved in epigraph
-  form by SLSQP on an active set of facets with analytic facet gradients,
-  from several random starts.  The singular-value equality of eq. 9
-  (``B~ B~^T = (N/3) I``) is checked on the result and reported.
+  every optimum found has ``n_i ⊥ p_i``).  Then B~ B~^T is affine in
+  (cos 2 theta_i, sin 2 theta_i) and eq. 9's singular-value equality
+  ``B~ B~^T = (N/3) I`` is a fixed set of 10 equations, kept exactly by a
+  Gauss-Newton restoration.  The max-min is solved by sequential linear
+  programming (trust region, HiGHS) on an active set of facets with
+  analytic facet gradients, from several random starts.
 """
 
 from __future__ import annotations
@@ -248,7 +250,7 @@ def fibonacci_sphere(count: int) -> np.ndarray:
 
 
 def worst_thrust_direction(
-    b: np.ndarray, bound: float, thrust_N: float, samples: int = 400, refine: int = 12
+    b: np.ndarray, bound: float, thrust_N: float, samples: int = 1000, refine: int = 16
 ) -> tuple[float, np.ndarray]:
     """Min over unit d of the torque inradius at thrust ``thrust_N * d`` (Fig. 6b), and that d.
 
@@ -293,7 +295,7 @@ class AttainableSummary:
     thrust_set: PolytopeInradius = field(repr=False, compare=False)
 
 
-def attainable_summary(vehicle, samples: int = 400) -> AttainableSummary:
+def attainable_summary(vehicle, samples: int = 1000) -> AttainableSummary:
     """Thrust inradius at zero torque, torque inradius at hover thrust (worst direction) and at zero thrust."""
     b = np.asarray(vehicle.wrench_map)
     bound = convex_thrust_bound(vehicle.rotor.f_min_N, vehicle.rotor.f_max_N)
@@ -422,84 +424,6 @@ def _min_offset(design: TangentNormals, x: np.ndarray, subsets: np.ndarray) -> t
     data = _facets(design.wrench_map(x), subsets)
     offsets = np.where(data.valid, data.offsets, np.inf)
     return float(np.min(offsets)), offsets
-
-
-def _local_maximin(
-    design: TangentNormals,
-    x: np.ndarray,
-    subsets: np.ndarray,
-    active_size: int = 300,
-    trust_rad: float = 0.4,
-    penalties: tuple[float, ...] = (1.0, 10.0, 100.0, 1e3, 1e4, 1e4),
-    rounds: int = 8,
-    tol: float = 1e-9,
-) -> tuple[np.ndarray, float, float]:
-    """Maximise min_S h_S(x) subject to B~ B~^T = (N/3) I from the start x.
-
-    Augmented Lagrangian for the equality (it has more equations than the
-    design has variables, so it cannot go to SLSQP directly; it is consistent
-    at the optimum): each subproblem maximises ``t - lam.c - mu/2 |c|^2`` with
-    ``h_S(x) >= t`` for the ``active_size`` smallest facets, by SLSQP within a
-    box of ``trust_rad``; the active set is refreshed from all facets between
-    SLSQP runs.  Returns x, the true min over all facets, and max |c|.
-    """
-    multipliers = np.zeros(21)
-    for mu in penalties:
-        radius = trust_rad
-        for _ in range(rounds):
-            current, offsets = _min_offset(design, x, subsets)
-            active = subsets[np.argsort(offsets)[:active_size]]
-
-            def objective(z: np.ndarray) -> tuple[float, np.ndarray]:
-                c, dc = _gram_residual(design, z[:-1])
-                value = -z[-1] + multipliers @ c + 0.5 * mu * c @ c
-                grad = np.append(dc.T @ (multipliers + mu * c), -1.0)
-                return value, grad
-
-            cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-
-            def facet_terms(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                # SLSQP asks for values and Jacobian at the same point separately.
-                key = z.tobytes()
-                if key not in cache:
-                    cache.clear()
-                    cache[key] = facet_offsets_and_gradients(design.wrench_map(z[:-1]), design.jacobian(z[:-1]), active)
-                return cache[key]
-
-            def constraint(z: np.ndarray) -> np.ndarray:
-                h, _ = facet_terms(z)
-                return np.where(np.isfinite(h), h, 1e6) - z[-1]
-
-            def constraint_jac(z: np.ndarray) -> np.ndarray:
-                _, g = facet_terms(z)
-                return np.hstack((g, -np.ones((g.shape[0], 1))))
-
-            z0 = np.append(x, current)
-            bounds = [(xi - radius, xi + radius) for xi in x] + [(None, None)]
-            result = minimize(
-                objective, z0, jac=True, method="SLSQP", bounds=bounds,
-                constraints=[{"type": "ineq", "fun": constraint, "jac": constraint_jac}],
-                options={"maxiter": 300, "ftol": 1e-13},
-            )
-            candidate = result.x[:-1]
-            value, _ = _min_offset(design, candidate, subsets)
-            c_old, _ = _gram_residual(design, x)
-            c_new, _ = _gram_residual(design, candidate)
-            merit_old = -current + multipliers @ c_old + 0.5 * mu * c_old @ c_old
-            merit_new = -value + multipliers @ c_new + 0.5 * mu * c_new @ c_new
-            if merit_new < merit_old - tol:
-                x = candidate
-                if merit_old - merit_new < tol * 10:
-                    break
-            else:
-                radius *= 0.5
-                if radius < 1e-5:
-                    break
-        c, _ = _gram_residual(design, x)
-        multipliers = multipliers + mu * c
-    value, _ = _min_offset(design, x, subsets)
-    c, _ = _gram_residual(design, x)
-    return x, value, float(np.max(np.abs(c)))
 
 
 def _equality_basis(design: TangentNormals, rng: np.random.Generator) -> np.ndarray:
@@ -641,7 +565,7 @@ class DesignResult:
 
 
 # Default multi-start counts, chosen so that each case reproduces Fig. 3 from seed 0.
-DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 300, "dodecahedron": 30}
+DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 150, "dodecahedron": 30}
 
 
 def design_space(positions_name: str) -> TangentNormals:
