@@ -331,6 +331,7 @@ def _baselines(vehicle: Vehicle, captured, slsqp_count: int):
     eps = 0.95
     tau = 0.75
     scalar_us, slsqp_us, gaps_scalar, gaps_slsqp = [], [], [], []
+    scalar_cpu_us, slsqp_cpu_us = [], []
     max_bias = 0.0
 
     def cost(f, f_rot):
@@ -341,22 +342,26 @@ def _baselines(vehicle: Vehicle, captured, slsqp_count: int):
         if not known:
             last_sign = [1.0 if f > 0 else (-1.0 if f < 0 else 0.0) for f in f_rot]
         wrench = command * result.scale
+        c0 = time.thread_time_ns()
         w0 = time.perf_counter_ns()
         thrust, biases, _ = reference_allocate(vehicle, wrench, f_rot, last_sign, last_rev, t, tau, eps, True)
         scalar_us.append((time.perf_counter_ns() - w0) * 1e-3)
+        scalar_cpu_us.append((time.thread_time_ns() - c0) * 1e-3)
         reference = cost(thrust, f_rot)
         gaps_scalar.append((cost(result.rotor_thrust, f_rot) - reference) / max(reference, 1e-12))
         max_bias = max(max_bias, float(np.max(np.abs(np.asarray(biases) - result.bias))))
         if n < slsqp_count:
+            c0 = time.thread_time_ns()
             w0 = time.perf_counter_ns()
             thrust, _ = slsqp_allocate(vehicle, wrench, f_rot, last_sign, last_rev, t, tau, eps)
             slsqp_us.append((time.perf_counter_ns() - w0) * 1e-3)
+            slsqp_cpu_us.append((time.thread_time_ns() - c0) * 1e-3)
             # Same problem for ours: eq. 71 with the hysteresis set, without eq. 78.
             plain = _state_allocator(vehicle, state, -math.inf, power_constraint=False)
             ours = plain.allocate(command, f_rot, t)
             reference = cost(thrust, f_rot)
             gaps_slsqp.append((cost(ours.rotor_thrust, f_rot) - reference) / max(reference, 1e-12))
-    return scalar_us, slsqp_us, gaps_scalar, gaps_slsqp, max_bias
+    return scalar_us, slsqp_us, gaps_scalar, gaps_slsqp, max_bias, scalar_cpu_us, slsqp_cpu_us
 
 
 def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, slsqp_count: int = 300,
@@ -374,10 +379,12 @@ def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, sls
     primary_slsqp: list[float] = []
     for n, workload in enumerate(workloads):
         summary, captured = _time_workload(vehicle, workload, count, baseline_count, seed + n)
-        scalar_us, slsqp_us, g_scalar, g_slsqp, bias = _baselines(
+        scalar_us, slsqp_us, g_scalar, g_slsqp, bias, scalar_cpu, slsqp_cpu = _baselines(
             vehicle, captured, slsqp_count if workload == PRIMARY_WORKLOAD else min(slsqp_count, 20))
         summary["scalar_median_us"] = float(np.median(scalar_us)) if scalar_us else None
         summary["slsqp_median_us"] = float(np.median(slsqp_us)) if slsqp_us else None
+        summary["scalar_cpu_median_us"] = float(np.median(scalar_cpu)) if scalar_cpu else None
+        summary["slsqp_cpu_median_us"] = float(np.median(slsqp_cpu)) if slsqp_cpu else None
         summary["max_gap_scalar"] = float(max(g_scalar)) if g_scalar else None
         summary["max_gap_slsqp"] = float(max(g_slsqp)) if g_slsqp else None
         summaries[workload] = summary
@@ -406,12 +413,20 @@ def measure(vehicle: Vehicle, count: int = 10000, baseline_count: int = 300, sls
         "baseline_count": len(primary_slsqp),
         "baseline_median_us": slsqp,
         "speedup": slsqp / median_us if slsqp else None,
+        "baseline_cpu_median_us": primary["slsqp_cpu_median_us"],
+        "cpu_speedup": (primary["slsqp_cpu_median_us"] / primary["cpu_median_us"]
+                        if primary["slsqp_cpu_median_us"] else None),
         "max_gap": _max_gap(*gaps_slsqp, *gaps_scalar),
         "scalar_baseline": "the reduced problem (eq. 76 + hysteresis + eq. 78) by generic numerics: per group all "
                            "2^m sign patterns, scipy minimize_scalar(bounded) on every feasible interval",
         "scalar_baseline_count": len(primary_scalar),
         "scalar_baseline_median_us": baseline,
         "scalar_speedup": baseline / median_us if baseline else None,
+        "scalar_cpu_speedup": (primary["scalar_cpu_median_us"] / primary["cpu_median_us"]
+                               if primary["scalar_cpu_median_us"] else None),
+        "timing_note": "median_us etc. are wall-clock (perf_counter); cpu_* are thread CPU time, which leaves "
+                       "out the time the process was descheduled on a loaded machine (long baseline calls "
+                       "are preempted far more often than 20 us ones)",
         "max_gap_slsqp": float(max(gaps_slsqp)) if gaps_slsqp else None,
         "max_gap_scalar": float(max(gaps_scalar)) if gaps_scalar else None,
         "gap_definition": "(J_ours - J_baseline) / J_baseline, J = eq. 71 objective; max over all compared calls",
@@ -513,6 +528,8 @@ def run(args: argparse.Namespace) -> int:
               f"{_fmt(_max_gap(w['max_gap_scalar'], w['max_gap_slsqp']), '>9.1e')} "
               f"{w['fraction_hysteresis_locked']:>7.1%} "
               f"{w['fraction_hysteresis_shrunk']:>7.1%}")
+    print(f"  CPU-time speedups: {_fmt(report['cpu_speedup'], '.0f')}x vs SLSQP, "
+          f"{_fmt(report['scalar_cpu_speedup'], '.0f')}x vs the scalar baseline")
     print(f"  {report['workload']}: median {report['median_us']:.1f} us (target <= 20); "
           f"speedup {_fmt(report['speedup'], '.0f')}x vs SLSQP on eq. 71 ({report['baseline_count']} calls), "
           f"{_fmt(report['scalar_speedup'], '.0f')}x vs the scalar baseline ({report['scalar_baseline_count']} calls) "
