@@ -160,7 +160,8 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, durat
     ns = topics.DEFAULT_NAMESPACE
     names = [t if t.startswith("/") else f"{ns}/{t}" for t in topics.RECORDED]
     recorder = _RecorderProcess(bag, names, env,
-                                {"scenario": scenario, "profile": profile, "time_mode": "lockstep", "namespace": ns})
+                                {"scenario": scenario, "profile": profile, "time_mode": "lockstep", "namespace": ns,
+                                 "end_time_s": repr(duration_s)})
     finished = threading.Event()
     node_errors: list[str] = []
 

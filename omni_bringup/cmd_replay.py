@@ -225,28 +225,30 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
         bag_topics = {c.topic: c.msgtype for c in reader.connections}
     namespace = custom.get("namespace") or _guess_namespace(bag_topics) or topics.DEFAULT_NAMESPACE
     time_mode = custom.get("time_mode", "lockstep")
+    end_time = custom.get("end_time_s")
     g = graphmod.Graph(namespace=namespace, params_files=params, time_mode=time_mode,
                        scenario=custom.get("scenario", "hover"), profile=profile or custom.get("profile", "paper"),
-                       overrides=graphmod.parse_sets(sets), nodes=(node_name,), output=None)
+                       overrides=graphmod.parse_sets(sets), nodes=(node_name,), output=None,
+                       end_time_s=float(end_time) if end_time else None)
     ros_args = g.argv(node_name)[3:]  # after "python -m module"
     rclpy.init(args=["omni-replay-rerun", *ros_args], domain_id=random.randint(230, 232))
     node = None
     try:
-        node = _node_class(graphmod.module_of(node_name))()
+        # Every publication -- also those the constructor makes (the trajectory publishes its
+        # first setpoints at once) -- goes to the comparison instead of DDS: patch the class.
+        from rclpy.publisher import Publisher
+
         captured: dict[str, list[Any]] = defaultdict(list)
-        outputs = []
-        for pub in list(node.publishers):
-            name = pub.topic_name
-            if name in IGNORED_TOPICS:
-                continue
-            outputs.append(name)
 
-            def capture(msg, _name=name, _pub=pub):
-                if isinstance(msg, bytes):
-                    msg = deserialize_message(msg, _pub.msg_type)
-                captured[_name].append(msg)
+        def capture(pub, msg):
+            if isinstance(msg, bytes):
+                msg = deserialize_message(msg, pub.msg_type)
+            captured[pub.topic_name].append(msg)
 
-            pub.publish = capture  # the node's publications go to the comparison, not to DDS
+        original_publish = Publisher.publish
+        Publisher.publish = capture
+        node = _node_class(graphmod.module_of(node_name))()
+        outputs = [p.topic_name for p in node.publishers if p.topic_name not in IGNORED_TOPICS]
         inputs = {}
         for sub in list(node.subscriptions):
             name = sub.topic_name
@@ -257,18 +259,35 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
             raise ValueError(f"the bag has none of {node_name}'s inputs "
                              f"({', '.join(s.topic_name for s in node.subscriptions)})")
         fed = defaultdict(int)
+        # Timer-driven nodes (trajectory on sim time, the plant's lockstep start) need their
+        # timers run between the inputs: an executor with this node only, spun without waiting.
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        has_timers = bool(list(node.timers))
+        restore = None
+        if node_name == "plant":
+            restore = _start_plant_alone(node, executor, captured)
         start = time.perf_counter()
-        with Reader(bag) as reader:
-            conns = [c for c in reader.connections if c.topic in inputs]
-            cls = {c.topic: message_class(c.msgtype) for c in conns}
-            for conn, _t, data in reader.messages(connections=conns):
-                sub = inputs[conn.topic]
-                msg = deserialize_message(bytes(data), cls[conn.topic])
-                if sub._callback_type == Subscription.CallbackType.WithMessageInfo:
-                    sub.callback(msg, {})
-                else:
-                    sub.callback(msg)
-                fed[conn.topic] += 1
+        try:
+            with Reader(bag) as reader:
+                conns = [c for c in reader.connections if c.topic in inputs]
+                cls = {c.topic: message_class(c.msgtype) for c in conns}
+                for conn, _t, data in reader.messages(connections=conns):
+                    sub = inputs[conn.topic]
+                    msg = deserialize_message(bytes(data), cls[conn.topic])
+                    if sub._callback_type == Subscription.CallbackType.WithMessageInfo:
+                        sub.callback(msg, {})
+                    else:
+                        sub.callback(msg)
+                    fed[conn.topic] += 1
+                    if has_timers:
+                        executor.spin_once(timeout_sec=0.0)
+        finally:
+            if restore is not None:
+                restore()
+            executor.remove_node(node)
         compute_s = time.perf_counter() - start
         recorded: dict[str, list[Any]] = defaultdict(list)
         with Reader(bag) as reader:
@@ -279,6 +298,10 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
         comparison = {name: compare(recorded.get(name, []), captured.get(name, [])) for name in outputs
                       if name in bag_topics or captured.get(name)}
     finally:
+        from rclpy.publisher import Publisher
+
+        if "original_publish" in locals():
+            Publisher.publish = original_publish
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
@@ -286,6 +309,23 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
             "outputs": comparison, "compute_s": compute_s,
             "identical": all(c["messages_differing"] == 0 and c["only_recorded"] == 0 and c["only_rerun"] == 0
                              and c["stamps_compared"] > 0 for c in comparison.values())}
+
+
+def _start_plant_alone(node, executor, captured, timeout_s: float = 15.0):
+    """Let the lockstep plant start without its graph: it waits for the rate loop and the mocap
+    bridge to subscribe (omni_bringup.topics.missing_subscribers); here nobody else is there."""
+    from omni_bringup import topics
+
+    original = topics.missing_subscribers
+    topics.missing_subscribers = lambda *_args, **_kw: []
+    deadline = time.monotonic() + timeout_s
+    while not captured and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+
+    def restore() -> None:
+        topics.missing_subscribers = original
+
+    return restore
 
 
 def _guess_namespace(bag_topics: dict[str, str]) -> str | None:

@@ -77,7 +77,7 @@ def test_replay_then_record_gives_the_same_messages(tmp_path):
 
 @pytest.mark.graph
 def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
-    """Fly 2 s of hover in lockstep, then re-run each controller node and the rate loop on the bag."""
+    """Fly 2 s of hover-attitudes in lockstep, then re-run every node of the graph on the bag: zero difference."""
     from omni_bringup.cmd_demo import graph_flight
     from omni_bringup.cmd_replay import rerun_node
 
@@ -85,7 +85,7 @@ def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
     assert facts["recorder_exit"] == 0
     summary = bag.bag_summary(tmp_path / "bag")
     assert summary["/omni/rotor/command"]["count"] >= 900
-    for node in ("position_controller", "attitude_controller", "rate_loop"):
+    for node in ("plant", "trajectory", "mocap_bridge", "position_controller", "attitude_controller", "rate_loop"):
         result = rerun_node(tmp_path / "bag", node, None, None, [])
         for topic, c in result["outputs"].items():
             assert c["stamps_compared"] > 0, (node, topic, c)
