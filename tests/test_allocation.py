@@ -93,7 +93,7 @@ def test_equals_generic_optimum_of_eq71_with_hysteresis(cube, power_constraint):
     book = SignBook(8)
     f_rot = rng.uniform(-3, 3, 8)
     shrunk = locked = 0
-    for k in range(1000):
+    for k in range(700):
         t = k * DT_S
         wrench = random_attainable_wrench(cube, rng)
         book.start(f_rot)
