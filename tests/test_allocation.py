@@ -453,3 +453,30 @@ def test_bench_registry_reports_missing_benchmarks_cleanly(monkeypatch, capsys):
     assert "not available" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--count"):
         cmd_bench.run(argparse.Namespace(benchmark="allocator", count=0, json=False))
+
+
+def test_rotor_order_does_not_matter(cube):
+    """Groups need not be contiguous: renumbering the rotors renumbers the result, nothing else."""
+    import dataclasses
+
+    from omni_model.geometry import RotorGeometry
+
+    g = cube.geometry
+    perm = np.array([4, 0, 5, 1, 6, 2, 7, 3])
+    shuffled = dataclasses.replace(cube, geometry=RotorGeometry("shuffled", g.positions_m[perm], g.normals[perm],
+                                                               g.handedness[perm]))
+    assert shuffled.null_space_groups == ((0, 2, 4, 6), (1, 3, 5, 7))
+    original, renumbered = ControlAllocator(cube), ControlAllocator(shuffled)
+    rng = np.random.default_rng(13)
+    f1 = f2 = np.zeros(8)
+    locked = 0
+    for k in range(600):
+        wrench = random_attainable_wrench(cube, rng)
+        r1 = original.allocate(wrench, f1, k * DT_S)
+        r2 = renumbered.allocate(wrench, f2, k * DT_S)
+        np.testing.assert_allclose(r1.rotor_thrust[perm], r2.rotor_thrust, atol=1e-12)
+        np.testing.assert_array_equal(r1.reversal_locked[perm], r2.reversal_locked)
+        assert r1.hysteresis_s == r2.hysteresis_s
+        locked += bool(r1.reversal_locked.any())
+        f1, f2 = r1.rotor_thrust, r2.rotor_thrust
+    assert locked > 100
