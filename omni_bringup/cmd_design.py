@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--starts", type=int, default=None,
                    help=f"random starts (default per set: {design.DEFAULT_STARTS})")
     p.add_argument("--seed", type=int, default=0, help="random seed of the starts")
+    p.add_argument("--output", default=None, metavar="FILE.yaml",
+                   help="write the optimum as a geometry YAML (usable by --geometry and a vehicle's geometry:)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -119,6 +121,8 @@ def _optimize(args: argparse.Namespace) -> dict[str, Any]:
               f"{elapsed:.1f} s", file=sys.stderr, flush=True)
 
     result = design.optimize_configuration(args.positions, starts=args.starts, seed=args.seed, progress=progress)
+    if args.output:
+        _write_geometry(args.output, result)
     return {
         "analysis": "optimize",
         "positions_name": result.positions_name,
@@ -132,7 +136,27 @@ def _optimize(args: argparse.Namespace) -> dict[str, Any]:
         "best_start": result.best_start,
         "seed": args.seed,
         "seconds": round(result.seconds, 3),
+        **({"output": str(args.output)} if args.output else {}),
     }
+
+
+def _write_geometry(path: str, result: design.DesignResult) -> None:
+    """The optimum in the geometry YAML format of omni_model.geometry.geometry_from_yaml (unit arms)."""
+    import yaml
+
+    # Eq. 9 ignores rotor drag, so handedness is free; alternate it so that
+    # drag torques of a uniform thrust pattern cancel in pairs.
+    rotors = [
+        {"position_m": [float(v) for v in np.round(p, 12)], "normal": [float(v) for v in np.round(n, 12)],
+         "handedness": 1 if i % 2 == 0 else -1}
+        for i, (p, n) in enumerate(zip(result.positions, result.normals))
+    ]
+    header = (f"# eq. 9 optimum for rotors on the {result.positions_name} (omni design optimize), "
+              f"r_max = {result.r_max:.6f} for f_max = 1 and unit arms\n")
+    with open(path, "w", encoding="utf-8") as stream:
+        stream.write(header)
+        yaml.safe_dump({"name": f"optimal_{result.positions_name.replace('-', '_')}", "rotors": rotors}, stream,
+                       default_flow_style=None, sort_keys=False)
 
 
 def _print_text(result: dict[str, Any]) -> None:

@@ -43,7 +43,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from omni_model.geometry import RotorGeometry, simplified_wrench_map
 from omni_model.rotation import quat_exp, quat_to_matrix
-from omni_model.solids import solid_vertices, tetrahedron
+from omni_model.solids import solid_vertices
 
 # A five-column subset whose smallest R-diagonal (QR) is below this spans less
 # than a hyperplane: it defines no facet (the facet is found from other subsets).

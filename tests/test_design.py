@@ -193,3 +193,11 @@ def test_cli_optimize_json(capsys):
     assert abs(result["r_max"] - R_MAX_OCTAHEDRON) < 0.005
     assert len(result["normals"]) == 6 and result["seconds"] >= 0
     assert "start 2/2" in captured.err  # progress on stderr
+
+
+def test_optimize_output_is_a_geometry_file_with_the_same_inradius(tmp_path, capsys):
+    path = tmp_path / "cube_optimum.yaml"
+    assert cli.main(["design", "optimize", "--positions", "cube", "--starts", "3", "--output", str(path), "--json"]) == 0
+    optimum = json.loads(capsys.readouterr().out)["r_max"]
+    assert cli.main(["design", "inradius", "--geometry", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["inradius"] == pytest.approx(optimum, abs=1e-9)
