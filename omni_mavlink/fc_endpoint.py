@@ -106,7 +106,12 @@ class _Sim:
 
 
 class _Ros:
-    """mocap/pose and sim/ground_truth publishers (rclpy imported only here)."""
+    """mocap/pose, sim/ground_truth and /clock publishers (rclpy imported only here).
+
+    The endpoint is the graph's clock in link mode: ``/clock`` = seconds since the endpoint started,
+    advancing in real time (one message per 500 Hz tick), so the offboard nodes keep use_sim_time and
+    the trajectory's ``start_time_s`` means the same as in the topics graph.
+    """
 
     def __init__(self, namespace: str) -> None:
         import rclpy
@@ -122,16 +127,22 @@ class _Ros:
                                                    "mocap/pose", topics.qos("mocap/pose", lockstep=False))
         self.truth_pub = self.node.create_publisher(topics.msg_class(topics.topic("sim/ground_truth").msg_type),
                                                     "sim/ground_truth", topics.qos("sim/ground_truth", lockstep=False))
-        # Wall clock -> ROS time offset (the graph runs on wall time in link mode).
-        self.offset_s = time.time() - time.monotonic()
+        clock_cls = topics.msg_class(topics.topic("/clock").msg_type)
+        self.clock_msg = clock_cls()
+        self.clock_pub = self.node.create_publisher(clock_cls, "/clock", topics.qos("/clock", lockstep=False))
+        self._truth_t = -1.0
 
-    def publish(self, samples: list, state: Any, t_mono: float, t0: float) -> None:
-        # Sample capture times are relative to the endpoint's start t0 (monotonic clock).
+    def clock(self, t_sim: float) -> None:
+        self.clock_msg.clock = self.convert.to_time(t_sim)
+        self.clock_pub.publish(self.clock_msg)
+
+    def publish(self, samples: list, state: Any, t_sim: float) -> None:
+        # Sample capture times are sim times (seconds since the endpoint started); ground truth at 100 Hz.
         for s in samples:
-            self.pose_pub.publish(self.convert.pose_msg(s.capture_time_s + t0 + self.offset_s, s.position_m,
-                                                        s.quaternion))
-        if samples:
-            self.truth_pub.publish(self.convert.odometry_msg(t_mono + self.offset_s, state.rigid_body()))
+            self.pose_pub.publish(self.convert.pose_msg(s.capture_time_s, s.position_m, s.quaternion))
+        if samples and t_sim - self._truth_t >= 0.0099:
+            self._truth_t = t_sim
+            self.truth_pub.publish(self.convert.odometry_msg(t_sim, state.rigid_body()))
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -166,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("now", True))
     signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("now", True))
+    print(f"fc_endpoint up: {link.url} (port {link.local_port}, sim {args.sim}{', ros' if ros else ''})", flush=True)
     _emit("event", {"t": 0.0, "text": f"flight computer on {link.url}" + (" (signed)" if key else ""),
                     "port": link.local_port})
     dt = 0.002
@@ -173,6 +185,9 @@ def run(args: argparse.Namespace) -> int:
     next_status = t0
     n_events = 0
     late_ticks = 0
+    skipped_s = 0.0
+    max_catch_up_s = 0.02
+    max_ticks = int(max_catch_up_s / dt) + 1
     try:
         while not stop["now"]:
             now = time.monotonic()
@@ -183,25 +198,35 @@ def run(args: argparse.Namespace) -> int:
                 now = time.monotonic()
             for msg in link.receive():
                 fc.handle(msg, now)
-            if now >= next_tick:
-                if now - next_tick > 0.02:
-                    late_ticks += 1
-                    next_tick = now  # do not try to catch up a stall (real time, not lockstep)
+            # The vehicle's time advances with the wall clock: after a stall of this process the missed
+            # 2 ms ticks are run at once (up to max_catch_up_s), so plant time, mocap stamps and /clock stay
+            # on the wall clock -- physics does not pause because a computer was busy.
+            ticks = 0
+            while now >= next_tick and ticks < max_ticks:
+                t_k = next_tick
                 next_tick += dt
+                ticks += 1
                 state = sim.state if sim is not None else rest
-                cmd = fc.command(now, state)
+                if ros is not None and (ticks == 1 or now < next_tick):
+                    ros.clock(t_k - t0)  # during a catch-up burst only the first and last ticks
+                cmd = fc.command(t_k, state)
                 if sim is not None:
-                    sim.tick(now, cmd, fc.armed, dt)
-                    samples = sim.mocap.poll(now - t0, sim.state.position_m, sim.state.quaternion)
+                    sim.tick(t_k, cmd, fc.armed, dt)
+                    samples = sim.mocap.poll(t_k - t0, sim.state.position_m, sim.state.quaternion)
                     if ros is not None:
-                        ros.publish(samples, sim.state, now, t0)
-                    out = fc.outgoing(now, sim.state, sim.accel, sim.state.angular_velocity_rad_s,
+                        ros.publish(samples, sim.state, t_k - t0)
+                    out = fc.outgoing(t_k, sim.state, sim.accel, sim.state.angular_velocity_rad_s,
                                       vehicle.motor.battery_voltage_V, sim.state.rotor_speed_rad_s)
                 else:
-                    out = fc.outgoing(now, rest, np.array([0.0, 0.0, 9.81]), np.zeros(3),
+                    out = fc.outgoing(t_k, rest, np.array([0.0, 0.0, 9.81]), np.zeros(3),
                                       vehicle.motor.battery_voltage_V, np.zeros(vehicle.rotor_count))
                 for m in out:
                     link.send(m)
+            if ticks > 1:
+                late_ticks += ticks - 1
+            if now - next_tick > max_catch_up_s:
+                skipped_s += now - next_tick
+                next_tick = now  # beyond the catch-up budget: skip (counted)
             for t_ev, text in fc.events[n_events:]:
                 _emit("event", {"t": round(t_ev - t0, 4), "text": text, "mode": fc.mode, "armed": fc.armed})
             n_events = len(fc.events)
@@ -214,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
                     "position_m": [round(float(x), 4) for x in st.position_m],
                     "frames_received": link.frames_received, "frames_bad": link.frames_bad,
                     "frames_unknown": link.frames_unknown, "frames_rejected_signature": link.frames_rejected_signature,
-                    "late_ticks": late_ticks, **fc.counters, "link_error": link.last_error})
+                    "late_ticks": late_ticks, "skipped_s": round(skipped_s, 3), **fc.counters, "link_error": link.last_error})
     finally:
         link.close()
         if ros is not None:

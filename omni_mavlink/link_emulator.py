@@ -8,7 +8,7 @@ serial device (``serial:/dev/pts/N[:BAUD]``, e.g. one end of a ``socat`` pty pai
 is emulated end to end: bridge <-> pty pair <-> emulator <-> pty pair <-> endpoint.  Bytes are relayed
 as read (datagrams stay whole); nothing is parsed, so malformed frames pass through like on a radio.
 
-Stdout: a JSON line per second with the counters of both directions.
+Stdout: a JSON line every 5 s with the counters of both directions.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("now", True))
     signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("now", True))
     t0 = time.monotonic()
-    next_report = t0 + 1.0
+    next_report = t0 + 5.0
     print(json.dumps({"event": f"relaying {a.url} <-> {b.url}", "a_port": a.local_port, "b_port": b.local_port}),
           flush=True)
     try:
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
             for chunk in b_to_a.pop(now):
                 a.send_bytes(chunk)
             if now >= next_report:
-                next_report = now + 1.0
+                next_report = now + 5.0
                 print(json.dumps({"a_to_b": _counters(a_to_b), "b_to_a": _counters(b_to_a)}), flush=True)
     finally:
         a.close()

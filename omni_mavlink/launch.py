@@ -1,0 +1,390 @@
+"""``omni launch --link mavlink [--fc-url URL]``: the offboard graph flying through the MAVLink link.
+
+For cmd_launch (owned by the graph engineer) this module offers:
+
+* :func:`add_arguments(parser)` -- the link options (``--fc-url``, ``--link-transport``, ``--link-latency``,
+  ``--link-loss``, ``--link-baud``, ``--signing-key``, ``--mavlink-profile``, ``--start-delay``);
+* :func:`graph_options(args)` -- keyword arguments for :class:`omni_bringup.graph.Graph`: the offboard
+  nodes only (mocap_bridge, trajectory, position_controller, attitude_controller), realtime, and the
+  per-node overrides of link mode;
+* :func:`processes(args)` -> list of :class:`LinkProcess` (name, argv): what to start besides the graph;
+* :func:`run(args)` -- all of it supervised (start, wait, stop on Ctrl-C or ``--duration``), printing
+  a summary (figure RMSE from ``sim/ground_truth`` in sim).
+
+Without ``--fc-url`` (sim): ``fc_endpoint`` (FC + 500 Hz rate loop + plant, publishing ``mocap/pose``,
+``sim/ground_truth`` and ``/clock``) behind a ``link_emulator`` with the latency / loss / baud rate
+asked for (UDP, or a serial pseudo-terminal pair made with socat), and the ``mavlink_bridge`` node.
+Default latency: the profile's ``latency_s - mocap_delay_s`` (29 ms for ``paper``), so pose capture to
+command on board is the paper's 39 ms.  The trajectory starts ``--start-delay`` s after the clock (the
+vehicle is armed and hovering by then).
+
+With ``--fc-url URL``: only the bridge node towards the real flight computer at URL, the graph on wall
+time (no ``/clock``); poses from a real mocap source (``-p mocap_bridge.source=qtm`` etc.).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+OFFBOARD_NODES = ("mocap_bridge", "trajectory", "position_controller", "attitude_controller")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class LinkProcess:
+    name: str
+    argv: list[str]
+    setup: list[list[str]] = field(default_factory=list)  # helper commands started first (socat)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("MAVLink link (--link mavlink)")
+    g.add_argument("--fc-url", default=None, help="external flight computer (udpout:HOST:PORT, serial:DEV:BAUD); "
+                                                  "default: the emulated fc_endpoint")
+    g.add_argument("--link-transport", choices=("udp", "serial"), default="udp",
+                   help="emulated link: UDP, or a serial pty pair (socat)")
+    g.add_argument("--link-latency", type=float, default=None,
+                   help="one-way latency s (default: profile latency - mocap delay, 0.029 for paper)")
+    g.add_argument("--link-loss", type=float, default=0.0, help="frame loss probability")
+    g.add_argument("--link-baud", type=float, default=0.0, help="bit/s, 0 = unlimited")
+    g.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (both ends)")
+    g.add_argument("--mavlink-profile", choices=("rates_thrust_body", "px4_attitude_thrust_body"),
+                   default="rates_thrust_body")
+    g.add_argument("--start-delay", type=float, default=8.0, help="s of sim time before the trajectory starts")
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _latency(args: Any) -> float:
+    if getattr(args, "link_latency", None) is not None:
+        return float(args.link_latency)
+    from omni_sim.runner import PROFILES
+
+    p = PROFILES[getattr(args, "profile", "paper") or "paper"]
+    return max(0.0, p.latency_s - p.mocap_delay_s)
+
+
+def graph_options(args: Any) -> dict[str, Any]:
+    """Keyword arguments for omni_bringup.graph.Graph in link mode."""
+    overrides: dict[str, dict[str, Any]] = {"trajectory": {"start_time_s": float(args.start_delay)}}
+    if getattr(args, "fc_url", None):
+        for node in OFFBOARD_NODES:
+            overrides.setdefault(node, {})["use_sim_time"] = False
+    else:
+        overrides["mocap_bridge"] = {"observer.prediction_horizon_s": _latency(args)}
+    return {"nodes": OFFBOARD_NODES, "time_mode": "realtime", "overrides": overrides}
+
+
+def overrides_params_file(overrides: dict[str, dict[str, Any]], scenario: str) -> str:
+    """The link-mode values as a params file with ``/**/<node>`` sections, loaded after the others.
+
+    A bare ``-p key:=value`` is a wildcard override, which rcl ranks below a node's own section in a
+    params file (``/**/trajectory: scenario: hover`` in control.yaml wins over ``-p scenario:=figure8``);
+    a later file with the same node sections does win.
+    """
+    import yaml
+
+    def nest(values: dict[str, Any]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in values.items():
+            parts = key.split(".")
+            d = out
+            for part in parts[:-1]:
+                d = d.setdefault(part, {})
+            d[parts[-1]] = value
+        return out
+
+    values = {node: dict(v) for node, v in overrides.items()}
+    values.setdefault("trajectory", {})["scenario"] = scenario
+    doc = {f"/**/{node}": {"ros__parameters": nest(v)} for node, v in values.items()}
+    path = Path(tempfile.mkdtemp(prefix="omni-link-")) / "link_overrides.yaml"
+    path.write_text("# omni_mavlink.launch: link-mode parameters\n" + yaml.safe_dump(doc, sort_keys=False))
+    return str(path)
+
+
+def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
+    """The link-mode processes besides the graph's nodes, in start order."""
+    ns = namespace or getattr(args, "namespace", "/omni") or "/omni"
+    py = sys.executable
+    out: list[LinkProcess] = []
+    bridge_params = ["-p", f"mavlink.profile:={args.mavlink_profile}"]
+    if args.signing_key:
+        bridge_params += ["-p", f"link.signing_key_file:={args.signing_key}"]
+    if args.fc_url:
+        url = args.fc_url
+    else:
+        fc_port = _free_udp_port()
+        fc = [py, "-m", "omni_mavlink.fc_endpoint", "--url", f"udpin:127.0.0.1:{fc_port}", "--ros", "--namespace", ns,
+              "--scenario", getattr(args, "scenario", "figure8") or "figure8",
+              "--profile", getattr(args, "profile", "paper") or "paper"]
+        if args.signing_key:
+            fc += ["--signing-key", args.signing_key]
+        out.append(LinkProcess("fc_endpoint", fc))
+        emu = [py, "-m", "omni_mavlink.link_emulator", "--b", f"udpout:127.0.0.1:{fc_port}",
+               "--latency", repr(_latency(args)), "--loss", repr(args.link_loss), "--baud", repr(args.link_baud)]
+        setup: list[list[str]] = []
+        if args.link_transport == "serial":
+            if shutil.which("socat") is None:
+                raise ValueError("--link-transport serial needs socat (apt-get install socat)")
+            tmp = Path(tempfile.mkdtemp(prefix="omni_link_"))
+            a, b = tmp / "bridge_tty", tmp / "radio_tty"
+            setup.append(["socat", f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"])
+            baud = int(args.link_baud) if args.link_baud else 115200
+            emu += ["--a", f"serial:{b}:{baud}"]
+            url = f"serial:{a}:{baud}"
+        else:
+            em_port = _free_udp_port()
+            emu += ["--a", f"udpin:127.0.0.1:{em_port}"]
+            url = f"udpout:127.0.0.1:{em_port}"
+        out.append(LinkProcess("link_emulator", emu, setup))
+        if args.link_baud and args.link_baud < 200_000:
+            # A radio: keep the uplink inside its budget (setpoints only; our FC needs no odometry).
+            bridge_params += ["-p", "mavlink.odometry_rate_hz:=0.0"]
+    argv = [py, "-m", "omni_mavlink.bridge_node", "--ros-args", "-r", f"__ns:={ns}", "-p", f"link.url:={url}",
+            *bridge_params]
+    if not args.fc_url:
+        argv += ["-p", "use_sim_time:=false"]
+    out.append(LinkProcess("mavlink_bridge", argv))
+    return out
+
+
+class _Supervisor:
+    """Start LinkProcesses, prefix their output, stop them in reverse order."""
+
+    def __init__(self, env: dict[str, str], output=sys.stdout) -> None:
+        self.env = env
+        self.output = output
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.lines: dict[str, list[str]] = {}
+
+    def start(self, lp: LinkProcess) -> None:
+        for cmd in lp.setup:
+            self.procs.append((f"{lp.name}:setup", subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
+                                                                     stderr=subprocess.DEVNULL,
+                                                                     start_new_session=True)))
+            time.sleep(0.3)
+        p = subprocess.Popen(lp.argv, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             bufsize=1, start_new_session=True)
+        self.procs.append((lp.name, p))
+        self.lines[lp.name] = []
+        threading.Thread(target=self._read, args=(lp.name, p), daemon=True).start()
+
+    def _read(self, name: str, p: subprocess.Popen) -> None:
+        for raw in p.stdout:
+            line = raw.rstrip("\n")
+            self.lines[name].append(line)
+            if len(self.lines[name]) > 2000:
+                del self.lines[name][:1000]
+            if self.output is not None and not line.startswith('{"status"'):
+                self.output.write(f"[{name}] {line}\n")
+                self.output.flush()
+
+    def exited(self) -> list[tuple[str, int]]:
+        return [(n, p.returncode) for n, p in self.procs if p.poll() is not None]
+
+    def stop(self) -> None:
+        for _name, p in reversed(self.procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 5.0
+        for _name, p in reversed(self.procs):
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
+    """Start the offboard graph + link processes; run until Ctrl-C, a process ends, or ``duration_s``."""
+    from omni_bringup.graph import Graph, default_params_files
+
+    duration_s = duration_s if duration_s is not None else getattr(args, "duration", None)
+    opts = graph_options(args)
+    link_procs = processes(args)
+    scenario = getattr(args, "scenario", "figure8") or "figure8"
+    files = list(getattr(args, "params", None) or default_params_files())
+    files.append(overrides_params_file(opts["overrides"], scenario))
+    graph = Graph(namespace=getattr(args, "namespace", "/omni") or "/omni", params_files=files,
+                  scenario=getattr(args, "scenario", "figure8") or "figure8",
+                  profile=getattr(args, "profile", "paper") or "paper", output=output,
+                  domain_id=getattr(args, "domain_id", None), **opts)
+    sup = _Supervisor(graph.env, output)
+    monitor = None
+    code = 0
+    try:
+        for lp in link_procs:
+            sup.start(lp)
+        graph.start()
+        if not args.fc_url:
+            monitor = _TruthMonitor(graph.env, graph.namespace, getattr(args, "scenario", "figure8") or "figure8",
+                                    float(args.start_delay))
+        t0 = time.monotonic()
+        while True:
+            if graph.poll() or sup.exited():
+                for name, rc in sup.exited():
+                    print(f"[omni] {name} stopped (exit code {rc})", file=output)
+                if graph.exited:
+                    print(f"[omni] {graph.describe_exit()}", file=output)
+                code = 1
+                break
+            if duration_s and time.monotonic() - t0 > duration_s:
+                break
+            if monitor is not None and monitor.done():
+                break
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        graph.stop()
+        sup.stop()
+        last = next((l for l in reversed(sup.lines.get("fc_endpoint", [])) if l.startswith('{"status"')), None)
+        if last and output is not None:
+            print(f"[omni] fc_endpoint at the end: {last}", file=output)
+        if monitor is not None:
+            summary = monitor.summary()
+            monitor.close()
+            if output is not None:
+                for h in monitor.history[:-1]:
+                    print(f"[omni] link flight so far: t {h.get('t_max_s', 0):.1f} s, error "
+                          f"{h.get('last_position_error_m', 0):.3f} m / {h.get('last_attitude_error_rad', 0):.3f} rad",
+                          file=output)
+                print(f"[omni] link flight: {summary}", file=output)
+            run.last_summary = summary  # type: ignore[attr-defined]
+    return code
+
+
+class _TruthMonitor:
+    """Subscribes sim/ground_truth in a child process-free thread and scores it against the scenario."""
+
+    def __init__(self, env: dict[str, str], namespace: str, scenario: str, start_s: float) -> None:
+        self.script = [sys.executable, "-m", "omni_mavlink.launch", "--_monitor", namespace, scenario, repr(start_s)]
+        self.proc = subprocess.Popen(self.script, env=env, stdout=subprocess.PIPE, text=True, start_new_session=True)
+        self.result: dict | None = None
+        self.history: list[dict] = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        import json
+
+        for line in self.proc.stdout:
+            if line.startswith("{"):
+                self.result = json.loads(line)
+                self.history.append(self.result)
+
+    def done(self) -> bool:
+        return self.result is not None and self.result.get("complete", False)
+
+    def summary(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self._t.join(2.0)
+        return self.result or {"error": "no ground truth received"}
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+
+
+def _monitor_main(namespace: str, scenario: str, start_s: float) -> int:
+    """Child process: RMSE of sim/ground_truth against the scenario over its duration (stdout JSON)."""
+    import json
+
+    import numpy as np
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+
+    from omni_bringup import convert, topics
+    from omni_model.rotation import rotation_angle
+    from omni_position_ctrl.trajectory import make_scenario
+
+    traj = make_scenario(scenario)
+    rclpy.init()
+    node = rclpy.create_node("link_flight_monitor", namespace=namespace)
+    errs: list[tuple[float, float, float]] = []
+
+    def on_truth(msg) -> None:
+        decoded = convert.state_from_odometry(msg)
+        if decoded is None:
+            return
+        t, state = decoded
+        tt = t - start_s
+        if 0.0 <= tt <= traj.duration_s:
+            ref = traj.sample(tt)
+            errs.append((tt, float(np.linalg.norm(state.position_m - ref.position_m)),
+                         rotation_angle(state.quaternion, ref.quaternion)))
+
+    node.create_subscription(topics.msg_class(topics.topic("sim/ground_truth").msg_type), "sim/ground_truth",
+                             on_truth, qos_profile_sensor_data)
+
+    def report(complete: bool) -> None:
+        if errs:
+            e = np.array(errs)
+            print(json.dumps({"complete": complete, "samples": len(errs), "t_max_s": float(e[-1, 0]),
+                              "last_position_error_m": float(e[-1, 1]), "last_attitude_error_rad": float(e[-1, 2]),
+                              "rmse_position_m": float(np.sqrt(np.mean(e[:, 1] ** 2))),
+                              "rmse_attitude_rad": float(np.sqrt(np.mean(e[:, 2] ** 2))),
+                              "max_position_error_m": float(e[:, 1].max())}), flush=True)
+
+    try:
+        last = time.monotonic()
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if errs and errs[-1][0] >= traj.duration_s - 0.02:
+                report(True)
+                break
+            if time.monotonic() - last > 2.0:
+                last = time.monotonic()
+                report(False)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        report(bool(errs) and errs[-1][0] >= traj.duration_s - 0.02)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--_monitor"]:
+        return _monitor_main(argv[1], argv[2], float(argv[3]))
+    parser = argparse.ArgumentParser(prog="omni-link", description="offboard graph over the MAVLink link")
+    parser.add_argument("--scenario", default="figure8")
+    parser.add_argument("--profile", default="paper")
+    parser.add_argument("--namespace", default="/omni")
+    parser.add_argument("--params", nargs="+", default=None)
+    parser.add_argument("--domain-id", type=int, default=None)
+    parser.add_argument("--duration", type=float, default=None, help="s wall time (default: until the flight ends)")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except ValueError as error:
+        print(f"omni launch --link mavlink: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
