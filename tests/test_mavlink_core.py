@@ -229,3 +229,32 @@ def test_malformed_and_unknown_frames_are_counted_and_ignored():
         assert link.frames_bad >= 2 and link.frames_unknown == 1 and link.frames_received == 1
     finally:
         link.close()
+
+
+def test_px4_attitude_profile_sends_the_attitude_and_the_fc_closes_the_attitude_loop():
+    from omni_model.rotation import quat_from_axis_angle
+
+    br, fc, mb, mf = _pair(bp=BridgeParams(profile="px4_attitude_thrust_body"))
+    q_ref = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), 0.5)  # yaw 0.5 rad, ENU/FLU
+    br.set_attitude_setpoint(q_ref)
+    sent = []
+    t = 0.0
+    while t < 2.0:
+        br.set_rates_thrust(t, [0.0, 0.0, 8.75], [9.0, 9.0, 9.0])  # rates must be ignored in this profile
+        for m in br.tick(t):
+            if m.get_type() == "SET_ATTITUDE_TARGET":
+                sent.append(m)
+            for rx in _xfer([m], mb, mf):
+                fc.handle(rx, t)
+        fc.command(t, RigidBodyState())
+        for rx in _xfer(fc.outgoing(t, RigidBodyState()), mf, mb):
+            br.handle(rx, t)
+        t = round(t + 0.01, 6)
+    m = sent[-1]
+    assert m.type_mask == 32 | 1 | 2 | 4  # THRUST_BODY_SET | body rates ignored
+    assert np.allclose(m.q, frames.quat_enu_flu_to_ned_frd(q_ref), atol=1e-6)
+    assert fc.armed and fc.mode == OFFBOARD
+    c = fc.command(t, RigidBodyState())
+    # Level vehicle, reference yawed +0.5 rad about up: the onboard attitude loop (eq. 65) turns it left.
+    assert c.omega_cmd_rad_s[2] > 0.5 and abs(c.omega_cmd_rad_s[0]) < 1e-6 and abs(c.omega_cmd_rad_s[1]) < 1e-6
+    assert np.allclose(c.thrust_body_N, [0, 0, 8.75], atol=1e-5)

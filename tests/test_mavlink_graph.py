@@ -1,0 +1,52 @@
+"""`omni launch --link mavlink` in sim: offboard nodes -> mavlink_bridge -> link_emulator (29 ms) -> fc_endpoint.
+
+Real time on a shared machine: the bound is loose (hover within 5 cm); the figure-of-eight comparison
+with the topics flight is done deterministically in test_mavlink_flight.py.
+"""
+
+import argparse
+import io
+
+import pytest
+
+from omni_bringup.graph import free_domain_id
+from omni_mavlink import launch
+
+pytestmark = pytest.mark.graph
+
+
+def _args(**kw):
+    parser = argparse.ArgumentParser()
+    launch.add_arguments(parser)
+    args = parser.parse_args([])
+    args.scenario, args.profile, args.namespace, args.params, args.domain_id = "hover", "paper", "/omni", None, \
+        free_domain_id()
+    args.start_delay = 4.0
+    for k, v in kw.items():
+        setattr(args, k, v)
+    return args
+
+
+def test_processes_for_link_mode():
+    args = _args(link_latency=0.039, link_loss=0.01)
+    procs = launch.processes(args)
+    assert [p.name for p in procs] == ["fc_endpoint", "link_emulator", "mavlink_bridge"]
+    emu = procs[1].argv
+    assert emu[emu.index("--latency") + 1] == "0.039" and emu[emu.index("--loss") + 1] == "0.01"
+    fc_url = procs[0].argv[procs[0].argv.index("--url") + 1]
+    assert fc_url.startswith("udpin:127.0.0.1:") and emu[emu.index("--b") + 1] == fc_url.replace("udpin", "udpout")
+    ext = launch.processes(_args(fc_url="udpout:127.0.0.1:14580"))
+    assert [p.name for p in ext] == ["mavlink_bridge"] and "link.url:=udpout:127.0.0.1:14580" in ext[0].argv
+    opts = launch.graph_options(args)
+    assert opts["nodes"] == launch.OFFBOARD_NODES and opts["time_mode"] == "realtime"
+
+
+def test_hover_through_the_whole_link_graph():
+    out = io.StringIO()
+    code = launch.run(_args(), duration_s=90.0, output=out)
+    text = out.getvalue()
+    summary = launch.run.last_summary
+    assert code == 0, text[-3000:]
+    assert "[active] armed in OFFBOARD" in text
+    assert summary.get("complete"), summary
+    assert summary["rmse_position_m"] < 0.05, summary
