@@ -107,6 +107,7 @@ def _attainable(args: argparse.Namespace) -> dict[str, Any]:
         "worst_hover_thrust_direction": _rounded(summary.worst_hover_thrust_direction, 9),
         "hover_thrust_N": summary.hover_thrust_N,
         "rotor_thrust_bound_N": summary.rotor_thrust_bound_N,
+        "convex_set_attainable": summary.convex_set_attainable,
         "thrust_set_vertices": int(summary.thrust_set.vertices.shape[0]),
     }
     if args.plot:

@@ -292,6 +292,9 @@ class AttainableSummary:
     worst_hover_thrust_direction: np.ndarray
     hover_thrust_N: float
     rotor_thrust_bound_N: float
+    # True when V_conv is known to be attainable: f_min = 0 (V_conv = V), or
+    # the Claim of §II-E (block null space eq. 17-18 and f_max >= 7 f_min).
+    convex_set_attainable: bool
     thrust_set: PolytopeInradius = field(repr=False, compare=False)
 
 
@@ -303,7 +306,9 @@ def attainable_summary(vehicle, samples: int = 1000) -> AttainableSummary:
     hover = vehicle.hover_thrust_N
     hover_value, hover_direction = worst_thrust_direction(b, bound, hover, samples=samples)
     zero = torque_set_at_thrust(b, bound, np.zeros(3)).inradius
-    return AttainableSummary(thrust_set.inradius, hover_value, zero, hover_direction, hover, bound, thrust_set)
+    f_min, f_max = vehicle.rotor.f_min_N, vehicle.rotor.f_max_N
+    claim = f_min == 0.0 or (vehicle.null_space_groups is not None and f_max >= 7.0 * f_min)
+    return AttainableSummary(thrust_set.inradius, hover_value, zero, hover_direction, hover, bound, claim, thrust_set)
 
 
 # ---------------------------------------------------------------------------

@@ -201,3 +201,9 @@ def test_optimize_output_is_a_geometry_file_with_the_same_inradius(tmp_path, cap
     optimum = json.loads(capsys.readouterr().out)["r_max"]
     assert cli.main(["design", "inradius", "--geometry", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["inradius"] == pytest.approx(optimum, abs=1e-9)
+
+
+def test_convex_set_claim_holds_for_the_prototype(summary):
+    # §II-E Claim: f_max = 6.25 N >= 7 f_min = 1.05 N and the null space is eq. 17-18.
+    assert summary.convex_set_attainable
+    assert summary.rotor_thrust_bound_N == pytest.approx(6.25 - 2 * 0.15)
