@@ -728,7 +728,6 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
     for _ in range(_ROOT_MAX_ITER):
         g = 0.0   # sum sgn(y)|y|^1/2
         h = 0.0   # sum 1/(2|y|^1/2), the derivative of g
-        q = 0.0   # sum (1/(2|y|^1/2))^3, bounds the second derivative of g: |g''| <= 2 q
         kink = False
         for ai in a:
             y = ai + x
@@ -741,9 +740,7 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
             else:
                 kink = True
                 continue
-            u = 0.5 / r
-            h += u
-            q += u * u * u
+            h += 0.5 / r
         d = c_pow * g + slope_q * (x - phi_q)
         if d == 0.0:
             return x
@@ -771,8 +768,9 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
             dx_old = dx
             dx = step
             x = newton
-            # Newton's error after this step is about |J'''| step^2 / (2 J'') <= c_pow q step^2 / dd.
-            if c_pow * q * step * step <= _ROOT_ERR_TOL_N * dd and abs(step) < 1e-3:
+            # Newton's error after this step is about |J'''| step^2 / (2 J''); |J'''| <= 2 c_pow sum u^3
+            # <= 2 c_pow h^3 with u = 1/(2|y|^1/2) >= 0, a bound that needs no extra sum.
+            if c_pow * h * h * h * step * step <= _ROOT_ERR_TOL_N * dd and abs(step) < 1e-3:
                 return x
     return x
 
