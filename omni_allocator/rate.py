@@ -277,8 +277,6 @@ class OnboardRateLoop:
         self._last_speed = speed
         return result
 
-    TORQUE_PRIORITY = 30.0  # weight of the torque rows (per N m) against the force rows (per N)
-
     def _uncontrolled(self, speed: np.ndarray | None) -> np.ndarray:
         """Rotors whose thrust the ESC does not control now (see ``reversal_redistribution``)."""
         n = self.vehicle.rotor_count
@@ -294,8 +292,8 @@ class OnboardRateLoop:
         """Move the wrench the uncontrolled rotors miss (thrust deficit, reaction torque) to the others.
 
         The correction is the least-norm change of the controlled rotors' thrusts that produces it
-        (B_c^+ of eq. 73 for the controlled columns; a torque-first weighted least-squares fit when
-        fewer than six rotors are controlled); signs stay the allocator's (no new reversal),
+        (B_c^+ of eq. 73 for the controlled columns; a weighted least-squares fit when fewer than six
+        rotors are controlled); signs stay the allocator's (no new reversal),
         magnitudes stay within [f_min, f_max].  The uncontrolled rotors keep their commands, so they
         finish their reversal.
         """
@@ -310,9 +308,9 @@ class OnboardRateLoop:
             if n_ctrl >= 6 and np.linalg.matrix_rank(b_c, tol=1e-9) == 6:
                 pinv = np.linalg.pinv(b_c)
             else:
-                # Too few controlled rotors for the whole wrench: weighted least squares that puts the
-                # torque first (losing the attitude costs more than a brief thrust deficit).
-                weights = np.array([1.0, 1.0, 1.0] + [self.TORQUE_PRIORITY] * 3)
+                # Too few controlled rotors for the whole wrench: weighted least squares.
+                # Torque rows weighted by 1/arm length: 1 N of rotor thrust ~ 1 N m / arm (§VI-B note 7).
+                weights = np.array([1.0, 1.0, 1.0] + [1.0 / self.vehicle.rotor.arm_length_m] * 3)
                 pinv = np.linalg.pinv(weights[:, None] * b_c) * weights[None, :]
             if len(self._pinv_cache) < 256:
                 self._pinv_cache[key] = pinv

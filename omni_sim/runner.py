@@ -108,6 +108,7 @@ class SimConfig:
     geometric_gains: GeometricGains | None = None  # None: seed 003 §V defaults with rotor_compensation
     allocator_epsilon: float = 0.95
     allocator_hysteresis_s: float = 0.75
+    allocator_power_constraint: bool = True   # eq. 78
     plant_overrides: dict = field(default_factory=dict)
 
 
@@ -270,7 +271,8 @@ def run(config: SimConfig) -> SimResult:
 
     plant = Plant(vehicle, plant_params_for(profile, trajectory, config.plant_overrides))
     allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,
-                                 profile.thrust_efficacy, profile.torque_efficacy)
+                                 profile.thrust_efficacy, profile.torque_efficacy,
+                                 power_constraint=config.allocator_power_constraint)
     onboard = OnboardRateLoop(vehicle, allocator, config.rate_gains, law, geometric_gains,
                               dataclasses.replace(config.rate_loop_params, rate_hz=float(config.rate_loop_hz)))
     if profile.perfect_state:

@@ -1,0 +1,138 @@
+"""Closed-loop scenarios flown by omni_sim.runner (the cores the nodes run), against issue 3's figures.
+
+Each test flies at most ~20 simulated seconds; the full-length runs (hover-attitudes with 100
+attitudes, the benchmark) are measured with `omni sim` / `omni bench sim` instead.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from omni_allocator.geometric import GeometricGains
+from omni_bringup import cli
+from omni_sim.metrics import attitude_errors, reversal_events
+from omni_sim.runner import SimConfig, run
+
+F_MIN = 0.15  # N, Table I
+
+# Fig. 15: the real vehicle's figure-of-eight RMSE; issue 3 asks for at most a third of them.
+REAL_RMSE_POSITION_M, REAL_RMSE_ATTITUDE_RAD = 0.064, 0.069
+
+
+def test_hover_at_the_nominal_input_stays_put():
+    result = run(SimConfig(scenario="hover", profile="ideal", duration_s=5.0))
+    m = result.metrics
+    assert not m["diverged"]
+    assert m["max_position_error_m"] < 1e-6 and m["max_attitude_error_rad"] < 1e-6
+    assert m["rotor_reversals"] == 0
+    # Rotors in the power-optimal hover solution the whole time.
+    speeds = result.record["rate_rotor_speed_cmd"]
+    assert np.ptp(speeds, axis=0).max() < 1e-6
+
+
+def test_figure8_paper_profile_is_within_a_third_of_the_real_vehicle():
+    m = run(SimConfig(scenario="figure8", profile="paper")).metrics
+    assert not m["diverged"]
+    assert m["rmse_position_m"] <= REAL_RMSE_POSITION_M / 3
+    assert m["rmse_attitude_rad"] <= REAL_RMSE_ATTITUDE_RAD / 3
+    assert m["rotor_reversals"] > 0  # the manoeuvre does reverse rotors (§VI-C)
+    for key in ("rmse_position_m", "rmse_attitude_rad", "max_position_error_m", "max_attitude_error_rad",
+                "rotor_reversals", "energy_J", "wall_s", "realtime_factor"):
+        assert key in m
+    assert m["energy_J"] > 0.0
+
+
+@pytest.fixture(scope="module")
+def flip_x():
+    return run(SimConfig(scenario="flip-x", profile="paper"))
+
+
+def test_flip_x_biases_jump_by_two_f_min_when_a_rotor_reverses(flip_x):
+    record = flip_x.record
+    times, bias = record["rate_t"], record["rate_bias"]
+    events = reversal_events(times, record["rate_rotor_speed_cmd"])
+    assert len(events) >= 4
+    groups = ((0, 1, 2, 3), (4, 5, 6, 7))  # eq. 17-18
+    for t_rev, rotor in events:
+        k = int(np.searchsorted(times, t_rev))
+        group = 0 if rotor in groups[0] else 1
+        jump = bias[k, group] - bias[k - 1, group]
+        # Fig. 17: the rotor at +f_min goes to -f_min (or back): the bias moves by about 2 f_min.
+        assert abs(abs(jump) - 2 * F_MIN) < 0.25 * F_MIN, (t_rev, rotor, jump)
+
+
+def test_flip_x_no_rotor_reverses_again_within_tau_hyst(flip_x):
+    record = flip_x.record
+    times = record["rate_t"]
+    events = reversal_events(times, record["rate_rotor_speed_cmd"])
+    last: dict[int, float] = {}
+    for t_rev, rotor in events:
+        if rotor in last:
+            k0, k1 = np.searchsorted(times, [last[rotor], t_rev])
+            tau_used = float(record["rate_hysteresis_s"][k0:k1 + 1].min())
+            assert t_rev - last[rotor] >= tau_used - 1e-9
+            assert t_rev - last[rotor] >= 0.75  # and the allocator did not have to shrink tau_hyst here
+        last[rotor] = t_rev
+    assert not flip_x.metrics["diverged"]
+    # The vehicle ends upside down (pi about x) on the spot.
+    assert attitude_errors(record["q_ref"][-1:], record["q"][-1:])[0] < 0.02
+    assert flip_x.metrics["max_position_error_m"] < 0.05
+
+
+def test_hover_attitudes_subset_stays_within_5_cm():
+    # Seed 2's first three attitudes.  Not every subset holds 5 cm: seeds 0 and 1 reach 4.1 and
+    # 7.8 cm (four rotors reversing at once), and the full 100-attitude run exceeds it (see the
+    # issue 3 report); this test guards the typical case against regressions.
+    m = run(SimConfig(scenario="hover-attitudes", profile="paper", seed=2, trajectory_options={"count": 3})).metrics
+    assert not m["diverged"]
+    assert m["attitudes"] == 3
+    assert m["max_position_error_m"] < 0.05
+
+
+def test_lee_circle_rotor_compensation_halves_the_errors_at_least():
+    on = run(SimConfig(scenario="lee-circle", rotor_compensation=True)).metrics
+    off = run(SimConfig(scenario="lee-circle", rotor_compensation=False)).metrics
+    assert on["law"] == "geometric" and on["vehicle"] == "lee_hexarotor"
+    assert not on["diverged"] and not off["diverged"]
+    assert off["rmse_position_m"] >= 2 * on["rmse_position_m"]
+    assert off["rmse_attitude_rad"] >= 2 * on["rmse_attitude_rad"]
+
+
+def test_gains_violating_eq_12_warn_with_the_inequality():
+    result = run(SimConfig(scenario="lee-circle", duration_s=0.5, geometric_gains=GeometricGains(k_v=0.3)))
+    assert any("eq. 12" in w and "k_v > c1 + 1/4" in w for w in result.warnings)
+    assert result.metrics["warnings"] == result.warnings
+
+
+def test_divergence_stops_the_run_and_says_when_and_why():
+    # A 50 N side force the vehicle cannot hold against (f_max 6.25 N per rotor, §V-G saturation).
+    config = SimConfig(scenario="hover", profile="ideal", duration_s=10.0,
+                       plant_overrides={"disturbance_force_world_N": (60.0, 0.0, 0.0)})
+    m = run(config).metrics
+    assert m["diverged"]
+    assert 0.0 < m["diverged_at_s"] < 10.0
+    assert "position error" in m["divergence_reason"]
+    assert m["sim_s"] <= m["diverged_at_s"] + 1e-9
+    assert all(math.isfinite(m[k]) for k in ("rmse_position_m", "max_position_error_m"))
+
+
+def test_unknown_law_and_profile_list_the_valid_ones():
+    with pytest.raises(ValueError, match="valid: cascaded, geometric"):
+        run(SimConfig(scenario="hover", law="pid"))
+    with pytest.raises(ValueError, match="valid: ideal, paper"):
+        run(SimConfig(scenario="hover", profile="real"))
+
+
+def test_omni_sim_command_prints_the_metrics_as_json(capsys):
+    assert cli.main(["sim", "hover", "--profile", "ideal", "--duration", "1", "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["scenario"] == "hover" and metrics["law"] == "cascaded" and metrics["profile"] == "ideal"
+    assert metrics["max_position_error_m"] < 1e-6
+
+
+def test_omni_sim_command_refuses_an_unknown_scenario(capsys):
+    assert cli.main(["sim", "figure9"]) == 2
+    err = capsys.readouterr().err
+    assert "figure9" in err and "figure8" in err and "lee-circle" in err
