@@ -215,8 +215,12 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
     """Start the offboard graph + link processes; run until Ctrl-C, a process ends, or ``duration_s``."""
     from omni_bringup.graph import Graph, default_params_files
 
+    from omni_bringup.graph import parse_sets
+
     duration_s = duration_s if duration_s is not None else getattr(args, "duration", None)
     opts = graph_options(args)
+    for node, values in parse_sets(list(getattr(args, "set", None) or [])).items():  # omni launch -p NODE.K=V
+        opts["overrides"].setdefault(node, {}).update(values)
     link_procs = processes(args)
     scenario = getattr(args, "scenario", "figure8") or "figure8"
     files = list(getattr(args, "params", None) or default_params_files())
