@@ -50,7 +50,7 @@ class PlantNodeParams:
                                   default=1.0)
     seed: int = spec("seed of the sensor noise generators", "", 0, 2**31 - 1, default=0)
     wait_for_nodes: str = spec("lockstep: comma-separated names of further nodes (recorder, monitor) that must "
-                               "be up in the namespace before the run starts", default="")
+                               "be up (in this namespace or the root one) before the run starts", default="")
     start_settle_s: float = spec("lockstep: wall time to wait after the graph is connected before the first "
                                  "step (endpoint discovery settles; late samples would be missed by recorders)",
                                  "s", 0.0, 10.0, default=0.5)
@@ -215,8 +215,9 @@ class PlantNode(Node):
         wanted = [n.strip() for n in self.node_params.wait_for_nodes.split(",") if n.strip()]
         if wanted:
             ns = self.get_namespace().rstrip("/")
+            # In this namespace or the root one (a recorder is often started without one).
             present = {name for name, namespace in self.get_node_names_and_namespaces()
-                       if namespace.rstrip("/") == ns}
+                       if namespace.rstrip("/") in (ns, "")}
             missing += [f"node {n}" for n in wanted if n not in present]
         if not missing and self._connected_at is None:
             self._connected_at = time.monotonic()

@@ -1,0 +1,239 @@
+"""``omni fly <scenario> [--record DIR]``: launch the graph, wait until it is up, fly, record, stop, summarise.
+
+The flight lasts the scenario's duration (or ``--duration``) in simulation time: the plant stops
+advancing there (``end_time_s``).  With ``--record DIR`` an ``omni record`` process
+(omni_bringup.recorder, the bags engineer's) records every graph topic with sim-time stamps;
+in lockstep the plant waits for it before the first step, so the bag starts at t = 0.  The
+summary: position and attitude RMSE of the true state (``sim/ground_truth``) against the
+scenario's reference, the rate of every topic (by stamps, i.e. per simulated second), the rate
+loop's counters and the real-time factor.  :func:`fly` is what the graph tests call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from omni_bringup import topics
+
+RECORDER_NODE = "omni_recorder"
+MONITOR_NODE = "omni_monitor"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from omni_bringup.graph import add_graph_arguments
+
+    parser.add_argument("scenario", help="scenario to fly (hover, hover-attitudes, figure8, flip-x, lee-circle)")
+    parser.add_argument("--record", metavar="DIR", default=None, help="record every graph topic into this bag")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
+    add_graph_arguments(parser)
+
+
+def flight_metrics(truth: list[Any], scenario: str, t0_s: float = 0.0, t1_s: float | None = None,
+                   seed: int = 0) -> dict[str, float]:
+    """RMSE / max of position and attitude error of ground-truth messages against the scenario."""
+    from omni_bringup import convert
+    from omni_position_ctrl.trajectory import make_scenario
+    from omni_sim.metrics import attitude_errors, position_errors, rmse
+
+    trajectory = make_scenario(scenario, seed=seed)
+    rows_p, rows_q, refs_p, refs_q = [], [], [], []
+    for msg in truth:
+        t = convert.time_s(msg.header.stamp)
+        if t < t0_s or (t1_s is not None and t > t1_s):
+            continue
+        decoded = convert.state_from_odometry(msg)
+        if decoded is None:
+            continue
+        ref = trajectory.sample(min(t, trajectory.duration_s))
+        rows_p.append(decoded[1].position_m)
+        rows_q.append(decoded[1].quaternion)
+        refs_p.append(ref.position_m)
+        refs_q.append(ref.quaternion)
+    if not rows_p:
+        return {"samples": 0}
+    ep = position_errors(np.array(refs_p), np.array(rows_p))
+    eq = attitude_errors(np.array(refs_q), np.array(rows_q))
+    return {"samples": len(rows_p), "rmse_position_m": rmse(ep), "max_position_error_m": float(np.max(ep)),
+            "rmse_attitude_rad": rmse(eq), "max_attitude_error_rad": float(np.max(eq))}
+
+
+def topic_rates(stamps: dict[str, list[int]], t0_s: float, t1_s: float) -> dict[str, dict[str, float]]:
+    """Per topic: messages per simulated second with stamps in [t0, t1) against the nominal rate."""
+    out = {}
+    for name, spec in topics.TOPICS.items():
+        got = [s * 1e-9 for s in stamps.get(name, [])]
+        n = len({s for s in got if t0_s <= s < t1_s})
+        rate = n / (t1_s - t0_s) if t1_s > t0_s else 0.0
+        out[name] = {"rate_hz": round(rate, 2), "nominal_hz": spec.rate_hz,
+                     "within_5_percent": bool(abs(rate - spec.rate_hz) <= 0.05 * spec.rate_hz)}
+    return out
+
+
+def _start_recorder(bag: str, graph: Any, scenario: str) -> subprocess.Popen:
+    ns = graph.namespace
+    names = [t if t.startswith("/") else f"{ns}/{t}" for t in topics.RECORDED]
+    argv = [sys.executable, "-m", "omni_bringup.cli", "record", bag, *names, "--use-sim-time", "--overwrite",
+            "--namespace", ns, "--time", graph.time_mode, "--meta", f"scenario={scenario}",
+            "--meta", f"time_mode={graph.time_mode}", "--meta", f"namespace={ns}"]
+    return subprocess.Popen(argv, env=graph.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+
+
+def fly(
+    scenario: str,
+    *,
+    record_dir: str | None = None,
+    duration_s: float | None = None,
+    namespace: str = topics.DEFAULT_NAMESPACE,
+    params_files: list[str] | None = None,
+    time_mode: str = "lockstep",
+    profile: str | None = "paper",
+    law: str | None = None,
+    overrides: dict[str, dict[str, Any]] | None = None,
+    domain_id: int | None = None,
+    timeout_s: float = 600.0,
+    output: Any = None,
+    keep: tuple[str, ...] = ("sim/ground_truth", "rate_loop/status"),
+    actions: list[tuple[float, Callable[[Any], None]]] | None = None,
+    progress: Callable[[float, float], None] | None = None,
+) -> dict[str, Any]:
+    """Fly ``scenario`` through the graph; returns the summary (and the kept messages under ``_messages``).
+
+    ``actions``: (sim time s, fn(param_client)) run once the simulation passes that time --
+    e.g. a parameter change in flight.
+    """
+    from omni_bringup.graph import Graph, free_domain_id
+    from omni_bringup.monitor import Monitor
+    from omni_position_ctrl.trajectory import make_scenario
+
+    duration = float(duration_s if duration_s is not None else make_scenario(scenario).duration_s)
+    domain = free_domain_id() if domain_id is None else domain_id
+    plant_overrides = dict((overrides or {}).get("plant", {}))
+    waits = [MONITOR_NODE] + ([RECORDER_NODE] if record_dir else [])
+    plant_overrides.setdefault("wait_for_nodes", ",".join(waits))
+    all_overrides = {**(overrides or {}), "plant": plant_overrides}
+    graph = Graph(namespace=namespace, params_files=params_files, time_mode=time_mode, scenario=scenario,
+                  profile=profile, law=law, overrides=all_overrides, domain_id=domain, output=output,
+                  end_time_s=duration)
+    lockstep = time_mode == "lockstep"
+    monitor = Monitor(graph.namespace, keep=keep, lockstep=lockstep, node_name=MONITOR_NODE, domain_id=domain)
+    recorder = _start_recorder(record_dir, graph, scenario) if record_dir else None
+    client = None
+    summary: dict[str, Any] = {"scenario": scenario, "time_mode": time_mode, "profile": profile,
+                               "namespace": graph.namespace, "domain_id": domain, "duration_s": duration}
+    pending = sorted(actions or [], key=lambda a: a[0])
+    try:
+        graph.start()
+        start = time.monotonic()
+        if not graph.wait_up(timeout_s=min(120.0, timeout_s), report=output is not None):
+            raise RuntimeError(f"graph did not come up: {graph.describe_exit() or 'up: ' + ', '.join(graph.up())}")
+        summary["graph_up_s"] = round(time.monotonic() - start, 2)
+        fly_start = None
+        last_progress = 0.0
+        while True:
+            now_sim = monitor.sim_time_s()
+            if fly_start is None and monitor.latest_stamp("/clock") is not None:
+                fly_start = time.monotonic()
+            if graph.poll():
+                raise RuntimeError(graph.describe_exit())
+            while pending and now_sim >= pending[0][0]:
+                if client is None:
+                    from omni_bringup.param_client import ParamClient
+
+                    client = ParamClient(graph.namespace, domain_id=domain)
+                pending.pop(0)[1](client)
+            if now_sim >= duration - 1e-9:
+                break
+            if time.monotonic() - start > timeout_s:
+                raise RuntimeError(f"flight not finished after {timeout_s:.0f} s (sim t = {now_sim:.2f} s)")
+            if progress is not None and time.monotonic() - last_progress >= 2.0:
+                last_progress = time.monotonic()
+                progress(now_sim, duration)
+            time.sleep(0.02)
+        wall = time.monotonic() - (fly_start or start)
+        summary.update(flight_wall_s=round(wall, 2), rtf=round(duration / wall, 3) if wall > 0 else None)
+        time.sleep(0.5)  # the last messages reach the monitor and the recorder
+    finally:
+        if client is not None:
+            client.close()
+        if recorder is not None and recorder.poll() is None:
+            import signal
+
+            recorder.send_signal(signal.SIGINT)
+            try:
+                out, _ = recorder.communicate(timeout=30)
+                summary["recorder_output"] = out.strip().splitlines()[-3:] if out else []
+            except subprocess.TimeoutExpired:
+                recorder.kill()
+        graph.stop()
+        stamps, _, messages = monitor.snapshot()
+        monitor.close()
+    summary["node_exits"] = graph.describe_exit() or None
+    summary.update(flight_metrics(messages.get("sim/ground_truth", []), scenario))
+    summary["rates"] = topic_rates(stamps, 0.2, max(0.4, duration - 0.2))
+    status = messages.get("rate_loop/status", [])
+    if status:
+        last = status[-1]
+        summary["rate_loop"] = {"ticks": int(last.ticks), "missed_deadlines": int(last.missed_deadlines),
+                                "rejected_inputs": int(last.rejected_inputs), "safe_hold": bool(last.safe_hold),
+                                "reason": last.reason}
+    if record_dir:
+        summary["bag"] = str(record_dir)
+    summary["_messages"] = messages
+    summary["_stamps"] = stamps
+    return summary
+
+
+def run(args: argparse.Namespace) -> int:
+    from omni_bringup.graph import parse_sets
+    from omni_position_ctrl.trajectory import SCENARIOS
+
+    if args.scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {args.scenario!r}; valid: {', '.join(SCENARIOS)}")
+
+    def progress(t: float, total: float) -> None:
+        frac = min(1.0, t / total) if total else 1.0
+        print(f"[omni] flying {args.scenario} [{'#' * int(30 * frac):.<30}] t = {t:6.2f} / {total:.2f} s",
+              flush=True)
+
+    try:
+        summary = fly(args.scenario, record_dir=args.record, duration_s=args.duration, namespace=args.namespace,
+                      params_files=args.params, time_mode=args.time_mode, profile=args.profile or None,
+                      law=args.law, overrides=parse_sets(args.set), domain_id=args.domain_id,
+                      timeout_s=args.timeout, output=None if args.quiet or args.json else sys.stdout,
+                      progress=None if args.json else progress)
+    except RuntimeError as error:
+        print(f"omni fly: {error}", file=sys.stderr)
+        return 1
+    public = {k: v for k, v in summary.items() if not k.startswith("_")}
+    if args.json:
+        print(json.dumps(public, indent=2, default=str))
+        return 0
+    print(f"[omni] {args.scenario}: {public['duration_s']:.2f} s simulated in {public.get('flight_wall_s')} s "
+          f"({public.get('rtf')}x real time, {args.time_mode})")
+    if "rmse_position_m" in public:
+        print(f"[omni] RMSE position {public['rmse_position_m'] * 1e3:.1f} mm (max "
+              f"{public['max_position_error_m'] * 1e3:.1f} mm), attitude {np.degrees(public['rmse_attitude_rad']):.2f}"
+              f" deg (max {np.degrees(public['max_attitude_error_rad']):.2f} deg)")
+    off = [f"{name} {r['rate_hz']:g}/{r['nominal_hz']:g} Hz" for name, r in public["rates"].items()
+           if not r["within_5_percent"]]
+    print("[omni] every topic at its nominal rate (+-5 %)" if not off else f"[omni] off-rate topics: {'; '.join(off)}")
+    if "rate_loop" in public:
+        r = public["rate_loop"]
+        print(f"[omni] rate loop: {r['ticks']} ticks, {r['missed_deadlines']} missed deadlines, "
+              f"{r['rejected_inputs']} rejected inputs{', SAFE HOLD: ' + r['reason'] if r['safe_hold'] else ''}")
+    if args.record:
+        print(f"[omni] bag: {args.record}")
+    return 0
