@@ -99,6 +99,7 @@ class _RecorderProcess:
         self.sim_time_s = 0.0
         self.messages = 0
         self.subscribed: list[str] = []
+        self.ready = threading.Event()
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -108,7 +109,9 @@ class _RecorderProcess:
         for line in self.proc.stdout:
             line = line.rstrip("\n")
             self.lines.append(line)
-            if line.startswith("[record]"):
+            if line.startswith("[record] ready"):
+                self.ready.set()
+            elif line.startswith("[record]"):
                 parts = line.split()
                 try:
                     self.sim_time_s = float(parts[parts.index("t") + 1])
@@ -171,10 +174,14 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, durat
         if "Traceback" in line or "[ERROR]" in line:
             node_errors.append(f"[{node}] {line}")
 
-    # Give the recorder a head start so its subscriptions exist before the first step.
-    time.sleep(1.0)
+    # The recorder subscribes first, and the lockstep plant waits until it sees the recorder
+    # node (wait_for_nodes) before the first step: the bag starts at t = 0.
+    if not recorder.ready.wait(timeout=60.0):
+        recorder.stop()
+        raise RuntimeError("recorder did not start: " + " | ".join(recorder.lines[-5:]))
     g = graphmod.Graph(namespace=ns, time_mode="lockstep", scenario=scenario, profile=profile,
-                       domain_id=domain, output=None, on_line=on_line, end_time_s=duration_s)
+                       domain_id=domain, output=None, on_line=on_line, end_time_s=duration_s,
+                       overrides={"plant": {"wait_for_nodes": "omni_recorder"}})
     start = time.monotonic()
     facts: dict = {"scenario_duration_s": duration_s, "domain_id": domain}
     try:

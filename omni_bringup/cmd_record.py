@@ -55,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
         custom[key] = value
     result = record(args.bag, topics, duration_s=args.duration, use_sim_time=args.use_sim_time,
                     overwrite=args.overwrite, progress_period_s=args.progress, custom_data=custom,
-                    known=graph_topics(args.namespace, lockstep=args.time_mode == "lockstep"))
+                    known=graph_topics(args.namespace, lockstep=args.time_mode == "lockstep"),
+                    node_namespace=args.namespace)
     size = sum(f.stat().st_size for f in Path(args.bag).glob("*.mcap"))
     print(f"recorded {result['messages']} messages, {size / 1024:.1f} KiB, into {args.bag}")
     for topic, n in sorted(result["counts"].items()):

@@ -136,10 +136,11 @@ def _flatten(msg: Any, prefix: str = "") -> dict[str, Any]:
 
 
 def _stamp_ns(msg: Any) -> int | None:
-    header = getattr(msg, "header", None)
-    if header is None:
+    """Header stamp (or the time of a rosgraph_msgs/Clock) in ns; None for unstamped messages."""
+    stamp = getattr(getattr(msg, "header", None), "stamp", None) or getattr(msg, "clock", None)
+    if stamp is None:
         return None
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def _node_class(module_name: str):
@@ -241,6 +242,8 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
         captured: dict[str, list[Any]] = defaultdict(list)
 
         def capture(pub, msg):
+            if pub.topic_name in IGNORED_TOPICS:  # parameter events of the declarations
+                return
             if isinstance(msg, bytes):
                 msg = deserialize_message(msg, pub.msg_type)
             captured[pub.topic_name].append(msg)

@@ -76,9 +76,13 @@ class Recorder(Node):
         discovery_period_s: float = 0.1,
         use_sim_time: bool = False,
         known: dict[str, tuple[str, QoSProfile]] | None = None,
+        namespace: str = "",
     ):
+        # In the vehicle's namespace, so that a lockstep plant can wait for it (plant parameter
+        # wait_for_nodes: omni_recorder); the recorded topic names are absolute anyway.
         super().__init__(
             node_name,
+            namespace=namespace or None,
             parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=use_sim_time)],
         )
         self.writer = writer
@@ -205,6 +209,7 @@ def record(
     args: list[str] | None = None,
     custom_data: dict[str, str] | None = None,
     known: dict[str, tuple[str, QoSProfile]] | None = None,
+    node_namespace: str = "",
 ) -> dict:
     """Record until SIGINT/SIGTERM (or ``duration_s`` of wall time); returns per-topic counts.
 
@@ -216,8 +221,9 @@ def record(
     node = None
     executor = make_executor()
     try:
-        node = Recorder(writer, topics, use_sim_time=use_sim_time, known=known)
+        node = Recorder(writer, topics, use_sim_time=use_sim_time, known=known, namespace=node_namespace)
         executor.add_node(node)
+        print(f"[record] ready: {len(node._subs)} topics subscribed", flush=True)
         done = Future()
         start = last_print = time.monotonic()
 
