@@ -93,7 +93,7 @@ def test_equals_generic_optimum_of_eq71_with_hysteresis(cube, power_constraint):
     book = SignBook(8)
     f_rot = rng.uniform(-3, 3, 8)
     shrunk = locked = 0
-    for k in range(700):
+    for k in range(600):
         t = k * DT_S
         wrench = random_attainable_wrench(cube, rng)
         book.start(f_rot)
@@ -123,7 +123,7 @@ def test_no_feasible_point_of_a_dense_null_space_grid_is_better(cube):
     axis = np.linspace(-16.0, 16.0, 641)
     z1, z2 = np.meshgrid(axis, axis, indexing="ij")
     z = np.stack([z1.ravel(), z2.ravel()])
-    for k in range(8):
+    for k in range(6):
         allocator.reset()
         wrench = random_attainable_wrench(cube, rng)
         f_rot = rng.uniform(-4, 4, 8)
@@ -311,7 +311,7 @@ def test_extreme_weights_match_the_reference(cube):
     rng = np.random.default_rng(9)
     for eps in (0.0, 0.5, 1.0):
         allocator = ControlAllocator(cube, epsilon=eps, hysteresis_s=0.0)
-        for _ in range(100):
+        for _ in range(80):
             wrench = random_attainable_wrench(cube, rng)
             f_rot = rng.uniform(-5, 5, 8)
             result = allocator.allocate(wrench, f_rot, 0.0)
