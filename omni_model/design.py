@@ -435,9 +435,11 @@ def _equality_basis(design: TangentNormals, rng: np.random.Generator) -> np.ndar
     """Orthonormal (21, r) basis of the span of the Gram residual's Jacobian rows.
 
     With n_i ⊥ p_i the Gram matrix B~ B~^T is affine in (cos 2 theta_i,
-    sin 2 theta_i), so its residual always lies in a fixed subspace (r = 10
-    for every solid: trace and the antisymmetric part are constant); the
-    equality is then the r equations U^T c = 0.
+    sin 2 theta_i) and equals (N/3) I at z = 0 for a regular solid, so the
+    residual always lies in a fixed subspace (r = 10 for every solid: the
+    trace and the off-diagonal blocks' antisymmetric part are constant) and
+    the equality is the r equations U^T c = 0.  With a rotating group (two
+    tetrahedra) the span is simply larger; the caller checks the full c.
     """
     stacked = np.vstack([_gram_residual(design, design.random(rng))[1].T for _ in range(4)])
     _, sv, vt = np.linalg.svd(stacked)
