@@ -572,7 +572,7 @@ class DesignResult:
 
 
 # Default multi-start counts, chosen so that each case reproduces Fig. 3 from seed 0.
-DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 150, "dodecahedron": 30}
+DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 250, "dodecahedron": 30}
 
 
 def design_space(positions_name: str) -> TangentNormals:
