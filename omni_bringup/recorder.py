@@ -170,6 +170,7 @@ class Recorder(Node):
     def _callback_for(self, topic: str):
         writer, clock, received = self.writer, self.get_clock(), self.received
         registered = False
+        subs = self._subs
 
         def on_message(data: bytes, info: dict) -> None:
             nonlocal registered
@@ -179,6 +180,20 @@ class Recorder(Node):
                     registered = True
                 writer.write(topic, data, clock.now().nanoseconds, info.get("source_timestamp"))
                 received[topic] += 1
+                # Drain what else is queued on this topic now.  The executor serves ready
+                # subscriptions round-robin, one message each per wait; a topic faster than the
+                # others (/clock at 1 kHz) would fall behind whenever the recorder is short of
+                # CPU, until the reliable writer's history overwrote samples not yet taken.
+                sub = subs.get(topic)
+                if sub is None:
+                    return
+                for _ in range(SUBSCRIPTION_DEPTH):
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    writer.write(topic, taken[0], clock.now().nanoseconds, taken[1].get("source_timestamp"))
+                    received[topic] += 1
             except Exception:  # noqa: BLE001 -- callbacks never raise
                 self.dropped_errors += 1
 
