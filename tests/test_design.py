@@ -67,12 +67,12 @@ def test_facet_offset_is_where_the_boundary_is():
 
 
 def test_rank_deficient_map_has_zero_inradius():
-    b = simplified_wrench_map(cubic_octorotor(1.0))[:, :5]
+    # No torque about z at all: the set is flat in R^6 and contains no ball.
+    b = simplified_wrench_map(cubic_octorotor(1.0)).copy()
+    b[5, :] = 0.0
+    assert design.zonotope_inradius(b) == 0.0
     with pytest.raises(ValueError, match="N >= d"):
-        design.zonotope_inradius(b)
-    flat = np.vstack((b, np.zeros((1, 5))))[1:]  # 6 x 5 is refused too
-    with pytest.raises(ValueError):
-        design.zonotope_inradius(flat)
+        design.zonotope_inradius(b[:, :5])
 
 
 def test_bad_geometry_name_lists_the_valid_ones():
