@@ -165,6 +165,10 @@ def compare(recorded: list[Any], rerun: list[Any]) -> dict:
     for i, m in enumerate(rerun):
         new[_stamp_ns(m) if _stamp_ns(m) is not None else i] = m
     common = sorted(set(rec) & set(new))
+    # Outputs the re-run made after the recording's last one are not differences: the recorder
+    # had stopped (or the bag's end_time_s is unknown and the node ran one step further).
+    last_recorded = max(rec) if rec else None
+    after_end = {k for k in set(new) - set(rec) if last_recorded is not None and k > last_recorded}
     max_diff = 0.0
     worst_field = ""
     differing = 0
@@ -198,7 +202,8 @@ def compare(recorded: list[Any], rerun: list[Any]) -> dict:
         "stamps_rerun": len(new),
         "stamps_compared": len(common),
         "only_recorded": len(set(rec) - set(new)),
-        "only_rerun": len(set(new) - set(rec)),
+        "only_rerun": len(set(new) - set(rec) - after_end),
+        "rerun_after_recording_end": len(after_end),
         "messages_differing": differing,
         "max_abs_diff": max_diff,
         "worst_field": worst_field,

@@ -290,8 +290,11 @@ def test_sigkill_recorder_leaves_readable_bag(tmp_path):
                     p.kill()
     with AnyReader([path]) as r:
         rows = [(t, r.deserialize(d, c.msgtype)) for c, t, d in r.messages()]
-    assert len(rows) > 300, f"only {len(rows)} messages"
     last_t = rows[-1][0]
+    first_x, last_x = rows[0][1].pose.position.x, rows[-1][1].pose.position.x
+    print(f"kill test: {len(rows)} messages readable ({first_x:.0f}..{last_x:.0f}), bag ends "
+          f"{(kill_ns - last_t) * 1e-9:.3f} s before the SIGKILL, {sum(f.stat().st_size for f in path.iterdir())} bytes")
+    assert len(rows) > 300, f"only {len(rows)} messages"
     # The flush period is 0.25 s; allow for the machine's stalls.
     assert kill_ns - last_t < 1.0e9, f"bag ends {(kill_ns - last_t) * 1e-9:.2f} s before the kill"
     xs = [m.pose.position.x for _, m in rows]

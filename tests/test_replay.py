@@ -33,6 +33,11 @@ def test_compare_reports_field_differences():
     diff = compare([msg(1, 0.5), msg(2, 1.0), msg(3, 0.0)], [msg(1, 0.5), msg(2, 1.25)])
     assert diff["messages_differing"] == 1 and diff["max_abs_diff"] == 0.25
     assert diff["worst_field"] == "vector.x" and diff["only_recorded"] == 1
+    # A re-run that goes on after the recording stopped is not a difference.
+    longer = compare([msg(1, 0.5), msg(2, 1.0)], [msg(1, 0.5), msg(2, 1.0), msg(3, 2.0)])
+    assert longer["only_rerun"] == 0 and longer["rerun_after_recording_end"] == 1
+    early = compare([msg(2, 1.0), msg(3, 2.0)], [msg(1, 0.5), msg(2, 1.0), msg(3, 2.0)])
+    assert early["only_rerun"] == 1
 
 
 def _env():
