@@ -213,8 +213,19 @@ def resolve(config: SimConfig) -> tuple[Trajectory, str, SimProfile, Vehicle]:
     return trajectory, law, PROFILES[profile_name], vehicle
 
 
+# Seed 003's law on the cubic octorotor: its §V gains (k_omega = 1 N m s) are far too stiff for
+# J = 0.0113 kg m^2 and 32 ms motors (4.5 m RMSE on figure8), and alpha is the motor time constant
+# (Table IV tau_mot).  These flew figure8 at 0.009 m / 0.0015 rad (profile paper), but eq. 21 asks
+# k_omega > c2 + 1/4 N m s, which no well-damped gain for this inertia meets: the run warns.
+OCTOROTOR_GEOMETRIC_GAINS = GeometricGains(k_p=8.0, k_v=4.0, k_R=0.5, k_omega=0.1, alpha_s=0.032, c2=0.02)
+
+
 def geometric_gains_for(config: SimConfig, trajectory: Trajectory) -> GeometricGains:
-    gains = config.geometric_gains or GeometricGains()
+    """The run's seed 003 gains: the config's, else seed 003 §V (lee vehicle) or the octorotor's."""
+    gains = config.geometric_gains
+    if gains is None:
+        lee = (config.vehicle_file or trajectory.vehicle_file) == "hexarotor_lee.yaml"
+        gains = GeometricGains() if lee else OCTOROTOR_GEOMETRIC_GAINS
     return dataclasses.replace(gains, rotor_compensation=bool(config.rotor_compensation))
 
 
