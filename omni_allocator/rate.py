@@ -45,6 +45,7 @@ class AngularVelocityController:
         self._momentum_map = np.ascontiguousarray(
             vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
         )
+        self._momentum_columns = [tuple(float(x) for x in col) for col in self._momentum_map.T]
         self.set_gains(gains or RateGains())
         self.reset()
 
@@ -59,13 +60,22 @@ class AngularVelocityController:
     def reset(self) -> None:
         """Stateless; present for a uniform controller interface."""
 
-    def rotor_momentum(self, rotor_speed: np.ndarray) -> tuple[float, float, float]:
+    def rotor_momentum(self, rotor_speed) -> tuple[float, float, float]:
         """sum_i J_rot h_i Omega_i n_i (kg m^2/s, body)."""
-        h = self._momentum_map @ rotor_speed
-        return float(h[0]), float(h[1]), float(h[2])
+        speeds = rotor_speed.tolist() if isinstance(rotor_speed, np.ndarray) else rotor_speed
+        hx = hy = hz = 0.0
+        for (mx, my, mz), w in zip(self._momentum_columns, speeds):
+            hx += mx * w
+            hy += my * w
+            hz += mz * w
+        return hx, hy, hz
 
     def torque(self, omega_cmd, omega, rotor_speed=None) -> np.ndarray:
         """Eq. 68 for body rates ``omega_cmd``, ``omega`` (rad/s) and signed rotor speeds (rad/s)."""
+        return np.array(self.torque_tuple(omega_cmd, omega, rotor_speed))
+
+    def torque_tuple(self, omega_cmd, omega, rotor_speed=None) -> tuple[float, float, float]:
+        """:meth:`torque` as plain floats (the onboard loop's hot path)."""
         cx, cy, cz = float(omega_cmd[0]), float(omega_cmd[1]), float(omega_cmd[2])
         wx, wy, wz = float(omega[0]), float(omega[1]), float(omega[2])
         jxx, jyy, jzz = self._j
@@ -82,7 +92,7 @@ class AngularVelocityController:
         tz = k * jzz * (cz - wz) + (wx * ly - wy * lx)
         if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
             raise ValueError(f"AngularVelocityController.torque: non-finite input omega_cmd={omega_cmd}, omega={omega}")
-        return np.array([tx, ty, tz])
+        return tx, ty, tz
 
 
 # ---------------------------------------------------------------------------------------------
@@ -173,6 +183,7 @@ class OnboardRateLoop:
         self.status = RateLoopStatus()
         self._hover = np.array([0.0, 0.0, vehicle.hover_thrust_N])
         self._spin = vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
+        self._spin_columns = [tuple(float(x) for x in col) for col in self._spin.T]
         self._w_lim = float(vehicle.motor.min_closed_loop_speed_rad_s)
         self._b = np.array(vehicle.wrench_map, dtype=float)
         self._cf = float(vehicle.rotor.thrust_coefficient)
@@ -189,8 +200,10 @@ class OnboardRateLoop:
         self._q_est: np.ndarray | None = None
         self._q_des: np.ndarray | None = None
         self._last_thrust = np.zeros(self.vehicle.rotor_count)
-        self._last_speed: np.ndarray | None = None
-        self.uncontrolled = np.zeros(self.vehicle.rotor_count, dtype=bool)
+        self._last_thrust_list = [0.0] * self.vehicle.rotor_count
+        self._last_speed_cmd = [0.0] * self.vehicle.rotor_count
+        self._last_speed = None
+        self.uncontrolled = [False] * self.vehicle.rotor_count
         self.last_result = None
         self.last_wrench_cmd = np.zeros(6)
         self.status = RateLoopStatus()
@@ -199,6 +212,11 @@ class OnboardRateLoop:
             self.geometric.reset()
         if hasattr(self.allocator, "reset"):
             self.allocator.reset()
+
+    def prime(self, rotor_thrust) -> None:
+        """Start from rotors already spinning at ``rotor_thrust`` (N) (e.g. the hover allocation)."""
+        self._last_thrust = np.array(rotor_thrust, dtype=float)
+        self._last_thrust_list = self._last_thrust.tolist()
 
     # -- inputs -------------------------------------------------------------
     def _reject(self, reason: str) -> bool:
@@ -249,44 +267,58 @@ class OnboardRateLoop:
             self.status.safe_hold = stale
             self.status.reason = "no offboard command for longer than command_timeout_s" if stale else ""
         omega_cmd = self._omega_cmd if not stale else np.zeros(3)
+        speeds = None
+        if rotor_speed_meas is not None:
+            speeds = rotor_speed_meas.tolist() if isinstance(rotor_speed_meas, np.ndarray) else list(rotor_speed_meas)
         if self.law == "cascaded" or self._setpoint is None:
-            torque = self.rate_controller.torque(omega_cmd, omega_meas, rotor_speed_meas)
+            tx, ty, tz = self.rate_controller.torque_tuple(omega_cmd, omega_meas, speeds)
         else:
-            torque = self._geometric_moment(t, omega_meas, dt, attitude)
-        speed = None if rotor_speed_meas is None else np.asarray(rotor_speed_meas, dtype=float)
-        unc = self._uncontrolled(speed)
+            tx, ty, tz = self._geometric_moment(t, omega_meas, dt, attitude).tolist()
+        unc = self._uncontrolled(speeds)
         lead = self.params.reaction_lead_s
-        if self.law == "cascaded" and lead > 0.0 and speed is not None and self.last_result is not None:
+        if self.law == "cascaded" and lead > 0.0 and speeds is not None and self.last_result is not None:
             # The motors drive Omega towards the last command (eq. 80); the reaction of that spin-up acts on
             # the body.  Leading the torque by the momentum still to be transferred cancels it over ~T.
             # The lead's own spin-up feeds back with a gain ~ J_rot / (2 c_f |Omega| arm T), largest for
             # rotors near f_min: T <= 0.1 s made the loop diverge in simulation, 0.2 s is the default.
             # Without it the rotor reaction torque destabilises eq. 68 at Table IV's tau_omega.
             # Uncontrolled rotors are left out: their spin-up does not follow the command.
-            lag = np.where(unc, 0.0, self.last_result.rotor_speed - speed)
-            torque = torque + (self._spin @ lag) / lead
-        wrench = np.concatenate((self._thrust_cmd, torque))
+            k = 1.0 / lead
+            for (sx, sy, sz), c, w, u in zip(self._spin_columns, self._last_speed_cmd, speeds, unc):
+                if not u:
+                    d = (c - w) * k
+                    tx += sx * d
+                    ty += sy * d
+                    tz += sz * d
+        f = self._thrust_cmd
+        wrench = np.array((f[0], f[1], f[2], tx, ty, tz))
         self.last_wrench_cmd = wrench
         result = self.allocator.allocate(wrench, self._last_thrust, t)
         # The short-term objective (eq. 70) is taken w.r.t. the thrusts the allocator last chose: the
         # motor loop tracks them, and this keeps the bias a smooth first-order filter.
         self._last_thrust = result.rotor_thrust
+        self._last_thrust_list = result.rotor_thrust.tolist()
+        self._last_speed_cmd = result.rotor_speed.tolist()
         self.last_result = result
-        if unc.any():
-            result = self._redistribute(result, speed, unc, dt)
-        self._last_speed = speed
+        if any(unc):
+            speed = np.array(speeds)
+            result = self._redistribute(result, speed, np.array(unc), dt)
+            self._last_speed = speed
+        else:
+            self._last_speed = speeds
         return result
 
-    def _uncontrolled(self, speed: np.ndarray | None) -> np.ndarray:
+    def _uncontrolled(self, speeds: list[float] | None) -> list[bool]:
         """Rotors whose thrust the ESC does not control now (see ``reversal_redistribution``)."""
         n = self.vehicle.rotor_count
-        if speed is None or not self.params.reversal_redistribution or self._w_lim <= 0.0 \
+        if speeds is None or not self.params.reversal_redistribution or self._w_lim <= 0.0 \
                 or self.last_result is None:
-            self.uncontrolled = np.zeros(n, dtype=bool)
-            return self.uncontrolled
-        cmd = self._last_thrust
-        self.uncontrolled = (np.abs(speed) < self.params.uncontrolled_speed_ratio * self._w_lim) | (speed * cmd < 0.0)
-        return self.uncontrolled
+            unc = [False] * n
+        else:
+            limit = self.params.uncontrolled_speed_ratio * self._w_lim
+            unc = [abs(w) < limit or w * c < 0.0 for w, c in zip(speeds, self._last_thrust_list)]
+        self.uncontrolled = unc
+        return unc
 
     def _redistribute(self, result, speed: np.ndarray, unc: np.ndarray, dt: float):
         """Move the wrench the uncontrolled rotors miss (thrust deficit, reaction torque) to the others.
@@ -319,7 +351,8 @@ class OnboardRateLoop:
         missing = self._b[:, unc] @ (thrust[unc] - actual[unc])
         if self._last_speed is not None and dt > 0.0:
             # Eq. 54: the body feels -J_rot h_i dOmega_i/dt n_i from the reversing rotors.
-            missing[3:] += self._spin[:, unc] @ ((speed[unc] - self._last_speed[unc]) / dt)
+            previous = np.asarray(self._last_speed, dtype=float)
+            missing[3:] += self._spin[:, unc] @ ((speed[unc] - previous[unc]) / dt)
         corrected = thrust[ctrl] + pinv @ missing
         sign = np.where(thrust[ctrl] >= 0.0, 1.0, -1.0)
         corrected = sign * np.clip(sign * corrected, self._f_min, self._f_max)

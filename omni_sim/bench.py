@@ -23,12 +23,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def measure(scenario: str = "figure8", profile: str = "paper", count: int = 1, duration_s: float | None = None) -> dict:
     """Realtime factors of ``count`` runs and the cost per plant/rate-loop tick (dict of figures)."""
-    factors, walls = [], []
+    factors, walls, cpu_factors = [], [], []
     metrics = {}
     for k in range(count):
         result = run_sim(SimConfig(scenario=scenario, profile=profile, seed=k, duration_s=duration_s))
         metrics = result.metrics
         factors.append(metrics["realtime_factor"])
+        cpu_factors.append(metrics["realtime_factor_cpu"])
         walls.append(metrics["wall_s"])
     sim_s = metrics["sim_s"]
     best_wall = min(walls)
@@ -42,6 +43,7 @@ def measure(scenario: str = "figure8", profile: str = "paper", count: int = 1, d
         "wall_s_median": statistics.median(walls),
         "realtime_factor": max(factors),
         "realtime_factor_median": statistics.median(factors),
+        "realtime_factor_cpu": max(cpu_factors),
         "us_per_simulated_ms": 1e3 * best_wall / sim_s if sim_s else float("nan"),
         "target_realtime_factor": 50.0,
         "rmse_position_m": metrics["rmse_position_m"],
@@ -59,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(figures))
     else:
         print(f"sim {figures['scenario']} ({figures['profile']}): realtime factor {figures['realtime_factor']:.1f} "
-              f"(median {figures['realtime_factor_median']:.1f}, target {figures['target_realtime_factor']:.0f}) "
+              f"(median {figures['realtime_factor_median']:.1f}, CPU-time {figures['realtime_factor_cpu']:.1f}, "
+              f"target {figures['target_realtime_factor']:.0f}) "
               f"over {count} run(s) of {figures['sim_s']:.2f} s; {figures['us_per_simulated_ms']:.0f} us per simulated ms")
     return 0

@@ -306,7 +306,7 @@ def run(config: SimConfig) -> SimResult:
     state = plant.make_state(start.position_m, start.quaternion, start.velocity_m_s, start.angular_velocity_rad_s,
                              init.rotor_speed)
     onboard.reset()
-    onboard._last_thrust = init.rotor_thrust.copy()
+    onboard.prime(init.rotor_thrust)
     onboard.set_command(0.0, f0, np.zeros(3))
     rotor_cmd = init.rotor_speed.copy()
 
@@ -329,6 +329,7 @@ def run(config: SimConfig) -> SimResult:
     diverged: Divergence | None = None
     omega_meas = state.angular_velocity_rad_s
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     tick = 0
     try:
         while tick <= n_ticks:
@@ -391,12 +392,16 @@ def run(config: SimConfig) -> SimResult:
     except Divergence as error:
         diverged = error
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
 
     record = {k: v[:i_rec] for k, v in rec.items()}
     record.update({"rate_" + k: v[:i_rate] for k, v in rec_rate.items()})
     sim_s = record["t"][-1] if i_rec else 0.0
     m = metrics_mod.summarize(record["t"], record["p_ref"], record["p"], record["q_ref"], record["q"],
                               record["rate_rotor_speed_cmd"], state.energy_J, wall, sim_s)
+    # CPU time too: on a shared machine the wall-clock factor measures the neighbours' load as well.
+    m["cpu_s"] = cpu
+    m["realtime_factor_cpu"] = sim_s / cpu if cpu > 0 else float("inf")
     m.update({"scenario": config.scenario, "law": law, "profile": profile.name, "vehicle": vehicle.name,
               "rotor_compensation": bool(config.rotor_compensation) if law == "geometric" else None,
               "seed": config.seed, "diverged": diverged is not None,
