@@ -42,11 +42,12 @@ def _log(msg: str) -> None:
     print(f"[demo] {msg}", flush=True)
 
 
-def ros_free_reference(scenario: str, profile: str) -> dict:
+def ros_free_reference(scenario: str, profile: str):
+    """`omni sim SCENARIO --profile PROFILE` in process: (metrics, SimResult)."""
     from omni_sim.runner import SimConfig, run
 
     result = run(SimConfig(scenario=scenario, profile=profile))
-    return dict(result.metrics)
+    return dict(result.metrics), result
 
 
 def allocation_example() -> dict:
@@ -251,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
                                       "rmse_attitude_rad": REAL_VEHICLE_RMSE_ATTITUDE_RAD}}
 
     _log(f"ROS-free reference: omni sim {args.scenario} --profile {args.profile}")
-    ref = ros_free_reference(args.scenario, args.profile)
+    ref, sim_result = ros_free_reference(args.scenario, args.profile)
     summary["ros_free"] = ref
     _log(f"ROS-free RMSE {ref['rmse_position_m']:.4f} m, {ref['rmse_attitude_rad']:.4f} rad "
          f"({ref['sim_s']:.1f} s sim in {ref['wall_s']:.1f} s)")
@@ -303,12 +304,9 @@ def run(args: argparse.Namespace) -> int:
         summary["allocation_example"] = allocation_example()
         for name, row in summary["allocation_example"].items():
             _log(f"allocation {name}: thrusts {row['rotor_thrust_N']} N")
-        from omni_sim.runner import SimConfig, run as run_sim
-
         from omni_bringup.sim_plot import plot_run
 
-        result = run_sim(SimConfig(scenario=args.scenario, profile=args.profile))
-        plot_run(result, out / "report.png")
+        plot_run(sim_result, out / "report.png")
 
     summary["demo_wall_s"] = time.monotonic() - t0
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))

@@ -90,6 +90,21 @@ def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
     assert facts["recorder_exit"] == 0
     summary = bag.bag_summary(tmp_path / "bag")
     assert summary["/omni/rotor/command"]["count"] >= 900
+    # omni plot on the same bag: the RMSE from the recorded reference stream agrees with the one
+    # from the scenario's exact reference (cmd_fly.flight_metrics), and the figure is written.
+    from rclpy.serialization import deserialize_message
+    from nav_msgs.msg import Odometry
+
+    from omni_bringup.cmd_fly import flight_metrics
+    from omni_bringup.report import report
+
+    metrics = report(tmp_path / "bag", tmp_path / "report.png")
+    truth = [deserialize_message(m.data, Odometry) for m in bag.iter_raw(tmp_path / "bag", ["/omni/sim/ground_truth"])]
+    exact = flight_metrics(truth, "hover-attitudes")
+    assert (tmp_path / "report.png").stat().st_size > 20_000
+    assert 0 < metrics["rmse_position_m"] < 0.05 and 0 < metrics["rmse_attitude_rad"] < 0.1
+    assert abs(metrics["rmse_position_m"] - exact["rmse_position_m"]) <= 0.1 * exact["rmse_position_m"] + 1e-4
+    assert abs(metrics["rmse_attitude_rad"] - exact["rmse_attitude_rad"]) <= 0.1 * exact["rmse_attitude_rad"] + 1e-4
     for node in ("plant", "trajectory", "mocap_bridge", "position_controller", "attitude_controller", "rate_loop"):
         result = rerun_node(tmp_path / "bag", node, None, None, [])
         for topic, c in result["outputs"].items():
