@@ -60,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
     size = sum(f.stat().st_size for f in Path(args.bag).glob("*.mcap"))
     print(f"recorded {result['messages']} messages, {size / 1024:.1f} KiB, into {args.bag}")
     for topic, n in sorted(result["counts"].items()):
-        print(f"  {topic:40s} {n:8d}")
+        if n:
+            print(f"  {topic:40s} {n:8d}")
     if result["missing"]:
         print(f"never published (not recorded): {', '.join(result['missing'])}")
     return 0
