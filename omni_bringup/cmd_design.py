@@ -3,7 +3,7 @@
     omni design inradius   --geometry <name|file> [--json]
     omni design attainable [--vehicle <file>] [--json] [--plot file.png]
     omni design optimize   --positions octahedron|cube|icosahedron|dodecahedron|two-tetrahedra
-                           [--starts K] [--seed S] [--json]
+                           [--starts K] [--seed S] [--output geometry.yaml] [--json]
 
 The mathematics lives in :mod:`omni_model.design`; this module parses
 arguments and prints.  ``--json`` prints exactly one JSON object on stdout.
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from omni_model import default_vehicle_file, load_vehicle, resolve_geometry
+from omni_model import default_vehicle_file, load_vehicle, params_file, resolve_geometry
 from omni_model import design
 from omni_model.geometry import simplified_wrench_map
 from omni_model.solids import SOLIDS
@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("attainable", help="Fig. 6 figures of a vehicle: V_conv (eq. 16) sections with drag (eq. 15)")
-    p.add_argument("--vehicle", default=None, help="vehicle params file (default: params/vehicle.yaml)")
+    p.add_argument("--vehicle", default=None, help="vehicle params file, or the name of a shipped one (default: params/vehicle.yaml)")
     p.add_argument("--samples", type=int, default=1000,
                    help="thrust directions sampled before local refinement of the worst hover direction")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="write a Fig. 6 style plot of both sets")
@@ -94,7 +94,7 @@ def _distinct_hyperplanes(normals: np.ndarray) -> int:
 
 
 def _attainable(args: argparse.Namespace) -> dict[str, Any]:
-    vehicle = load_vehicle(args.vehicle or default_vehicle_file())
+    vehicle = load_vehicle(params_file(args.vehicle) if args.vehicle else default_vehicle_file())
     if args.samples < 10:
         raise ValueError(f"--samples = {args.samples} must be >= 10")
     summary = design.attainable_summary(vehicle, samples=args.samples)
