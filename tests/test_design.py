@@ -207,3 +207,18 @@ def test_convex_set_claim_holds_for_the_prototype(summary):
     # §II-E Claim: f_max = 6.25 N >= 7 f_min = 1.05 N and the null space is eq. 17-18.
     assert summary.convex_set_attainable
     assert summary.rotor_thrust_bound_N == pytest.approx(6.25 - 2 * 0.15)
+
+
+def test_two_tetrahedra_optimum_coincides_pairwise_with_perpendicular_disks():
+    # Fig. 3e: r_max 2.66, rotors pairwise on one tetrahedron, disks of a pair perpendicular,
+    # inradius about 15.1 % above the cube's.  Seed 1 reaches it at its second start.
+    result = design.optimize_configuration("two-tetrahedra", starts=2, seed=1)
+    assert abs(result.r_max - 2.66) < 0.005
+    assert result.r_max / (4.0 / math.sqrt(3.0)) - 1.0 == pytest.approx(0.151, abs=0.005)
+    assert result.singular_value_residual < 1e-8
+    distances = np.linalg.norm(result.positions[:4, None] - result.positions[None, 4:], axis=2)
+    partner = np.argmin(distances, axis=1)
+    assert sorted(partner) == [0, 1, 2, 3]
+    assert np.max(distances[np.arange(4), partner]) < 1e-6
+    dots = np.abs(np.sum(result.normals[:4] * result.normals[4:][partner], axis=1))
+    assert np.max(dots) < 1e-6
