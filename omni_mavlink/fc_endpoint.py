@@ -55,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refuse-arm", default="", help="refuse arming with this reason (tests)")
     parser.add_argument("--duration", type=float, default=0.0, help="s, stop after this long (0 = run)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rate-factor", type=float, default=1.0,
+                        help="vehicle (sim) seconds per wall second; < 1 slows the whole flight down on a busy "
+                             "machine (scale the link emulator's latency by 1/factor to keep it in sim time)")
 
 
 class _Sim:
@@ -188,14 +191,23 @@ def run(args: argparse.Namespace) -> int:
     skipped_s = 0.0
     max_catch_up_s = 0.02
     max_ticks = int(max_catch_up_s / dt) + 1
+    r = float(args.rate_factor)
+    if not 0.05 <= r <= 1.0:
+        print(f"fc_endpoint: error: --rate-factor {r} outside 0.05..1", file=sys.stderr)
+        return 2
+
+    def vehicle_time(wall: float) -> float:
+        # The vehicle's clock (FC core, plant, mocap, /clock): wall time scaled by the rate factor.
+        return t0 + r * (wall - t0)
+
     try:
         while not stop["now"]:
-            now = time.monotonic()
-            if args.duration and now - t0 > args.duration:
+            now = vehicle_time(time.monotonic())
+            if args.duration and (now - t0) / r > args.duration:
                 break
             if now < next_tick:
-                link.wait(next_tick - now)
-                now = time.monotonic()
+                link.wait((next_tick - now) / r)
+                now = vehicle_time(time.monotonic())
             for msg in link.receive():
                 fc.handle(msg, now)
             # The vehicle's time advances with the wall clock: after a stall of this process the missed

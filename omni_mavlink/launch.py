@@ -63,6 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--mavlink-profile", choices=("rates_thrust_body", "px4_attitude_thrust_body"),
                    default="rates_thrust_body")
     g.add_argument("--start-delay", type=float, default=8.0, help="s of sim time before the trajectory starts")
+    g.add_argument("--rate-factor", type=float, default=1.0,
+                   help="sim seconds per wall second of the emulated vehicle (< 1 on a busy machine); the "
+                        "emulated latency is scaled so that it stays --link-latency in sim time")
 
 
 def _free_udp_port() -> int:
@@ -135,9 +138,12 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
               "--profile", getattr(args, "profile", "paper") or "paper"]
         if args.signing_key:
             fc += ["--signing-key", args.signing_key]
+        factor = float(getattr(args, "rate_factor", 1.0) or 1.0)
+        if factor != 1.0:
+            fc += ["--rate-factor", repr(factor)]
         out.append(LinkProcess("fc_endpoint", fc))
         emu = [py, "-m", "omni_mavlink.link_emulator", "--b", f"udpout:127.0.0.1:{fc_port}",
-               "--latency", repr(_latency(args)), "--loss", repr(args.link_loss), "--baud", repr(args.link_baud)]
+               "--latency", repr(_latency(args) / factor), "--loss", repr(args.link_loss), "--baud", repr(args.link_baud)]
         setup: list[list[str]] = []
         if args.link_transport == "serial":
             if shutil.which("socat") is None:
@@ -153,6 +159,11 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
             emu += ["--a", f"udpin:127.0.0.1:{em_port}"]
             url = f"udpout:127.0.0.1:{em_port}"
         out.append(LinkProcess("link_emulator", emu, setup))
+        if factor != 1.0:
+            # The FC counts its 0.5 s of setpoint streaming in vehicle time: pre-stream as long in wall time.
+            # Likewise the bridge's staleness limit for commands (they come 1/factor times slower).
+            bridge_params += ["-p", f"mavlink.pre_stream_s:={1.0 / factor!r}",
+                              "-p", f"mavlink.input_timeout_s:={0.2 / factor!r}"]
         if args.link_baud and args.link_baud < 200_000:
             # A radio: keep the uplink inside its budget (setpoints only; our FC needs no odometry).
             bridge_params += ["-p", "mavlink.odometry_rate_hz:=0.0"]
