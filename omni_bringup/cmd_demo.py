@@ -293,6 +293,17 @@ def run(args: argparse.Namespace) -> int:
              f"{metrics.get('rmse_attitude_rad', float('nan')):.4f} rad "
              f"(x{summary.get('comparison', {}).get('graph_over_ros_free_position', float('nan')):.2f} "
              f"of ROS-free); bag {summary['bag']['messages']} messages, {summary['bag']['size_bytes'] / 1e6:.1f} MB")
+        try:
+            # Determinism check: the rate loop re-run alone on the recorded inputs (omni replay --rerun).
+            from omni_bringup.cmd_replay import rerun_node
+
+            rr = rerun_node(out / "bag", "rate_loop", args.profile, None, [])
+            summary["rerun_rate_loop"] = {"identical": rr["identical"], "compute_s": rr["compute_s"],
+                                          "outputs": rr["outputs"]}
+            _log("omni replay --rerun rate_loop: outputs " + ("identical to the recording" if rr["identical"]
+                                                            else "DIFFER from the recording"))
+        except Exception as error:  # noqa: BLE001 -- a report, not a reason to fail the demo
+            summary["rerun_rate_loop"] = {"error": str(error)}
         bad = [n for n, r in summary["rates"].items() if not r["within_5_percent"]]
         _log("topic rates: " + ("all within 5 % of nominal" if not bad else
                                 "off nominal: " + ", ".join(f"{n} {summary['rates'][n]['rate_hz']} Hz" for n in bad)))
