@@ -200,7 +200,6 @@ class OnboardRateLoop:
         self._q_est: np.ndarray | None = None
         self._q_des: np.ndarray | None = None
         self._last_thrust = np.zeros(self.vehicle.rotor_count)
-        self._last_thrust_list = [0.0] * self.vehicle.rotor_count
         self._last_speed_cmd = [0.0] * self.vehicle.rotor_count
         self._last_speed = None
         self.uncontrolled = [False] * self.vehicle.rotor_count
@@ -215,8 +214,17 @@ class OnboardRateLoop:
 
     def prime(self, rotor_thrust) -> None:
         """Start from rotors already spinning at ``rotor_thrust`` (N) (e.g. the hover allocation)."""
-        self._last_thrust = np.array(rotor_thrust, dtype=float)
-        self._last_thrust_list = self._last_thrust.tolist()
+        self._last_thrust = rotor_thrust
+
+    @property
+    def _last_thrust(self) -> np.ndarray:
+        """The thrusts the allocator last chose (N); kept as an array and as floats for the hot path."""
+        return self._last_thrust_array
+
+    @_last_thrust.setter
+    def _last_thrust(self, value) -> None:
+        self._last_thrust_array = np.array(value, dtype=float)
+        self._last_thrust_list = self._last_thrust_array.tolist()
 
     # -- inputs -------------------------------------------------------------
     def _reject(self, reason: str) -> bool:
@@ -297,7 +305,6 @@ class OnboardRateLoop:
         # The short-term objective (eq. 70) is taken w.r.t. the thrusts the allocator last chose: the
         # motor loop tracks them, and this keeps the bias a smooth first-order filter.
         self._last_thrust = result.rotor_thrust
-        self._last_thrust_list = result.rotor_thrust.tolist()
         self._last_speed_cmd = result.rotor_speed.tolist()
         self.last_result = result
         if any(unc):

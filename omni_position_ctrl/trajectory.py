@@ -172,9 +172,13 @@ class HoverAttitudes(Trajectory):
     name = "hover-attitudes"
 
     def __init__(self, count: int = 100, seed: int = 0, position_m=(0.0, 0.0, 1.0), peak_rate_rad_s: float = 0.8,
-                 min_rotate_s: float = 1.0, hold_s: float = 1.5, lead_s: float = 1.0) -> None:
+                 min_rotate_s: float = 1.0, hold_s: float = 1.5, lead_s: float = 1.0, skip: int = 0) -> None:
+        """``skip``: drop the first attitudes of the seeded sequence and start held at the last one
+        dropped (to replay one part of a long run)."""
         if count < 1:
             raise ValueError(f"hover-attitudes: count = {count} must be >= 1")
+        if not 0 <= skip < count:
+            raise ValueError(f"hover-attitudes: skip = {skip} must be in [0, count)")
         if not peak_rate_rad_s > 0:
             raise ValueError(f"hover-attitudes: peak_rate_rad_s = {peak_rate_rad_s} must be > 0")
         self.position = np.asarray(position_m, dtype=float)
@@ -182,7 +186,9 @@ class HoverAttitudes(Trajectory):
         self.attitudes = [random_quaternion(rng) for _ in range(count)]
         self.segments: list[_AttitudeSegment] = []
         t = float(lead_s)
-        q = IDENTITY_QUAT.copy()
+        q = IDENTITY_QUAT.copy() if skip == 0 else self.attitudes[skip - 1]
+        self.start_attitude = q.copy()
+        self.attitudes = self.attitudes[skip:]
         for target in self.attitudes:
             rotvec = quat_log(quat_multiply(quat_conjugate(q), target))  # shortest, angle <= pi, body axes
             angle = float(np.linalg.norm(rotvec))
@@ -203,7 +209,7 @@ class HoverAttitudes(Trajectory):
     def sample(self, t: float) -> Reference:
         index = self.segment_index(t)
         if index < 0:
-            q, w, dw = IDENTITY_QUAT.copy(), np.zeros(3), np.zeros(3)
+            q, w, dw = self.start_attitude.copy(), np.zeros(3), np.zeros(3)
         else:
             seg = self.segments[index]
             u = (t - seg.start_s) / seg.rotate_s
