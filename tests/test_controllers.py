@@ -276,3 +276,64 @@ def test_filtered_derivative_is_causal_and_converges_to_the_slope():
     assert value == pytest.approx(2.0, rel=1e-6)
     with pytest.raises(ValueError, match="tau_s"):
         FilteredDerivative(3, -1.0)
+
+
+# -- the onboard loop (OnboardRateLoop): safety and reversal handling -------------------------
+
+def _onboard(vehicle, **params):
+    from omni_allocator.allocation import ControlAllocator
+    from omni_allocator.rate import OnboardRateLoop, RateLoopParams
+
+    allocator = ControlAllocator(vehicle)
+    loop = OnboardRateLoop(vehicle, allocator, RateGains(), "cascaded", None, RateLoopParams(**params))
+    hover = allocator.allocate(np.array([0.0, 0.0, vehicle.hover_thrust_N, 0.0, 0.0, 0.0]),
+                               np.zeros(vehicle.rotor_count), 0.0)
+    allocator.reset()
+    loop.prime(hover.rotor_thrust)
+    return loop, hover
+
+
+def test_onboard_loop_rejects_non_finite_commands_and_holds_when_stale(vehicle):
+    loop, hover = _onboard(vehicle, command_timeout_s=0.1)
+    assert loop.set_command(0.0, [0.0, 0.0, vehicle.hover_thrust_N], [0.1, 0.0, 0.0])
+    assert not loop.set_command(0.002, [math.nan, 0.0, 9.0], [0.0, 0.0, 0.0])
+    assert loop.status.rejected_inputs == 1
+    result = loop.step(0.002, np.zeros(3), hover.rotor_speed, 0.002)
+    assert loop.last_wrench_cmd[2] == pytest.approx(vehicle.hover_thrust_N)  # the last good command
+    assert not loop.status.safe_hold
+    loop.step(0.5, np.zeros(3), result.rotor_speed, 0.002)
+    assert loop.status.safe_hold and "command_timeout_s" in loop.status.reason
+
+
+def test_onboard_loop_moves_a_reversing_rotors_share_to_the_others(vehicle):
+    loop, hover = _onboard(vehicle, reaction_lead_s=0.0)
+    wrench = np.array([0.0, 0.0, vehicle.hover_thrust_N, 0.0, 0.0, 0.0])
+    loop.set_command(0.0, wrench[:3], np.zeros(3))
+    sign = np.sign(hover.rotor_speed[0])
+    w_lim = vehicle.motor.min_closed_loop_speed_rad_s
+    # Rotor 1 is caught reversing: open-loop commutation through the band at 1500 rad/s^2, against
+    # the sign of its command, so its thrust does not follow the command.
+    before = hover.rotor_speed.copy()
+    before[0] = sign * 0.5 * w_lim
+    loop.step(0.0, np.zeros(3), before, 0.002)
+    speeds = before.copy()
+    speeds[0] = before[0] - sign * 1500.0 * 0.002
+    result = loop.step(0.002, np.zeros(3), speeds, 0.002)
+    assert loop.uncontrolled[0] and not any(loop.uncontrolled[1:])
+    # What the rotors make: rotor 1 its actual thrust, the others their corrected commands, less the
+    # reaction torque of rotor 1's spin-up (eq. 54).
+    made = result.rotor_thrust.copy()
+    made[0] = vehicle.speed_to_thrust(speeds[0])
+    reaction = (vehicle.rotor.inertia_kg_m2 * vehicle.geometry.handedness[0] * vehicle.geometry.normals[0]
+                * (speeds[0] - before[0]) / 0.002)
+    produced = vehicle.wrench_map @ made - np.concatenate((np.zeros(3), reaction))
+    uncorrected = loop.last_result.rotor_thrust.copy()
+    uncorrected[0] = made[0]
+    error_without = vehicle.wrench_map @ uncorrected - np.concatenate((np.zeros(3), reaction)) - loop.last_wrench_cmd
+    error_with = produced - loop.last_wrench_cmd
+    # Losing rotor 1's 1.9 N would leave a ~2 N force error; the others make up all but what the
+    # f_min clip of one of them (rotor 4, pushed towards zero) leaves.
+    assert np.linalg.norm(error_without[:3]) > 1.5
+    assert np.linalg.norm(error_with) < 0.05 * np.linalg.norm(error_without)
+    # No rotor was made to reverse by the correction.
+    assert np.all(np.sign(result.rotor_thrust[1:]) == np.sign(hover.rotor_thrust[1:]))
