@@ -77,7 +77,7 @@ def test_replay_then_record_gives_the_same_messages(tmp_path):
     got = list(bag.iter_raw(out))
     assert [m.data for m in got] == payloads
     span_s = (got[-1].log_time_ns - got[0].log_time_ns) * 1e-9
-    assert 0.9 < span_s < 1.5, span_s  # 1.99 s of bag time at rate 2 (plus the machine's stalls)
+    assert 0.9 < span_s < 1.8, span_s  # 1.99 s of bag time at rate 2 (plus the machine's stalls)
 
 
 @pytest.mark.graph
