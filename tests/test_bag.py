@@ -301,3 +301,29 @@ def test_sigkill_recorder_leaves_readable_bag(tmp_path):
     assert xs == sorted(xs)
     # (Almost) no gap inside: the recorder keeps up with 400 Hz.
     assert len(xs) >= 0.99 * (xs[-1] - xs[0] + 1)
+
+
+def test_bag_and_report_modules_work_without_rclpy(tmp_path):
+    """Writing, reading and plotting need no ROS install: rclpy and *_msgs imports are blocked here."""
+    script = f"""
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name == 'rclpy' or name.startswith('rclpy.') or name.endswith('_msgs') or '_msgs.' in name:
+            raise ImportError('blocked: ' + name)
+sys.meta_path.insert(0, Block())
+sys.path.insert(0, {str(REPO)!r})
+import struct
+from omni_bringup import bag, report
+with bag.BagWriter({str(tmp_path / 'b')!r}) as w:
+    w.add_topic('/v', 'geometry_msgs/msg/Vector3')
+    for i in range(10):
+        w.write('/v', b'\\x00\\x01\\x00\\x00' + struct.pack('<3d', i, 2.0, 3.0), i)
+rows = bag.read_decoded({str(tmp_path / 'b')!r})['/v']
+assert [m.x for _, m in rows] == [float(i) for i in range(10)]
+m = report.report({str(tmp_path / 'b')!r}, {str(tmp_path / 'r.png')!r})
+assert m['topics']['/v']['count'] == 10 and 'rmse_position_m' not in m
+print('ok')
+"""
+    result = subprocess.run([PY, "-c", script], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and "ok" in result.stdout, result.stderr
