@@ -34,6 +34,8 @@ rate_loop:
     max_rate_cmd_rad_s: 20.0           # rad/s, per-axis clip of commanded angular velocity
     max_thrust_cmd_N: 200.0            # N, clip of the commanded thrust norm
     reaction_lead_s: 0.2               # s, rotor-momentum lead against the rotors' reaction torque (0: off)
+    reversal_redistribution: true      # -, give the wrench of rotors the ESC cannot control (reversing) to the others
+    uncontrolled_speed_ratio: 0.97     # -, below this fraction of min_closed_loop_speed a rotor is uncontrolled
     allocator:
       epsilon: 0.95                    # -, short- vs long-term objective weight (Table IV)
       hysteresis_s: 0.75               # s, temporal hysteresis tau_hyst on rotation direction (Table IV)
