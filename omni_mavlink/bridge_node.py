@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,6 +79,7 @@ class MavlinkBridgeNode(Node):
         self._started = time.monotonic()
         self._last_silence_report = self._started
         self._imu_seen = None
+        self._references: deque = deque(maxlen=64)
         self.rejected = 0
 
         vec = T.topic("cmd/thrust")
@@ -126,6 +128,10 @@ class MavlinkBridgeNode(Node):
                 self._thrust[0] != self._last_paired:
             self._last_paired = self._thrust[0]
             now = time.monotonic()
+            if self._references:
+                q = self._reference_for(self._thrust[0])
+                if q is not None:
+                    self.bridge.set_attitude_setpoint(q)
             self.bridge.set_rates_thrust(now, self._thrust[1], self._omega[1])
             self._poll(now)  # send at once: no sampling delay added to the loop's latency
 
@@ -143,9 +149,24 @@ class MavlinkBridgeNode(Node):
                                  state.angular_velocity_rad_s)
 
     def _on_reference(self, msg) -> None:
+        # References arrive up to lookahead_s ahead of the clock: keep them by stamp and use the one
+        # for the time the command acts (the command's stamp), not the newest.
         ref = convert.reference_from_msg(msg)
         if ref is not None:
-            self.bridge.set_attitude_setpoint(ref.quaternion)
+            self._references.append((ref.time_s, ref.quaternion))
+
+    def _reference_for(self, stamp: float):
+        best = None
+        for t, q in self._references:
+            if t <= stamp + 1e-6:
+                best = q
+            else:
+                break
+        if best is None and self._references:
+            best = self._references[0][1]
+        while len(self._references) > 2 and self._references[1][0] <= stamp:
+            self._references.popleft()
+        return best
 
     # -- link -------------------------------------------------------------------------------------
     def _poll(self, now: float | None = None) -> None:

@@ -229,6 +229,12 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
     from omni_bringup.graph import parse_sets
 
     duration_s = duration_s if duration_s is not None else getattr(args, "duration", None)
+    if duration_s is None and not args.fc_url:
+        # Sim: stop at the end of the flight (the monitor says so); this is only the guard against a stall.
+        from omni_position_ctrl.trajectory import make_scenario
+
+        flight_s = float(args.start_delay) + make_scenario(getattr(args, "scenario", "figure8") or "figure8").duration_s
+        duration_s = 60.0 + 3.0 * flight_s / float(getattr(args, "rate_factor", 1.0) or 1.0)
     opts = graph_options(args)
     for node, values in parse_sets(list(getattr(args, "set", None) or [])).items():  # omni launch -p NODE.K=V
         opts["overrides"].setdefault(node, {}).update(values)
@@ -338,6 +344,7 @@ def _monitor_main(namespace: str, scenario: str, start_s: float) -> int:
     rclpy.init()
     node = rclpy.create_node("link_flight_monitor", namespace=namespace)
     errs: list[tuple[float, float, float]] = []
+    closed: list[bool] = []
 
     def on_truth(msg) -> None:
         decoded = convert.state_from_odometry(msg)
@@ -354,13 +361,17 @@ def _monitor_main(namespace: str, scenario: str, start_s: float) -> int:
                              on_truth, qos_profile_sensor_data)
 
     def report(complete: bool) -> None:
-        if errs:
+        if errs and not closed:
             e = np.array(errs)
-            print(json.dumps({"complete": complete, "samples": len(errs), "t_max_s": float(e[-1, 0]),
-                              "last_position_error_m": float(e[-1, 1]), "last_attitude_error_rad": float(e[-1, 2]),
-                              "rmse_position_m": float(np.sqrt(np.mean(e[:, 1] ** 2))),
-                              "rmse_attitude_rad": float(np.sqrt(np.mean(e[:, 2] ** 2))),
-                              "max_position_error_m": float(e[:, 1].max())}), flush=True)
+            try:
+                print(json.dumps({"complete": complete, "samples": len(errs), "t_max_s": float(e[-1, 0]),
+                                  "last_position_error_m": float(e[-1, 1]),
+                                  "last_attitude_error_rad": float(e[-1, 2]),
+                                  "rmse_position_m": float(np.sqrt(np.mean(e[:, 1] ** 2))),
+                                  "rmse_attitude_rad": float(np.sqrt(np.mean(e[:, 2] ** 2))),
+                                  "max_position_error_m": float(e[:, 1].max())}), flush=True)
+            except BrokenPipeError:  # the launcher went away first
+                closed.append(True)
 
     try:
         last = time.monotonic()
