@@ -87,8 +87,12 @@ def _start_recorder(bag: str, graph: Any, scenario: str) -> subprocess.Popen:
     argv = [sys.executable, "-m", "omni_bringup.cli", "record", bag, *names, "--use-sim-time", "--overwrite",
             "--namespace", ns, "--time", graph.time_mode, "--meta", f"scenario={scenario}",
             "--meta", f"time_mode={graph.time_mode}", "--meta", f"namespace={ns}"]
-    return subprocess.Popen(argv, env=graph.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+    from omni_bringup.graph import die_with_parent
+
+    Path(bag).parent.mkdir(parents=True, exist_ok=True)
+    log = open(Path(bag).parent / f".{Path(bag).name}.recorder.log", "w")  # a pipe could fill and block it
+    return subprocess.Popen(argv, env=graph.env, stdout=log, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True, preexec_fn=die_with_parent)
 
 
 def fly(
@@ -164,6 +168,7 @@ def fly(
             time.sleep(0.02)
         wall = time.monotonic() - (fly_start or start)
         summary.update(flight_wall_s=round(wall, 2), rtf=round(duration / wall, 3) if wall > 0 else None)
+        summary["cpu_s"] = {k: round(v, 2) for k, v in graph.cpu_seconds().items()}
         time.sleep(0.5)  # the last messages reach the monitor and the recorder
     finally:
         if client is not None:
@@ -173,8 +178,8 @@ def fly(
 
             recorder.send_signal(signal.SIGINT)
             try:
-                out, _ = recorder.communicate(timeout=30)
-                summary["recorder_output"] = out.strip().splitlines()[-3:] if out else []
+                recorder.wait(timeout=30)
+                summary["recorder_exit"] = recorder.returncode
             except subprocess.TimeoutExpired:
                 recorder.kill()
         graph.stop()
@@ -208,6 +213,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"[omni] flying {args.scenario} [{'#' * int(30 * frac):.<30}] t = {t:6.2f} / {total:.2f} s",
               flush=True)
 
+    import signal
+
+    def interrupt(signum: int, frame: Any) -> None:  # SIGTERM: the same clean stop as Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
     try:
         summary = fly(args.scenario, record_dir=args.record, duration_s=args.duration, namespace=args.namespace,
                       params_files=args.params, time_mode=args.time_mode, profile=args.profile or None,

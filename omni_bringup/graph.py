@@ -206,7 +206,7 @@ class Graph:
         for proc in self.processes.values():
             proc.process = subprocess.Popen(proc.argv, env=self.env, stdout=subprocess.PIPE,
                                             stderr=subprocess.STDOUT, text=True, bufsize=1,
-                                            start_new_session=True)
+                                            start_new_session=True, preexec_fn=die_with_parent)
             proc.reader = threading.Thread(target=self._read, args=(proc,), daemon=True)
             proc.reader.start()
 
@@ -245,6 +245,20 @@ class Graph:
                             or "Traceback" in l), proc.tail[-1] if proc.tail else "no output")
                 self.exited.append((proc.name, code, why))
         return list(self.exited)
+
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system, s) each live node process has used so far (Linux /proc)."""
+        out = {}
+        tick = os.sysconf("SC_CLK_TCK")
+        for p in self.processes.values():
+            if p.process is None or p.process.poll() is not None:
+                continue
+            try:
+                fields = Path(f"/proc/{p.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[p.name] = (int(fields[11]) + int(fields[12])) / tick
+            except (OSError, IndexError, ValueError):
+                pass
+        return out
 
     def describe_exit(self) -> str:
         lines = []
@@ -306,6 +320,17 @@ def namespaced_params_file(path: str) -> str:
     target.write_text(f"# {path} with node keys matching in any namespace (omni_bringup.graph)\n"
                       + yaml.safe_dump(fixed, sort_keys=False))
     return str(target)
+
+
+def die_with_parent() -> None:
+    """In a child before exec: get SIGTERM when the supervisor dies (Linux), so no node outlives it."""
+    try:
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except Exception:  # noqa: BLE001 -- not Linux: the supervisor's own clean-up still applies
+        pass
 
 
 def default_params_files() -> list[str]:

@@ -89,8 +89,8 @@ TOPICS: dict[str, Topic] = {
               "body wrench after saturation (what the allocated thrusts produce), N and N m"),
         Topic("rate_loop/status", "omni_msgs/msg/RateLoopStatus", STATUS_RATE_HZ, "status", "rate_loop", "",
               "ticks, missed deadlines, rejected inputs, safe hold and why, compute time"),
-        Topic("/clock", "rosgraph_msgs/msg/Clock", PLANT_RATE_HZ, "clock", "plant", "",
-              "simulation time, one message per 1 ms plant step"),
+        Topic("/clock", "rosgraph_msgs/msg/Clock", RATE_LOOP_HZ, "clock", "plant", "",
+              "simulation time, one message per rate-loop tick (every 2nd 1 ms plant step; plant clock_rate_hz)"),
     )
 }
 

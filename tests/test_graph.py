@@ -1,0 +1,128 @@
+"""Graph tests: the six nodes in separate processes, flown through the supervisor (omni_bringup.graph).
+
+* hover: position error and the rate of every topic (per simulated second) against topics.py;
+* lockstep determinism: two runs of the start of figure8 publish identical data (compared by
+  value: CDR padding bytes are not initialised, so raw bytes may differ);
+* runtime retuning: tau_pos_s changed in flight changes the response (against the unchanged
+  run, identical up to the change), a negative value is refused with its range and the flight
+  goes on on the old value.
+
+Kept short (a few simulated seconds each): the machine is shared; the whole file takes about
+1-2 minutes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from omni_bringup import convert, topics
+from omni_bringup.cmd_fly import fly
+
+pytestmark = pytest.mark.graph
+
+# Start of figure8: at rest until ~1.2 s, then the ramp (0.5 m/s by 2.0 s).
+FIGURE8_S = 2.4
+CHANGE_AT_S = 1.0       # tau_pos_s := SLOW_TAU_POS_S here
+REFUSE_AT_S = 1.4       # tau_pos_s := -0.1 here (must be refused)
+SLOW_TAU_POS_S = 1.0    # Table IV: 0.325 s
+HOVER_S = 2.0
+
+
+def _values(msg):
+    if hasattr(msg, "get_fields_and_field_types"):
+        return tuple(_values(getattr(msg, f)) for f in msg.get_fields_and_field_types())
+    if hasattr(msg, "tolist"):
+        return tuple(msg.tolist())
+    if isinstance(msg, (list, tuple)):
+        return tuple(_values(x) for x in msg)
+    return msg
+
+
+def _by_stamp(messages, name):
+    out = {}
+    for m in messages.get(name, []):
+        stamp = convert.time_ns(m.clock if name == "/clock" else m.header.stamp)
+        out.setdefault(stamp, _values(m))
+    return out
+
+
+def _positions(summary):
+    return {convert.time_ns(m.header.stamp): np.array([m.pose.pose.position.x, m.pose.pose.position.y,
+                                                        m.pose.pose.position.z])
+            for m in summary["_messages"]["sim/ground_truth"]}
+
+
+def test_hover_holds_position_and_every_topic_runs_at_its_rate():
+    s = fly("hover", duration_s=HOVER_S, timeout_s=150)
+    assert s["node_exits"] is None, s["node_exits"]
+    assert s["samples"] >= 0.9 * HOVER_S * topics.MOCAP_RATE_HZ
+    # Paper profile (noise, 39 ms latency, efficacy loss compensated): millimetres at hover.
+    assert s["rmse_position_m"] < 0.005, s["rmse_position_m"]
+    assert s["max_position_error_m"] < 0.01, s["max_position_error_m"]
+    assert s["rmse_attitude_rad"] < np.radians(0.5), s["rmse_attitude_rad"]
+    off = {name: r for name, r in s["rates"].items() if not r["within_5_percent"]}
+    assert not off, off
+    assert s["rate_loop"]["rejected_inputs"] == 0 and not s["rate_loop"]["safe_hold"], s["rate_loop"]
+
+
+@pytest.fixture(scope="module")
+def figure8_runs():
+    """Two unchanged lockstep runs of the start of figure8, and one retuned in flight."""
+    keep = topics.RECORDED
+    a = fly("figure8", duration_s=FIGURE8_S, keep=keep, timeout_s=150)
+    b = fly("figure8", duration_s=FIGURE8_S, keep=keep, timeout_s=150)
+    answers = {}
+
+    def slow_down(client):
+        answers["slow"] = client.set("position_controller", "tau_pos_s", SLOW_TAU_POS_S)
+
+    def negative(client):
+        answers["negative"] = client.set("position_controller", "tau_pos_s", -0.1)
+        answers["after"] = client.get("position_controller", ["tau_pos_s"])["tau_pos_s"]
+
+    c = fly("figure8", duration_s=FIGURE8_S, keep=("sim/ground_truth", "rate_loop/status"), timeout_s=150,
+            actions=[(CHANGE_AT_S, slow_down), (REFUSE_AT_S, negative)])
+    return a, b, c, answers
+
+
+def test_two_lockstep_runs_publish_identical_data(figure8_runs):
+    a, b, _, _ = figure8_runs
+    end_ns = int((FIGURE8_S - 0.05) * 1e9)
+    for name in topics.RECORDED:
+        ra, rb = _by_stamp(a["_messages"], name), _by_stamp(b["_messages"], name)
+        common = [s for s in ra if s in rb and s <= end_ns]
+        expected = topics.topic(name).rate_hz * (FIGURE8_S - 0.05)
+        assert len(common) >= 0.95 * expected, (name, len(common), expected)
+        if name == "rate_loop/status":  # compute_time_s is wall-clock time: not part of the comparison
+            continue
+        differing = [s * 1e-9 for s in common if ra[s] != rb[s]]
+        assert not differing, f"{name}: {len(differing)} of {len(common)} differ, first at {differing[0]:.3f} s"
+
+
+def test_tau_pos_changed_in_flight_changes_the_response_and_a_negative_one_is_refused(figure8_runs):
+    a, _, c, answers = figure8_runs
+    assert answers["slow"] == (True, ""), answers
+    ok, reason = answers["negative"]
+    assert not ok and "tau_pos_s" in reason and "-0.1" in reason, reason
+    assert answers["after"] == pytest.approx(SLOW_TAU_POS_S)
+    assert c["node_exits"] is None and c["duration_s"] == FIGURE8_S  # the flight went on to its end
+    pa, pc = _positions(a), _positions(c)
+    common = sorted(set(pa) & set(pc))
+    before = [s for s in common if s < CHANGE_AT_S * 1e9]
+    after = [s for s in common if s >= 2.0e9]
+    assert before and after
+    assert max(np.linalg.norm(pa[s] - pc[s]) for s in before) < 1e-12  # lockstep: identical until the change
+    # A slower position loop lags further behind the accelerating reference.
+    ref = _reference_positions(after)
+    lag_a = np.mean([np.linalg.norm(pa[s] - ref[s]) for s in after])
+    lag_c = np.mean([np.linalg.norm(pc[s] - ref[s]) for s in after])
+    assert lag_c > 1.25 * lag_a, (lag_a, lag_c)  # measured: 2.9 mm -> 4.1 mm
+    assert max(np.linalg.norm(pa[s] - pc[s]) for s in after) > 1e-3
+
+
+def _reference_positions(stamps):
+    from omni_position_ctrl.trajectory import make_scenario
+
+    trajectory = make_scenario("figure8")
+    return {s: trajectory.sample(s * 1e-9).position_m for s in stamps}
