@@ -101,7 +101,7 @@ def test_offboard_through_the_link_emulator_with_the_papers_latency():
         # TIMESYNC round trip / 2 sees the emulated one-way latency.
         assert io.bridge.fc.link_latency_s == pytest.approx(0.039, abs=0.012)
         assert io.bridge.fc.battery_voltage_v > 0 and io.bridge.fc.attitude is not None
-        time.sleep(0.6)
+        io.run_for(0.6, each=feed(io))  # keep streaming while the FC's status line comes
         st = fc.status()
         assert st["armed"] and st["mode"] == "OFFBOARD"
         assert np.allclose(st["setpoint_thrust_N"], THRUST, atol=1e-3)
