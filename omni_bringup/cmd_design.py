@@ -3,7 +3,7 @@
     omni design inradius   --geometry <name|file> [--json]
     omni design attainable [--vehicle <file>] [--json] [--plot file.png]
     omni design optimize   --positions octahedron|cube|icosahedron|dodecahedron|two-tetrahedra
-                           [--starts K] [--seed S] [--output geometry.yaml] [--json]
+                           [--starts K] [--hops H] [--seed S] [--output geometry.yaml] [--json]
 
 The mathematics lives in :mod:`omni_model.design`; this module parses
 arguments and prints.  ``--json`` prints exactly one JSON object on stdout.
@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--positions", required=True, choices=list(SOLIDS), help="rotor position set")
     p.add_argument("--starts", type=int, default=None,
                    help=f"random starts (default per set: {design.DEFAULT_STARTS})")
+    p.add_argument("--hops", type=int, default=None,
+                   help=f"basin hops from the best design after the starts (default per set: {design.DEFAULT_HOPS})")
     p.add_argument("--seed", type=int, default=0, help="random seed of the starts")
     p.add_argument("--output", default=None, metavar="FILE.yaml",
                    help="write the optimum as a geometry YAML (usable by --geometry and a vehicle's geometry:)")
@@ -118,10 +120,12 @@ def _attainable(args: argparse.Namespace) -> dict[str, Any]:
 
 def _optimize(args: argparse.Namespace) -> dict[str, Any]:
     def progress(start: int, starts: int, best: float, elapsed: float) -> None:
-        print(f"omni design optimize {args.positions}: start {start}/{starts}, best r_max {best:.5f}, "
+        print(f"omni design optimize {args.positions}: run {start}/{starts}, best r_max {best:.5f}, "
               f"{elapsed:.1f} s", file=sys.stderr, flush=True)
 
-    result = design.optimize_configuration(args.positions, starts=args.starts, seed=args.seed, progress=progress)
+    result = design.optimize_configuration(
+        args.positions, starts=args.starts, seed=args.seed, progress=progress, hops=args.hops
+    )
     if args.output:
         _write_geometry(args.output, result)
     return {
@@ -133,8 +137,8 @@ def _optimize(args: argparse.Namespace) -> dict[str, Any]:
         "positions": _rounded(result.positions),
         "singular_values": _rounded(result.singular_values),
         "singular_value_residual": result.singular_value_residual,
-        "starts": result.starts,
-        "best_start": result.best_start,
+        "runs": result.runs,
+        "best_run": result.best_run,
         "seed": args.seed,
         "seconds": round(result.seconds, 3),
         **({"output": str(args.output)} if args.output else {}),

@@ -561,9 +561,9 @@ class DesignResult:
     normals: np.ndarray
     singular_values: np.ndarray
     seconds: float
-    starts: int
-    best_start: int
-    start_values: tuple[float, ...]
+    runs: int  # random starts + basin hops
+    best_run: int  # index of the run that gave r_max
+    run_values: tuple[float, ...]  # each run's local optimum (-inf if infeasible)
 
     @property
     def singular_value_residual(self) -> float:
@@ -573,6 +573,8 @@ class DesignResult:
 
 # Default multi-start counts, chosen so that each case reproduces Fig. 3 from seed 0.
 DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 250, "dodecahedron": 30}
+# Basin hops after the random starts (see optimize_configuration).
+DEFAULT_HOPS = {"icosahedron": 0, "dodecahedron": 0}
 
 
 def design_space(positions_name: str) -> TangentNormals:
@@ -588,34 +590,48 @@ def optimize_configuration(
     starts: int | None = None,
     seed: int = 0,
     progress: Callable[[int, int, float, float], None] | None = None,
+    hops: int | None = None,
 ) -> DesignResult:
-    """Eq. 9 for rotors on a regular solid (or two tetrahedra): best of ``starts`` local solutions.
+    """Eq. 9 for rotors on a regular solid (or two tetrahedra): the best of many local solutions.
 
-    ``progress(start, starts, best_so_far, elapsed_s)`` is called after every start.
+    ``starts`` local solutions from random designs, then ``hops`` basin hops:
+    a few angles of the best design so far are drawn afresh and the local
+    solution from there replaces the best one if it is better.
+    ``progress(run, runs, best_so_far, elapsed_s)`` is called after every run.
     """
     started = time.perf_counter()
     design = design_space(positions_name)
     starts = DEFAULT_STARTS.get(positions_name, 20) if starts is None else int(starts)
+    hops = DEFAULT_HOPS.get(positions_name, 0) if hops is None else int(hops)
     if starts < 1:
         raise ValueError(f"starts = {starts} must be >= 1")
+    if hops < 0:
+        raise ValueError(f"hops = {hops} must be >= 0")
     rng = np.random.default_rng(seed)
     subsets = facet_subsets(design.rotor_count)
     basis = _equality_basis(design, rng)
     best_x, best_value, best_start = None, -np.inf, 0
     values = []
-    for start in range(starts):
-        x0 = design.random(rng)
+    runs = starts + hops
+    for run in range(runs):
+        if run < starts or best_x is None:
+            x0 = design.random(rng)
+        else:
+            x0 = best_x.copy()
+            count = int(rng.integers(2, max(3, design.rotor_count // 4) + 1))
+            chosen = rng.choice(design.rotor_count, size=count, replace=False)
+            x0[chosen] = rng.uniform(-np.pi, np.pi, count)
         x, value = _slp_maximin(design, basis, x0, subsets)
         if np.max(np.abs(_gram_residual(design, x)[0])) > 1e-9:
-            value = -np.inf  # the start did not reach eq. 9's feasible set
+            value = -np.inf  # the run did not reach eq. 9's feasible set
         values.append(float(value))
-        if value > best_value:
-            best_x, best_value, best_start = x, value, start
+        if value > best_value + 1e-12:
+            best_x, best_value, best_start = x, value, run
         if progress is not None:
-            progress(start + 1, starts, best_value, time.perf_counter() - started)
+            progress(run + 1, runs, best_value, time.perf_counter() - started)
     positions, normals = design.positions_normals(best_x)
     b = design.wrench_map(best_x)
     return DesignResult(
         positions_name, float(best_value), positions, normals, singular_values(b),
-        time.perf_counter() - started, starts, best_start, tuple(values),
+        time.perf_counter() - started, runs, best_start, tuple(values),
     )

@@ -192,7 +192,7 @@ def test_cli_optimize_json(capsys):
     result = json.loads(captured.out)
     assert abs(result["r_max"] - R_MAX_OCTAHEDRON) < 0.005
     assert len(result["normals"]) == 6 and result["seconds"] >= 0
-    assert "start 2/2" in captured.err  # progress on stderr
+    assert "run 2/2" in captured.err  # progress on stderr
 
 
 def test_optimize_output_is_a_geometry_file_with_the_same_inradius(tmp_path, capsys):
