@@ -32,11 +32,14 @@ class Monitor:
         self.stamps: dict[str, list[int]] = defaultdict(list)
         self.arrivals: dict[str, list[float]] = defaultdict(list)
         self.messages: dict[str, list[Any]] = defaultdict(list)
+        # Transport latency per topic, ns: the subscriber's receive time minus the publisher's
+        # source timestamp (both system time, from the middleware's MessageInfo).
+        self.latencies_ns: dict[str, list[int]] = defaultdict(list)
         self._lock = threading.Lock()
         for name in topic_names:
             spec = topics.topic(name)
             self.node.create_subscription(topics.msg_class(spec.msg_type), name,
-                                          lambda msg, n=name: self._on(n, msg),
+                                          lambda msg, info, n=name: self._on(n, msg, info),
                                           topics.subscriber_qos(name, lockstep))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -49,10 +52,14 @@ class Monitor:
         except Exception:  # noqa: BLE001 -- shutdown races end the thread quietly
             pass
 
-    def _on(self, name: str, msg: Any) -> None:
+    def _on(self, name: str, msg: Any, info: Any = None) -> None:
         now = time.perf_counter()
         stamp = convert.time_ns(msg.clock if name == "/clock" else msg.header.stamp)
         with self._lock:
+            if info:
+                src, rcv = info.get("source_timestamp"), info.get("received_timestamp")
+                if src and rcv:
+                    self.latencies_ns[name].append(int(rcv) - int(src))
             self.stamps[name].append(stamp)
             self.arrivals[name].append(now)
             if name in self.keep:

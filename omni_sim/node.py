@@ -19,6 +19,9 @@ Time modes (parameter ``time_mode``):
   outputs (subscribers drop duplicates by stamp) and says what it waits for.
 * ``realtime``: a thread steps the plant against the monotonic clock (times
   ``realtime_factor``), with whatever rotor command arrived last.
+
+In both modes the first step waits until every node of the graph (and ``wait_for_nodes``)
+subscribes where it must (topics.LOCKSTEP_SUBSCRIBERS), plus ``start_settle_s``.
 """
 
 from __future__ import annotations
@@ -50,9 +53,9 @@ class PlantNodeParams:
     realtime_factor: float = spec("simulation speed against wall time in realtime mode", "", 0.01, 100.0,
                                   default=1.0)
     seed: int = spec("seed of the sensor noise generators", "", 0, 2**31 - 1, default=0)
-    wait_for_nodes: str = spec("lockstep: comma-separated names of further nodes (recorder, monitor) that must "
+    wait_for_nodes: str = spec("comma-separated names of further nodes (recorder, monitor) that must "
                                "be up (in this namespace or the root one) before the run starts", default="")
-    start_settle_s: float = spec("lockstep: wall time to wait after the graph is connected before the first "
+    start_settle_s: float = spec("wall time to wait after the graph is connected before the first "
                                  "step (endpoint discovery settles; late samples would be missed by recorders)",
                                  "s", 0.0, 10.0, default=0.5)
     clock_rate_hz: float = spec("rate of /clock messages (a divisor of the 1 kHz step rate); every node with "
@@ -135,11 +138,8 @@ class PlantNode(Node):
         self._thread: threading.Thread | None = None
         if self.lockstep:
             self._stall_timer = self.create_timer(0.25, self._check_stall)
-            # Start once the rate loop listens: a volatile sample sent before discovery is lost.
-            self._start_timer = self.create_timer(0.05, self._start_when_ready)
-        else:
-            self._thread = threading.Thread(target=self._realtime_loop, name="plant-realtime", daemon=True)
-            self._thread.start()
+        # Both modes start once the whole graph listens: before that nobody would fly the vehicle.
+        self._start_timer = self.create_timer(0.05, self._start_when_ready)
         self.get_logger().info(
             f"plant up: {self.vehicle.name}, {self.vehicle.rotor_count} rotors, scenario {scenario}, "
             f"{self.time_mode}, rotor model {plant_params.rotor_model}")
@@ -231,6 +231,11 @@ class PlantNode(Node):
             return
         self._start_timer.cancel()
         self._wall_start = time.monotonic()
+        if not self.lockstep:
+            self._thread = threading.Thread(target=self._realtime_loop, name="plant-realtime", daemon=True)
+            self._thread.start()
+            self.get_logger().info("realtime started: the whole graph is connected")
+            return
         self._publish_step()
         self._awaiting = self.t_ns
         self._last_progress = time.monotonic()
