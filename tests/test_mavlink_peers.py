@@ -93,3 +93,35 @@ def test_mavsdk_autopilot_behind_mavproxy_decodes_heartbeat_and_thrust_body(tmp_
         if md is not None:
             md.destroy()
         sdk.destroy()
+
+
+@pytest.mark.parametrize("armable", [True, False])
+def test_mavsdk_action_server_takes_our_offboard_and_arm_or_refuses_it(armable):
+    """MAVSDK as the autopilot (ActionServer): our DO_SET_MODE / ARM and its COMMAND_ACKs, both outcomes."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action_server import ActionServer, AllowableFlightModes, FlightMode
+
+    port = free_udp_port()
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
+    assert int(sdk.add_any_connection(f"udpin://127.0.0.1:{port}")) == 0
+    server = ActionServer(sdk.server_component(0))
+    arms, modes = [], []
+    server.subscribe_arm_disarm(lambda *a: arms.append(a))
+    server.subscribe_flight_mode_change(lambda *a: modes.append(a))
+    server.set_armable(armable, armable)
+    server.set_allowable_flight_modes(AllowableFlightModes(True, True, True, True, True, True, True))
+    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams())
+    try:
+        io.wait_connected(5.0, each=lambda now: io.bridge.set_rates_thrust(now, [0, 0, 8.75], [0, 0, 0]))
+        io.run_for(4.0, each=lambda now: io.bridge.set_rates_thrust(now, [0, 0, 8.75], [0, 0, 0]))
+        assert any(m[1] == FlightMode.OFFBOARD for m in modes)  # MAVSDK decoded our DO_SET_MODE as OFFBOARD
+        if armable:
+            assert io.bridge.state == "active" and io.bridge.fc.armed
+            assert arms and arms[0][1].arm
+        else:
+            assert io.bridge.state == "refused"
+            assert "refused MAV_CMD_COMPONENT_ARM_DISARM" in io.bridge.reason
+    finally:
+        io.close()
+        server.destroy()
+        sdk.destroy()
