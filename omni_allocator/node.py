@@ -92,8 +92,12 @@ class RateLoopNode(Node):
         self._latest_rotor: np.ndarray | None = None
         self._thrusts: list[np.ndarray | None] = []
         self._omegas: list[np.ndarray | None] = []
+        self._command_stamps: list[int] = []  # stamp of each cmd/thrust = the odometry stamp it answers
+        # Geometric law: the attitude setpoint of each command (reference + the offboard attitude).
+        self._odometry_q: dict[int, np.ndarray] = {}
+        self._references = None
         self._applied = 0
-        self._realtime_queue: list[tuple[float, str, np.ndarray]] = []
+        self._realtime_queue: list[tuple[float, str, np.ndarray, int]] = []
         self._last_tick_ns: int | None = None
         self._last_msgs: tuple = ()
         self._initialised = False
@@ -119,6 +123,14 @@ class RateLoopNode(Node):
                                  topics.qos("cmd/thrust", lock))
         self.create_subscription(vec, "cmd/angular_velocity", lambda m: self._on_command(m, "omega"),
                                  topics.qos("cmd/angular_velocity", lock))
+        if self.law == "geometric":
+            from omni_bringup.offboard_node import ReferenceBuffer
+
+            self._references = ReferenceBuffer(keep=256)
+            self.create_subscription(topics.msg_class(topics.topic("state/odometry").msg_type), "state/odometry",
+                                     self._on_odometry, topics.qos("state/odometry", lock))
+            self.create_subscription(topics.msg_class(topics.topic("reference/setpoint").msg_type),
+                                     "reference/setpoint", self._on_reference, topics.qos("reference/setpoint", lock))
         if not lock:
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.create_timer(1.0 / loop_params.rate_hz, self._on_timer, clock=steady)
@@ -181,19 +193,59 @@ class RateLoopNode(Node):
         self._rotor[stamp] = value
         self._try_lockstep(stamp)
 
+    def _on_odometry(self, msg) -> None:
+        decoded = convert.state_from_odometry(msg)
+        if decoded is None:
+            self._reject("non-finite state/odometry")
+            return
+        self._odometry_q[convert.time_ns(msg.header.stamp)] = decoded[1].quaternion
+        if len(self._odometry_q) > 512:
+            self._odometry_q.pop(next(iter(self._odometry_q)))
+        self._retry()
+
+    def _on_reference(self, msg) -> None:
+        ref = convert.reference_from_msg(msg)
+        if ref is None:
+            self._reject("non-finite reference/setpoint")
+            return
+        self._references.add(convert.time_ns(msg.header.stamp), ref)
+        self._retry()
+
+    def _retry(self) -> None:
+        if self.lockstep and self._imu:
+            self._try_lockstep(min(self._imu))
+
+    def _setpoint_ready(self, stamp_ns: int) -> bool:
+        """Geometric law: the odometry and the reference a command's attitude setpoint needs are there."""
+        return stamp_ns in self._odometry_q and self._references.covers(stamp_ns)
+
+    def _apply_setpoint(self, stamp_ns: int) -> None:
+        from omni_allocator.rate import AttitudeSetpoint
+
+        q_est = self._odometry_q.get(stamp_ns)
+        ref = self._references.sample(stamp_ns) if self._references is not None else None
+        if q_est is None or ref is None:
+            return
+        self.onboard.set_attitude_setpoint(AttitudeSetpoint(stamp_ns * 1e-9, ref.quaternion, ref.angular_velocity_rad_s,
+                                                            ref.angular_acceleration_rad_s2, q_est))
+
     def _on_command(self, msg, kind: str) -> None:
         decoded = convert.vector3_from_msg(msg)
         if decoded is None:
             self._reject(f"non-finite cmd/{'thrust' if kind == 'thrust' else 'angular_velocity'}")
         value = None if decoded is None else decoded[1]
+        stamp = convert.time_ns(msg.header.stamp)
         if self.lockstep:
-            (self._thrusts if kind == "thrust" else self._omegas).append(value)
-            if self._imu:
-                self._try_lockstep(min(self._imu))
+            if kind == "thrust":
+                self._thrusts.append(value)
+                self._command_stamps.append(stamp)
+            else:
+                self._omegas.append(value)
+            self._retry()
             return
         if value is not None:
             now = self.get_clock().now().nanoseconds * 1e-9
-            self._realtime_queue.append((now + self.settings.command_delay_s, kind, value))
+            self._realtime_queue.append((now + self.settings.command_delay_s, kind, value, stamp))
 
     # -- lockstep ------------------------------------------------------------------------------------
     def _commands_due(self, t_ns: int) -> int:
@@ -218,6 +270,9 @@ class RateLoopNode(Node):
             due = self._commands_due(stamp)
             if len(self._thrusts) < due or len(self._omegas) < due:
                 return
+            if self._references is not None and any(
+                    not self._setpoint_ready(self._command_stamps[i]) for i in range(self._applied, due)):
+                return
             period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
             delay_ns = int(round(self.settings.command_delay_s * 1e9))
             while self._applied < due:
@@ -225,6 +280,8 @@ class RateLoopNode(Node):
                 f, w = self._thrusts[i], self._omegas[i]
                 if f is not None:
                     self.onboard.set_command((i * period_ns + delay_ns) * 1e-9, f, w)
+                    if self._references is not None:
+                        self._apply_setpoint(self._command_stamps[i])
                 self._applied += 1
             omega, speeds = self._imu.pop(stamp), self._rotor.pop(stamp)
             self._tick(stamp, omega, speeds)
@@ -250,7 +307,7 @@ class RateLoopNode(Node):
         if self._realtime_queue:
             due = [c for c in self._realtime_queue if c[0] <= now * 1e-9 + 1e-9]
             self._realtime_queue = [c for c in self._realtime_queue if c[0] > now * 1e-9 + 1e-9]
-            for t_apply, kind, value in due:
+            for t_apply, kind, value, stamp in due:
                 if kind == "thrust":
                     self._rt_thrust = value
                 else:
@@ -258,6 +315,8 @@ class RateLoopNode(Node):
                 thrust = getattr(self, "_rt_thrust", None)
                 if thrust is not None:
                     self.onboard.set_command(t_apply, thrust, getattr(self, "_rt_omega", None))
+                    if kind == "thrust" and self._references is not None:
+                        self._apply_setpoint(stamp)
         self._tick(now, self._latest_imu, self._latest_rotor)
         if self._last_compute > period:
             self.missed_deadlines += 1

@@ -103,7 +103,7 @@ def fly(
     namespace: str = topics.DEFAULT_NAMESPACE,
     params_files: list[str] | None = None,
     time_mode: str = "lockstep",
-    profile: str | None = "paper",
+    profile: str | None = None,
     law: str | None = None,
     overrides: dict[str, dict[str, Any]] | None = None,
     domain_id: int | None = None,

@@ -96,7 +96,7 @@ class Graph:
         params_files: list[str] | None = None,
         time_mode: str = "lockstep",
         scenario: str = "hover",
-        profile: str | None = "paper",
+        profile: str | None = None,
         law: str | None = None,
         overrides: dict[str, dict[str, Any]] | None = None,
         nodes: tuple[str, ...] = GRAPH_NODES,
@@ -121,7 +121,13 @@ class Graph:
         self.scenario = scenario
         self.output = output
         self.on_line = on_line
-        files = [str(Path(f)) for f in (params_files if params_files is not None else default_params_files())]
+        from omni_position_ctrl.trajectory import make_scenario
+
+        trajectory = make_scenario(scenario)
+        law = law or trajectory.default_law
+        profile = profile or trajectory.default_profile
+        files = [str(Path(f)) for f in (params_files if params_files is not None
+                                        else default_params_files(trajectory.vehicle_file))]
         for f in files:
             if not Path(f).is_file():
                 raise ValueError(f"params file {f} does not exist")
@@ -136,6 +142,9 @@ class Graph:
             if node != "plant":
                 per_node[node]["use_sim_time"] = True
         per_node["plant"]["scenario"] = scenario
+        if trajectory.vehicle_file == "hexarotor_lee.yaml":
+            # Seed 003 simulates its rotors with the first-order DCMD model (as omni_sim.runner does).
+            per_node["plant"].update({"plant.rotor_model": "dcmd", "plant.rotor_time_constant_s": 0.1})
         per_node["trajectory"]["scenario"] = scenario
         if end_time_s is not None:
             per_node["plant"]["end_time_s"] = float(end_time_s)
@@ -333,12 +342,12 @@ def die_with_parent() -> None:
         pass
 
 
-def default_params_files() -> list[str]:
-    """The shipped params files every node loads: vehicle, control (if present), sim."""
+def default_params_files(vehicle_file: str = "vehicle.yaml") -> list[str]:
+    """The shipped params files every node loads: the vehicle (the scenario's), control, sim."""
     from omni_model.paths import default_params_dir
 
     directory = default_params_dir()
-    return [str(directory / n) for n in ("vehicle.yaml", "control.yaml", "sim.yaml") if (directory / n).is_file()]
+    return [str(directory / n) for n in (vehicle_file, "control.yaml", "sim.yaml") if (directory / n).is_file()]
 
 
 def free_domain_id() -> int:
@@ -353,7 +362,8 @@ def add_graph_arguments(parser: Any) -> None:
     parser.add_argument("--namespace", default=topics.DEFAULT_NAMESPACE, help="vehicle namespace (default /omni)")
     parser.add_argument("--time", choices=topics.TIME_MODES, default="lockstep", dest="time_mode",
                         help="lockstep (deterministic, faster than real time) or realtime")
-    parser.add_argument("--profile", default="paper", help="runner profile mapped onto the nodes: ideal | paper")
+    parser.add_argument("--profile", default=None,
+                        help="runner profile mapped onto the nodes: ideal | paper (default: the scenario's)")
     parser.add_argument("--law", choices=("cascaded", "geometric"), default=None, help="control law")
     parser.add_argument("-p", "--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                         help="override one node parameter, e.g. -p position_controller.tau_pos_s=0.4")
