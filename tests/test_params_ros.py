@@ -141,3 +141,31 @@ def test_non_finite_messages_are_refused_at_the_boundary():
     assert convert.vector3_from_msg(convert.vector3_msg(0.0, [0.0, float("inf"), 0.0])) is None
     cmd = convert.imu_msg(0.0, [float("nan"), 0.0, 0.0])
     assert convert.omega_from_imu(cmd) is None
+
+
+def test_rate_loop_drops_non_finite_commands_and_holds_when_they_stop():
+    """In-process rate_loop node, callbacks fed directly (lockstep): a NaN thrust never reaches a rotor."""
+    from omni_allocator.node import RateLoopNode
+
+    rclpy.init(args=["test", "--ros-args", "-p", "time_mode:=lockstep", "-p", "command_timeout_s:=0.25"],
+               domain_id=231)
+    node = RateLoopNode()
+    try:
+        n = node.vehicle.rotor_count
+        node._on_imu(convert.imu_msg(0.0, [0.0, 0.0, 0.0]))
+        node._on_rotor_state(convert.rotor_state_msg(0.0, [600.0] * n, [1.7] * n, [False] * n))
+        assert node._last_tick_ns is None  # waits for the offboard command due at t = 0
+        node._on_command(convert.vector3_msg(0.0, [0.0, float("nan"), 8.75]), "thrust")
+        node._on_command(convert.vector3_msg(0.0, [0.0, 0.0, 0.0]), "omega")
+        assert node._last_tick_ns == 0 and node.rejected == 1
+        assert node.onboard.status.rejected_inputs >= 1 and "thrust" in node.onboard.status.reason
+        speeds = np.array(node._last_msgs[0][1].speed_cmd_rad_s)
+        assert speeds.shape == (n,) and np.all(np.isfinite(speeds))
+        assert not node.onboard.status.safe_hold
+        # No command for longer than command_timeout_s: the loop holds and says so.
+        node._tick(int(0.3e9), np.zeros(3), np.full(n, 600.0))
+        assert node.onboard.status.safe_hold and "command_timeout_s" in node.onboard.status.reason
+        assert np.all(np.isfinite(node._last_msgs[0][1].speed_cmd_rad_s))
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
