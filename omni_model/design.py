@@ -572,9 +572,9 @@ class DesignResult:
 
 
 # Default multi-start counts, chosen so that each case reproduces Fig. 3 from seed 0.
-DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 250, "dodecahedron": 30}
+DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 250, "dodecahedron": 15}
 # Basin hops after the random starts (see optimize_configuration).
-DEFAULT_HOPS = {"icosahedron": 0, "dodecahedron": 0}
+DEFAULT_HOPS = {"dodecahedron": 20}
 
 
 def design_space(positions_name: str) -> TangentNormals:
