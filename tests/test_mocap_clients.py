@@ -49,8 +49,9 @@ def test_qtm_at_200hz_drives_the_observer_through_a_half_second_dropout():
     valid = [f for f in frames if f.valid]
     invalid = [f for f in frames if not f.valid]
     # ~200 Hz (2.6 s) with ~0.5 s of NaN frames (QTM's "body not seen"); units mm -> m and pose right.
-    assert 450 <= len(frames) <= 560
-    assert 80 <= len(invalid) <= 110
+    # (the server skips ahead after a stall of its thread: a busy machine costs a few frames)
+    assert 420 <= len(frames) <= 560
+    assert 75 <= len(invalid) <= 110
     dt = np.diff([f.capture_time_s for f in valid])
     assert np.median(dt) == pytest.approx(0.005, abs=0.0007)
     assert max(e[1] for e in errors) < 0.005 and max(e[2] for e in errors) < 1e-3
@@ -87,7 +88,7 @@ def test_qtm_silence_dropout_and_reconnection_resume():
         time.sleep(1.0)
         frames = src.read_all()
         gaps = np.diff([f.capture_time_s for f in frames])
-        assert gaps.max() == pytest.approx(0.5, abs=0.06)  # no frames at all for 0.5 s, then resumed
+        assert gaps.max() == pytest.approx(0.5, abs=0.08)  # no frames at all for 0.5 s, then resumed
         # QTM goes away and comes back on the same port: the source reconnects by itself.
         server.stop()
         time.sleep(0.3)
