@@ -83,7 +83,7 @@ def topic_rates(stamps: dict[str, list[int]], t0_s: float, t1_s: float) -> dict[
 
 def _start_recorder(bag: str, graph: Any, scenario: str) -> subprocess.Popen:
     ns = graph.namespace
-    names = [t if t.startswith("/") else f"{ns}/{t}" for t in topics.RECORDED]
+    names = [graph.clock_topic if t == "/clock" else t if t.startswith("/") else f"{ns}/{t}" for t in topics.RECORDED]
     argv = [sys.executable, "-m", "omni_bringup.cli", "record", bag, *names, "--use-sim-time", "--overwrite",
             "--namespace", ns, "--time", graph.time_mode, "--meta", f"scenario={scenario}",
             "--meta", f"time_mode={graph.time_mode}", "--meta", f"namespace={ns}"]
@@ -112,6 +112,7 @@ def fly(
     keep: tuple[str, ...] = ("sim/ground_truth", "rate_loop/status"),
     actions: list[tuple[float, Callable[[Any], None]]] | None = None,
     progress: Callable[[float, float], None] | None = None,
+    private_clock: bool = False,
 ) -> dict[str, Any]:
     """Fly ``scenario`` through the graph; returns the summary (and the kept messages under ``_messages``).
 
@@ -130,9 +131,10 @@ def fly(
     all_overrides = {**(overrides or {}), "plant": plant_overrides}
     graph = Graph(namespace=namespace, params_files=params_files, time_mode=time_mode, scenario=scenario,
                   profile=profile, law=law, overrides=all_overrides, domain_id=domain, output=output,
-                  end_time_s=duration)
+                  end_time_s=duration, private_clock=private_clock)
     lockstep = time_mode == "lockstep"
-    monitor = Monitor(graph.namespace, keep=keep, lockstep=lockstep, node_name=MONITOR_NODE, domain_id=domain)
+    monitor = Monitor(graph.namespace, keep=keep, lockstep=lockstep, node_name=MONITOR_NODE, domain_id=domain,
+                      clock_topic=graph.clock_topic)
     recorder = _start_recorder(record_dir, graph, scenario) if record_dir else None
     client = None
     summary: dict[str, Any] = {"scenario": scenario, "time_mode": time_mode, "profile": profile,
@@ -224,6 +226,7 @@ def run(args: argparse.Namespace) -> int:
                       params_files=args.params, time_mode=args.time_mode, profile=args.profile or None,
                       law=args.law, overrides=parse_sets(args.set), domain_id=args.domain_id,
                       timeout_s=args.timeout, output=None if args.quiet or args.json else sys.stdout,
+                      private_clock=args.private_clock,
                       progress=None if args.json else progress)
     except RuntimeError as error:
         print(f"omni fly: {error}", file=sys.stderr)

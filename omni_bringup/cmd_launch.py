@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
 
     graph = Graph(namespace=args.namespace, params_files=args.params, time_mode=args.time_mode,
                   scenario=args.scenario, profile=args.profile or None, law=args.law,
-                  overrides=parse_sets(args.set), domain_id=args.domain_id, end_time_s=args.end_time)
+                  overrides=parse_sets(args.set), domain_id=args.domain_id, end_time_s=args.end_time,
+                  private_clock=args.private_clock)
     print(f"[omni] launching {len(graph.processes)} nodes in {graph.namespace} ({args.time_mode}, "
           f"scenario {args.scenario}, profile {args.profile}); params: {', '.join(graph.source_params_files)}", flush=True)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)

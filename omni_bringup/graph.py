@@ -104,6 +104,7 @@ class Graph:
         output: TextIO | None = sys.stdout,
         on_line: Callable[[str, str], None] | None = None,
         end_time_s: float | None = None,
+        private_clock: bool = False,
     ) -> None:
         from omni_position_ctrl.trajectory import SCENARIOS
 
@@ -117,6 +118,9 @@ class Graph:
         if not namespace.startswith("/"):
             namespace = "/" + namespace
         self.namespace = namespace.rstrip("/") or "/"
+        # Two simulated vehicles in one ROS domain need a clock each: remap /clock into the namespace
+        # (in every node, so the plant's publisher and the time sources' subscriptions agree).
+        self.clock_topic = f"{self.namespace.rstrip('/')}/clock" if private_clock else "/clock"
         self.time_mode = time_mode
         self.scenario = scenario
         self.output = output
@@ -176,6 +180,8 @@ class Graph:
         ``-p`` value like a ``/**`` section, below a ``/**/node`` section of a params file.
         """
         args = [sys.executable, "-m", module_of(node), "--ros-args", "-r", f"__ns:={self.namespace}"]
+        if self.clock_topic != "/clock":
+            args += ["-r", f"/clock:={self.clock_topic}"]
         for f in self.params_files:
             args += ["--params-file", f]
         args += ["--params-file", self._overrides_file(node)]
@@ -368,6 +374,8 @@ def add_graph_arguments(parser: Any) -> None:
     parser.add_argument("-p", "--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                         help="override one node parameter, e.g. -p position_controller.tau_pos_s=0.4")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the graph")
+    parser.add_argument("--private-clock", action="store_true",
+                        help="remap /clock to NAMESPACE/clock (a second simulated vehicle in the same domain)")
 
 
 def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:

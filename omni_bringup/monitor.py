@@ -18,7 +18,7 @@ from omni_bringup import convert, topics
 class Monitor:
     def __init__(self, namespace: str = topics.DEFAULT_NAMESPACE, topic_names: Iterable[str] = topics.RECORDED,
                  keep: Iterable[str] = (), lockstep: bool = True, node_name: str = "omni_monitor",
-                 domain_id: int | None = None) -> None:
+                 domain_id: int | None = None, clock_topic: str = "/clock") -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -38,7 +38,7 @@ class Monitor:
         self._lock = threading.Lock()
         for name in topic_names:
             spec = topics.topic(name)
-            self.node.create_subscription(topics.msg_class(spec.msg_type), name,
+            self.node.create_subscription(topics.msg_class(spec.msg_type), clock_topic if name == "/clock" else name,
                                           lambda msg, info, n=name: self._on(n, msg, info),
                                           topics.subscriber_qos(name, lockstep))
         self.executor = SingleThreadedExecutor(context=self.context)

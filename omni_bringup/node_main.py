@@ -42,7 +42,8 @@ def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | Non
     code = EXIT_OK
     try:
         node = factory()
-        if os.environ.get("OMNI_EXECUTOR", "") == "events":
+        events = os.environ.get("OMNI_EVENTS_NODES", "").split(",")
+        if os.environ.get("OMNI_EXECUTOR", "") == "events" or name in events:
             from rclpy.experimental import EventsExecutor
 
             executor = EventsExecutor()

@@ -126,3 +126,32 @@ def _reference_positions(stamps):
 
     trajectory = make_scenario("figure8")
     return {s: trajectory.sample(s * 1e-9).position_m for s in stamps}
+
+
+def test_two_vehicles_fly_side_by_side_in_their_namespaces():
+    """/omni and /omni2 in one ROS domain, each with its own clock (/omni/clock, /omni2/clock)."""
+    import threading
+
+    from omni_bringup.graph import free_domain_id
+
+    domain = free_domain_id()
+    results: dict[str, dict] = {}
+
+    def one(ns: str) -> None:
+        try:
+            results[ns] = fly("hover", duration_s=1.0, namespace=ns, domain_id=domain, private_clock=True,
+                              keep=("sim/ground_truth",), timeout_s=150)
+        except Exception as error:  # noqa: BLE001 -- reported by the assertion below
+            results[ns] = {"error": repr(error)}
+
+    threads = [threading.Thread(target=one, args=(ns,)) for ns in ("/omni", "/omni2")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=200)
+    for ns in ("/omni", "/omni2"):
+        s = results.get(ns, {})
+        assert "error" not in s and s.get("node_exits") is None, (ns, s.get("error"), s.get("node_exits"))
+        assert s["namespace"] == ns and s["samples"] >= 150
+        assert s["max_position_error_m"] < 0.01, (ns, s["max_position_error_m"])
+        assert s["rates"]["/clock"]["within_5_percent"] and s["rates"]["imu"]["within_5_percent"], s["rates"]
