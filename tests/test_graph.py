@@ -155,3 +155,30 @@ def test_two_vehicles_fly_side_by_side_in_their_namespaces():
         assert s["namespace"] == ns and s["samples"] >= 150
         assert s["max_position_error_m"] < 0.01, (ns, s["max_position_error_m"])
         assert s["rates"]["/clock"]["within_5_percent"] and s["rates"]["imu"]["within_5_percent"], s["rates"]
+
+
+def test_supervisor_says_which_node_died_and_stops_the_rest():
+    import signal
+    import time
+
+    from omni_bringup.graph import Graph, free_domain_id
+
+    lines: list[str] = []
+    graph = Graph(scenario="hover", domain_id=free_domain_id(), output=None,
+                  on_line=lambda node, line: lines.append(f"[{node}] {line}"))
+    graph.start()
+    try:
+        assert graph.wait_up(timeout_s=90.0, report=False), graph.describe_exit()
+        assert sorted(graph.up()) == sorted(topics.NODES)
+        assert any(line.startswith("[rate_loop]") and " up:" in line for line in lines)  # prefixed output
+        graph.processes["attitude_controller"].process.send_signal(signal.SIGKILL)
+        deadline = time.monotonic() + 10.0
+        while not graph.poll() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert [e[0] for e in graph.exited] == ["attitude_controller"]
+        assert "node attitude_controller stopped (signal 9)" in graph.describe_exit()
+    finally:
+        graph.stop()
+    assert all(p.process.poll() is not None for p in graph.processes.values())
+    # The others stopped cleanly on SIGINT (rclpy shutdown, exit code 0).
+    assert all(p.process.returncode == 0 for n, p in graph.processes.items() if n != "attitude_controller")
