@@ -70,8 +70,14 @@ Integration: substeps of at most ``integration_step_s`` (1 ms); each substep
 runs the motor controller once (so the firmware runs at the integration rate,
 1 kHz by default), advances the rotors, then the rigid body by RK4 with the
 wrench of the substep's mean rotor speeds and the rotor momentum's exact
-change.  The quaternion is renormalised after every substep.  All of it is
-plain float arithmetic: numpy's per-call overhead dominates for 3-vectors.
+change.  The quaternion is renormalised after every substep.
+
+Speed: ``step`` runs a compiled kernel (omni_sim._kernels, numba) of exactly this model when
+numba is available, and otherwise -- with a one-line warning -- the pure-Python reference
+``Plant._step_reference`` (plain float arithmetic, numpy's per-call overhead dominating for
+3-vectors); ``OMNI_SIM_NO_NUMBA=1`` forces the reference.  The two agree to rounding
+(tests/test_kernels.py).  A state the kernel returns keeps its fields as views of one flat
+buffer, so it goes back into the next step without packing.
 
 Rotor power (App. B): ``rotor_power_W`` is the mechanical power ``c_t |W|^3``,
 which dominates the consumption (Fig. 18); ``PlantState.energy_J`` accumulates
@@ -82,6 +88,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -92,6 +99,7 @@ import yaml
 from omni_model.params import ParameterError, from_mapping, spec, validate
 from omni_model.state import RigidBodyState
 from omni_model.vehicle import Vehicle
+from omni_sim import _kernels
 from omni_sim.motor_control import MotorControlGains, MotorController
 
 ROTOR_MODELS = ("motor", "dcmd", "td")
@@ -187,8 +195,8 @@ class PlantState(RigidBodyState):
     ``rotor_speed_rad_s`` (N,) signed speeds of eq. 42; ``motor_integral_rad``
     (N,) eq. 81 integrals; ``rotor_direction`` (N,) commutation direction +-1;
     ``rotor_open_loop`` (N,) bool, in the open-loop band; ``motor_voltage_history_V``
-    the last L controller outputs, oldest first, a tuple of L tuples of N volts
-    (for the Fig. 10 delay; tuples, not an array: the step is cheaper so);
+    the last L controller outputs, oldest first, an (L, N) array of volts
+    (for the Fig. 10 delay; a tuple of L tuples is accepted too);
     ``time_s``; ``energy_J`` rotor mechanical energy so far (App. B).  Empty
     rotor arrays mean "all zero, steady state" and are filled by the plant.
     """
@@ -197,7 +205,7 @@ class PlantState(RigidBodyState):
     motor_integral_rad: np.ndarray = field(default_factory=_empty)
     rotor_direction: np.ndarray = field(default_factory=_empty)
     rotor_open_loop: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    motor_voltage_history_V: tuple = ()
+    motor_voltage_history_V: np.ndarray | tuple = ()
     time_s: float = 0.0
     energy_J: float = 0.0
 
@@ -205,8 +213,8 @@ class PlantState(RigidBodyState):
         return PlantState(
             self.position_m.copy(), self.velocity_m_s.copy(), self.quaternion.copy(),
             self.angular_velocity_rad_s.copy(), self.rotor_speed_rad_s.copy(), self.motor_integral_rad.copy(),
-            self.rotor_direction.copy(), self.rotor_open_loop.copy(), self.motor_voltage_history_V,
-            self.time_s, self.energy_J,
+            self.rotor_direction.copy(), self.rotor_open_loop.copy(),
+            np.array(self.motor_voltage_history_V, dtype=float), self.time_s, self.energy_J,
         )
 
     def rigid_body(self) -> RigidBodyState:
@@ -261,6 +269,76 @@ class Plant:
         # History rows needed for the delay at the nominal substep (plus the current output).
         self._history_rows = int(math.floor(self._delay / self._h_max + 1e-9)) + 2
         self._exp_cache: dict[float, float] = {}
+        self._setup_kernel()
+
+    # ------------------------------------------------------------------ compiled kernel
+    def _setup_kernel(self) -> None:
+        """Constants and buffers of the compiled step (omni_sim._kernels); None: the reference runs."""
+        k = _kernels
+        n = self.rotor_count
+        c = np.zeros(k.C_SIZE)
+        c[k.C_H_MAX] = self._h_max
+        c[k.C_INV_M] = self._inv_mass
+        c[k.C_JX:k.C_JZ + 1] = self._j
+        c[k.C_IJX:k.C_IJZ + 1] = self._inv_j
+        c[k.C_GZ] = self._gz
+        c[k.C_CF] = self._cf
+        c[k.C_CT] = self._ct
+        c[k.C_SPEED_MAX] = self._speed_max
+        c[k.C_GAIN] = self._gain_true
+        c[k.C_CU2], c[k.C_CU1], c[k.C_CU0] = self._cu
+        c[k.C_W_LIM] = self._w_lim
+        c[k.C_A_REV] = self._a_rev
+        c[k.C_DELAY] = self._delay
+        c[k.C_INV_G] = self._controller.inverse_gain
+        c[k.C_KP] = self._kp
+        c[k.C_KI] = self._ki
+        c[k.C_U_MAX] = self._controller.max_voltage_V
+        c[k.C_REACTION] = 1.0 if self.params.rotor_reaction_torque else 0.0
+        c[k.C_TAU_ROTOR] = self.params.rotor_time_constant_s
+        c[k.C_FDX:k.C_FDZ + 1] = self._f_dist
+        c[k.C_TDX:k.C_TDZ + 1] = self._t_dist
+        self._kc = c
+        self._kcols = np.ascontiguousarray(np.array(self._columns, dtype=float).reshape(n, 6))
+        self._kspin = np.ascontiguousarray(np.array(self._spin, dtype=float).reshape(n, 3))
+        self._kmodel = {"motor": k.MODEL_MOTOR, "dcmd": k.MODEL_DCMD, "td": k.MODEL_TD}[self._model]
+        offsets = k.layout(n, self._history_rows)
+        self._ko = offsets
+        self._ksize = offsets["size"]
+        self._kernel = k.load()
+        if self._kernel is None and not _kernels_disabled():
+            _warn_once(f"omni_sim.plant: {k.LOAD_ERROR}; using the pure-Python plant (about 10x slower)")
+
+    def _pack(self, state: PlantState) -> tuple[np.ndarray, np.ndarray]:
+        """(y, open_loop) buffers of a complete state for the kernel (its own if it came from one)."""
+        y = state.__dict__.get("_y")
+        if y is not None and y.size == self._ksize:
+            ol = state.__dict__["_ol"]
+            if (state.position_m.base is y and state.velocity_m_s.base is y and state.quaternion.base is y
+                    and state.angular_velocity_rad_s.base is y and state.rotor_speed_rad_s.base is y
+                    and state.motor_integral_rad.base is y and state.rotor_direction.base is y
+                    and getattr(state.motor_voltage_history_V, "base", None) is y and state.rotor_open_loop is ol):
+                return y, ol
+        n = self.rotor_count
+        y = np.concatenate((
+            np.asarray(state.position_m, float).reshape(3), np.asarray(state.velocity_m_s, float).reshape(3),
+            np.asarray(state.quaternion, float).reshape(4), np.asarray(state.angular_velocity_rad_s, float).reshape(3),
+            np.asarray(state.rotor_speed_rad_s, float).reshape(n), np.asarray(state.motor_integral_rad, float).reshape(n),
+            np.asarray(state.rotor_direction, float).reshape(n),
+            np.asarray(state.motor_voltage_history_V, float).reshape(self._history_rows * n), (0.0,)))
+        ol = np.ascontiguousarray(state.rotor_open_loop, dtype=np.bool_).reshape(n)
+        return y, ol
+
+    def _unpack(self, y: np.ndarray, ol: np.ndarray, time_s: float) -> PlantState:
+        o = self._ko
+        n = self.rotor_count
+        a, b, c, e = o["speed"], o["integral"], o["direction"], o["history"]
+        out = PlantState(y[0:3], y[3:6], y[6:10], y[10:13], y[a:b], y[b:c], y[c:e], ol,
+                         y[e:o["energy"]].reshape(self._history_rows, n), time_s, float(y[o["energy"]]))
+        d = out.__dict__
+        d["_y"] = y
+        d["_ol"] = ol
+        return out
 
     # ------------------------------------------------------------------ states
     def make_state(self, position_m: Sequence[float] = (0.0, 0.0, 0.0),
@@ -292,7 +370,7 @@ class Plant:
         history = state.motor_voltage_history_V
         if len(history) != self._history_rows or any(len(row) != n for row in history):
             steady = np.array([self._controller.steady_state_voltage(w) if w != 0.0 else 0.0 for w in speeds])
-            history = tuple(tuple(steady.tolist()) for _ in range(self._history_rows))
+            history = np.tile(steady, (self._history_rows, 1))
         return PlantState(state.position_m, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s,
                           speeds, integral, direction, open_loop, history, state.time_s, state.energy_J)
 
@@ -330,6 +408,39 @@ class Plant:
         """
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0.0 < dt <= 1.0):
             raise ValueError(f"dt = {dt!r} s; allowed range (0, 1] s")
+        kernel = self._kernel
+        if kernel is None:
+            return self._step_reference(state, rotor_speed_cmd, dt, disturbance)
+        cmd = rotor_speed_cmd
+        if type(cmd) is not np.ndarray or cmd.dtype != np.float64 or not cmd.flags.c_contiguous:
+            cmd = np.ascontiguousarray(cmd, dtype=np.float64)
+        n = self.rotor_count
+        if cmd.shape != (n,):
+            raise ValueError(f"rotor_speed_cmd has {cmd.size} entries; allowed: {n}")
+        constants = self._kc
+        if disturbance is not None:
+            d = np.asarray(disturbance, dtype=float).ravel()
+            if d.size != 6 or not np.all(np.isfinite(d)):
+                raise ValueError(f"disturbance = {disturbance!r}; allowed: 6 finite values (N, N m)")
+            constants = constants.copy()
+            constants[_kernels.C_FDX:_kernels.C_TDZ + 1] += d
+        if not isinstance(state, PlantState) or state.rotor_speed_rad_s.size != n \
+                or len(state.motor_voltage_history_V) != self._history_rows:
+            state = self._complete(state)
+        y, open_loop = self._pack(state)
+        y_out = np.empty(self._ksize)
+        open_out = np.empty(n, dtype=np.bool_)
+        status = kernel(y, open_loop, cmd, constants, self._kcols, self._kspin, self._kmodel,
+                        self._history_rows, float(dt), float(state.energy_J), y_out, open_out)
+        if status != _kernels.OK:
+            raise ValueError(f"rotor_speed_cmd = {cmd.tolist()!r} is not finite; allowed range (-inf, inf) rad/s")
+        return self._unpack(y_out, open_out, state.time_s + dt)
+
+    def _step_reference(self, state: RigidBodyState, rotor_speed_cmd: Sequence[float], dt: float,
+                        disturbance: Sequence[float] | None = None) -> PlantState:
+        """The pure-Python step: the reference the compiled kernel is tested against, and its fallback."""
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0.0 < dt <= 1.0):
+            raise ValueError(f"dt = {dt!r} s; allowed range (0, 1] s")
         cmd = [float(c) for c in rotor_speed_cmd]
         if len(cmd) != self.rotor_count:
             raise ValueError(f"rotor_speed_cmd has {len(cmd)} entries; allowed: {self.rotor_count}")
@@ -358,6 +469,8 @@ class Plant:
         direction = state.rotor_direction.tolist()
         open_loop = state.rotor_open_loop.tolist()
         history = state.motor_voltage_history_V
+        if isinstance(history, np.ndarray):
+            history = tuple(tuple(row) for row in history.tolist())
         energy = state.energy_J
         ct = self._ct
         cf = self._cf
@@ -455,7 +568,7 @@ class Plant:
         return PlantState(
             np.array((px, py, pz)), np.array((vx, vy, vz)), np.array((q0, q1, q2, q3)), np.array((wx, wy, wz)),
             np.array(speeds), np.array(integral), np.array(direction), np.array(open_loop, dtype=bool),
-            history, state.time_s + dt, energy,
+            np.array(history, dtype=float), state.time_s + dt, energy,
         )
 
     # ------------------------------------------------------------------ rotors
@@ -591,3 +704,19 @@ class PerfectPlant(Plant):
         super().__init__(vehicle, params)
         self._model = "perfect"
         self._w_lim = 0.0
+        self._kmodel = _kernels.MODEL_PERFECT
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    if message not in _WARNED:
+        _WARNED.add(message)
+        print(message, file=sys.stderr)
+
+
+def _kernels_disabled() -> bool:
+    import os
+
+    return os.environ.get("OMNI_SIM_NO_NUMBA", "") not in ("", "0")
