@@ -57,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # `omni ... | head`: the reader left; not an error of ours.
+        sys.stderr.close()
+        return 0
     except ValueError as error:
         # Cores raise ValueError with the bad value and its allowed range: show it plainly.
         print(f"omni {args.command}: error: {error}", file=sys.stderr)
