@@ -104,8 +104,10 @@ class RateLoopNode(Node):
         self._safe_hold_reported = False
         self.rejected = 0
         self.missed_deadlines = 0
+        self.skipped_ticks = 0
         self._periods: list[float] = []
         self._computes: list[float] = []
+        self._publish_times: list[float] = []
         self._last_wall: float | None = None
         self._last_compute = 0.0
         self._n = n
@@ -176,6 +178,7 @@ class RateLoopNode(Node):
         if not self.lockstep:
             if value is not None:
                 self._latest_imu = value
+                self._latest_imu_ns = stamp  # the onboard time: the gyro sample's stamp
             return
         self._imu[stamp] = value
         self._try_lockstep(stamp)
@@ -244,7 +247,7 @@ class RateLoopNode(Node):
             self._retry()
             return
         if value is not None:
-            now = self.get_clock().now().nanoseconds * 1e-9
+            now = getattr(self, "_latest_imu_ns", self.get_clock().now().nanoseconds) * 1e-9
             self._realtime_queue.append((now + self.settings.command_delay_s, kind, value, stamp))
 
     # -- lockstep ------------------------------------------------------------------------------------
@@ -303,7 +306,13 @@ class RateLoopNode(Node):
         self._last_wall = wall
         if self._latest_imu is None or self._latest_rotor is None:
             return
-        now = self.get_clock().now().nanoseconds
+        # Onboard time: the stamp of the newest gyro sample (the 100 Hz /clock is too coarse to stamp
+        # 500 Hz outputs).  No new sample since the last tick (the simulation runs slower than
+        # real time): nothing new to answer, the tick is skipped.
+        now = self._latest_imu_ns
+        if self._last_tick_ns is not None and now <= self._last_tick_ns:
+            self.skipped_ticks += 1
+            return
         if self._realtime_queue:
             due = [c for c in self._realtime_queue if c[0] <= now * 1e-9 + 1e-9]
             self._realtime_queue = [c for c in self._realtime_queue if c[0] > now * 1e-9 + 1e-9]
@@ -354,8 +363,10 @@ class RateLoopNode(Node):
             return
         msgs = ((self.pub_rotor, convert.rotor_command_msg(t, result)),
                 (self.pub_wrench, convert.wrench_msg(t, result.wrench)))
+        start = time.perf_counter()
         for publisher, m in msgs:
             publisher.publish(m)
+        self._publish_times.append(time.perf_counter() - start)
         self._last_msgs = msgs
 
     def _publish_status(self, t_ns: int) -> None:
@@ -380,8 +391,9 @@ class RateLoopNode(Node):
         path = self.settings.stats_file
         if path:
             with open(path, "w") as f:
-                json.dump({"periods_s": self._periods, "compute_s": self._computes,
+                json.dump({"periods_s": self._periods, "compute_s": self._computes, "publish_s": self._publish_times,
                            "missed_deadlines": self.missed_deadlines, "ticks": self.onboard.status.ticks,
+                       "skipped_ticks": self.skipped_ticks,
                            "rejected_inputs": self.onboard.status.rejected_inputs}, f)
 
 

@@ -50,7 +50,17 @@ def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | Non
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        profile_dir = os.environ.get("OMNI_PROFILE_DIR")
+        if profile_dir:  # developer aid: cProfile of the spin, written at shutdown
+            import cProfile
+
+            profiler = cProfile.Profile()
+            try:
+                profiler.runcall(executor.spin)
+            finally:
+                profiler.dump_stats(os.path.join(profile_dir, f"{name}.prof"))
+        else:
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterError, ValueError) as error:

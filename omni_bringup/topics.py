@@ -35,6 +35,7 @@ RATE_LOOP_HZ = 500.0
 OFFBOARD_RATE_HZ = 50.0
 MOCAP_RATE_HZ = 200.0
 STATUS_RATE_HZ = 10.0
+CLOCK_RATE_HZ = 100.0
 
 # Plant integration step and the rate loop's period in plant steps (lockstep bookkeeping).
 PLANT_STEP_S = 1.0 / PLANT_RATE_HZ
@@ -89,8 +90,8 @@ TOPICS: dict[str, Topic] = {
               "body wrench after saturation (what the allocated thrusts produce), N and N m"),
         Topic("rate_loop/status", "omni_msgs/msg/RateLoopStatus", STATUS_RATE_HZ, "status", "rate_loop", "",
               "ticks, missed deadlines, rejected inputs, safe hold and why, compute time"),
-        Topic("/clock", "rosgraph_msgs/msg/Clock", RATE_LOOP_HZ, "clock", "plant", "",
-              "simulation time, one message per rate-loop tick (every 2nd 1 ms plant step; plant clock_rate_hz)"),
+        Topic("/clock", "rosgraph_msgs/msg/Clock", CLOCK_RATE_HZ, "clock", "plant", "",
+              "simulation time, every 10th 1 ms plant step (plant clock_rate_hz; computations use stamps)"),
     )
 }
 

@@ -2,8 +2,9 @@
 
 A thin wrapper of :class:`omni_sim.plant.Plant` and the sensors of :mod:`omni_sim.sensors`.
 Every plant step is 1 ms (``topics.PLANT_STEP_S``).  At step ``k`` (sim time ``t_k``) the node
-publishes ``/clock`` = t_k (every ``1000 / clock_rate_hz`` steps: by default once per rate-loop
-tick, since every use_sim_time node wakes up for each clock message), then the outputs due at t_k: ``imu`` and ``rotor/state`` every
+publishes ``/clock`` = t_k (every ``1000 / clock_rate_hz`` steps, 10 by default: every node with
+use_sim_time wakes up for each clock message, and the computations run on message stamps, not
+on the clock), then the outputs due at t_k: ``imu`` and ``rotor/state`` every
 second step (500 Hz), ``mocap/pose`` when the mocap sensor delivers a sample (stamp = capture
 time), ``sim/ground_truth`` every fifth step (200 Hz).  It then advances to t_{k+1} with the
 last rotor speed command.
@@ -59,7 +60,7 @@ class PlantNodeParams:
                                  "step (endpoint discovery settles; late samples would be missed by recorders)",
                                  "s", 0.0, 10.0, default=0.5)
     clock_rate_hz: float = spec("rate of /clock messages (a divisor of the 1 kHz step rate); every node with "
-                                "use_sim_time wakes up for each one, so the default is one per rate-loop tick", "Hz", 1.0, 1000.0, default=500.0)
+                                "use_sim_time wakes up for each one; the graph's computations run on stamps, so 100 Hz is plenty", "Hz", 1.0, 1000.0, default=100.0)
     stall_report_s: float = spec("lockstep: wall time without progress before the node says what it waits "
                                  "for and republishes the step's outputs", "s", 0.1, 60.0, default=1.0)
 
