@@ -159,6 +159,7 @@ class LuenbergerObserver:
         self._g = tuple(float(x) for x in g)
         self.rejected_poses = 0
         self.rejected_commands = 0
+        self._gain_cache: dict[tuple[float, float], tuple[float, float]] = {}
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -190,13 +191,13 @@ class LuenbergerObserver:
         ``rejected_commands``); returns whether it was accepted.
         """
         try:
-            f = tuple(float(x) for x in thrust_body_N)
-            w = tuple(float(x) for x in omega_cmd_body)
+            f = tuple(_floats(thrust_body_N))
+            w = tuple(_floats(omega_cmd_body))
             t = float(t)
+            ok = len(f) == 3 and len(w) == 3 and all(map(math.isfinite, (*f, *w, t)))
         except (TypeError, ValueError):
-            self.rejected_commands += 1
-            return False
-        if len(f) != 3 or len(w) != 3 or not all(math.isfinite(x) for x in (*f, *w, t)):
+            ok = False
+        if not ok:
             self.rejected_commands += 1
             return False
         acting = t + self.params.prediction_horizon_s
@@ -211,19 +212,20 @@ class LuenbergerObserver:
         """Correct the estimate with a pose captured at ``t_capture``; returns whether it was used."""
         try:
             t = float(t_capture)
-            p = tuple(float(x) for x in position)
-            q = tuple(float(x) for x in quaternion)
+            p = _floats(position)
+            q = _floats(quaternion)
+            ok = len(p) == 3 and len(q) == 4 and all(map(math.isfinite, (t, *p, *q)))
         except (TypeError, ValueError):
+            ok = False
+        if not ok:
             self.rejected_poses += 1
             return False
-        if len(p) != 3 or len(q) != 4 or not all(math.isfinite(x) for x in (t, *p, *q)):
-            self.rejected_poses += 1
-            return False
-        norm = math.sqrt(sum(x * x for x in q))
+        q0, q1, q2, q3 = q
+        norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         if norm < 1e-9:
             self.rejected_poses += 1
             return False
-        q = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        q = (q0 / norm, q1 / norm, q2 / norm, q3 / norm)
         if self._filter is None:
             self._filter = _Filter(t, p, (0.0, 0.0, 0.0), q, (0.0, 0.0, 0.0))
             self._last_pose_time = t
@@ -234,8 +236,8 @@ class LuenbergerObserver:
             return False
         prior = self._propagate(self._filter, t)
         interval = t - (self._last_pose_time if self._last_pose_time is not None else prior.t)
-        l1p, l2p = _gains(self.params.position_bandwidth_rad_s, interval)
-        l1q, l2q = _gains(self.params.attitude_bandwidth_rad_s, interval)
+        l1p, l2p = self._gains(self.params.position_bandwidth_rad_s, interval)
+        l1q, l2q = self._gains(self.params.attitude_bandwidth_rad_s, interval)
         r = (p[0] - prior.p[0], p[1] - prior.p[1], p[2] - prior.p[2])
         new_p = (prior.p[0] + l1p * r[0], prior.p[1] + l1p * r[1], prior.p[2] + l1p * r[2])
         new_v = (prior.v[0] + l2p * r[0], prior.v[1] + l2p * r[1], prior.v[2] + l2p * r[2])
@@ -266,6 +268,18 @@ class LuenbergerObserver:
         return self.estimate(t_now + self.params.prediction_horizon_s)
 
     # ------------------------------------------------------------------ internals
+    def _gains(self, bandwidth_rad_s: float, interval_s: float) -> tuple[float, float]:
+        """:func:`_gains`, memoised: poses arrive at a fixed rate, so a handful of intervals recur."""
+        key = (bandwidth_rad_s, interval_s)
+        cache = self._gain_cache
+        gains = cache.get(key)
+        if gains is None:
+            gains = _gains(bandwidth_rad_s, interval_s)
+            if len(cache) > 256:
+                cache.clear()
+            cache[key] = gains
+        return gains
+
     def _require(self) -> _Filter:
         if self._filter is None:
             raise RuntimeError("observer has no pose yet; check .initialized first")
@@ -310,15 +324,24 @@ class LuenbergerObserver:
             span = segment_end - t
             n = max(1, int(math.ceil(span / h_max - 1e-9)))
             h = span / n
-            step_rot = _qexp(wx * h, wy * h, wz * h)
-            half_rot = _qexp(0.5 * wx * h, 0.5 * wy * h, 0.5 * wz * h)
+            s0, s1, s2, s3 = _qexp(wx * h, wy * h, wz * h)
+            r0, r1, r2, r3 = _qexp(0.5 * wx * h, 0.5 * wy * h, 0.5 * wz * h)
+            fx, fy, fz = thrust
+            q0, q1, q2, q3 = q
             for _ in range(n):
                 if has_thrust:
-                    # thrust direction at the substep's midpoint attitude (second order)
-                    ax, ay, az = _rotate(_qmul(q, half_rot), thrust)
-                    ax = ax * inv_m + gx
-                    ay = ay * inv_m + gy
-                    az = az * inv_m + gz
+                    # thrust direction at the substep's midpoint attitude (second order):
+                    # _rotate(_qmul(q, half_rot), thrust), inlined (this loop is the observer's cost)
+                    m0 = q0 * r0 - q1 * r1 - q2 * r2 - q3 * r3
+                    m1 = q0 * r1 + q1 * r0 + q2 * r3 - q3 * r2
+                    m2 = q0 * r2 - q1 * r3 + q2 * r0 + q3 * r1
+                    m3 = q0 * r3 + q1 * r2 - q2 * r1 + q3 * r0
+                    cx = 2.0 * (m2 * fz - m3 * fy)
+                    cy = 2.0 * (m3 * fx - m1 * fz)
+                    cz = 2.0 * (m1 * fy - m2 * fx)
+                    ax = (fx + m0 * cx + m2 * cz - m3 * cy) * inv_m + gx
+                    ay = (fy + m0 * cy + m3 * cx - m1 * cz) * inv_m + gy
+                    az = (fz + m0 * cz + m1 * cy - m2 * cx) * inv_m + gz
                 else:
                     ax = ay = az = 0.0
                 px += h * (vx + 0.5 * h * ax)
@@ -327,8 +350,11 @@ class LuenbergerObserver:
                 vx += h * ax
                 vy += h * ay
                 vz += h * az
-                q = _qmul(q, step_rot)
-            q = _qnorm(q)
+                q0, q1, q2, q3 = (q0 * s0 - q1 * s1 - q2 * s2 - q3 * s3,
+                                  q0 * s1 + q1 * s0 + q2 * s3 - q3 * s2,
+                                  q0 * s2 - q1 * s3 + q2 * s0 + q3 * s1,
+                                  q0 * s3 + q1 * s2 - q2 * s1 + q3 * s0)
+            q = _qnorm((q0, q1, q2, q3))
             t = segment_end
             if index + 1 < len(times) and times[index + 1] <= t + 1e-12:
                 index += 1
@@ -341,6 +367,13 @@ class LuenbergerObserver:
         rate = command[1] if command is not None else (0.0, 0.0, 0.0)
         return RigidBodyState(np.array(f.p), np.array(f.v), np.array(f.q),
                               np.array((rate[0] + f.b[0], rate[1] + f.b[1], rate[2] + f.b[2])))
+
+
+def _floats(values) -> list:
+    """A flat sequence as Python floats (ndarray.tolist is the cheap path; nested input fails later)."""
+    if type(values) is np.ndarray:
+        return values.astype(float, copy=False).tolist() if values.dtype != np.float64 else values.tolist()
+    return [float(x) for x in values]
 
 
 def _gains(bandwidth_rad_s: float, interval_s: float) -> tuple[float, float]:

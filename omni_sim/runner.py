@@ -328,6 +328,10 @@ def run(config: SimConfig) -> SimResult:
     saturated_since_offboard = False
     diverged: Divergence | None = None
     omega_meas = state.angular_velocity_rad_s
+    # Ticks from each tick to the next event, periodic with the least common multiple of the periods.
+    periods = (div_rate, div_mocap if mocap is not None else div_rate, div_off, div_rec)
+    cycle = math.lcm(*periods)
+    next_event = [_ticks_to_next_event(k, periods) for k in range(cycle)]
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
     tick = 0
@@ -385,8 +389,7 @@ def run(config: SimConfig) -> SimResult:
             if tick == n_ticks:
                 break
             # -- plant up to the next event --
-            step_ticks = _ticks_to_next_event(tick, (div_rate, div_mocap if mocap is not None else div_rate,
-                                                     div_off, div_rec))
+            step_ticks = next_event[tick % cycle]
             state = plant.step(state, rotor_cmd, step_ticks * base_dt)
             tick += step_ticks
     except Divergence as error:
@@ -431,12 +434,21 @@ def _ticks_to_next_event(tick: int, periods: tuple[int, ...]) -> int:
 
 
 def _check(state, ref: Reference, t: float, config: SimConfig) -> None:
-    if not state.is_finite():
+    # float arithmetic on the 3-vectors: this runs at record_hz and numpy's call overhead dominated it
+    p = state.position_m.tolist()
+    w = state.angular_velocity_rad_s.tolist()
+    values = p + w + state.velocity_m_s.tolist() + state.quaternion.tolist()
+    speeds = getattr(state, "rotor_speed_rad_s", None)
+    if speeds is not None:
+        values += speeds.tolist()
+    if not (all(map(math.isfinite, values)) and math.isfinite(getattr(state, "time_s", 0.0))):
         raise Divergence(t, "state not finite")
-    err = float(np.linalg.norm(state.position_m - ref.position_m))
+    r = ref.position_m
+    r = r.tolist() if isinstance(r, np.ndarray) else [float(x) for x in r]
+    err = math.sqrt((p[0] - r[0]) ** 2 + (p[1] - r[1]) ** 2 + (p[2] - r[2]) ** 2)
     if err > config.max_position_error_m:
         raise Divergence(t, f"position error {err:.2f} m exceeds {config.max_position_error_m} m")
-    rate = float(np.max(np.abs(state.angular_velocity_rad_s)))
+    rate = max(abs(w[0]), abs(w[1]), abs(w[2]))
     if rate > config.max_attitude_rate_rad_s:
         raise Divergence(t, f"angular velocity {rate:.1f} rad/s exceeds {config.max_attitude_rate_rad_s} rad/s")
 

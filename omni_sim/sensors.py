@@ -25,7 +25,6 @@ from typing import Sequence
 import numpy as np
 
 from omni_model.params import from_mapping, spec, validate
-from omni_model.rotation import quat_exp, quat_multiply
 
 
 @dataclass(frozen=True)
@@ -100,15 +99,37 @@ class MocapSensor:
                    dropouts)
 
     def measure(self, t: float, position_m: np.ndarray, quaternion: np.ndarray) -> MocapSample:
-        """A noisy sample of the given true pose, captured at ``t`` (no scheduling, no delay)."""
-        p = np.array(position_m, dtype=float)
-        q = np.array(quaternion, dtype=float)
-        if self.params.position_noise_m > 0.0:
-            p = p + self.rng.normal(0.0, self.params.position_noise_m, 3)
-        if self.params.attitude_noise_rad > 0.0:
-            q = quat_multiply(q, quat_exp(self.rng.normal(0.0, self.params.attitude_noise_rad, 3)))
-        q = q / np.linalg.norm(q)
-        return MocapSample(float(t), p, q)
+        """A noisy sample of the given true pose, captured at ``t`` (no scheduling, no delay).
+
+        Float arithmetic rather than numpy on 3- and 4-vectors (4x cheaper at 200 Hz); one
+        draw of standard normals for both noises, the same stream as two ``normal`` calls.
+        """
+        px, py, pz = np.asarray(position_m, dtype=float).tolist()
+        q0, q1, q2, q3 = np.asarray(quaternion, dtype=float).tolist()
+        sp = self.params.position_noise_m
+        sa = self.params.attitude_noise_rad
+        if sp > 0.0 or sa > 0.0:
+            z = self.rng.standard_normal(6 if sp > 0.0 and sa > 0.0 else 3).tolist()
+            if sp > 0.0:
+                px += sp * z[0]
+                py += sp * z[1]
+                pz += sp * z[2]
+                z = z[3:]
+            if sa > 0.0:
+                # q (x) exp(r): the noise is a rotation vector r in the body frame (quat_exp)
+                rx, ry, rz = sa * z[0], sa * z[1], sa * z[2]
+                angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+                if angle < 1e-12:
+                    e0, e1, e2, e3 = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+                else:
+                    k = math.sin(0.5 * angle) / angle
+                    e0, e1, e2, e3 = math.cos(0.5 * angle), k * rx, k * ry, k * rz
+                q0, q1, q2, q3 = (q0 * e0 - q1 * e1 - q2 * e2 - q3 * e3,
+                                  q0 * e1 + q1 * e0 + q2 * e3 - q3 * e2,
+                                  q0 * e2 - q1 * e3 + q2 * e0 + q3 * e1,
+                                  q0 * e3 + q1 * e2 - q2 * e1 + q3 * e0)
+        k = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        return MocapSample(float(t), np.array((px, py, pz)), np.array((q0 * k, q1 * k, q2 * k, q3 * k)))
 
     def _dropped(self, t: float) -> bool:
         return any(start <= t < end for start, end in self.dropouts)
@@ -125,7 +146,7 @@ class MocapSensor:
         if self._next_capture is None:
             self._next_capture = t
         if t >= self._next_capture - 1e-9:
-            if not self._dropped(t):
+            if not (self.dropouts and self._dropped(t)):
                 self._pending.append(self.measure(t, position_m, quaternion))
             missed = math.floor((t - self._next_capture) / self._period + 1e-9)
             self._next_capture += (missed + 1) * self._period
@@ -144,6 +165,8 @@ class Gyro:
         self.params = GyroParams(rate_hz, noise_rad_s, tuple(float(b) for b in bias), resolution_rad_s)
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self._bias = np.array(self.params.bias_rad_s)
+        self._noise = self.params.noise_rad_s
+        self._resolution = self.params.resolution_rad_s
         self._period = 1.0 / rate_hz
         self._next: float | None = None
 
@@ -154,9 +177,9 @@ class Gyro:
     def measure(self, angular_velocity_rad_s: np.ndarray) -> np.ndarray:
         """One reading (3,) rad/s of the true body rate."""
         reading = np.asarray(angular_velocity_rad_s, dtype=float) + self._bias
-        if self.params.noise_rad_s > 0.0:
-            reading = reading + self.rng.normal(0.0, self.params.noise_rad_s, 3)
-        step = self.params.resolution_rad_s
+        if self._noise > 0.0:
+            reading += self._noise * self.rng.standard_normal(3)  # = rng.normal(0, noise, 3), cheaper
+        step = self._resolution
         if step > 0.0:
             reading = np.round(reading / step) * step
         return reading
