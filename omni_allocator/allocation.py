@@ -81,6 +81,7 @@ _ROOT_ERR_TOL_N = 1e-10
 # Relative slack on the eq. 78 comparison so that a candidate whose power
 # equals the reference up to rounding counts as satisfying it.
 _POWER_REL_TOL = 1e-12
+_STAGGER = False
 
 
 @dataclass(frozen=True)
@@ -210,6 +211,7 @@ class ControlAllocator:
         self._lock_cache: list[list[tuple[int, float, float]]] = []
         self._lock_cache_until = -math.inf
         self._lock_stale = True
+        self._weights: list[float] | None = None         # eq. 70 weights of the current call
 
     @property
     def rotor_groups(self) -> list[list[int]] | None:
@@ -237,8 +239,25 @@ class ControlAllocator:
             raise ValueError(f"{name} must be a finite array of shape ({size},), got {values}")
 
     # -- the allocation -----------------------------------------------------
-    def allocate(self, wrench_cmd: Any, rotor_thrust: Any, t: float) -> AllocationResult:
-        """Allocate ``wrench_cmd`` (6,) body [f N; t N m] given the current ``rotor_thrust`` (N,) N at time ``t`` s."""
+    def allocate(self, wrench_cmd: Any, rotor_thrust: Any, t: float, open_loop: Any = None,
+                 tracking_weight: Any = None) -> AllocationResult:
+        """Allocate ``wrench_cmd`` (6,) body [f N; t N m] given the current ``rotor_thrust`` (N,) N at time ``t`` s.
+
+        ``open_loop``: optional (N,) bools, the rotors the ESC is commutating open loop now (§III-B: below
+        min_closed_loop_speed, in the middle of a reversal; the rate loop knows them from the measured
+        speeds).  The hysteresis lock of such a rotor is never released when tau_hyst has to be shrunk:
+        undoing a reversal that is still crossing the open-loop band only prolongs the time the rotor
+        is uncontrolled (§VII).  If no bias keeps those rotors' directions, the torque of the command is
+        scaled down (§V-G style, along its direction) until one does, then the force; ``saturated`` reports
+        it.  None (the default) is the paper's allocator.
+
+        ``tracking_weight``: optional (N,) positive weights w_i of eq. 70's terms, eps w_i (f_i - f_rot,i)^2
+        (None: all 1, the paper's).  The rate loop passes the measured thrust of a rotor it cannot
+        control as its ``rotor_thrust`` with a large weight: the group's bias then keeps that rotor's
+        command near what it produces and the group's other rotors carry the rest of the wrench (the
+        null space, eq. 72, moves thrust within a group without changing the wrench): §VII's
+        "allocate only to the controllable rotors" inside eq. 71.
+        """
         # Fast path for float64 arrays of the right shape; anything else goes through the full check.
         w = wrench_cmd
         if type(w) is not np.ndarray or w.dtype is not _FLOAT64 or w.shape != (6,):
@@ -272,7 +291,14 @@ class ControlAllocator:
             self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
             self._signs_known = True
         if self._groups is not None:
-            thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t)
+            hard = None
+            if open_loop is not None and True in open_loop:
+                hard = open_loop
+            self._weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
+            thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t, hard)
+            if thrust is None:
+                # Open-loop rotors leave no bias (see the docstring): scale the torque, then the force.
+                thrust, bias, saturated, scale, locked, tau_used = self._allocate_held(w, f_rot, t, hard)
         elif self._null_dim == 0:
             thrust, bias, saturated, scale, locked, tau_used = self._allocate_square(a, t)
         else:
@@ -341,7 +367,10 @@ class ControlAllocator:
         return cache
 
     # -- block-structured null space (eq. 72-78) ----------------------------
-    def _allocate_groups(self, a: list[float], f_rot: list[float], t: float):
+    def _allocate_groups(self, a: list[float], f_rot: list[float], t: float, hard=None, give_up: bool = True):
+        """Eq. 72-78 over the rotor groups.  ``hard``: open-loop rotors whose locks are never released;
+        when they leave some group without a bias, returns (None, ...) (or, with ``give_up`` False, the
+        result with that group's rotors clipped, reported as saturated)."""
         f_min, f_max = self._f_min, self._f_max
         spread_ok = self._spread_ok
         getters = self._getters
@@ -368,15 +397,38 @@ class ControlAllocator:
         locked_out: list[bool] | None = None
         c_pow, c_quad = self._c_pow, self._c_quad
         offsets = self._offsets
+        weights = self._weights
         for k, (get, values, (a_min, a_max)) in enumerate(zip(getters, group_a, extremes)):
             frg = get(f_rot)
-            phi_q = (sum(frg) - sum(values)) / len(values)
-            phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[k], phi_q)   # eq. 77: phi~*
+            wg = None
+            if weights is not None:
+                wg = get(weights)
+                if all(x == 1.0 for x in wg):
+                    wg = None
+            if wg is None:
+                phi_q = (sum(frg) - sum(values)) / len(values)
+                phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[k], phi_q)   # eq. 77: phi~*
+            else:
+                # Weighted eq. 70: the quadratic part's minimiser and slope use the weights.
+                w_sum = sum(wg)
+                phi_q = sum(w * (f - x) for w, f, x in zip(wg, frg, values)) / w_sum
+                phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, 0.0, phi_q, w_sum)
             offsets[k] = phi_t - phi_q
             base_lo = -f_max - a_min                                  # eq. 74-75: f_max bounds
             base_hi = f_max - a_max
             lo, hi = base_lo, base_hi
             locks = group_locks[k]
+            if wg is not None and _STAGGER:
+                # A rotor of this group is uncontrolled (weight > 1): stagger, the others keep their
+                # direction while it is.  Two reversing rotors in one group leave its bias no freedom to
+                # carry their missing thrust.  These locks (age inf) are the first released if no bias
+                # keeps them, and never shrink the reported tau_hyst.
+                group = self._groups[k]
+                taken = {pos for pos, _, _ in locks}
+                extra = [(pos, self._last_sign[group[pos]], -math.inf) for pos, w in enumerate(wg)
+                         if w <= 1.0 and pos not in taken and self._last_sign[group[pos]] != 0.0]
+                if extra:
+                    locks = locks + extra
             for pos, sign, _ in locks:
                 x = values[pos]
                 if sign > 0.0:
@@ -403,9 +455,38 @@ class ControlAllocator:
                         locked_out[group[pos]] = True
                 continue
             else:
-                phi, used, locks = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t)
+                held = None
+                if hard is not None and locks:
+                    group = self._groups[k]
+                    held = [pos for pos, _, _ in locks if hard[group[pos]]]
+                phi, used, locks = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t, held,
+                                                     wg)
                 if used < tau_used:
                     tau_used = used
+                if phi is None and held:
+                    if give_up:
+                        return None, None, None, None, None, None
+                    # Keep the open-loop rotors' directions: the nearest bias that does (within f_max),
+                    # magnitudes clipped into [f_min, f_max] in each rotor's current direction.
+                    h_lo, h_hi = base_lo, base_hi
+                    for pos, sign, _ in locks:
+                        if sign > 0.0:
+                            h_lo = max(h_lo, f_min - values[pos])
+                        else:
+                            h_hi = min(h_hi, -f_min - values[pos])
+                    phi = min(max(phi_t, h_lo), h_hi) if h_lo <= h_hi else phi_t
+                    saturated = True
+                    group = self._groups[k]
+                    last = self._last_sign
+                    thrust.extend([_clip_magnitude(x + phi, f_min, f_max, last[group[pos]])
+                                   if -f_min < x + phi < f_min else _clip_magnitude(x + phi, f_min, f_max, 1.0)
+                                   for pos, x in enumerate(values)])
+                    bias.append(phi)
+                    if locked_out is None:
+                        locked_out = [False] * self._n
+                    for pos, _, _ in locks:
+                        locked_out[group[pos]] = True
+                    continue
             if locks:
                 if locked_out is None:
                     locked_out = [False] * self._n
@@ -428,8 +509,42 @@ class ControlAllocator:
             thrust = ordered
         return thrust, bias, saturated, scale, locked_out, tau_used
 
+    def _allocate_held(self, w: np.ndarray, f_rot: list[float], t: float, hard):
+        """Open-loop rotors left some group without a bias: the largest torque scale s (then force scale)
+        for which every group has one, by bisection (feasibility is checked per group, cheap); at s = 0 of
+        both, the clipped allocation.  The result reports ``scale`` = the smaller of the two factors."""
+        pinv = self._pinv_eff
+        a_force = (pinv[:, :3] @ w[:3]).tolist()
+        a_torque = (pinv[:, 3:] @ w[3:]).tolist()
+
+        def attempt(s_torque: float, s_force: float):
+            a = [s_force * x + s_torque * y for x, y in zip(a_force, a_torque)]
+            return self._allocate_groups(a, f_rot, t, hard)
+
+        result = attempt(0.0, 1.0)
+        if result[0] is not None:
+            lo_s, hi_s, best, force = 0.0, 1.0, result, True
+        else:
+            result = attempt(0.0, 0.0)
+            if result[0] is None:
+                # Not even hovering in place keeps them: clip (no reversal of an open-loop rotor).
+                thrust, bias, _, scale, locked, tau_used = self._allocate_groups(
+                    [x + y for x, y in zip(a_force, a_torque)], f_rot, t, hard, give_up=False)
+                return thrust, bias, True, scale, locked, tau_used
+            lo_s, hi_s, best, force = 0.0, 1.0, result, False
+        for _ in range(12):   # 1/4096 of the command: finer is lost in the rotors' noise
+            mid = 0.5 * (lo_s + hi_s)
+            candidate = attempt(mid, 1.0) if force else attempt(0.0, mid)
+            if candidate[0] is not None:
+                lo_s, best = mid, candidate
+            else:
+                hi_s = mid
+        thrust, bias, _, scale, locked, tau_used = best
+        return thrust, bias, True, min(scale, lo_s), locked, tau_used
+
     def _solve_group(self, a: Sequence[float], f_rot: Sequence[float], locks: list[tuple[int, float, float]],
-                     phi_t: float, lo: float, hi: float, base_lo: float, base_hi: float, t: float):
+                     phi_t: float, lo: float, hi: float, base_lo: float, base_hi: float, t: float,
+                     held: list[int] | None = None, weights: Sequence[float] | None = None):
         """Eq. 76-78 for one group when phi~* is not in Phi_hyst: (phi*, tau_hyst used, locks kept).
 
         ``lo``/``hi`` bound phi by f_max and the hysteresis ``locks``, ``base_lo``/``base_hi`` by
@@ -445,10 +560,18 @@ class ControlAllocator:
                 break
             if not locks:
                 return None, tau_used, locks
-            # Phi_hyst is empty: shrink tau_hyst to the age of the oldest lock, which releases it
-            # (and any as old), as lowering tau_hyst toward 0 does (§V-E).
-            tau_used = max(t - reversal for _, _, reversal in locks)
-            locks = [lock for lock in locks if t - lock[2] < tau_used]
+            if held:
+                # Open-loop rotors (``held`` positions) keep their locks: shrink only over the others.
+                ages = [t - reversal for pos, _, reversal in locks if pos not in held]
+                if not ages:
+                    return None, tau_used, locks
+                tau_used = max(ages)
+                locks = [lock for lock in locks if lock[0] in held or t - lock[2] < tau_used]
+            else:
+                # Phi_hyst is empty: shrink tau_hyst to the age of the oldest lock, which releases it
+                # (and any as old), as lowering tau_hyst toward 0 does (§V-E).
+                tau_used = max(t - reversal for _, _, reversal in locks)
+                locks = [lock for lock in locks if t - lock[2] < tau_used]
             lo, hi = base_lo, base_hi
             for pos, sign, _ in locks:
                 if sign > 0.0:
@@ -462,8 +585,8 @@ class ControlAllocator:
         if right is None:
             return left, tau_used, locks
         eps = self._eps
-        p_left, j_left = _power_cost(a, f_rot, left, eps)
-        p_right, j_right = _power_cost(a, f_rot, right, eps)
+        p_left, j_left = _power_cost(a, f_rot, left, eps, weights)
+        p_right, j_right = _power_cost(a, f_rot, right, eps, weights)
         if self._power:
             # Eq. 78: only biases needing no more power than the unconstrained optimum, if any.
             limit = _power(a, phi_t) * (1.0 + _POWER_REL_TOL) + 1e-15
@@ -698,7 +821,7 @@ def _getter(indices: Sequence[int]):
 
 def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: float,
           a_min: float | None = None, a_max: float | None = None, offset: float = 0.0,
-          phi_q: float | None = None) -> float:
+          phi_q: float | None = None, weight_sum: float | None = None) -> float:
     """Root of eq. 77 (with the sign): the unconstrained minimiser phi~* of eq. 76.
 
     J'(phi) = c_pow sum sgn(y_i) |y_i|^1/2 + c_quad sum (y_i - f_rot,i), y_i = a_i + phi, is strictly
@@ -711,7 +834,7 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
     m = len(a)
     if phi_q is None:
         phi_q = (sum(f_rot) - sum(a)) / m    # minimiser of the quadratic part alone
-    slope_q = c_quad * m
+    slope_q = c_quad * (m if weight_sum is None else weight_sum)   # weighted eq. 70: c_quad sum w_i
     if c_pow == 0.0:
         return phi_q
     sqrt = math.sqrt
@@ -817,15 +940,16 @@ def _power(a: Sequence[float], phi: float) -> float:
     return total
 
 
-def _power_cost(a: Sequence[float], f_rot: Sequence[float], phi: float, eps: float) -> tuple[float, float]:
-    """Eq. 69 and eq. 76 for one group at bias phi, in one pass."""
+def _power_cost(a: Sequence[float], f_rot: Sequence[float], phi: float, eps: float,
+                weights: Sequence[float] | None = None) -> tuple[float, float]:
+    """Eq. 69 and eq. 76 (eq. 70 weighted by ``weights`` if given) for one group at bias phi, in one pass."""
     power = 0.0
     track = 0.0
-    for ai, fr in zip(a, f_rot):
+    for i, (ai, fr) in enumerate(zip(a, f_rot)):
         y = ai + phi
         ya = abs(y)
         power += ya * math.sqrt(ya)
-        track += (y - fr) * (y - fr)
+        track += (y - fr) * (y - fr) * (1.0 if weights is None else weights[i])
     return power, (1.0 - eps) * power + eps * track
 
 

@@ -100,6 +100,7 @@ class AngularVelocityController:
 # drive this class, so the simulation flies exactly the code the node runs.
 
 RATE_LOOP_LAWS = ("cascaded", "geometric")
+_BOUNDED_REDISTRIBUTION = False
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,16 @@ class RateLoopParams:
         "torque, the angular momentum the motors are about to move from the body into the rotors (the "
         "J_rot dOmega_i/dt n_i term eq. 54 keeps and eq. 68 neglects, §VII); 0 disables", "s",
         0.0, 10.0, default=0.2)
+
+    uncontrolled_tracking_weight: float = spec(
+        "weight of an uncontrolled rotor's term in the allocator's short-term objective (eq. 70), taken about "
+        "its measured thrust: the bias of its group keeps its command near what it produces and the group's "
+        "other rotors carry the wrench (§VII); 0 disables (the allocator then tracks the last commands)", "",
+        0.0, 1e4, default=20.0)
+    hold_open_loop_reversals: bool = spec(
+        "tell the allocator which rotors are in the open-loop band (|Omega| below uncontrolled_speed_ratio "
+        "min_closed_loop_speed): it never undoes their reversal by shrinking tau_hyst and scales the torque "
+        "instead (§VII; off: the paper's allocator)", "", default=True)
 
     def __post_init__(self) -> None:
         validate(self, "rate_loop.")
@@ -203,6 +214,7 @@ class OnboardRateLoop:
         self._last_speed_cmd = [0.0] * self.vehicle.rotor_count
         self._last_speed = None
         self.uncontrolled = [False] * self.vehicle.rotor_count
+        self._open_loop = None
         self.last_result = None
         self.last_wrench_cmd = np.zeros(6)
         self.status = RateLoopStatus()
@@ -301,7 +313,25 @@ class OnboardRateLoop:
         f = self._thrust_cmd
         wrench = np.array((f[0], f[1], f[2], tx, ty, tz))
         self.last_wrench_cmd = wrench
-        result = self.allocator.allocate(wrench, self._last_thrust, t)
+        band = self._open_loop if self.params.hold_open_loop_reversals else None
+        weight = self.params.uncontrolled_tracking_weight
+        if True in unc and weight > 0.0:
+            # Eq. 70 about what the uncontrolled rotors actually produce, with a large weight (§VII).
+            f_rot = list(self._last_thrust_list)
+            weights = [1.0] * len(f_rot)
+            cf = self._cf
+            for i, u in enumerate(unc):
+                if u:
+                    w = speeds[i]
+                    f_rot[i] = cf * w * abs(w)
+                    weights[i] = weight
+            result = self.allocator.allocate(wrench, np.array(f_rot), t,
+                                             open_loop=band if band is not None and True in band else None,
+                                             tracking_weight=weights)
+        elif band is not None and True in band:
+            result = self.allocator.allocate(wrench, self._last_thrust, t, open_loop=band)
+        else:
+            result = self.allocator.allocate(wrench, self._last_thrust, t)
         # The short-term objective (eq. 70) is taken w.r.t. the thrusts the allocator last chose: the
         # motor loop tracks them, and this keeps the bias a smooth first-order filter.
         self._last_thrust = result.rotor_thrust
@@ -318,12 +348,17 @@ class OnboardRateLoop:
     def _uncontrolled(self, speeds: list[float] | None) -> list[bool]:
         """Rotors whose thrust the ESC does not control now (see ``reversal_redistribution``)."""
         n = self.vehicle.rotor_count
-        if speeds is None or not self.params.reversal_redistribution or self._w_lim <= 0.0 \
-                or self.last_result is None:
+        self._open_loop = None
+        if speeds is None or self._w_lim <= 0.0 or self.last_result is None:
             unc = [False] * n
         else:
             limit = self.params.uncontrolled_speed_ratio * self._w_lim
-            unc = [abs(w) < limit or w * c < 0.0 for w, c in zip(speeds, self._last_thrust_list)]
+            # In the open-loop band (§III-B): the ESC ramps the rotor, it does not control it.
+            self._open_loop = [-limit < w < limit for w in speeds]
+            if not self.params.reversal_redistribution:
+                unc = [False] * n
+            else:
+                unc = [b or w * c < 0.0 for b, w, c in zip(self._open_loop, speeds, self._last_thrust_list)]
         self.uncontrolled = unc
         return unc
 
@@ -362,7 +397,21 @@ class OnboardRateLoop:
             missing[3:] += self._spin[:, unc] @ ((speed[unc] - previous[unc]) / dt)
         corrected = thrust[ctrl] + pinv @ missing
         sign = np.where(thrust[ctrl] >= 0.0, 1.0, -1.0)
-        corrected = sign * np.clip(sign * corrected, self._f_min, self._f_max)
+        magnitude = sign * corrected
+        if _BOUNDED_REDISTRIBUTION and (np.any(magnitude < self._f_min) or np.any(magnitude > self._f_max)):
+            # Clipping the least-norm correction loses more of the wrench than needed: the bounded
+            # least-squares fit (same weights) over the controlled rotors in their current directions.
+            from scipy.optimize import lsq_linear
+
+            b_c = self._b[:, ctrl]
+            target = b_c @ thrust[ctrl] + missing
+            weights = np.array([1.0, 1.0, 1.0] + [1.0 / self.vehicle.rotor.arm_length_m] * 3)
+            lower = np.where(sign > 0.0, self._f_min, -self._f_max)
+            upper = np.where(sign > 0.0, self._f_max, -self._f_min)
+            fit = lsq_linear(weights[:, None] * b_c, weights * target, bounds=(lower, upper), method="bvls")
+            corrected = fit.x
+        else:
+            corrected = sign * np.clip(magnitude, self._f_min, self._f_max)
         thrust[ctrl] = corrected
         speed_cmd = np.array(result.rotor_speed, dtype=float)
         speed_cmd[ctrl] = np.sign(corrected) * np.sqrt(np.abs(corrected) / self._cf)
