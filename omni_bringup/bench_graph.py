@@ -62,7 +62,7 @@ def measure(realtime_s: float = 10.0, lockstep_s: float = 4.0) -> dict[str, Any]
         "realtime_flight": {"sim_s": realtime_s, "rmse_position_m": rt.get("rmse_position_m"),
                             "rtf": rt.get("rtf")},
     }
-    ls = fly("hover", duration_s=lockstep_s, keep=(), timeout_s=lockstep_s * 20 + 120)
+    ls = fly("hover", duration_s=lockstep_s, keep=(), watch=(), timeout_s=lockstep_s * 20 + 120)
     report["lockstep_rtf"] = ls["rtf"]
     report["lockstep"] = {"sim_s": lockstep_s, "wall_s": ls["flight_wall_s"], "cpu_s": ls.get("cpu_s")}
     try:

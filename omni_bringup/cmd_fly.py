@@ -113,11 +113,13 @@ def fly(
     actions: list[tuple[float, Callable[[Any], None]]] | None = None,
     progress: Callable[[float, float], None] | None = None,
     private_clock: bool = False,
+    watch: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """Fly ``scenario`` through the graph; returns the summary (and the kept messages under ``_messages``).
 
     ``actions``: (sim time s, fn(param_client)) run once the simulation passes that time --
-    e.g. a parameter change in flight.
+    e.g. a parameter change in flight.  ``watch``: the topics the monitor subscribes to besides
+    ``/clock`` and ``keep`` (default: all of them).
     """
     from omni_bringup.graph import Graph, free_domain_id
     from omni_bringup.monitor import Monitor
@@ -133,8 +135,10 @@ def fly(
                   profile=profile, law=law, overrides=all_overrides, domain_id=domain, output=output,
                   end_time_s=duration, private_clock=private_clock)
     lockstep = time_mode == "lockstep"
-    monitor = Monitor(graph.namespace, keep=keep, lockstep=lockstep, node_name=MONITOR_NODE, domain_id=domain,
-                      clock_topic=graph.clock_topic)
+    # The monitor competes with the graph for CPU: ``watch`` limits it (rates are given for those only).
+    watched = tuple(topics.RECORDED) if watch is None else tuple(dict.fromkeys(("/clock", *watch, *keep)))
+    monitor = Monitor(graph.namespace, topic_names=watched, keep=keep, lockstep=lockstep, node_name=MONITOR_NODE,
+                      domain_id=domain, clock_topic=graph.clock_topic)
     recorder = _start_recorder(record_dir, graph, scenario) if record_dir else None
     client = None
     summary: dict[str, Any] = {"scenario": scenario, "time_mode": time_mode, "profile": profile,
@@ -189,7 +193,7 @@ def fly(
         monitor.close()
     summary["node_exits"] = graph.describe_exit() or None
     summary.update(flight_metrics(messages.get("sim/ground_truth", []), scenario))
-    summary["rates"] = topic_rates(stamps, 0.2, max(0.4, duration - 0.2))
+    summary["rates"] = {k: v for k, v in topic_rates(stamps, 0.2, max(0.4, duration - 0.2)).items() if k in watched}
     status = messages.get("rate_loop/status", [])
     if status:
         last = status[-1]
