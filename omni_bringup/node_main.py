@@ -42,8 +42,9 @@ def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | Non
     code = EXIT_OK
     try:
         node = factory()
-        events = os.environ.get("OMNI_EVENTS_NODES", "").split(",")
-        if os.environ.get("OMNI_EXECUTOR", "") == "events" or name in events:
+        # OMNI_EXECUTOR=events: rclpy's experimental EventsExecutor.  Not the default: on these
+        # wheels a lockstep graph with it did not make progress (sim-time timers, transient local).
+        if os.environ.get("OMNI_EXECUTOR", "") == "events":
             from rclpy.experimental import EventsExecutor
 
             executor = EventsExecutor()
