@@ -81,7 +81,6 @@ _ROOT_ERR_TOL_N = 1e-10
 # Relative slack on the eq. 78 comparison so that a candidate whose power
 # equals the reference up to rounding counts as satisfying it.
 _POWER_REL_TOL = 1e-12
-_STAGGER = False
 
 
 @dataclass(frozen=True)
@@ -418,17 +417,6 @@ class ControlAllocator:
             base_hi = f_max - a_max
             lo, hi = base_lo, base_hi
             locks = group_locks[k]
-            if wg is not None and _STAGGER:
-                # A rotor of this group is uncontrolled (weight > 1): stagger, the others keep their
-                # direction while it is.  Two reversing rotors in one group leave its bias no freedom to
-                # carry their missing thrust.  These locks (age inf) are the first released if no bias
-                # keeps them, and never shrink the reported tau_hyst.
-                group = self._groups[k]
-                taken = {pos for pos, _, _ in locks}
-                extra = [(pos, self._last_sign[group[pos]], -math.inf) for pos, w in enumerate(wg)
-                         if w <= 1.0 and pos not in taken and self._last_sign[group[pos]] != 0.0]
-                if extra:
-                    locks = locks + extra
             for pos, sign, _ in locks:
                 x = values[pos]
                 if sign > 0.0:

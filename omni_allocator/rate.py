@@ -100,7 +100,6 @@ class AngularVelocityController:
 # drive this class, so the simulation flies exactly the code the node runs.
 
 RATE_LOOP_LAWS = ("cascaded", "geometric")
-_BOUNDED_REDISTRIBUTION = False
 
 
 @dataclass(frozen=True)
@@ -397,21 +396,7 @@ class OnboardRateLoop:
             missing[3:] += self._spin[:, unc] @ ((speed[unc] - previous[unc]) / dt)
         corrected = thrust[ctrl] + pinv @ missing
         sign = np.where(thrust[ctrl] >= 0.0, 1.0, -1.0)
-        magnitude = sign * corrected
-        if _BOUNDED_REDISTRIBUTION and (np.any(magnitude < self._f_min) or np.any(magnitude > self._f_max)):
-            # Clipping the least-norm correction loses more of the wrench than needed: the bounded
-            # least-squares fit (same weights) over the controlled rotors in their current directions.
-            from scipy.optimize import lsq_linear
-
-            b_c = self._b[:, ctrl]
-            target = b_c @ thrust[ctrl] + missing
-            weights = np.array([1.0, 1.0, 1.0] + [1.0 / self.vehicle.rotor.arm_length_m] * 3)
-            lower = np.where(sign > 0.0, self._f_min, -self._f_max)
-            upper = np.where(sign > 0.0, self._f_max, -self._f_min)
-            fit = lsq_linear(weights[:, None] * b_c, weights * target, bounds=(lower, upper), method="bvls")
-            corrected = fit.x
-        else:
-            corrected = sign * np.clip(magnitude, self._f_min, self._f_max)
+        corrected = sign * np.clip(sign * corrected, self._f_min, self._f_max)
         thrust[ctrl] = corrected
         speed_cmd = np.array(result.rotor_speed, dtype=float)
         speed_cmd[ctrl] = np.sign(corrected) * np.sqrt(np.abs(corrected) / self._cf)
