@@ -29,17 +29,8 @@ import os
 
 import numpy as np
 
-try:  # optional: without numba the plant runs its pure-Python reference
-    import numba
-
-    _jit = numba.njit(cache=True, nogil=True)
-    IMPORT_ERROR: str | None = None
-except Exception as _error:  # ImportError, or a broken llvmlite
-    numba = None
-    IMPORT_ERROR = f"numba not importable ({type(_error).__name__}: {_error})"
-
-    def _jit(function):
-        return function
+# numba is imported by load() only (the first Plant), so importing omni_sim.plant stays cheap
+# for the commands and nodes that never step a plant.
 
 MODEL_MOTOR, MODEL_PERFECT, MODEL_DCMD, MODEL_TD = 0, 1, 2, 3
 
@@ -64,7 +55,6 @@ def layout(n: int, rows: int) -> dict[str, int]:
             "energy": energy, "size": energy + 1}
 
 
-@_jit
 def plant_step(y, open_loop, cmd, c, cols, spin, model, rows, dt, energy, y_out, open_out):  # pragma: no cover (compiled)
     """Advance ``y`` (and ``energy``, J) by ``dt`` into ``y_out`` / ``open_out``; returns OK or BAD_COMMAND.
 
@@ -207,7 +197,6 @@ def plant_step(y, open_loop, cmd, c, cols, spin, model, rows, dt, energy, y_out,
     return OK
 
 
-@_jit
 def _deriv(q0, q1, q2, q3, wx, wy, wz, fx, fy, fz, ax_d, ay_d, az_d, tx, ty, tz, hx, hy, hz,
            jx, jy, jz, ijx, ijy, ijz):  # pragma: no cover (compiled)
     # acceleration: R_bw(q) f/m + g (rotation of a vector by a quaternion, q may drift from unit)
@@ -232,7 +221,6 @@ def _deriv(q0, q1, q2, q3, wx, wy, wz, fx, fy, fz, ax_d, ay_d, az_d, tx, ty, tz,
     return ax, ay, az, dq0, dq1, dq2, dq3, dwx, dwy, dwz
 
 
-@_jit
 def _motor_substep(cmd, speeds, y, open_loop, outputs, c, n, rows, o_int, o_dir, o_hist, lag, frac,
                    h):  # pragma: no cover (compiled)
     """One firmware tick and motor integration for every rotor, in place (Plant._motor_substep)."""
@@ -341,12 +329,20 @@ def load():
     if os.environ.get("OMNI_SIM_NO_NUMBA", "") not in ("", "0"):
         LOAD_ERROR = "disabled by OMNI_SIM_NO_NUMBA"
         return None
-    if numba is None:
-        LOAD_ERROR = IMPORT_ERROR
+    try:
+        import numba
+    except Exception as error:  # ImportError, or a broken llvmlite
+        LOAD_ERROR = f"numba not importable ({type(error).__name__}: {error})"
         return None
     try:
+        # Replace the module's plain functions by their dispatchers: plant_step calls _deriv and
+        # _motor_substep through the module globals, which numba resolves when it compiles.
+        jit = numba.njit(cache=True, nogil=True)
+        namespace = globals()
+        for name in ("_deriv", "_motor_substep", "plant_step"):
+            namespace[name] = jit(namespace[name])
         warm_up()
-        _KERNEL = plant_step
+        _KERNEL = namespace["plant_step"]
     except Exception as error:
         LOAD_ERROR = f"numba failed on the plant kernel ({type(error).__name__}: {error})"
     return _KERNEL
@@ -364,6 +360,7 @@ def warm_up() -> None:
     c[C_CF] = 1e-6
     cols = np.zeros((n, 6))
     spin = np.zeros((n, 3))
+    kernel = globals()["plant_step"]
     for model in (MODEL_MOTOR, MODEL_PERFECT, MODEL_DCMD, MODEL_TD):
-        plant_step(y, np.zeros(n, dtype=np.bool_), np.ones(n), c, cols, spin, model, rows, 2e-3, 0.0,
+        kernel(y, np.zeros(n, dtype=np.bool_), np.ones(n), c, cols, spin, model, rows, 2e-3, 0.0,
                    np.empty(size), np.empty(n, dtype=np.bool_))

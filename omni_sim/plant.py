@@ -309,16 +309,24 @@ class Plant:
         if self._kernel is None and not _kernels_disabled():
             _warn_once(f"omni_sim.plant: {k.LOAD_ERROR}; using the pure-Python plant (about 10x slower)")
 
-    def _pack(self, state: PlantState) -> tuple[np.ndarray, np.ndarray]:
-        """(y, open_loop) buffers of a complete state for the kernel (its own if it came from one)."""
-        y = state.__dict__.get("_y")
+    def _own_buffers(self, state) -> tuple[np.ndarray, np.ndarray] | None:
+        """The (y, open_loop) buffers of a state the kernel produced, if its fields are still views of them."""
+        d = getattr(state, "__dict__", None)
+        y = d.get("_y") if d is not None else None
         if y is not None and y.size == self._ksize:
-            ol = state.__dict__["_ol"]
+            ol = d["_ol"]
             if (state.position_m.base is y and state.velocity_m_s.base is y and state.quaternion.base is y
                     and state.angular_velocity_rad_s.base is y and state.rotor_speed_rad_s.base is y
                     and state.motor_integral_rad.base is y and state.rotor_direction.base is y
                     and getattr(state.motor_voltage_history_V, "base", None) is y and state.rotor_open_loop is ol):
                 return y, ol
+        return None
+
+    def _pack(self, state: PlantState) -> tuple[np.ndarray, np.ndarray]:
+        """(y, open_loop) buffers of a complete state for the kernel (its own if it came from one)."""
+        own = self._own_buffers(state)
+        if own is not None:
+            return own
         n = self.rotor_count
         y = np.concatenate((
             np.asarray(state.position_m, float).reshape(3), np.asarray(state.velocity_m_s, float).reshape(3),
@@ -424,10 +432,13 @@ class Plant:
                 raise ValueError(f"disturbance = {disturbance!r}; allowed: 6 finite values (N, N m)")
             constants = constants.copy()
             constants[_kernels.C_FDX:_kernels.C_TDZ + 1] += d
-        if not isinstance(state, PlantState) or state.rotor_speed_rad_s.size != n \
-                or len(state.motor_voltage_history_V) != self._history_rows:
-            state = self._complete(state)
-        y, open_loop = self._pack(state)
+        buffers = self._own_buffers(state)
+        if buffers is None:
+            if not isinstance(state, PlantState) or state.rotor_speed_rad_s.size != n \
+                    or len(state.motor_voltage_history_V) != self._history_rows:
+                state = self._complete(state)
+            buffers = self._pack(state)
+        y, open_loop = buffers
         y_out = np.empty(self._ksize)
         open_out = np.empty(n, dtype=np.bool_)
         status = kernel(y, open_loop, cmd, constants, self._kcols, self._kspin, self._kmodel,
