@@ -13,9 +13,9 @@ radio and processing latency of the paper's loop; 0 on a real vehicle, where the
 is the delay).  In lockstep the i-th command is the answer to offboard tick i (sent at
 ``i * 20 ms``) and acts from ``i * 20 ms + command_delay_s``: a tick at t waits until every
 command acting by t has arrived, so what a tick computes never depends on arrival order.  In
-realtime a steady-clock timer runs the ticks at ``rate_hz`` with the newest inputs; a tick that
-starts more than half a period late, or computes for longer than a period, is a missed
-deadline.
+realtime a thread runs the ticks at ``rate_hz`` against the monotonic clock with the newest
+inputs; a tick that starts more than half a period late, or computes for longer than a period,
+is a missed deadline.
 
 Safety (STYLE item 4): non-finite inputs are dropped and counted (``rejected_inputs``), never
 passed to a rotor; a command older than ``command_timeout_s`` makes OnboardRateLoop hold the
@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from dataclasses import dataclass
 
@@ -135,7 +136,13 @@ class RateLoopNode(Node):
                                      "reference/setpoint", self._on_reference, topics.qos("reference/setpoint", lock))
         if not lock:
             steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self.create_timer(1.0 / loop_params.rate_hz, self._on_timer, clock=steady)
+            # The loop runs in a thread of its own, against the monotonic clock, like a flight
+            # computer's scheduler: an executor timer would share its wake-ups with 1000 input
+            # callbacks a second and drop the ticks it is late for.
+            self._lock = threading.Lock()
+            self._stop = threading.Event()
+            self._thread = threading.Thread(target=self._realtime_loop, name="rate-loop", daemon=True)
+            self._thread.start()
             self.create_timer(1.0 / topics.STATUS_RATE_HZ, self._publish_status_now, clock=steady)
         self.get_logger().info(f"rate loop up: law {self.law}, {self.time_mode}, {loop_params.rate_hz:g} Hz, "
                                f"command delay {self.settings.command_delay_s * 1e3:.0f} ms")
@@ -248,7 +255,8 @@ class RateLoopNode(Node):
             return
         if value is not None:
             now = getattr(self, "_latest_imu_ns", self.get_clock().now().nanoseconds) * 1e-9
-            self._realtime_queue.append((now + self.settings.command_delay_s, kind, value, stamp))
+            with self._lock:
+                self._realtime_queue.append((now + self.settings.command_delay_s, kind, value, stamp))
 
     # -- lockstep ------------------------------------------------------------------------------------
     def _commands_due(self, t_ns: int) -> int:
@@ -295,15 +303,34 @@ class RateLoopNode(Node):
             stamp = min(self._imu)
 
     # -- realtime --------------------------------------------------------------------------------------
+    def _realtime_loop(self) -> None:
+        """Ticks every 1/rate_hz s of monotonic time; a tick started over half a period late is a
+        missed deadline, and after a stall of more than 10 periods the schedule restarts from now."""
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            period = 1.0 / self.onboard.params.rate_hz
+            now = time.perf_counter()
+            if now < next_t:
+                time.sleep(next_t - now)
+                continue
+            late = now - next_t
+            if late > 0.5 * period:
+                self.missed_deadlines += 1
+            if late > 10 * period:
+                self.missed_deadlines += int(late / period) - 1
+                next_t = now
+            if self._last_wall is not None:
+                self._periods.append(now - self._last_wall)
+            self._last_wall = now
+            with self._lock:
+                try:
+                    self._on_timer()
+                except Exception as error:  # noqa: BLE001 -- the loop must not die; say why and go on
+                    self.get_logger().error(f"rate loop tick failed: {error}", throttle_duration_sec=1.0)
+            next_t += period
+
     def _on_timer(self) -> None:
-        wall = time.perf_counter()
         period = 1.0 / self.onboard.params.rate_hz
-        if self._last_wall is not None:
-            elapsed = wall - self._last_wall
-            self._periods.append(elapsed)
-            if elapsed > 1.5 * period:
-                self.missed_deadlines += max(1, int(round(elapsed / period)) - 1)
-        self._last_wall = wall
         if self._latest_imu is None or self._latest_rotor is None:
             return
         # Onboard time: the stamp of the newest gyro sample (the 100 Hz /clock is too coarse to stamp
@@ -388,6 +415,10 @@ class RateLoopNode(Node):
             self._publish_status(self._last_tick_ns)
 
     def close(self) -> None:
+        stop = getattr(self, "_stop", None)
+        if stop is not None:
+            stop.set()
+            self._thread.join(timeout=1.0)
         path = self.settings.stats_file
         if path:
             with open(path, "w") as f:
