@@ -353,7 +353,10 @@ class OnboardRateLoop:
         else:
             limit = self.params.uncontrolled_speed_ratio * self._w_lim
             # In the open-loop band (§III-B): the ESC ramps the rotor, it does not control it.
-            self._open_loop = [-limit < w < limit for w in speeds]
+            # A rotor at or below the limit whose command is of the other sign is already ramping too.
+            w_lim = self._w_lim
+            self._open_loop = [-limit < w < limit or (-w_lim <= w <= w_lim and w * c < 0.0)
+                               for w, c in zip(speeds, self._last_thrust_list)]
             if not self.params.reversal_redistribution:
                 unc = [False] * n
             else:
