@@ -307,7 +307,7 @@ class RateLoopNode(Node):
         """Ticks every 1/rate_hz s of monotonic time; a tick started over half a period late is a
         missed deadline, and after a stall of more than 10 periods the schedule restarts from now."""
         next_t = time.perf_counter()
-        while not self._stop.is_set():
+        while not self._stop.is_set() and self.context.ok():
             period = 1.0 / self.onboard.params.rate_hz
             now = time.perf_counter()
             if now < next_t:
@@ -326,6 +326,8 @@ class RateLoopNode(Node):
                 try:
                     self._on_timer()
                 except Exception as error:  # noqa: BLE001 -- the loop must not die; say why and go on
+                    if not self.context.ok() or self._stop.is_set():
+                        return  # shutting down (SIGINT): publishing fails from here on
                     self.get_logger().error(f"rate loop tick failed: {error}", throttle_duration_sec=1.0)
             next_t += period
 

@@ -292,18 +292,23 @@ class PlantNode(Node):
         self._wall_start = time.monotonic()
         start = self._wall_start
         self._publish_step()
-        while not self._stop.is_set():
+        while not self._stop.is_set() and self.context.ok():
             factor = self.node_params.realtime_factor
             due = int((time.monotonic() - start) * factor / dt)
             behind = due - self.step_index
             if behind > 200:  # more than 0.2 s behind (a machine stall): drop the backlog
                 start += (behind - 1) * dt / factor
                 behind = 1
-            for _ in range(max(0, behind)):
-                if self._at_end():
-                    break
-                self._advance_one()
-                self._publish_step()
+            try:
+                for _ in range(max(0, behind)):
+                    if self._at_end():
+                        break
+                    self._advance_one()
+                    self._publish_step()
+            except Exception:  # noqa: BLE001 -- a publish after the context shut down (SIGINT) ends the loop
+                if not self.context.ok() or self._stop.is_set():
+                    return
+                raise
             next_wall = start + (self.step_index + 1) * dt / factor
             delay = next_wall - time.monotonic()
             if delay > 0:
