@@ -242,6 +242,7 @@ def _make_sensors(profile: SimProfile, rng: np.random.Generator, config: SimConf
     """Mocap sensor and gyro of omni_sim.sensors for the noisy profile."""
     from omni_sim import sensors
 
+    rng = sensors.BufferedNormals(rng)  # the same noise, drawn in blocks (only the sensors use rng)
     mocap = sensors.MocapSensor(rate_hz=config.mocap_hz, position_noise_m=profile.mocap_position_noise_m,
                                 attitude_noise_rad=profile.mocap_attitude_noise_rad,
                                 delay_s=profile.mocap_delay_s, rng=rng)

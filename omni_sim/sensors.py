@@ -156,6 +156,35 @@ class MocapSensor:
         return delivered
 
 
+class BufferedNormals:
+    """Standard normals of ``rng`` drawn in blocks and handed out in order (``standard_normal(size)``).
+
+    Sensors sharing one Generator draw only standard normals (MocapSensor.measure, Gyro.measure),
+    so serving them from a block gives each the very numbers it would have drawn itself, in the
+    same order, for a fraction of a Generator call's cost (a call per sample dominated the gyro
+    at 500 Hz).  Pass it as the sensors' ``rng``; valid only while nothing else draws from
+    ``rng`` (the block runs ahead of what was handed out).
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = 4096) -> None:
+        if block < 1:
+            raise ValueError(f"block = {block!r}; allowed: an integer >= 1")
+        self.rng = rng
+        self._block = int(block)
+        self._buffer = rng.standard_normal(self._block)
+        self._next = 0
+
+    def standard_normal(self, size: int) -> np.ndarray:
+        """The next ``size`` standard normals (a view of the block; blocks are never rewritten)."""
+        start = self._next
+        end = start + size
+        if end > self._buffer.size:
+            self._buffer = np.concatenate((self._buffer[start:], self.rng.standard_normal(max(self._block, size))))
+            start, end = 0, size
+        self._next = end
+        return self._buffer[start:end]
+
+
 class Gyro:
     """Body angular velocity with bias, white noise and quantisation (module docstring)."""
 
@@ -197,4 +226,4 @@ class Gyro:
         return self.measure(angular_velocity_rad_s)
 
 
-__all__ = ["Gyro", "GyroParams", "MocapParams", "MocapSample", "MocapSensor", "load_sensor_params"]
+__all__ = ["BufferedNormals", "Gyro", "GyroParams", "MocapParams", "MocapSample", "MocapSensor", "load_sensor_params"]

@@ -10,7 +10,7 @@ import pytest
 from omni_model import params_file
 from omni_model.rotation import quat_exp, quat_multiply, quat_normalize, quat_to_matrix, rotation_angle
 from omni_mocap_bridge.observer import LuenbergerObserver, ObserverParams, load_observer_params
-from omni_sim.sensors import Gyro, MocapSensor
+from omni_sim.sensors import BufferedNormals, Gyro, MocapSensor
 
 MASS_KG = 0.892  # Table I
 G = 9.81
@@ -205,3 +205,25 @@ def test_gyro_bias_noise_and_rate():
     assert readings.std(axis=0) == pytest.approx([0.01] * 3, rel=0.1)
     again = Gyro(1000.0, 0.01, (0.02, -0.01, 0.0), np.random.default_rng(5))
     np.testing.assert_array_equal(again.measure(np.array([1.0, 0.0, -1.0])), readings[0])
+
+
+def test_sensors_sharing_buffered_normals_get_the_numbers_they_would_draw_themselves():
+    """The runner's block-drawn noise (BufferedNormals) is the same noise, sample for sample."""
+    def readings(rng):
+        mocap = MocapSensor(MOCAP_HZ, 3e-4, 2e-3, 0.0, rng)
+        gyro = Gyro(500.0, 5e-3, rng=rng)
+        out = []
+        for k in range(3000):  # 2 ms ticks: gyro every tick, mocap every 5 ms; crosses several blocks
+            t = 0.002 * k
+            p, _, q, w, _ = truth(t)
+            out.append(gyro.measure(w))
+            out.extend(np.concatenate((s.position_m, s.quaternion)) for s in mocap.poll(t, p, q))
+        return out
+
+    direct = readings(np.random.default_rng(9))
+    buffered = readings(BufferedNormals(np.random.default_rng(9), block=50))
+    assert len(direct) == len(buffered) > 3000
+    for a, b in zip(direct, buffered):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="block"):
+        BufferedNormals(np.random.default_rng(0), block=0)
