@@ -358,7 +358,9 @@ def default_params_files(vehicle_file: str = "vehicle.yaml") -> list[str]:
 
 def free_domain_id() -> int:
     """A ROS domain for an isolated graph (tests, bench): other graphs on this machine stay apart."""
-    return random.Random(os.getpid() ^ time.time_ns()).randint(120, 220)
+    # 0-101 only: higher domains put Fast DDS's ports (7400 + 250 d + ...) into the Linux
+    # ephemeral range, where a random local socket can take one.  Low ones are left to users.
+    return random.Random(os.getpid() ^ time.time_ns()).randint(20, 101)
 
 
 def add_graph_arguments(parser: Any) -> None:

@@ -36,7 +36,7 @@ def node_factory():
     def make(params_file: str | None = None, name: str = "position_controller"):
         context = Context()
         args = ["test"] + (["--ros-args", "--params-file", params_file] if params_file else [])
-        rclpy.init(args=args, context=context, domain_id=231)
+        rclpy.init(args=args, context=context, domain_id=99)
         node = Node(name, context=context)
         made.append((node, context))
         return node
@@ -104,7 +104,7 @@ def test_bad_value_in_a_params_file_raises_with_key_and_range(node_factory, tmp_
 
 def _run_node(module: str, *ros_args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", module, "--ros-args", *ros_args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=60, env={**__import__("os").environ, "ROS_DOMAIN_ID": "231"})
+                          text=True, timeout=60, env={**__import__("os").environ, "ROS_DOMAIN_ID": "99"})
 
 
 def test_node_start_fails_on_a_bad_params_file_naming_file_key_and_range(tmp_path):
@@ -148,7 +148,7 @@ def test_rate_loop_drops_non_finite_commands_and_holds_when_they_stop():
     from omni_allocator.node import RateLoopNode
 
     rclpy.init(args=["test", "--ros-args", "-p", "time_mode:=lockstep", "-p", "command_timeout_s:=0.25"],
-               domain_id=231)
+               domain_id=99)
     node = RateLoopNode()
     try:
         n = node.vehicle.rotor_count
