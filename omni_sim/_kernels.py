@@ -334,18 +334,29 @@ def load():
     except Exception as error:  # ImportError, or a broken llvmlite
         LOAD_ERROR = f"numba not importable ({type(error).__name__}: {error})"
         return None
-    try:
-        # Replace the module's plain functions by their dispatchers: plant_step calls _deriv and
-        # _motor_substep through the module globals, which numba resolves when it compiles.
-        jit = numba.njit(cache=True, nogil=True)
-        namespace = globals()
-        for name in ("_deriv", "_motor_substep", "plant_step"):
-            namespace[name] = jit(namespace[name])
-        warm_up()
-        _KERNEL = namespace["plant_step"]
-    except Exception as error:
-        LOAD_ERROR = f"numba failed on the plant kernel ({type(error).__name__}: {error})"
-    return _KERNEL
+    namespace = globals()
+    python_functions = {name: namespace[name] for name in _JITTED}
+    errors = []
+    # With the on-disk cache first; where no cache directory is writable (a read-only install
+    # without a usable user cache) numba refuses to cache, so compile in memory instead.
+    for cache in (True, False):
+        try:
+            # Replace the module's plain functions by their dispatchers: plant_step calls _deriv and
+            # _motor_substep through the module globals, which numba resolves when it compiles.
+            jit = numba.njit(cache=cache, nogil=True)
+            for name, function in python_functions.items():
+                namespace[name] = jit(function)
+            warm_up()
+            _KERNEL = namespace["plant_step"]
+            return _KERNEL
+        except Exception as error:
+            errors.append(f"{type(error).__name__}: {error}")
+    namespace.update(python_functions)
+    LOAD_ERROR = "numba failed on the plant kernel (" + "; ".join(errors) + ")"
+    return None
+
+
+_JITTED = ("_deriv", "_motor_substep", "plant_step")
 
 
 def warm_up() -> None:

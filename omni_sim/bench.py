@@ -41,13 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the fresh-process start-up measurement (~1 s)")
 
 
-def kernel_load_s() -> tuple[float, str]:
-    """(seconds to import numba and load the plant kernel in this process, backend name)."""
-    started = time.perf_counter()
+def kernel_load_s() -> tuple[float, float, str]:
+    """(wall s, CPU s to import numba and load the plant kernel in this process, backend name)."""
+    started, cpu = time.perf_counter(), time.process_time()
     from omni_sim import _kernels
 
     kernel = _kernels.load()
-    return time.perf_counter() - started, ("numba" if kernel is not None else f"python ({_kernels.LOAD_ERROR})")
+    backend = "numba" if kernel is not None else f"python ({_kernels.LOAD_ERROR})"
+    return time.perf_counter() - started, time.process_time() - cpu, backend
 
 
 def cold_start_s() -> float:
@@ -65,7 +66,7 @@ def cold_start_s() -> float:
 def measure(scenario: str = "figure8", profile: str = "paper", count: int = 1, duration_s: float | None = None,
             cold_start: bool = False) -> dict:
     """Realtime factors of ``count`` runs (after a warm-up) and the cost per simulated ms (dict of figures)."""
-    load_s, backend = kernel_load_s()
+    load_s, load_cpu_s, backend = kernel_load_s()
     started = time.perf_counter()
     run_sim(SimConfig(scenario=scenario, profile=profile, seed=0, duration_s=WARM_UP_S))
     warm_up_s = time.perf_counter() - started
@@ -98,6 +99,7 @@ def measure(scenario: str = "figure8", profile: str = "paper", count: int = 1, d
         "cpu_us_per_simulated_ms": 1e3 * min(cpus) / sim_s if sim_s else float("nan"),
         "target_realtime_factor": 50.0,
         "kernel_load_s": load_s,
+        "kernel_load_cpu_s": load_cpu_s,
         "warm_up_s": warm_up_s,
         "rmse_position_m": metrics["rmse_position_m"],
         "rmse_attitude_rad": metrics["rmse_attitude_rad"],
