@@ -227,7 +227,7 @@ class LuenbergerObserver:
             return False
         q = (q0 / norm, q1 / norm, q2 / norm, q3 / norm)
         if self._filter is None:
-            self._filter = _Filter(t, p, (0.0, 0.0, 0.0), q, (0.0, 0.0, 0.0))
+            self._filter = _Filter(t, tuple(p), (0.0, 0.0, 0.0), q, (0.0, 0.0, 0.0))
             self._last_pose_time = t
             self._prune()
             return True
