@@ -291,6 +291,11 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
                     fed[conn.topic] += 1
                     if has_timers:
                         executor.spin_once(timeout_sec=0.0)
+            if has_timers:
+                # A timer made ready by the last clock message may not have been picked up by
+                # the zero-timeout spin above; let ready work drain before comparing.
+                for _ in range(20):
+                    executor.spin_once(timeout_sec=0.005)
         finally:
             if restore is not None:
                 restore()
