@@ -101,6 +101,7 @@ class RateLoopNode(Node):
         self._realtime_queue: list[tuple[float, str, np.ndarray, int]] = []
         self._last_tick_ns: int | None = None
         self._last_msgs: tuple = ()
+        self._last_good_result = None
         self._initialised = False
         self._safe_hold_reported = False
         self.rejected = 0
@@ -388,8 +389,12 @@ class RateLoopNode(Node):
             else:
                 self.get_logger().info(f"safe hold left at t = {t:.3f} s: offboard commands are back")
         if result is None or not np.all(np.isfinite(result.rotor_speed)):
-            self._reject(f"non-finite allocation at {t:.3f} s")
-            return
+            self._reject(f"non-finite allocation at {t:.3f} s; holding the last rotor command")
+            result = self._last_good_result
+            if result is None:
+                return
+        else:
+            self._last_good_result = result
         msgs = ((self.pub_rotor, convert.rotor_command_msg(t, result)),
                 (self.pub_wrench, convert.wrench_msg(t, result.wrench)))
         start = time.perf_counter()

@@ -146,10 +146,18 @@ class OffboardCommandNode(Node):
             try:
                 out = np.asarray(self.compute(state, ref, dt), dtype=float)
             except ValueError as error:  # a core refusing its input: never raise from a callback
-                self._reject(f"state at {stamp * 1e-9:.3f} s ({error})")
-                continue
+                self._reject(f"state at {stamp * 1e-9:.3f} s ({error}); holding the last command")
+                out = self.fallback()
             if out.shape != (3,) or not np.all(np.isfinite(out)):
-                self._reject(f"non-finite command {out!r}")
-                continue
+                self._reject(f"non-finite command {out!r}; holding the last command")
+                out = self.fallback()
+            else:
+                self._last_good = out
+            # Every state is answered (lockstep: the rate loop counts the answers).
             self.ticks += 1
             self.publisher.publish(convert.vector3_msg(stamp * 1e-9, out))
+
+    def fallback(self) -> np.ndarray:
+        """What to send when the controller cannot compute: its last good command (zero before any)."""
+        last = getattr(self, "_last_good", None)
+        return np.zeros(3) if last is None else last.copy()

@@ -205,11 +205,17 @@ class MocapBridgeNode(Node):
         try:
             state = self.observer.predict(t_ns * 1e-9)
         except (ValueError, RuntimeError) as error:
-            self._reject(f"prediction at {t_ns * 1e-9:.3f} s ({error})")
-            return
-        if not state.is_finite():
-            self._reject("non-finite estimate")
-            return
+            self._reject(f"prediction at {t_ns * 1e-9:.3f} s ({error}); repeating the last estimate")
+            state = None
+        if state is not None and not state.is_finite():
+            self._reject("non-finite estimate; repeating the last estimate")
+            state = None
+        if state is None:
+            # Every tick is answered (lockstep: the controllers and the rate loop count on it).
+            state = getattr(self, "_last_state", None)
+            if state is None:
+                return
+        self._last_state = state
         stamp_ns = t_ns + int(round(self.observer.params.prediction_horizon_s * 1e9))
         self._sent[stamp_ns] = t_ns
         if len(self._sent) > 4096:

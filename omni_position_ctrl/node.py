@@ -57,6 +57,12 @@ class PositionControllerNode(OffboardCommandNode):
     def compute(self, state: RigidBodyState, ref: Reference, dt: float) -> np.ndarray:
         return self.controller.update(state, ref, dt)
 
+    def fallback(self) -> np.ndarray:
+        last = getattr(self, "_last_good", None)
+        if last is not None:
+            return last.copy()
+        return np.array([0.0, 0.0, self.controller.mass_kg * self.controller.gravity_m_s2])  # hover
+
 
 def main(args: list[str] | None = None) -> int:
     return run_node(PositionControllerNode, "position_controller", args)

@@ -206,6 +206,10 @@ class PlantNode(Node):
         if end > 0.0 and self.t_s >= end - 1e-9:
             if not self._finished:
                 self._finished = True
+                # The last clock, whatever clock_rate_hz: watchers wait for the end time.
+                clock = Clock()
+                clock.clock = convert.to_time(self.t_ns, is_ns=True)
+                self.pub_clock.publish(clock)
                 wall = time.monotonic() - self._wall_start
                 self.get_logger().info(f"end_time_s reached at t = {self.t_s:.3f} s ({wall:.1f} s wall)")
             return True
