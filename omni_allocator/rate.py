@@ -137,6 +137,14 @@ class RateLoopParams:
         "min_closed_loop_speed): it never undoes their reversal by shrinking tau_hyst and scales the torque "
         "instead (§VII; off: the paper's allocator)", "", default=True)
 
+    hold_speed_ratio: float = spec(
+        "rotors slower than this multiple of min_closed_loop_speed are held by hold_open_loop_reversals: "
+        "reversing back a rotor that is in the band or has only just left it means braking and crossing "
+        "the whole band again (2 min_closed_loop_speed / reversal acceleration, 0.24 s in the plant). "
+        "Measured on hover-attitudes (profile paper, seed 1): 1.02 -> 21 cm, 1.5 -> 7.6 cm, 3 -> 5.3 cm, "
+        "3 to 100 identical (no faster rotor is reversed back within tau_hyst)", "", 0.0, 100.0,
+        default=3.0)
+
     def __post_init__(self) -> None:
         validate(self, "rate_loop.")
 
@@ -353,14 +361,13 @@ class OnboardRateLoop:
         else:
             limit = self.params.uncontrolled_speed_ratio * self._w_lim
             # In the open-loop band (§III-B): the ESC ramps the rotor, it does not control it.
-            # A rotor at or below the limit whose command is of the other sign is already ramping too.
-            w_lim = self._w_lim
-            self._open_loop = [-limit < w < limit or (-w_lim <= w <= w_lim and w * c < 0.0)
-                               for w, c in zip(speeds, self._last_thrust_list)]
+            # For the allocator's hold: the band itself (the plant ramps up to exactly W_lim) and a margin.
+            hold = self.params.hold_speed_ratio * self._w_lim
+            self._open_loop = [-hold < w < hold for w in speeds]
             if not self.params.reversal_redistribution:
                 unc = [False] * n
             else:
-                unc = [b or w * c < 0.0 for b, w, c in zip(self._open_loop, speeds, self._last_thrust_list)]
+                unc = [-limit < w < limit or w * c < 0.0 for w, c in zip(speeds, self._last_thrust_list)]
         self.uncontrolled = unc
         return unc
 
