@@ -454,21 +454,26 @@ class ControlAllocator:
                 if phi is None and held:
                     if give_up:
                         return None, None, None, None, None, None
-                    # Keep the open-loop rotors' directions: the nearest bias that does (within f_max),
-                    # magnitudes clipped into [f_min, f_max] in each rotor's current direction.
-                    h_lo, h_hi = base_lo, base_hi
-                    for pos, sign, _ in locks:
-                        if sign > 0.0:
-                            h_lo = max(h_lo, f_min - values[pos])
-                        else:
-                            h_hi = min(h_hi, -f_min - values[pos])
-                    phi = min(max(phi_t, h_lo), h_hi) if h_lo <= h_hi else phi_t
-                    saturated = True
+                    # No bias keeps the open-loop rotors' directions even for a scaled command: keep every
+                    # rotor's direction (no reversal at all), take the bias in the middle of the binding
+                    # bounds and clip the magnitudes into [f_min, f_max] (a wrench error, reported).
                     group = self._groups[k]
                     last = self._last_sign
-                    thrust.extend([_clip_magnitude(x + phi, f_min, f_max, last[group[pos]])
-                                   if -f_min < x + phi < f_min else _clip_magnitude(x + phi, f_min, f_max, 1.0)
-                                   for pos, x in enumerate(values)])
+                    signs = [last[i] or 1.0 for i in group]
+                    for pos, sign, _ in locks:
+                        signs[pos] = sign
+                    h_lo, h_hi = -math.inf, math.inf
+                    for x, sign in zip(values, signs):
+                        if sign > 0.0:
+                            h_lo = max(h_lo, f_min - x)
+                            h_hi = min(h_hi, f_max - x)
+                        else:
+                            h_lo = max(h_lo, -f_max - x)
+                            h_hi = min(h_hi, -f_min - x)
+                    phi = min(max(phi_t, h_lo), h_hi) if h_lo <= h_hi else 0.5 * (h_lo + h_hi)
+                    saturated = True
+                    thrust.extend([sign * min(max(sign * (x + phi), f_min), f_max)
+                                   for x, sign in zip(values, signs)])
                     bias.append(phi)
                     if locked_out is None:
                         locked_out = [False] * self._n
