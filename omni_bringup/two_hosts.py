@@ -12,10 +12,11 @@ DDS settings of both hosts (what two real computers would need as well):
 
 * ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` -- the supervisor defaults to ``LOCALHOST``, which
   would keep the two hosts from ever discovering each other;
-* ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` -- the namespaces share one /dev/shm and one machine id,
-  so Fast DDS would otherwise take its shared-memory transport between them and the veth link
-  would carry discovery only.  UDP only makes every sample cross the link as between two
-  computers (the link's byte counters show it).
+* ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` -- the namespaces share one /dev/shm, so Fast DDS could
+  pick its shared-memory transport between them and the link would carry discovery only.
+  Measured: without the setting the link carried the same bytes (Fast DDS did not use shared
+  memory across the namespaces), so this only makes sure every sample crosses the link as
+  between two computers; the link's counters are in the summary.
 
 ``python -m omni_bringup.two_hosts fly [hover|figure8] [--duration S] [--time lockstep|realtime]``
 flies it and prints the summary as JSON (root only).
@@ -91,6 +92,16 @@ def run_monitor(args: argparse.Namespace) -> int:
         (s[-1] * 1e-9 for n, s in stamps.items() if n == "/clock" and s), default=0.0)}
     rates = topic_rates(stamps, 0.2, max(0.4, args.duration - 0.2))
     out["rates"] = {k: v for k, v in rates.items() if k in watch}
+    # For a topic off its rate: messages received and the first gaps in the stamps (loss at the
+    # reader shows as gaps here; a publisher that skipped ticks as well -- the counts tell apart).
+    out["received"] = {k: len(v) for k, v in stamps.items()}
+    out["gaps"] = {}
+    for name, r in out["rates"].items():
+        if not r["within_5_percent"] and r["nominal_hz"]:
+            period = 1.0 / r["nominal_hz"]
+            got = sorted({s * 1e-9 for s in stamps.get(name, [])})
+            out["gaps"][name] = [[round(a, 4), round(b, 4)] for a, b in zip(got, got[1:])
+                                 if b - a > 1.5 * period][:10]
     out["latency_ms"] = {k: {"p50": _percentile_ms(v, 50), "p99": _percentile_ms(v, 99), "n": len(v)}
                          for k, v in latencies.items()}
     if "sim/ground_truth" in messages:
@@ -126,8 +137,8 @@ def fly_two_hosts(scenario: str = "hover", duration_s: float = 2.0, time_mode: s
     pair = NetnsPair()
     t_start = time.monotonic()
     with pair:
-        summary["hosts"] = {"offboard": {"namespace": pair.a.namespace, "address": pair.a.address},
-                            "vehicle": {"namespace": pair.b.namespace, "address": pair.b.address}}
+        summary["hosts"] = {side: {"namespace": h.namespace, "interface": h.interface, "address": h.address}
+                            for side, h in (("offboard", pair.a), ("vehicle", pair.b))}
         graphs: dict[str, Graph] = {}
         monitors: dict[str, subprocess.Popen] = {}
         try:
