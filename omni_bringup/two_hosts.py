@@ -19,7 +19,9 @@ DDS settings of both hosts (what two real computers would need as well):
   between two computers; the link's counters are in the summary.
 
 ``python -m omni_bringup.two_hosts fly [hover|figure8] [--duration S] [--time lockstep|realtime]``
-flies it and prints the summary as JSON (root only).
+flies it and prints the summary as JSON (root only).  On two real computers,
+``python -m omni_bringup.two_hosts side offboard|vehicle --domain-id N`` starts one half on each
+(docs/two-hosts.md).
 """
 
 from __future__ import annotations
@@ -204,6 +206,48 @@ def fly_two_hosts(scenario: str = "hover", duration_s: float = 2.0, time_mode: s
     return summary
 
 
+# -- one half on a real computer ---------------------------------------------------------------------
+SIDES = {"offboard": OFFBOARD_NODES, "vehicle": VEHICLE_NODES}
+
+
+def run_side(args: argparse.Namespace) -> int:
+    """Start one half of the split on this computer (``omni launch`` for a subset of the nodes).
+
+    Discovery range SUBNET (the supervisor's LOCALHOST default would never find the other
+    computer); the domain must be the same on both computers.  In lockstep the plant (vehicle
+    side) waits until the offboard nodes subscribe, so the two halves may start in any order.
+    """
+    from omni_bringup.graph import Graph, parse_sets
+
+    graph = Graph(namespace=args.namespace, scenario=args.scenario, time_mode=args.time, profile=args.profile,
+                  overrides=parse_sets(args.set), nodes=SIDES[args.side], domain_id=args.domain_id,
+                  end_time_s=args.end_time)
+    graph.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    if args.udp_only:
+        graph.env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    print(f"[omni] {args.side} side: {', '.join(graph.processes)} in {graph.namespace}, ROS_DOMAIN_ID "
+          f"{graph.domain_id}, {args.time}, scenario {args.scenario}", flush=True)
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    code = 0
+    try:
+        graph.start()
+        if graph.wait_up(timeout_s=90.0):
+            print(f"[omni] {args.side} side up; Ctrl-C stops it", flush=True)
+        while not graph.poll():
+            time.sleep(0.1)
+        print(f"[omni] {graph.describe_exit()}; stopping the others", file=sys.stderr, flush=True)
+        code = 1
+    except KeyboardInterrupt:
+        print("[omni] interrupted; stopping", flush=True)
+    finally:
+        graph.stop()
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m omni_bringup.two_hosts", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -214,6 +258,16 @@ def main(argv: list[str] | None = None) -> int:
     fly.add_argument("--profile", default=None)
     fly.add_argument("--timeout", type=float, default=90.0)
     fly.add_argument("--verbose", action="store_true", help="forward the nodes' output")
+    side = sub.add_parser("side", help="start one half of the split on this computer (two real computers)")
+    side.add_argument("side", choices=tuple(SIDES))
+    side.add_argument("--domain-id", type=int, required=True, help="ROS_DOMAIN_ID, the same on both computers")
+    side.add_argument("--namespace", default="/omni")
+    side.add_argument("--scenario", default="hover")
+    side.add_argument("--time", choices=("lockstep", "realtime"), default="lockstep")
+    side.add_argument("--profile", default=None)
+    side.add_argument("--end-time", type=float, default=None, help="(vehicle side) plant stops at this sim time")
+    side.add_argument("-p", "--set", action="append", default=[], metavar="NODE.PARAM=VALUE")
+    side.add_argument("--udp-only", action="store_true", help="FASTDDS_BUILTIN_TRANSPORTS=UDPv4")
     mon = sub.add_parser("monitor", help="(internal) one host's monitor")
     mon.add_argument("--node-name", required=True)
     mon.add_argument("--namespace", required=True)
@@ -227,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "monitor":
         return run_monitor(args)
+    if args.command == "side":
+        return run_side(args)
     from omni_bringup.netns import NetnsUnavailable
 
     try:
