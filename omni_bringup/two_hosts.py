@@ -87,11 +87,16 @@ def run_monitor(args: argparse.Namespace) -> int:
             break
         time.sleep(0.02)
     time.sleep(0.5)  # the last samples of the run arrive
-    stamps, _, messages = monitor.snapshot()
+    stamps, arrivals, messages = monitor.snapshot()
     latencies = {k: list(v) for k, v in monitor.latencies_ns.items()}
     monitor.close()
     out: dict[str, Any] = {"node": args.node_name, "reached_end": reached, "sim_time_s": max(
         (s[-1] * 1e-9 for n, s in stamps.items() if n == "/clock" and s), default=0.0)}
+    clock, seen = stamps.get("/clock", []), arrivals.get("/clock", [])
+    if len(clock) >= 2:  # real-time factor as this host saw it: simulated span over wall span of /clock
+        wall = seen[-1] - seen[0]
+        out["clock_wall_s"] = round(wall, 3)
+        out["rtf"] = round((clock[-1] - clock[0]) * 1e-9 / wall, 3) if wall > 0 else None
     rates = topic_rates(stamps, 0.2, max(0.4, args.duration - 0.2))
     out["rates"] = {k: v for k, v in rates.items() if k in watch}
     # For a topic off its rate: messages received and the first gaps in the stamps (loss at the
