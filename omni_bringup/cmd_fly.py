@@ -117,8 +117,10 @@ def fly(
 ) -> dict[str, Any]:
     """Fly ``scenario`` through the graph; returns the summary (and the kept messages under ``_messages``).
 
-    ``actions``: (sim time s, fn(param_client)) run once the simulation passes that time --
-    e.g. a parameter change in flight.  ``watch``: the topics the monitor subscribes to besides
+    ``actions``: (sim time s, fn(param_client)) run at that simulation time -- e.g. a parameter
+    change in flight.  The plant pauses there (its ``end_time_s``) while the action runs and
+    resumes afterwards, so the change takes effect at exactly that time, however long the
+    parameter services take.  ``watch``: the topics the monitor subscribes to besides
     ``/clock`` and ``keep`` (default: all of them).
     """
     from omni_bringup.graph import Graph, free_domain_id
@@ -131,9 +133,11 @@ def fly(
     waits = [MONITOR_NODE] + ([RECORDER_NODE] if record_dir else [])
     plant_overrides.setdefault("wait_for_nodes", ",".join(waits))
     all_overrides = {**(overrides or {}), "plant": plant_overrides}
+    pending = sorted(actions or [], key=lambda a: a[0])
+    pauses = [t for t, _ in pending if 0.0 < t < duration]
     graph = Graph(namespace=namespace, params_files=params_files, time_mode=time_mode, scenario=scenario,
                   profile=profile, law=law, overrides=all_overrides, domain_id=domain, output=output,
-                  end_time_s=duration, private_clock=private_clock)
+                  end_time_s=pauses[0] if pauses else duration, private_clock=private_clock)
     lockstep = time_mode == "lockstep"
     # The monitor competes with the graph for CPU: ``watch`` limits it (rates are given for those only).
     watched = tuple(topics.RECORDED) if watch is None else tuple(dict.fromkeys(("/clock", *watch, *keep)))
@@ -143,7 +147,6 @@ def fly(
     client = None
     summary: dict[str, Any] = {"scenario": scenario, "time_mode": time_mode, "profile": profile,
                                "namespace": graph.namespace, "domain_id": domain, "duration_s": duration}
-    pending = sorted(actions or [], key=lambda a: a[0])
     try:
         graph.start()
         start = time.monotonic()
@@ -164,6 +167,10 @@ def fly(
 
                     client = ParamClient(graph.namespace, domain_id=domain)
                 pending.pop(0)[1](client)
+                later = [t for t, _ in pending if t < duration]
+                ok, why = client.set("plant", "end_time_s", later[0] if later else duration)
+                if not ok:
+                    raise RuntimeError(f"could not resume the plant: {why}")
             if now_sim >= duration - 1e-9:
                 break
             if time.monotonic() - start > timeout_s:

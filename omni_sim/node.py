@@ -49,8 +49,8 @@ from omni_sim.sensors import Gyro, GyroParams, MocapParams, MocapSensor
 class PlantNodeParams:
     """How the plant node runs (the physics is in PlantParams)."""
 
-    end_time_s: float = spec("stop advancing at this simulation time; 0 runs for ever", "s", 0.0, 1e6,
-                             default=0.0)
+    end_time_s: float = spec("stop advancing at this simulation time; 0 runs for ever (raising it later "
+                             "resumes the run)", "s", 0.0, 1e6, default=0.0)
     realtime_factor: float = spec("simulation speed against wall time in realtime mode", "", 0.01, 100.0,
                                   default=1.0)
     seed: int = spec("seed of the sensor noise generators", "", 0, 2**31 - 1, default=0)
@@ -94,8 +94,7 @@ class PlantNode(Node):
         plant_params = self.parameters.declare("plant", PlantParams, "plant.", on_change=self._on_plant_params)
         mocap_params = self.parameters.declare("mocap", MocapParams, "mocap.", read_only=True)
         gyro_params = self.parameters.declare("gyro", GyroParams, "gyro.", read_only=True)
-        self.node_params = self.parameters.declare("node", PlantNodeParams,
-                                                   on_change=lambda p: setattr(self, "node_params", p))
+        self.node_params = self.parameters.declare("node", PlantNodeParams, on_change=self._on_node_params)
         self.time_mode = self.parameters.declare_choice(
             "time_mode", "lockstep", topics.TIME_MODES, "lockstep: wait for the rate loop each step; "
             "realtime: free-running against wall time", read_only=True)
@@ -150,6 +149,16 @@ class PlantNode(Node):
         return self.create_publisher(topics.msg_class(spec.msg_type), name, topics.qos(name, self.lockstep))
 
     # -- parameters ------------------------------------------------------------------
+    def _on_node_params(self, params: PlantNodeParams) -> None:
+        self.node_params = params
+        if self._finished and (params.end_time_s == 0.0 or params.end_time_s > self.t_s + 1e-9):
+            # end_time_s raised after the plant stopped there: go on (a deterministic pause point,
+            # e.g. for a parameter change at an exact simulation time).
+            self._finished = False
+            self.get_logger().info(f"resuming at t = {self.t_s:.3f} s (end_time_s = {params.end_time_s:g} s)")
+            if self.lockstep and self._start_timer.is_canceled():
+                self._advance_lockstep()
+
     def _on_plant_params(self, params: PlantParams) -> None:
         self.plant = Plant(self.vehicle, params)  # the state carries over; takes effect next step
 
@@ -265,18 +274,19 @@ class PlantNode(Node):
 
     def _advance_lockstep(self) -> None:
         """Step while the command each step needs is there (event driven: never blocks)."""
-        while self._awaiting is not None and self._awaiting in self._pending:
-            self.command = self._pending.pop(self._awaiting)
-            self._awaiting = None
-            self._last_progress = time.monotonic()
-            while True:
-                if self._at_end():
+        while True:
+            if self._awaiting is not None:
+                if self._awaiting not in self._pending:
                     return
-                self._advance_one()
-                self._publish_step()
-                if self.step_index % 2 == 0:
-                    self._awaiting = self.t_ns
-                    break
+                self.command = self._pending.pop(self._awaiting)
+                self._awaiting = None
+                self._last_progress = time.monotonic()
+            if self._at_end():
+                return
+            self._advance_one()
+            self._publish_step()
+            if self.step_index % 2 == 0:
+                self._awaiting = self.t_ns
 
     def _check_stall(self) -> None:
         if self._awaiting is None or self._finished:
