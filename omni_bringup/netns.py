@@ -81,6 +81,19 @@ def list_namespaces(prefix: str = PREFIX) -> list[str]:
     return [n for n in names if n.startswith(prefix)]
 
 
+def remove_stale(prefix: str = PREFIX) -> list[str]:
+    """Delete ``<prefix>-<pid>-...`` namespaces whose creating process is gone (a run killed by
+    SIGKILL cannot clean up after itself); returns the names deleted."""
+    removed = []
+    for name in list_namespaces(prefix):
+        parts = name[len(prefix):].split("-")
+        if len(parts) < 2 or not parts[1].isdigit() or Path(f"/proc/{parts[1]}").exists():
+            continue
+        if subprocess.run([_ip_binary(), "netns", "del", name], capture_output=True).returncode == 0:
+            removed.append(name)
+    return removed
+
+
 @dataclass
 class Host:
     """One end: its namespace, its veth interface and address."""
@@ -122,7 +135,8 @@ class NetnsPair:
     created: list[str] = field(init=False, default_factory=list)
 
     def __post_init__(self) -> None:
-        suffix = self.tag or f"{os.getpid() % 100000}-{random.randrange(16**6):06x}"
+        # The creator's PID in the name: remove_stale() can tell leftovers of a killed run.
+        suffix = self.tag or f"{os.getpid()}-{random.randrange(16**6):06x}"
         token = random.randrange(16**6)
         # Interface names are at most 15 bytes (IFNAMSIZ - 1): "o" + 6 hex + "a".
         subnet = random.randrange(1, 255), random.randrange(0, 64) * 4  # a /30 in 10.0.0.0/8

@@ -84,6 +84,22 @@ def test_a_set_up_failing_half_way_leaves_nothing(monkeypatch):
     assert not _link_exists(pair.a.interface)
 
 
+@needs_netns
+def test_leftovers_of_a_killed_run_are_removed_and_live_ones_kept():
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # a PID that no longer runs
+    stale, live = f"{netns.PREFIX}-{dead.pid}-dead00-a", f"{netns.PREFIX}-{netns.os.getpid()}-live00-a"
+    try:
+        for name in (stale, live):
+            subprocess.run(["ip", "netns", "add", name], check=True)
+        removed = netns.remove_stale()
+        assert stale in removed and live not in removed
+        assert live in netns.list_namespaces() and stale not in netns.list_namespaces()
+    finally:
+        for name in (stale, live):
+            subprocess.run(["ip", "netns", "del", name], capture_output=True)
+
+
 def test_refuses_clearly_when_not_root(monkeypatch):
     monkeypatch.setattr(netns.os, "geteuid", lambda: 1000)
     with pytest.raises(netns.NetnsUnavailable, match="need root.*uid 1000"):
@@ -105,6 +121,7 @@ def test_refuses_clearly_when_ip_is_missing(monkeypatch):
 def flight():
     from omni_bringup.two_hosts import fly_two_hosts
 
+    netns.remove_stale()  # leftovers of a run killed with SIGKILL (no clean-up possible there)
     return fly_two_hosts("hover", duration_s=HOVER_S, time_mode="lockstep", timeout_s=90.0)
 
 
