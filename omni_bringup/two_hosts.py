@@ -207,6 +207,12 @@ def fly_two_hosts(scenario: str = "hover", duration_s: float = 2.0, time_mode: s
                 log = (work / f"{side}.monitor.log").read_text()[-2000:]
                 summary[side] = {"error": f"no monitor result; log: {log}"}
     summary["namespaces_left"] = [n for n in list_namespaces() if n in (pair.a.namespace, pair.b.namespace)]
+    if all("error" not in summary.get(side, {}) for side in ("offboard", "vehicle")):
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)  # kept (with the monitors' logs) only when one failed
+    else:
+        summary["work_dir"] = str(work)
     summary["total_wall_s"] = round(time.monotonic() - t_start, 2)
     return summary
 
