@@ -7,6 +7,11 @@ in lockstep the plant waits for it before the first step, so the bag starts at t
 summary: position and attitude RMSE of the true state (``sim/ground_truth``) against the
 scenario's reference, the rate of every topic (by stamps, i.e. per simulated second), the rate
 loop's counters and the real-time factor.  :func:`fly` is what the graph tests call.
+
+``--link mavlink [--fc-url URL]``: the flight goes through the MAVLink link instead
+(:func:`omni_mavlink.launch.run`: offboard nodes -> mavlink_bridge -> link_emulator -> fc_endpoint,
+realtime, ``--rate-factor`` to slow the vehicle down); the summary is the RMSE of ``sim/ground_truth``
+against the scenario.  With ``--fc-url`` it flies the real vehicle for ``--start-delay`` + the scenario.
 """
 
 from __future__ import annotations
@@ -38,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
     add_graph_arguments(parser)
+    from omni_bringup.cmd_launch import add_link_arguments
+
+    add_link_arguments(parser)
 
 
 def flight_metrics(truth: list[Any], scenario: str, t0_s: float = 0.0, t1_s: float | None = None,
@@ -220,6 +228,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {args.scenario!r}; valid: {', '.join(SCENARIOS)}")
+    if getattr(args, "link", "topics") != "topics" or getattr(args, "fc_url", None):
+        from omni_bringup.cmd_launch import check_link_arguments
+
+        check_link_arguments(args)
+        return _fly_link(args)
 
     def progress(t: float, total: float) -> None:
         frac = min(1.0, t / total) if total else 1.0
@@ -262,3 +275,30 @@ def run(args: argparse.Namespace) -> int:
     if args.record:
         print(f"[omni] bag: {args.record}")
     return 0
+
+
+def _fly_link(args: argparse.Namespace) -> int:
+    """``omni fly SCENARIO --link mavlink``: one flight through the MAVLink link, then its summary."""
+    import copy
+
+    from omni_mavlink import launch as link_launch
+    from omni_position_ctrl.trajectory import make_scenario
+
+    largs = copy.copy(args)
+    largs.duration = None  # fly's --duration is simulated seconds; the link launcher's is wall time
+    if args.fc_url:  # a real vehicle: the flight lasts the start delay + the scenario (wall time)
+        wall = float(args.start_delay) + float(args.duration or make_scenario(args.scenario).duration_s) + 1.0
+    else:  # sim: until the ground-truth monitor has seen the whole scenario (guarded by --timeout)
+        wall = float(args.timeout)
+    quiet = args.quiet or args.json
+    code = link_launch.run(largs, duration_s=wall, output=None if quiet else sys.stdout)
+    summary = dict(getattr(link_launch.run, "last_summary", None) or {})
+    summary.update(scenario=args.scenario, link="mavlink", fc_url=args.fc_url, rate_factor=args.rate_factor,
+                   exit_code=code)
+    if args.json:
+        print(json.dumps(summary, indent=2, default=str))
+    elif "rmse_position_m" in summary:
+        print(f"[omni] {args.scenario} over MAVLink: RMSE position {summary['rmse_position_m'] * 1e3:.1f} mm (max "
+              f"{summary['max_position_error_m'] * 1e3:.1f} mm), attitude "
+              f"{np.degrees(summary['rmse_attitude_rad']):.2f} deg over {summary.get('t_max_s', 0):.1f} s")
+    return code

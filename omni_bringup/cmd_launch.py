@@ -2,7 +2,15 @@
 
 Prints which nodes are up, forwards their output with a ``[node]`` prefix, and stops all of
 them on Ctrl-C / SIGTERM, or as soon as one of them ends (saying which, with what exit code and
-its last error line).  Exit code: 0 after Ctrl-C or ``--duration``, 1 when a node died.
+its last error line).  Exit code: 0 after Ctrl-C or ``--duration``, 1 when a node died, 2 for bad
+input.
+
+``--link topics`` (default): the six-node graph, everything on ROS topics.
+``--link mavlink``: the offboard nodes talk to the flight computer over MAVLink 2
+(:mod:`omni_mavlink.launch`): without ``--fc-url`` the whole loop flies in sim through
+mavlink_bridge -> link_emulator -> fc_endpoint (FC rate loop + plant), realtime; with
+``--fc-url URL`` the offboard nodes and the bridge go to the external flight computer at URL
+(``udpout:HOST:PORT``, ``udpin:HOST:PORT``, ``serial:DEVICE[:BAUD]``), on wall time.
 """
 
 from __future__ import annotations
@@ -22,6 +30,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop the graph after this many seconds of wall time (default: until Ctrl-C)")
     parser.add_argument("--end-time", type=float, default=None,
                         help="the plant stops advancing at this simulation time")
+    add_link_arguments(parser)
+
+
+LINKS = ("topics", "mavlink")
+
+
+def add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--link`` and the MAVLink options (shared with ``omni fly``)."""
+    from omni_mavlink import launch as link_launch
+
+    parser.add_argument("--link", default="topics", metavar="{topics,mavlink}",
+                        help="topics: the six-node graph on ROS topics; mavlink: offboard nodes -> MAVLink 2 -> "
+                             "flight computer (emulated fc_endpoint, or --fc-url)")
+    link_launch.add_arguments(parser)
+
+
+def check_link_arguments(args: argparse.Namespace) -> None:
+    """Refuse an unknown link, a bad flight-computer URL, or link options without ``--link mavlink``."""
+    from omni_mavlink.link import parse_url
+
+    if args.link not in LINKS:
+        raise ValueError(f"unknown link {args.link!r}; valid: {', '.join(LINKS)}")
+    if args.link == "topics":
+        if args.fc_url:
+            raise ValueError(f"--fc-url {args.fc_url} needs --link mavlink (--link is {args.link!r})")
+        return
+    if args.fc_url:
+        parse_url(args.fc_url)  # LinkError (a ValueError) names the URL and the valid forms
+    if args.rate_factor <= 0 or args.rate_factor > 1:
+        raise ValueError(f"--rate-factor {args.rate_factor:g} outside (0, 1]")
 
 
 def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean stop as Ctrl-C
@@ -30,6 +68,12 @@ def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean stop as Ctrl-C
 
 def run(args: argparse.Namespace) -> int:
     from omni_bringup.graph import Graph, parse_sets
+
+    if not hasattr(args, "link"):  # called with another parser's namespace
+        args.link, args.fc_url = "topics", None
+    check_link_arguments(args)
+    if args.link == "mavlink":
+        return _run_link(args)
 
     graph = Graph(namespace=args.namespace, params_files=args.params, time_mode=args.time_mode,
                   scenario=args.scenario, profile=args.profile or None, law=args.law,
@@ -60,3 +104,17 @@ def run(args: argparse.Namespace) -> int:
         graph.stop()
         print("[omni] all nodes stopped", flush=True)
     return code
+
+
+def _run_link(args: argparse.Namespace) -> int:
+    """``--link mavlink``: omni_mavlink.launch supervises the offboard graph + bridge (+ emulator, FC)."""
+    from omni_mavlink import launch as link_launch
+
+    where = f"flight computer at {args.fc_url}" if args.fc_url else "emulated flight computer (fc_endpoint)"
+    print(f"[omni] launching the offboard graph in {args.namespace} over MAVLink to the {where} "
+          f"(realtime, scenario {args.scenario}, rate factor {args.rate_factor:g})", flush=True)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        return link_launch.run(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -98,6 +98,31 @@ TOPICS: dict[str, Topic] = {
 # The topics every flight records (what `omni fly --record` and `make demo` write).
 RECORDED = tuple(TOPICS)
 
+# Link mode (``omni launch --link mavlink``): what the ``mavlink_bridge`` node publishes from the
+# flight computer's telemetry.  Kept apart from :data:`TOPICS` (the simulated graph, whose every
+# topic a flight records and checks at its nominal rate) but in this one table: :func:`topic`,
+# :func:`qos` and docs/topics.md cover both.  The bridge always runs free (realtime QoS).
+LINK_TOPICS: dict[str, Topic] = {
+    t.name: t
+    for t in (
+        Topic("fc/status", "omni_msgs/msg/FlightComputerStatus", STATUS_RATE_HZ, "status", "mavlink_bridge", "",
+              "link and flight-computer state: connected, armed, mode, battery, latency, frame counters, "
+              "last STATUSTEXT"),
+        Topic("fc/imu", "sensor_msgs/msg/Imu", OFFBOARD_RATE_HZ, "sensor", "mavlink_bridge", BODY_FRAME,
+              "flight computer attitude (ATTITUDE_QUATERNION) and IMU (HIGHRES_IMU), converted to world ENU / "
+              "body FLU; stamp = receive time"),
+        Topic("fc/battery", "sensor_msgs/msg/BatteryState", 1.0, "status", "mavlink_bridge", "",
+              "BATTERY_STATUS: voltage V"),
+        Topic("fc/status_text", "std_msgs/msg/String", 0.0, "status", "mavlink_bridge", "",
+              "each STATUSTEXT of the flight computer, and the bridge's own reports (refusals, link loss)"),
+        Topic("fc/esc", "omni_msgs/msg/RotorState", 10.0, "sensor", "mavlink_bridge", BODY_FRAME,
+              "ESC_STATUS: rotor speeds rad/s (signed, from rpm); thrust_n empty"),
+    )
+}
+
+# Every topic name of both modes (graph + link): what :func:`topic` knows.
+ALL_TOPICS: dict[str, Topic] = {**TOPICS, **LINK_TOPICS}
+
 # Node name -> (ament package, executable).  The console scripts of pyproject [project.scripts].
 NODES: dict[str, tuple[str, str]] = {
     "plant": ("omni_sim", "plant"),
@@ -149,9 +174,9 @@ def missing_subscribers(node, namespace: str) -> list[str]:
 def topic(name: str) -> Topic:
     """The spec of a topic; an unknown name lists the valid ones."""
     try:
-        return TOPICS[name]
+        return ALL_TOPICS[name]
     except KeyError:
-        raise ValueError(f"unknown topic {name!r}; valid: {', '.join(TOPICS)}") from None
+        raise ValueError(f"unknown topic {name!r}; valid: {', '.join(ALL_TOPICS)}") from None
 
 
 def msg_class(type_name: str) -> Any:
@@ -168,6 +193,8 @@ def qos(name: str, lockstep: bool = True) -> Any:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     spec = topic(name)
+    if name in LINK_TOPICS:
+        lockstep = False  # the bridge runs free: a link topic never takes part in a lockstep step
     reliability = ReliabilityPolicy.RELIABLE
     if spec.kind == "sensor" and not lockstep:
         reliability = ReliabilityPolicy.BEST_EFFORT
@@ -197,15 +224,19 @@ def subscriber_qos(name: str, lockstep: bool = True) -> Any:
 
 
 def markdown_table() -> str:
-    """The topic table of docs/topics.md."""
+    """The topic table of docs/topics.md: the graph's topics, then the link-mode ones."""
     lines = [
         "| topic | type | rate (Hz) | publisher | frame | QoS (lockstep / realtime) | content |",
         "|---|---|---|---|---|---|---|",
     ]
-    for t in TOPICS.values():
+    for t in ALL_TOPICS.values():
         realtime = "best effort" if t.kind == "sensor" else "reliable"
+        if t.name in LINK_TOPICS:
+            delivery = f"link mode only: {realtime}, volatile, depth {min(t.depth, 10)}"
+        else:
+            delivery = f"reliable, transient local, depth {t.depth} / {realtime}"
         lines.append(
             f"| `{t.name}` | `{t.msg_type}` | {t.rate_hz:g} | {t.publisher} | {t.frame or '-'} | "
-            f"reliable, transient local, depth {t.depth} / {realtime} | {t.description} |"
+            f"{delivery} | {t.description} |"
         )
     return "\n".join(lines)

@@ -87,6 +87,9 @@ def graph_options(args: Any) -> dict[str, Any]:
     """Keyword arguments for omni_bringup.graph.Graph in link mode."""
     overrides: dict[str, dict[str, Any]] = {"trajectory": {"start_time_s": float(args.start_delay)}}
     if getattr(args, "fc_url", None):
+        # No /clock from a real vehicle: wall time, and the trajectory starts --start-delay s after the
+        # trajectory node's start (start_mode node_start; its clock reads epoch seconds).
+        overrides["trajectory"]["start_mode"] = "node_start"
         for node in OFFBOARD_NODES:
             overrides.setdefault(node, {})["use_sim_time"] = False
     else:
@@ -95,7 +98,8 @@ def graph_options(args: Any) -> dict[str, Any]:
 
 
 def overrides_params_file(overrides: dict[str, dict[str, Any]], scenario: str) -> str:
-    """The link-mode values as a params file with ``/**/<node>`` sections, loaded after the others.
+    """The link-mode values as a params file with ``/**/<node>`` sections (kept for callers; :func:`run`
+    passes the overrides to :class:`omni_bringup.graph.Graph`, whose per-node file is loaded last).
 
     A bare ``-p key:=value`` is a wildcard override, which rcl ranks below a node's own section in a
     params file (``/**/trajectory: scenario: hover`` in control.yaml wins over ``-p scenario:=figure8``);
@@ -235,13 +239,20 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
 
         flight_s = float(args.start_delay) + make_scenario(getattr(args, "scenario", "figure8") or "figure8").duration_s
         duration_s = 60.0 + 3.0 * flight_s / float(getattr(args, "rate_factor", 1.0) or 1.0)
+    if args.fc_url:
+        from omni_mavlink.link import parse_url
+
+        parse_url(args.fc_url)  # a LinkError (ValueError) naming the URL and the valid forms
     opts = graph_options(args)
     for node, values in parse_sets(list(getattr(args, "set", None) or [])).items():  # omni launch -p NODE.K=V
+        if node not in OFFBOARD_NODES:
+            raise ValueError(f"-p {node}.{next(iter(values))}: node {node!r} does not run in link mode; "
+                             f"offboard nodes: {', '.join(OFFBOARD_NODES)}")
         opts["overrides"].setdefault(node, {}).update(values)
     link_procs = processes(args)
-    scenario = getattr(args, "scenario", "figure8") or "figure8"
+    # One mechanism for every per-node value (scenario, start, observer horizon, -p NODE.PARAM=V): the
+    # Graph writes them into a /**/<node> params file loaded after these (a bare -p would lose).
     files = list(getattr(args, "params", None) or default_params_files())
-    files.append(overrides_params_file(opts["overrides"], scenario))
     graph = Graph(namespace=getattr(args, "namespace", "/omni") or "/omni", params_files=files,
                   scenario=getattr(args, "scenario", "figure8") or "figure8",
                   profile=getattr(args, "profile", "paper") or "paper", output=output,

@@ -6,6 +6,16 @@ held at the end) and published up to ``lookahead_s`` ahead of the clock: the con
 the reference at the time their command acts (the odometry stamp, 29-39 ms ahead), so the
 stream must lead the clock.  The stamps do not depend on when the node runs, so the stream is
 the same in every lockstep run.
+
+Start of the trajectory (``start_mode``):
+
+* ``clock`` (default): trajectory time = stamp - ``start_time_s``, an absolute time on the node's
+  clock -- simulation seconds with ``use_sim_time``, or wall-clock epoch seconds (e.g.
+  ``1.8e9``) without it;
+* ``node_start``: trajectory time = stamp - (origin + ``start_time_s``), ``start_time_s`` relative to
+  the origin, the node's clock when it first reads non-zero: the node's start on wall time (an
+  external flight computer, ``omni launch --link mavlink --fc-url``: there is no ``/clock``), the
+  first ``/clock`` message with simulation time.  Nothing is published before the origin is known.
 """
 
 from __future__ import annotations
@@ -20,13 +30,17 @@ from omni_bringup.ros_params import NodeParameters
 from omni_model.params import spec, validate
 from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
 
+START_MODES = ("clock", "node_start")
+
 
 @dataclass(frozen=True)
 class TrajectoryNodeParams:
     lookahead_s: float = spec("setpoints are published this far ahead of the clock (> the prediction horizon)",
                               "s", 0.02, 1.0, default=0.1)
-    start_time_s: float = spec("simulation time at which the trajectory starts (before it: its start)", "s",
-                               0.0, 1e6, default=0.0)
+    # Up to 4e9 s: wall-clock epoch seconds (until 2096) are valid absolute start times (start_mode clock).
+    start_time_s: float = spec("time at which the trajectory starts (before it: its start): on the node's clock "
+                               "(sim s, or epoch s on wall time) with start_mode clock, after the node's start "
+                               "with start_mode node_start", "s", 0.0, 4e9, default=0.0)
     seed: int = spec("seed of random scenarios (hover-attitudes)", "", 0, 2**31 - 1, default=0)
 
     def __post_init__(self) -> None:
@@ -34,7 +48,7 @@ class TrajectoryNodeParams:
 
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
-    return [("", TrajectoryNodeParams)], ["scenario", "time_mode"]
+    return [("", TrajectoryNodeParams)], ["scenario", "time_mode", "start_mode"]
 
 
 class TrajectoryNode(Node):
@@ -46,6 +60,10 @@ class TrajectoryNode(Node):
         self.time_mode = self.parameters.declare_choice("time_mode", "lockstep", topics.TIME_MODES,
                                                         "lockstep | realtime (only the QoS differs)",
                                                         read_only=True)
+        self.start_mode = self.parameters.declare_choice(
+            "start_mode", "clock", START_MODES,
+            "clock: start_time_s is a time on the node's clock; node_start: start_time_s after the node's "
+            "first non-zero clock reading (wall time: the node's start)", read_only=True)
         self.settings = self.parameters.declare("node", TrajectoryNodeParams,
                                                 on_change=lambda p: setattr(self, "settings", p))
         self.parameters.check_unknown_overrides()
@@ -55,16 +73,24 @@ class TrajectoryNode(Node):
                                                "reference/setpoint", topics.qos("reference/setpoint", lock))
         self._next_index = 0
         self._period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
-        self._publish_until(0)
+        self._origin_s: float | None = 0.0 if self.start_mode == "clock" else None
+        self._publish_until(self.get_clock().now().nanoseconds)
         self.create_timer(topics.OFFBOARD_PERIOD_S / 2, self._on_timer)  # ROS (simulation) time
-        self.get_logger().info(f"trajectory up: {self.scenario_name}, {self.trajectory.duration_s:.1f} s")
+        self.get_logger().info(f"trajectory up: {self.scenario_name}, {self.trajectory.duration_s:.1f} s, "
+                               f"start_mode {self.start_mode}")
 
     def _on_timer(self) -> None:
         self._publish_until(self.get_clock().now().nanoseconds)
 
     def _publish_until(self, now_ns: int) -> None:
+        if self._origin_s is None:
+            if now_ns <= 0:
+                return  # node_start on simulation time: no /clock yet
+            self._origin_s = now_ns * 1e-9
+            self.get_logger().info(f"trajectory starts {self.settings.start_time_s:g} s after t = "
+                                   f"{self._origin_s:.3f} s (start_mode node_start)")
         horizon = now_ns + int(round(self.settings.lookahead_s * 1e9))
-        start = self.settings.start_time_s
+        start = self._origin_s + self.settings.start_time_s
         if horizon - self._next_index * self._period_ns > 10 * 1_000_000_000:
             # Far behind the clock (wall time without use_sim_time, or a jump): skip to now.
             self._next_index = now_ns // self._period_ns
