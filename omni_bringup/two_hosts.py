@@ -126,12 +126,14 @@ def run_monitor(args: argparse.Namespace) -> int:
 # -- the flight -------------------------------------------------------------------------------------
 def fly_two_hosts(scenario: str = "hover", duration_s: float = 2.0, time_mode: str = "lockstep",
                   profile: str | None = None, timeout_s: float = 90.0, output: TextIO | None = None,
-                  ) -> dict[str, Any]:
+                  overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
     """Fly ``scenario`` with the offboard nodes in one namespace and the vehicle side in another.
 
     Returns a summary: per host the topic rates (per simulated second) and transport latencies
     its monitor saw, the flight metrics (vehicle side, ground truth against the scenario), the
     veth byte counters, the wall times, and ``namespaces_left`` (checked after clean-up).
+    ``overrides``: per-node parameter values (as ``Graph``).  A node that dies raises
+    RuntimeError naming the host and the node; the namespaces are removed in every case.
     """
     from omni_bringup.graph import Graph, free_domain_id
     from omni_bringup.netns import NetnsPair, list_namespaces
@@ -140,72 +142,79 @@ def fly_two_hosts(scenario: str = "hover", duration_s: float = 2.0, time_mode: s
     work = Path(tempfile.mkdtemp(prefix="omni-two-hosts-"))
     summary: dict[str, Any] = {"scenario": scenario, "time_mode": time_mode, "duration_s": duration_s,
                                "domain_id": domain}
-    overrides = {"plant": {"wait_for_nodes": ",".join(MONITOR_NAMES.values())}}
+    overrides = {k: dict(v) for k, v in (overrides or {}).items()}
+    overrides.setdefault("plant", {})["wait_for_nodes"] = ",".join(MONITOR_NAMES.values())
     pair = NetnsPair()
     t_start = time.monotonic()
-    with pair:
-        summary["hosts"] = {side: {"namespace": h.namespace, "interface": h.interface, "address": h.address}
-                            for side, h in (("offboard", pair.a), ("vehicle", pair.b))}
-        graphs: dict[str, Graph] = {}
-        monitors: dict[str, subprocess.Popen] = {}
-        try:
-            for side, host, nodes, watch in (("offboard", pair.a, OFFBOARD_NODES, OFFBOARD_WATCH),
-                                             ("vehicle", pair.b, VEHICLE_NODES, VEHICLE_WATCH)):
-                graph = Graph(scenario=scenario, time_mode=time_mode, profile=profile, overrides=overrides,
-                              nodes=nodes, domain_id=domain, output=output, end_time_s=duration_s)
-                graph.env.update(TWO_HOST_ENV)
-                for proc in graph.processes.values():
-                    proc.argv = host.exec_prefix() + proc.argv
-                graphs[side] = graph
-                argv = host.exec_prefix() + [
-                    sys.executable, "-m", "omni_bringup.two_hosts", "monitor", "--node-name", MONITOR_NAMES[side],
-                    "--namespace", graph.namespace, "--domain-id", str(domain), "--topics", ",".join(watch),
-                    "--time", time_mode, "--duration", str(duration_s), "--scenario", scenario,
-                    "--timeout", str(timeout_s), "--out", str(work / f"{side}.json")]
-                from omni_bringup.graph import die_with_parent
+    try:
+        with pair:
+            summary["hosts"] = {side: {"namespace": h.namespace, "interface": h.interface, "address": h.address}
+                                for side, h in (("offboard", pair.a), ("vehicle", pair.b))}
+            graphs: dict[str, Graph] = {}
+            monitors: dict[str, subprocess.Popen] = {}
+            try:
+                for side, host, nodes, watch in (("offboard", pair.a, OFFBOARD_NODES, OFFBOARD_WATCH),
+                                                 ("vehicle", pair.b, VEHICLE_NODES, VEHICLE_WATCH)):
+                    graph = Graph(scenario=scenario, time_mode=time_mode, profile=profile, overrides=overrides,
+                                  nodes=nodes, domain_id=domain, output=output, end_time_s=duration_s)
+                    graph.env.update(TWO_HOST_ENV)
+                    for proc in graph.processes.values():
+                        proc.argv = host.exec_prefix() + proc.argv
+                    graphs[side] = graph
+                    argv = host.exec_prefix() + [
+                        sys.executable, "-m", "omni_bringup.two_hosts", "monitor", "--node-name", MONITOR_NAMES[side],
+                        "--namespace", graph.namespace, "--domain-id", str(domain), "--topics", ",".join(watch),
+                        "--time", time_mode, "--duration", str(duration_s), "--scenario", scenario,
+                        "--timeout", str(timeout_s), "--out", str(work / f"{side}.json")]
+                    from omni_bringup.graph import die_with_parent
 
-                log = open(work / f"{side}.monitor.log", "w")
-                monitors[side] = subprocess.Popen(argv, env=graph.env, stdout=log, stderr=subprocess.STDOUT,
-                                                  start_new_session=True, preexec_fn=die_with_parent)
-            before = pair.a.link_counters()
-            for graph in graphs.values():
-                graph.start()
-            for side, graph in graphs.items():
-                if not graph.wait_up(timeout_s=max(10.0, timeout_s - (time.monotonic() - t_start)),
-                                     report=output is not None):
-                    raise RuntimeError(f"{side} host did not come up: {graph.describe_exit() or graph.up()}")
-            summary["graph_up_s"] = round(time.monotonic() - t_start, 2)
-            t_fly = time.monotonic()
-            while any(m.poll() is None for m in monitors.values()):
+                    log = open(work / f"{side}.monitor.log", "w")
+                    monitors[side] = subprocess.Popen(argv, env=graph.env, stdout=log, stderr=subprocess.STDOUT,
+                                                      start_new_session=True, preexec_fn=die_with_parent)
+                before = pair.a.link_counters()
+                for graph in graphs.values():
+                    graph.start()
                 for side, graph in graphs.items():
-                    if graph.poll():
-                        raise RuntimeError(f"{side} host: {graph.describe_exit()}")
-                if time.monotonic() - t_start > timeout_s + 5.0:
-                    raise RuntimeError(f"flight not finished after {timeout_s:.0f} s")
-                time.sleep(0.05)
-            summary["flight_wall_s"] = round(time.monotonic() - t_fly, 2)
-            after = pair.a.link_counters()
-            summary["link"] = {k: after[k] - before[k] for k in after}
-        finally:
-            for graph in graphs.values():
-                graph.stop()
-            for m in monitors.values():
-                if m.poll() is None:
-                    m.send_signal(signal.SIGTERM)
-                    try:
-                        m.wait(timeout=5)
-                    except subprocess.TimeoutExpired:
-                        m.kill()
-                        m.wait()
-        summary["node_exits"] = "; ".join(f"{s}: {g.describe_exit()}" for s, g in graphs.items()
-                                          if g.describe_exit()) or None
-        for side in graphs:
-            path = work / f"{side}.json"
-            if path.is_file():
-                summary[side] = json.loads(path.read_text())
-            else:
-                log = (work / f"{side}.monitor.log").read_text()[-2000:]
-                summary[side] = {"error": f"no monitor result; log: {log}"}
+                    if not graph.wait_up(timeout_s=max(10.0, timeout_s - (time.monotonic() - t_start)),
+                                         report=output is not None):
+                        raise RuntimeError(f"{side} host did not come up: {graph.describe_exit() or graph.up()}")
+                summary["graph_up_s"] = round(time.monotonic() - t_start, 2)
+                t_fly = time.monotonic()
+                while any(m.poll() is None for m in monitors.values()):
+                    for side, graph in graphs.items():
+                        if graph.poll():
+                            raise RuntimeError(f"{side} host: {graph.describe_exit()}")
+                    if time.monotonic() - t_start > timeout_s + 5.0:
+                        raise RuntimeError(f"flight not finished after {timeout_s:.0f} s")
+                    time.sleep(0.05)
+                summary["flight_wall_s"] = round(time.monotonic() - t_fly, 2)
+                after = pair.a.link_counters()
+                summary["link"] = {k: after[k] - before[k] for k in after}
+            finally:
+                for graph in graphs.values():
+                    graph.stop()
+                for m in monitors.values():
+                    if m.poll() is None:
+                        m.send_signal(signal.SIGTERM)
+                        try:
+                            m.wait(timeout=5)
+                        except subprocess.TimeoutExpired:
+                            m.kill()
+                            m.wait()
+            summary["node_exits"] = "; ".join(f"{s}: {g.describe_exit()}" for s, g in graphs.items()
+                                              if g.describe_exit()) or None
+            for side in graphs:
+                path = work / f"{side}.json"
+                if path.is_file():
+                    summary[side] = json.loads(path.read_text())
+                else:
+                    log = (work / f"{side}.monitor.log").read_text()[-2000:]
+                    summary[side] = {"error": f"no monitor result; log: {log}"}
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+        raise
     summary["namespaces_left"] = [n for n in list_namespaces() if n in (pair.a.namespace, pair.b.namespace)]
     if all("error" not in summary.get(side, {}) for side in ("offboard", "vehicle")):
         import shutil

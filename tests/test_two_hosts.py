@@ -7,7 +7,7 @@
   plant on the "vehicle host", hover flown in lockstep; the hover error bound, every topic at its
   nominal rate on each host (the crossing ones included), samples counted on the link, the
   flight identical to the one-host flight (lockstep: the split changes the transport, not a
-  single number), and both namespaces and the veth gone afterwards.
+  single number), and both namespaces and the veth gone afterwards -- also when a node dies.
 
 Skipped only when network namespaces cannot be made here (not root, or `ip netns add` refused).
 About 25 s in all (two 2 s lockstep flights and start-up).
@@ -185,3 +185,17 @@ def test_namespaces_and_link_are_gone_after_the_flight(flight):
     for host in flight["hosts"].values():
         assert host["namespace"] not in present
         assert not _link_exists(host["interface"])
+
+
+@needs_netns
+@pytest.mark.graph
+def test_a_node_dying_on_one_host_is_reported_and_the_namespaces_still_go():
+    from omni_bringup.two_hosts import fly_two_hosts
+
+    before = set(netns.list_namespaces())
+    # A value out of range makes the node refuse to start (exit with the key and the range).
+    with pytest.raises(RuntimeError, match="offboard host.*position_controller") as error:
+        fly_two_hosts("hover", duration_s=HOVER_S, overrides={"position_controller": {"tau_pos_s": -1.0}},
+                      timeout_s=60.0)
+    assert "tau_pos_s" in str(error.value), str(error.value)
+    assert set(netns.list_namespaces()) <= before
