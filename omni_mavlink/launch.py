@@ -166,8 +166,11 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
         if factor != 1.0:
             # The FC counts its 0.5 s of setpoint streaming in vehicle time: pre-stream as long in wall time.
             # Likewise the bridge's staleness limit for commands (they come 1/factor times slower).
+            # And the FC's 1 Hz heartbeat (vehicle time) comes every 1/factor wall s: the link-loss
+            # timeout (2.5 heartbeats) is scaled too, or a factor below 0.4 reads as a lost link.
             bridge_params += ["-p", f"mavlink.pre_stream_s:={1.0 / factor!r}",
-                              "-p", f"mavlink.input_timeout_s:={0.2 / factor!r}"]
+                              "-p", f"mavlink.input_timeout_s:={0.2 / factor!r}",
+                              "-p", f"mavlink.heartbeat_timeout_s:={2.5 / factor!r}"]
         if args.link_baud and args.link_baud < 200_000:
             # A radio: keep the uplink inside its budget (setpoints only; our FC needs no odometry).
             bridge_params += ["-p", "mavlink.odometry_rate_hz:=0.0"]
