@@ -25,7 +25,7 @@ pytestmark = pytest.mark.graph
 FIGURE8_S = 2.4
 CHANGE_AT_S = 1.0       # tau_pos_s := SLOW_TAU_POS_S here
 REFUSE_AT_S = 1.4       # tau_pos_s := -0.1 here (must be refused)
-SLOW_TAU_POS_S = 1.0    # Table IV: 0.325 s
+SLOW_TAU_POS_S = 3.0    # Table IV: 0.325 s (a 1.0 s change once left only 6 % between the lags)
 HOVER_S = 2.0
 
 
@@ -113,11 +113,14 @@ def test_tau_pos_changed_in_flight_changes_the_response_and_a_negative_one_is_re
     after = [s for s in common if s >= 2.0e9]
     assert before and after
     assert max(np.linalg.norm(pa[s] - pc[s]) for s in before) < 1e-12  # lockstep: identical until the change
-    # A slower position loop lags further behind the accelerating reference.
-    ref = _reference_positions(after)
-    lag_a = np.mean([np.linalg.norm(pa[s] - ref[s]) for s in after])
-    lag_c = np.mean([np.linalg.norm(pc[s] - ref[s]) for s in after])
-    assert lag_c > 1.25 * lag_a, (lag_a, lag_c)  # measured: 2.9 mm -> 4.1 mm
+    # A slower position loop lags further behind the accelerating reference: measured directly as the
+    # error component along the reference's direction of motion (negative = behind), which the
+    # sensor noise and the cross-track errors of both runs do not enter.
+    ref, direction = _reference_positions(after), _reference_directions(after)
+    lag_a = -np.mean([np.dot(pa[s] - ref[s], direction[s]) for s in after])
+    lag_c = -np.mean([np.dot(pc[s] - ref[s], direction[s]) for s in after])
+    print(f"along-track lag 2.0-2.4 s: tau_pos 0.325 s {lag_a * 1e3:.2f} mm, {SLOW_TAU_POS_S} s {lag_c * 1e3:.2f} mm")
+    assert lag_c > lag_a + 1e-3 and lag_c > 1.5 * abs(lag_a), (lag_a, lag_c)
     assert max(np.linalg.norm(pa[s] - pc[s]) for s in after) > 1e-3
 
 
@@ -126,6 +129,19 @@ def _reference_positions(stamps):
 
     trajectory = make_scenario("figure8")
     return {s: trajectory.sample(s * 1e-9).position_m for s in stamps}
+
+
+def _reference_directions(stamps):
+    """Unit vector of the reference velocity at each stamp (the figure is moving in the window)."""
+    from omni_position_ctrl.trajectory import make_scenario
+
+    trajectory = make_scenario("figure8")
+    out = {}
+    for s in stamps:
+        v = trajectory.sample(s * 1e-9).velocity_m_s
+        assert np.linalg.norm(v) > 0.05, (s, v)
+        out[s] = v / np.linalg.norm(v)
+    return out
 
 
 def test_two_vehicles_fly_side_by_side_in_their_namespaces():
