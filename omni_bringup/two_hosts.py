@@ -41,10 +41,15 @@ OFFBOARD_NODES = ("mocap_bridge", "trajectory", "position_controller", "attitude
 VEHICLE_NODES = ("rate_loop", "plant")
 
 # What each host's monitor subscribes to: its own nodes' outputs and what arrives over the link.
+# The vehicle monitor leaves out rotor/state and wrench/command (500 Hz, published with imu and
+# rotor/command at the same ticks): the monitor is no part of the lockstep chain, and a Python
+# subscriber to four 500 Hz topics can fall more than its 1 s of history behind in a machine
+# stall.  Seen once: wrench/command at 463 Hz while rotor/command, published by the same tick,
+# was at 500 Hz -- lost at the monitor, as far as the counts tell, not in the graph.
 OFFBOARD_WATCH = ("/clock", "mocap/pose", "rate_loop/status", "state/odometry", "reference/setpoint",
                   "cmd/thrust", "cmd/angular_velocity")
-VEHICLE_WATCH = ("/clock", "cmd/thrust", "cmd/angular_velocity", "imu", "rotor/state", "rotor/command",
-                 "wrench/command", "mocap/pose", "sim/ground_truth", "rate_loop/status")
+VEHICLE_WATCH = ("/clock", "cmd/thrust", "cmd/angular_velocity", "imu", "rotor/command", "mocap/pose",
+                 "sim/ground_truth", "rate_loop/status")
 # Topics that cross the link, by receiving host.
 CROSSING = {"offboard": ("/clock", "mocap/pose", "rate_loop/status"),
             "vehicle": ("cmd/thrust", "cmd/angular_velocity")}
