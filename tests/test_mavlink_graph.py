@@ -1,7 +1,7 @@
 """`omni launch --link mavlink` in sim: offboard nodes -> mavlink_bridge -> link_emulator (29 ms) -> fc_endpoint.
 
-Real time on a shared machine: the bound is loose (hover within 5 cm); the figure-of-eight comparison
-with the topics flight is done deterministically in test_mavlink_flight.py.
+Real time on a shared machine: hover within 1 cm; the figure-of-eight comparison with the topics
+flight is done deterministically in test_mavlink_flight.py (the graph figures are in docs/mavlink.md).
 """
 
 import argparse
@@ -49,4 +49,6 @@ def test_hover_through_the_whole_link_graph():
     assert code == 0, text[-3000:]
     assert "[active] armed in OFFBOARD" in text
     assert summary.get("complete"), summary
-    assert summary["rmse_position_m"] < 0.05, summary
+    # Measured 0.6 mm (max 1.3 mm) in real time on the loaded 2-core machine; 1 cm leaves room for stalls.
+    assert summary["rmse_position_m"] < 0.01, summary
+    assert summary["t_max_s"] >= 0.99 * 10.0  # the whole 10 s hover was scored
