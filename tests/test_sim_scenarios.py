@@ -81,14 +81,17 @@ def test_flip_x_no_rotor_reverses_again_within_tau_hyst(flip_x):
     assert flip_x.metrics["max_position_error_m"] < 0.05
 
 
-def test_hover_attitudes_subset_stays_within_5_cm():
-    # Seed 2's first three attitudes.  Not every subset holds 5 cm: seeds 0 and 1 reach 4.1 and
-    # 7.8 cm (four rotors reversing at once), and the full 100-attitude run exceeds it (see the
-    # issue 3 report); this test guards the typical case against regressions.
-    m = run(SimConfig(scenario="hover-attitudes", profile="paper", seed=2, trajectory_options={"count": 3})).metrics
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_hover_attitudes_subset_stays_within_5_cm(seed):
+    # The first three attitudes of each seed (the full 100-attitude runs are measured with `omni sim`,
+    # see tests/test_reversal.py for the mechanism).  With the paper's allocator alone (open-loop
+    # rotors reversed back, tau_hyst shrunk) seeds 0 and 1 reached 4.1 and 7.8 cm here; now 3.6,
+    # 2.9 and 1.8 cm.
+    m = run(SimConfig(scenario="hover-attitudes", profile="paper", seed=seed,
+                      trajectory_options={"count": 3})).metrics
     assert not m["diverged"]
     assert m["attitudes"] == 3
-    assert m["max_position_error_m"] < 0.05
+    assert m["max_position_error_m"] < 0.045
 
 
 def test_lee_circle_rotor_compensation_halves_the_errors_at_least():
