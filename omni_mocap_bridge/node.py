@@ -47,14 +47,28 @@ class BridgeParams:
         validate(self, "mocap_bridge.")
 
 
+def _clients():
+    """omni_mocap_bridge.clients (the MAVLink/mocap engineer's), or None where it cannot be imported."""
+    try:
+        from omni_mocap_bridge import clients
+    except ImportError:
+        return None
+    return clients
+
+
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
-    return [("observer.", ObserverParams), ("", BridgeParams)], ["time_mode", "source"]
+    groups: list[tuple[str, type]] = [("observer.", ObserverParams), ("", BridgeParams)]
+    clients = _clients()
+    if clients is not None and hasattr(clients, "SourceOptions"):
+        # The real sources' options (mocap.host, mocap.port, ...): declared with every source so a
+        # params file for a real vehicle is valid with source topic too (and typos still fail).
+        groups.append(("mocap.", clients.SourceOptions))
+    return groups, ["time_mode", "source"]
 
 
 def _client_sources() -> tuple[str, ...]:
-    try:
-        from omni_mocap_bridge import clients  # owned by the MAVLink/mocap engineer
-    except ImportError:
+    clients = _clients()  # owned by the MAVLink/mocap engineer
+    if clients is None:
         return ()
     names = getattr(clients, "SOURCES", None) or getattr(clients, "CLIENTS", None) or ()
     return tuple(n for n in names if n not in SOURCES_BUILTIN)
@@ -73,6 +87,11 @@ class MocapBridgeNode(Node):
                                                         "lockstep | realtime", read_only=True)
         self.source = self.parameters.declare_choice("source", "topic", SOURCES_BUILTIN + _client_sources(),
                                                      "where poses come from", read_only=True)
+        clients = _clients()
+        self.source_options = None
+        if clients is not None and hasattr(clients, "declare_source_parameters"):
+            # mocap.* before the typo check: `-p mocap.port:=...` is a parameter of this node.
+            self.source_options = clients.declare_source_parameters(self)
         self.parameters.check_unknown_overrides()
         self.lockstep = self.time_mode == "lockstep"
         self.observer = LuenbergerObserver(observer_params, vehicle.body.mass_kg, vehicle.body.gravity_m_s2)
