@@ -210,7 +210,6 @@ class ControlAllocator:
         self._lock_cache: list[list[tuple[int, float, float]]] = []
         self._lock_cache_until = -math.inf
         self._lock_stale = True
-        self._weights: list[float] | None = None         # eq. 70 weights of the current call
 
     @property
     def rotor_groups(self) -> list[list[int]] | None:
@@ -290,14 +289,17 @@ class ControlAllocator:
             self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
             self._signs_known = True
         if self._groups is not None:
-            hard = None
-            if open_loop is not None and True in open_loop:
-                hard = open_loop
-            self._weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
-            thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t, hard)
-            if thrust is None:
-                # Open-loop rotors leave no bias (see the docstring): scale the torque, then the force.
-                thrust, bias, saturated, scale, locked, tau_used = self._allocate_held(w, f_rot, t, hard)
+            if open_loop is None and tracking_weight is None:
+                thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t)
+            else:
+                hard = open_loop if open_loop is not None and True in open_loop else None
+                weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
+                thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t, hard,
+                                                                                         True, weights)
+                if thrust is None:
+                    # Open-loop rotors leave no bias (see the docstring): scale the torque, then the force.
+                    thrust, bias, saturated, scale, locked, tau_used = self._allocate_held(w, f_rot, t, hard,
+                                                                                           weights)
         elif self._null_dim == 0:
             thrust, bias, saturated, scale, locked, tau_used = self._allocate_square(a, t)
         else:
@@ -366,7 +368,8 @@ class ControlAllocator:
         return cache
 
     # -- block-structured null space (eq. 72-78) ----------------------------
-    def _allocate_groups(self, a: list[float], f_rot: list[float], t: float, hard=None, give_up: bool = True):
+    def _allocate_groups(self, a: list[float], f_rot: list[float], t: float, hard=None, give_up: bool = True,
+                         weights: list[float] | None = None):
         """Eq. 72-78 over the rotor groups.  ``hard``: open-loop rotors whose locks are never released;
         when they leave some group without a bias, returns (None, ...) (or, with ``give_up`` False, the
         result with that group's rotors clipped, reported as saturated)."""
@@ -396,14 +399,9 @@ class ControlAllocator:
         locked_out: list[bool] | None = None
         c_pow, c_quad = self._c_pow, self._c_quad
         offsets = self._offsets
-        weights = self._weights
         for k, (get, values, (a_min, a_max)) in enumerate(zip(getters, group_a, extremes)):
             frg = get(f_rot)
-            wg = None
-            if weights is not None:
-                wg = get(weights)
-                if all(x == 1.0 for x in wg):
-                    wg = None
+            wg = None if weights is None else _weights_or_none(get(weights))
             if wg is None:
                 phi_q = (sum(frg) - sum(values)) / len(values)
                 phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[k], phi_q)   # eq. 77: phi~*
@@ -502,7 +500,7 @@ class ControlAllocator:
             thrust = ordered
         return thrust, bias, saturated, scale, locked_out, tau_used
 
-    def _allocate_held(self, w: np.ndarray, f_rot: list[float], t: float, hard):
+    def _allocate_held(self, w: np.ndarray, f_rot: list[float], t: float, hard, weights):
         """Open-loop rotors left some group without a bias: the largest torque scale s (then force scale)
         for which every group has one, by bisection (feasibility is checked per group, cheap); at s = 0 of
         both, the clipped allocation.  The result reports ``scale`` = the smaller of the two factors."""
@@ -512,7 +510,7 @@ class ControlAllocator:
 
         def attempt(s_torque: float, s_force: float):
             a = [s_force * x + s_torque * y for x, y in zip(a_force, a_torque)]
-            return self._allocate_groups(a, f_rot, t, hard)
+            return self._allocate_groups(a, f_rot, t, hard, True, weights)
 
         result = attempt(0.0, 1.0)
         if result[0] is not None:
@@ -522,7 +520,7 @@ class ControlAllocator:
             if result[0] is None:
                 # Not even hovering in place keeps them: clip (no reversal of an open-loop rotor).
                 thrust, bias, _, scale, locked, tau_used = self._allocate_groups(
-                    [x + y for x, y in zip(a_force, a_torque)], f_rot, t, hard, give_up=False)
+                    [x + y for x, y in zip(a_force, a_torque)], f_rot, t, hard, False, weights)
                 return thrust, bias, True, scale, locked, tau_used
             lo_s, hi_s, best, force = 0.0, 1.0, result, False
         for _ in range(12):   # 1/4096 of the command: finer is lost in the rotors' noise
@@ -891,6 +889,11 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
     return x
 
 
+def _weights_or_none(weights: Sequence[float]) -> Sequence[float] | None:
+    """A group's eq. 70 weights, or None when they are all 1 (the unweighted path)."""
+    return None if all(x == 1.0 for x in weights) else weights
+
+
 def _nearest_right(a: Sequence[float], x: float, hi: float, f_min: float) -> float | None:
     """Smallest phi >= x, phi <= hi, outside every hole (-f_min - a_i, f_min - a_i); None if none."""
     moved = True
@@ -938,11 +941,18 @@ def _power_cost(a: Sequence[float], f_rot: Sequence[float], phi: float, eps: flo
     """Eq. 69 and eq. 76 (eq. 70 weighted by ``weights`` if given) for one group at bias phi, in one pass."""
     power = 0.0
     track = 0.0
-    for i, (ai, fr) in enumerate(zip(a, f_rot)):
+    if weights is not None:
+        for ai, fr, wi in zip(a, f_rot, weights):
+            y = ai + phi
+            ya = abs(y)
+            power += ya * math.sqrt(ya)
+            track += wi * (y - fr) * (y - fr)
+        return power, (1.0 - eps) * power + eps * track
+    for ai, fr in zip(a, f_rot):
         y = ai + phi
         ya = abs(y)
         power += ya * math.sqrt(ya)
-        track += (y - fr) * (y - fr) * (1.0 if weights is None else weights[i])
+        track += (y - fr) * (y - fr)
     return power, (1.0 - eps) * power + eps * track
 
 
