@@ -368,6 +368,12 @@ class RateLoopNode(Node):
             # Hover until the first offboard command (the runner starts the same way).
             self._initialised = True
             self.onboard.set_command(t, np.array([0.0, 0.0, self.vehicle.hover_thrust_N]), np.zeros(3))
+            if speeds is not None:
+                # The rotors are already spinning (the plant starts at hover, a vehicle may be idling):
+                # eq. 70's short-term objective starts from the thrusts they produce, as the runner's
+                # prime() with its initial allocation, not from zero.
+                w = np.asarray(speeds, dtype=float)
+                self.onboard.prime(self.vehicle.rotor.thrust_coefficient * w * np.abs(w))
         if omega is None or speeds is None:
             omega = np.zeros(3) if omega is None else omega  # the gyro sample was dropped: assume no rate
             speeds = np.zeros(self._n) if speeds is None else speeds

@@ -74,11 +74,18 @@ def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
             ["time_mode", "scenario"])
 
 
-def hover_rotor_speeds(vehicle, quaternion: np.ndarray) -> np.ndarray:
-    """Rotor speeds that hold the vehicle at rest in ``quaternion`` (the allocator's hover solution)."""
+def hover_rotor_speeds(vehicle, quaternion: np.ndarray, thrust_efficacy: float = 1.0) -> np.ndarray:
+    """Rotor speeds that hold the vehicle at rest in ``quaternion`` (the allocator's hover solution).
+
+    ``thrust_efficacy``: the plant's true/modelled thrust (§VI-B, 0.858 in profile paper): the
+    rotors spin up to deliver the hover force the plant actually produces, as the runner starts
+    (its compensated allocation), instead of starting 14 % short of it.
+    """
     from omni_allocator.allocation import ControlAllocator
 
-    force_body = quat_to_matrix(quaternion).T @ (-vehicle.mass_kg * vehicle.gravity_world)
+    if not (math.isfinite(thrust_efficacy) and thrust_efficacy > 0.0):
+        raise ValueError(f"thrust_efficacy = {thrust_efficacy!r}; allowed: finite > 0")
+    force_body = quat_to_matrix(quaternion).T @ (-vehicle.mass_kg * vehicle.gravity_world) / thrust_efficacy
     wrench = np.concatenate([force_body, np.zeros(3)])
     allocator = ControlAllocator(vehicle)
     return np.asarray(allocator.allocate(wrench, np.zeros(vehicle.rotor_count), 0.0).rotor_speed, dtype=float)
@@ -111,7 +118,8 @@ class PlantNode(Node):
         start = make_scenario(scenario).start_state()
         self.state = self.plant.make_state(start.position_m, start.quaternion, start.velocity_m_s,
                                            start.angular_velocity_rad_s,
-                                           hover_rotor_speeds(self.vehicle, start.quaternion))
+                                           hover_rotor_speeds(self.vehicle, start.quaternion,
+                                                              plant_params.thrust_efficacy))
         self.command = np.array(self.state.rotor_speed_rad_s, dtype=float)
         self.step_index = 0
         self.rejected = 0

@@ -60,6 +60,8 @@ class SimProfile:
     mocap_attitude_noise_rad: float = spec("mocap attitude noise (std dev per axis)", "rad", 0.0, 1.0,
                                            default=0.0)
     gyro_noise_rad_s: float = spec("gyro noise (std dev per axis, per sample)", "rad/s", 0.0, 10.0, default=0.0)
+    gyro_resolution_rad_s: float = spec("gyro quantisation step (0: none; MPU-9250 §III-C: 1.06e-3, as "
+                                        "params/sim.yaml gives the plant node)", "rad/s", 0.0, 1.0, default=0.0)
     thrust_efficacy: float = spec("plant thrust efficacy and the allocator's identified value (§VI-B)", "",
                                   0.0, 2.0, exclusive_minimum=True, default=1.0)
     torque_efficacy: float = spec("plant torque efficacy and the allocator's identified value (§VI-B)", "",
@@ -77,6 +79,7 @@ PROFILES: dict[str, SimProfile] = {
     "paper": SimProfile(
         "paper", perfect_state=False, latency_s=0.039, mocap_delay_s=0.010,
         mocap_position_noise_m=3e-4, mocap_attitude_noise_rad=2e-3, gyro_noise_rad_s=5e-3,
+        gyro_resolution_rad_s=1.06e-3,
         thrust_efficacy=PAPER_THRUST_EFFICACY, torque_efficacy=PAPER_TORQUE_EFFICACY,
     ),
 }
@@ -246,7 +249,8 @@ def _make_sensors(profile: SimProfile, rng: np.random.Generator, config: SimConf
     mocap = sensors.MocapSensor(rate_hz=config.mocap_hz, position_noise_m=profile.mocap_position_noise_m,
                                 attitude_noise_rad=profile.mocap_attitude_noise_rad,
                                 delay_s=profile.mocap_delay_s, rng=rng)
-    gyro = sensors.Gyro(rate_hz=config.rate_loop_hz, noise_rad_s=profile.gyro_noise_rad_s, rng=rng)
+    gyro = sensors.Gyro(rate_hz=config.rate_loop_hz, noise_rad_s=profile.gyro_noise_rad_s, rng=rng,
+                        resolution_rad_s=profile.gyro_resolution_rad_s)
     return mocap, gyro
 
 

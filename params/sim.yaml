@@ -17,9 +17,11 @@ plant:
       disturbance_torque_body_N_m: [0.0, 0.0, 0.0]   # N m, constant external torque, body frame
     mocap:
       rate_hz: 200.0                     # Hz, pose rate (§VI-A)
-      position_noise_m: 0.0005           # m, standard deviation per axis (assumed, motion capture sub-mm)
+      position_noise_m: 0.0003           # m, standard deviation per axis (assumed, motion capture sub-mm; runner profile paper)
       attitude_noise_rad: 0.002          # rad, standard deviation per axis (assumed)
       delay_s: 0.0                       # s, capture to delivery; the observer bridges it by capture stamps
+                                         #    (this file puts all 39 ms after the observer; profile paper,
+                                         #    which `omni launch/fly` apply, splits them 10 + 29 ms)
     gyro:
       rate_hz: 1000.0                    # Hz, MPU-9250 sample rate (§III-C)
       noise_rad_s: 0.005                 # rad/s, white noise standard deviation per axis (assumed)
@@ -33,3 +35,7 @@ mocap_bridge:
       prediction_horizon_s: 0.039        # s, command send to effect (§VI-A: 39 ms closed-loop latency)
       stale_after_s: 0.1                 # s, no pose for longer than this: estimate stale
       propagation_step_s: 0.005          # s, largest model integration step
+rate_loop:
+  ros__parameters:
+    command_delay_s: 0.039               # s, simulated link: a command acts this long after it was sent, the
+                                         #    observer's horizon above (§VI-A: 39 ms); 0 on a real vehicle
