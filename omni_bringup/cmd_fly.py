@@ -286,6 +286,10 @@ def _fly_link(args: argparse.Namespace) -> int:
 
     largs = copy.copy(args)
     largs.duration = None  # fly's --duration is simulated seconds; the link launcher's is wall time
+    if largs.domain_id is None and not args.fc_url:
+        from omni_bringup.graph import free_domain_id
+
+        largs.domain_id = free_domain_id()  # a simulated flight is isolated, as fly() does for topics
     if args.fc_url:  # a real vehicle: the flight lasts the start delay + the scenario (wall time)
         wall = float(args.start_delay) + float(args.duration or make_scenario(args.scenario).duration_s) + 1.0
     else:  # sim: until the ground-truth monitor has seen the whole scenario (guarded by --timeout)
