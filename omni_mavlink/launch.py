@@ -192,13 +192,16 @@ class _Supervisor:
         self.lines: dict[str, list[str]] = {}
 
     def start(self, lp: LinkProcess) -> None:
+        from omni_bringup.graph import die_with_parent  # no helper outlives a killed launcher
+
         for cmd in lp.setup:
             self.procs.append((f"{lp.name}:setup", subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
                                                                      stderr=subprocess.DEVNULL,
-                                                                     start_new_session=True)))
+                                                                     start_new_session=True,
+                                                                     preexec_fn=die_with_parent)))
             time.sleep(0.3)
         p = subprocess.Popen(lp.argv, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                             bufsize=1, start_new_session=True)
+                             bufsize=1, start_new_session=True, preexec_fn=die_with_parent)
         self.procs.append((lp.name, p))
         self.lines[lp.name] = []
         threading.Thread(target=self._read, args=(lp.name, p), daemon=True).start()
@@ -310,7 +313,10 @@ class _TruthMonitor:
 
     def __init__(self, env: dict[str, str], namespace: str, scenario: str, start_s: float) -> None:
         self.script = [sys.executable, "-m", "omni_mavlink.launch", "--_monitor", namespace, scenario, repr(start_s)]
-        self.proc = subprocess.Popen(self.script, env=env, stdout=subprocess.PIPE, text=True, start_new_session=True)
+        from omni_bringup.graph import die_with_parent
+
+        self.proc = subprocess.Popen(self.script, env=env, stdout=subprocess.PIPE, text=True, start_new_session=True,
+                                     preexec_fn=die_with_parent)
         self.result: dict | None = None
         self.history: list[dict] = []
         self._t = threading.Thread(target=self._read, daemon=True)

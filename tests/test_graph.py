@@ -120,7 +120,7 @@ def test_tau_pos_changed_in_flight_changes_the_response_and_a_negative_one_is_re
     lag_a = -np.mean([np.dot(pa[s] - ref[s], direction[s]) for s in after])
     lag_c = -np.mean([np.dot(pc[s] - ref[s], direction[s]) for s in after])
     print(f"along-track lag 2.0-2.4 s: tau_pos 0.325 s {lag_a * 1e3:.2f} mm, {SLOW_TAU_POS_S} s {lag_c * 1e3:.2f} mm")
-    assert lag_c > lag_a + 1e-3 and lag_c > 1.5 * abs(lag_a), (lag_a, lag_c)
+    assert lag_c > lag_a + 1e-3 and lag_c > 1.5 * abs(lag_a), (lag_a, lag_c)  # measured -1.3 -> 7.7, -1.7 -> 4.3 mm
     assert max(np.linalg.norm(pa[s] - pc[s]) for s in after) > 1e-3
 
 
