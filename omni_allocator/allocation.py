@@ -100,6 +100,11 @@ class AllocatorParams:
                                   default=True)
     saturation: str = spec("how unattainable commands are scaled: 'paper' (spread <= 2 f_max - 4 f_min, §V-G) "
                            "or 'boundary' (largest attainable scale)", default="paper")
+    reversal_drag_margin_N: float = spec(
+        "when phi~* lies in a hole and one of the two nearest biases reverses a rotor while another rotor of the "
+        "group, on the side being left, stays within this margin of its own hole (it would be dragged over a "
+        "tick later: two rotors of one group crossing the open-loop band together), take the other bias; "
+        "0 is the paper's eq. 78 choice (the rate loop sets f_min, §VII)", "N", 0.0, 10.0, default=0.0)
 
     def __post_init__(self) -> None:
         validate(self, "allocator.")
@@ -148,6 +153,7 @@ class ControlAllocator:
         *,
         power_constraint: bool = True,
         saturation: str = "paper",
+        reversal_drag_margin_N: float = 0.0,
     ) -> None:
         self.vehicle = vehicle
         self._n = vehicle.rotor_count
@@ -168,7 +174,7 @@ class ControlAllocator:
         self._f_max = float(vehicle.rotor.f_max_N)
         self._inv_cf = 1.0 / float(vehicle.rotor.thrust_coefficient)
         self.params = AllocatorParams(epsilon, hysteresis_s, efficacy_thrust, efficacy_torque,
-                                      power_constraint, saturation)
+                                      power_constraint, saturation, reversal_drag_margin_N)
         self._configure()
         self.reset()
 
@@ -192,6 +198,7 @@ class ControlAllocator:
         self._pinv_eff = self._pinv / efficacy[None, :]
         self._b_eff = self._b * efficacy[:, None]
         self._power = bool(p.power_constraint)
+        self._drag_margin = float(p.reversal_drag_margin_N)
         f_min, f_max = self._f_min, self._f_max
         self._paper_rule = p.saturation == "paper" and f_max >= 7.0 * f_min
         # Spread below which a group is feasible without checking (§II-E): all one
@@ -445,8 +452,12 @@ class ControlAllocator:
                 if hard is not None and locks:
                     group = self._groups[k]
                     held = [pos for pos, _, _ in locks if hard[group[pos]]]
+                last = None
+                if self._drag_margin > 0.0:
+                    last_sign = self._last_sign
+                    last = [last_sign[i] for i in self._groups[k]]
                 phi, used, locks = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t, held,
-                                                     wg)
+                                                     wg, last)
                 if used < tau_used:
                     tau_used = used
                 if phi is None and held:
@@ -535,7 +546,8 @@ class ControlAllocator:
 
     def _solve_group(self, a: Sequence[float], f_rot: Sequence[float], locks: list[tuple[int, float, float]],
                      phi_t: float, lo: float, hi: float, base_lo: float, base_hi: float, t: float,
-                     held: list[int] | None = None, weights: Sequence[float] | None = None):
+                     held: list[int] | None = None, weights: Sequence[float] | None = None,
+                     last: Sequence[float] | None = None):
         """Eq. 76-78 for one group when phi~* is not in Phi_hyst: (phi*, tau_hyst used, locks kept).
 
         ``lo``/``hi`` bound phi by f_max and the hysteresis ``locks``, ``base_lo``/``base_hi`` by
@@ -575,6 +587,20 @@ class ControlAllocator:
             return right, tau_used, locks
         if right is None:
             return left, tau_used, locks
+        margin = self._drag_margin
+        if margin > 0.0 and last is not None:
+            # A jump that reverses a rotor while leaving another rotor of the group just outside its hole on
+            # the side being left drags that one over a tick later: two rotors of one group in the open-loop
+            # band at once, which leaves the group's bias no freedom to carry their thrust (§VII).  Prefer
+            # the candidate that reverses nothing then (it is feasible, only eq. 78 / the cost prefer the jump).
+            left_rev = [i for i, x in enumerate(a) if last[i] != 0.0 and (x + left) * last[i] < 0.0]
+            right_rev = [i for i, x in enumerate(a) if last[i] != 0.0 and (x + right) * last[i] < 0.0]
+            if bool(left_rev) != bool(right_rev):
+                jump, rev, stay = (left, left_rev, right) if left_rev else (right, right_rev, left)
+                side = last[rev[0]]
+                if any(i not in rev and last[i] == side and abs(x + jump) < f_min + margin
+                       for i, x in enumerate(a)):
+                    return stay, tau_used, locks
         eps = self._eps
         p_left, j_left = _power_cost(a, f_rot, left, eps, weights)
         p_right, j_right = _power_cost(a, f_rot, right, eps, weights)

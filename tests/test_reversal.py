@@ -13,7 +13,7 @@ import copy
 import numpy as np
 import pytest
 
-from omni_allocator.allocation import ControlAllocator
+from omni_allocator.allocation import AllocatorParams, ControlAllocator
 from omni_allocator.bench import random_attainable_wrench
 from omni_allocator.rate import RateLoopParams
 from omni_model import load_vehicle, params_file
@@ -123,8 +123,70 @@ def test_hover_attitude_with_reversal_bursts_stays_within_5_cm_on_the_plant():
     # Seed 1, attitude 1: a burst of reversals of opposite rotors.  The paper's allocator (open-loop
     # rotors not reported) shrinks tau_hyst and reverses rotors still in the open-loop band: 45 cm.
     paper = _segment(1, 1, rate_loop_params=RateLoopParams(hold_open_loop_reversals=False,
-                                                           uncontrolled_tracking_weight=0.0))
+                                                           uncontrolled_tracking_weight=0.0,
+                                                           reversal_drag_margin_N=0.0))
     held = _segment(1, 1)
     assert not paper["diverged"] and not held["diverged"]
     assert paper["max_position_error_m"] > 0.15
     assert held["max_position_error_m"] < 0.05
+
+
+def _dragging_jumps(cube, count, seed=6):
+    """2 ms steps from random states where the paper's allocator takes an eq. 78 jump that reverses one
+    rotor and leaves another of its group within f_min of its hole: (allocator, wrench, thrust, t)."""
+    rng = np.random.default_rng(seed)
+    found = []
+    tries = 0
+    while len(found) < count and tries < 20000:
+        tries += 1
+        allocator = ControlAllocator(cube)
+        wrench = random_attainable_wrench(cube, rng)
+        thrust = allocator.allocate(wrench, rng.uniform(-1, 1, 8), 0.0).rotor_thrust
+        nudged = wrench + rng.normal(0.0, 0.3, 6)
+        if not allocator.is_attainable(nudged):
+            continue
+        result = copy.deepcopy(allocator).allocate(nudged, thrust, 1.0)
+        for group in ((0, 1, 2, 3), (4, 5, 6, 7)):
+            g = list(group)
+            flipped = [i for i in g if np.sign(result.rotor_thrust[i]) != np.sign(thrust[i])]
+            if len(flipped) != 1:
+                continue
+            side = np.sign(thrust[flipped[0]])
+            near = [i for i in g if i not in flipped and np.sign(result.rotor_thrust[i]) == side
+                    and abs(result.rotor_thrust[i]) < 2 * F_MIN_N]
+            if near:
+                found.append((allocator, nudged, thrust, 1.0))
+                break
+    return found
+
+
+def test_a_jump_that_would_drag_a_second_rotor_is_not_taken(cube):
+    b = np.asarray(cube.wrench_map)
+    acted = 0
+    for allocator, wrench, thrust, t in _dragging_jumps(cube, 30):
+        paper = copy.deepcopy(allocator).allocate(wrench, thrust, t)
+        guarded = copy.deepcopy(allocator)
+        guarded.set_params(AllocatorParams(reversal_drag_margin_N=F_MIN_N))
+        result = guarded.allocate(wrench, thrust, t)
+        if np.allclose(result.rotor_thrust, paper.rotor_thrust, atol=1e-12):
+            continue      # the reversal was not an optional eq. 78 jump (phi~* itself, or forced)
+        acted += 1
+        reversed_paper = int(np.sum(np.sign(paper.rotor_thrust) != np.sign(thrust)))
+        reversed_guarded = int(np.sum(np.sign(result.rotor_thrust) != np.sign(thrust)))
+        assert reversed_guarded < reversed_paper
+        # Still an exact, feasible allocation of the same command (only the choice of bias differs).
+        np.testing.assert_allclose(b @ result.rotor_thrust, wrench, atol=1e-9)
+        magnitude = np.abs(result.rotor_thrust)
+        assert np.all(magnitude >= F_MIN_N - 1e-9) and np.all(magnitude <= F_MAX_N + 1e-9)
+        assert not result.saturated
+    assert acted >= 5
+
+
+def test_no_pair_of_a_group_crosses_the_band_together_on_the_plant():
+    # Seed 0, attitude 78: eq. 78 reverses rotor 3 while rotor 0 sits within 2 f_min of it; rotor 0 is
+    # dragged over 2 ms later and group 0 has two rotors in the open-loop band: 6.6 cm.  With the guard
+    # (rate loop default reversal_drag_margin_N = f_min) the bias waits: 1.6 cm.
+    off = _segment(0, 78, rate_loop_params=RateLoopParams(reversal_drag_margin_N=0.0))
+    on = _segment(0, 78)
+    assert off["max_position_error_m"] > 0.06
+    assert on["max_position_error_m"] < 0.03
