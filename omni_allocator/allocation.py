@@ -52,6 +52,14 @@ six-rotor octahedron) ``f = B^-1 v``, scaled down until ``|f_i| <= f_max`` and
 clipped up to f_min when f_min > 0; with a null space but no rotor groups, a
 small SLSQP over the null-space coordinates in one sign pattern.
 
+Extensions for reversals through the ESC's open-loop band (§III-B, §VII; all off by default, the
+rate loop turns them on): ``allocate(..., open_loop=...)`` never undoes the recent reversal of a rotor
+that is still in (or just out of) the band when tau_hyst would have to shrink -- the torque, then the
+force of the command is scaled instead (§V-G style); ``tracking_weight`` weights eq. 70 per rotor (the
+rate loop passes an uncontrolled rotor's measured thrust with a large weight, so its group's bias
+carries what it cannot deliver); ``reversal_drag_margin_N`` skips an eq. 78 jump that would drag a
+second rotor of the group into the band a tick later.
+
 Hot path: plain Python floats for the 4-element loops (cheaper than numpy
 calls on tiny arrays in CPython); numpy only for the 8 x 6 product.
 """
