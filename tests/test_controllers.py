@@ -327,7 +327,9 @@ def test_onboard_loop_moves_a_reversing_rotors_share_to_the_others(vehicle):
     reaction = (vehicle.rotor.inertia_kg_m2 * vehicle.geometry.handedness[0] * vehicle.geometry.normals[0]
                 * (speeds[0] - before[0]) / 0.002)
     produced = vehicle.wrench_map @ made - np.concatenate((np.zeros(3), reaction))
-    uncorrected = loop.last_result.rotor_thrust.copy()
+    # Without compensation the other rotors would keep their hover thrusts (the allocation of the
+    # command with rotor 1 assumed to follow it).
+    uncorrected = hover.rotor_thrust.copy()
     uncorrected[0] = made[0]
     error_without = vehicle.wrench_map @ uncorrected - np.concatenate((np.zeros(3), reaction)) - loop.last_wrench_cmd
     error_with = produced - loop.last_wrench_cmd
