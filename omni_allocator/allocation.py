@@ -73,6 +73,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from omni_allocator import _kernels
 from omni_model.params import ParameterError, spec, validate
 from omni_model.vehicle import Vehicle
 
@@ -162,6 +163,7 @@ class ControlAllocator:
         power_constraint: bool = True,
         saturation: str = "paper",
         reversal_drag_margin_N: float = 0.0,
+        use_kernel: bool = True,
     ) -> None:
         self.vehicle = vehicle
         self._n = vehicle.rotor_count
@@ -183,6 +185,15 @@ class ControlAllocator:
         self._inv_cf = 1.0 / float(vehicle.rotor.thrust_coefficient)
         self.params = AllocatorParams(epsilon, hysteresis_s, efficacy_thrust, efficacy_torque,
                                       power_constraint, saturation, reversal_drag_margin_N)
+        # Compiled eq. 72-78 (omni_allocator._kernels) for equal-size rotor groups; the Python code below stays
+        # the reference (and runs when numba is missing or OMNI_ALLOC_NO_NUMBA=1, or use_kernel=False).
+        self._kernel_groups = None
+        if use_kernel and self._groups is not None and len({len(g) for g in self._groups}) == 1:
+            self._kernel_groups = np.array(self._groups, dtype=np.int64)
+        self._kernel_ok = self._kernel_groups is not None and _kernels.load() is not None
+        self._lock_sign_arr = self._lock_rev_arr = None
+        self._no_signs = np.zeros(self._n)
+        self._no_hard = np.zeros(self._n, dtype=bool)
         self._configure()
         self.reset()
 
@@ -213,6 +224,8 @@ class ControlAllocator:
         # sign if spread <= f_max - f_min; the Claim gives 2 f_max - 4 f_min when f_max >= 7 f_min.
         self._spread_ok = max(f_max - f_min, 2.0 * f_max - 4.0 * f_min if f_max >= 7.0 * f_min else 0.0)
         self._spread_paper = 2.0 * f_max - 4.0 * f_min
+        # The kernel implements the paper saturation rule only; 'boundary' runs the Python path.
+        self._kernel = _kernels.load() if getattr(self, "_kernel_ok", False) and self._paper_rule else None
 
     def reset(self) -> None:
         """Forget the directions of rotation and reversal times."""
@@ -223,6 +236,7 @@ class ControlAllocator:
         self._signs_known = False
         self._offsets = [0.0] * len(self._getters)     # last phi~* - phi_q per group (warm start)
         self._lock_cache: list[list[tuple[int, float, float]]] = []
+        self._lock_sign_arr = self._lock_rev_arr = None
         self._lock_cache_until = -math.inf
         self._lock_stale = True
 
@@ -294,7 +308,8 @@ class ControlAllocator:
                 f"t = {t} s is before the previous call ({self._last_t} s); allowed: t >= {self._last_t} s "
                 "(call reset() after a restart)"
             )
-        a = (self._pinv_eff @ w).tolist()   # eq. 72-73: f^ = B^+ v (efficacy-compensated)
+        a_arr = self._pinv_eff @ w
+        a = a_arr.tolist()   # eq. 72-73: f^ = B^+ v (efficacy-compensated)
         total = sum(a)
         if not total - total == 0.0:
             # A non-finite command makes B^+ v non-finite; name the argument.
@@ -303,6 +318,10 @@ class ControlAllocator:
             # First call after reset: the directions of rotation are those of the current thrusts.
             self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
             self._signs_known = True
+        if self._kernel is not None and tracking_weight is None:
+            result = self._allocate_kernel(a_arr, f_arr, t, open_loop)
+            if result is not None:
+                return result
         if self._groups is not None:
             if open_loop is None and tracking_weight is None:
                 thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t)
@@ -348,6 +367,69 @@ class ControlAllocator:
             tau_used,
         )
 
+    def _allocate_kernel(self, a_arr: np.ndarray, f_arr: np.ndarray, t: float, open_loop) -> AllocationResult | None:
+        """The unweighted call through the compiled _allocate_groups; None (nothing changed) when open-loop
+        rotors leave a group without a bias: the caller then runs the reference (:meth:`_allocate_held`)."""
+        hard = open_loop is not None and True in open_loop
+        if t < self._lock_cache_until and not self._lock_stale:
+            pass
+        else:
+            self._group_locks(t)
+        if self._lock_sign_arr is None:
+            self._build_lock_arrays()
+        n = self._n
+        k = len(self._offsets)
+        out = np.empty(2 * n + 2 * k + 4)
+        locked = np.empty(n, dtype=bool)
+        status = self._kernel(
+            a_arr, f_arr, self._kernel_groups, self._lock_sign_arr, self._lock_rev_arr, np.array(self._offsets),
+            np.array(self._last_sign) if self._drag_margin > 0.0 else self._no_signs,
+            np.array(open_loop, dtype=bool) if hard else self._no_hard, hard, t, self._f_min, self._f_max,
+            self._c_pow, self._c_quad, self._tau, self._eps, self._spread_ok, self._spread_paper, self._power,
+            self._drag_margin, self._inv_cf, out, locked)
+        if status != _kernels.OK:
+            return None
+        tail = out[2 * n + k:].tolist()
+        self._offsets = tail[:k]
+        thrust_array = out[:n]
+        thrust = thrust_array.tolist()
+        # Remember directions of rotation: as allocate().
+        signs = [1.0 if f > 0.0 else -1.0 for f in thrust]
+        last_sign = self._last_sign
+        if signs != last_sign:
+            for i, (s, f) in enumerate(zip(signs, thrust)):
+                if f == 0.0:
+                    continue
+                if s != last_sign[i]:
+                    if last_sign[i] != 0.0:
+                        self._last_reversal[i] = t
+                        self._latest_reversal = t
+                        self._lock_stale = True
+                    last_sign[i] = s
+        self._last_t = t
+        return AllocationResult(
+            thrust_array,
+            out[n:2 * n],
+            self._b_eff @ thrust_array,
+            out[2 * n:2 * n + k],
+            tail[k] != 0.0,
+            tail[k + 1],
+            locked if tail[k + 3] != 0.0 else self._no_locks,
+            tail[k + 2],
+        )
+
+    def _build_lock_arrays(self) -> None:
+        """The lock cache as (k, m) arrays for the kernel: sign (0: no lock) and reversal time."""
+        k, m = self._kernel_groups.shape
+        sign = np.zeros((k, m))
+        rev = np.zeros((k, m))
+        for g, entries in enumerate(self._lock_cache):
+            for pos, s, reversal in entries:
+                sign[g, pos] = s
+                rev[g, pos] = reversal
+        self._lock_sign_arr = sign
+        self._lock_rev_arr = rev
+
     def _locks(self, t: float) -> list[tuple[float, float] | None] | None:
         """Per rotor: (required sign, age of its last reversal in s) if it reversed within tau_hyst; None if none did."""
         tau = self._tau
@@ -378,6 +460,7 @@ class ControlAllocator:
                     until = min(until, reversal + tau - 1e-9)
             cache.append(entries)
         self._lock_cache = cache
+        self._lock_sign_arr = None    # rebuilt from the cache by the kernel path when needed
         self._lock_cache_until = until
         self._lock_stale = False
         return cache

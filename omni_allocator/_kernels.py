@@ -1,0 +1,436 @@
+"""Compiled (numba) kernel of the block-structured allocation (omni_allocator.allocation).
+
+The same eq. 72-78 as the pure-Python reference ``ControlAllocator._allocate_groups`` (with the
+§V-G paper saturation rule, no open-loop hold, no tracking weights: the common call of the rate
+loop), written operation for operation like it -- the same order of additions, the same
+tie-breaking of min/max, the same safeguarded Newton iteration -- so that both give the same
+floats and the same discrete decisions (tests/test_allocator_kernel.py checks bit-for-bit).
+Why: in CPython one allocate() costs ~15 us, nearly all interpreter overhead on 4-element loops.
+
+numba is optional: :func:`load` returns None (and the allocator keeps the reference path) when
+numba cannot be imported or ``OMNI_ALLOC_NO_NUMBA=1`` is set.  ``cache=True``: the machine code
+is stored in ``__pycache__`` so a fresh process only loads it.
+
+Output layout of ``out`` (float64, size 2 n + 2 k + 4)::
+
+    thrust (n) | speed (n) | bias (k) | offsets (k) | saturated | scale | tau_used | any rotor locked
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+# The same constants as omni_allocator.allocation (kept equal by a test).
+ROOT_STEP_TOL_N = 1e-11
+ROOT_MAX_ITER = 60
+ROOT_ERR_TOL_N = 1e-10
+POWER_REL_TOL = 1e-12
+
+# status codes of the kernel
+OK, GIVE_UP = 0, 1
+
+LOAD_ERROR = ""
+_LOADED = False
+_KERNEL = None
+
+
+def _root(a, f_rot, c_pow, c_quad, a_min, a_max, offset, phi_q):  # pragma: no cover (compiled)
+    """Eq. 77 root, as allocation._root with weight_sum None."""
+    m = a.shape[0]
+    slope_q = c_quad * m
+    if c_pow == 0.0:
+        return phi_q
+    lo = phi_q if phi_q < -a_max else -a_max
+    hi = phi_q if phi_q > -a_min else -a_min
+    x = phi_q + offset
+    if not (lo <= x and x <= hi):
+        x = phi_q
+    dx_old = hi - lo
+    dx = dx_old
+    for _ in range(ROOT_MAX_ITER):
+        g = 0.0
+        h = 0.0
+        kink = False
+        for j in range(m):
+            y = a[j] + x
+            if y > 0.0:
+                r = math.sqrt(y)
+                g += r
+            elif y < 0.0:
+                r = math.sqrt(-y)
+                g -= r
+            else:
+                kink = True
+                continue
+            h += 0.5 / r
+        d = c_pow * g + slope_q * (x - phi_q)
+        if d == 0.0:
+            return x
+        if d < 0.0:
+            lo = x
+        else:
+            hi = x
+        if hi - lo <= ROOT_STEP_TOL_N:
+            return 0.5 * (lo + hi)
+        if kink:
+            dd = math.inf
+            step = 0.0
+            newton = lo
+        else:
+            dd = c_pow * h + slope_q
+            step = d / dd
+            newton = x - step
+        if not (lo < newton and newton < hi) or abs(2.0 * step) > abs(dx_old):
+            dx_old = dx
+            dx = 0.5 * (hi - lo)
+            x = lo + dx
+        else:
+            dx_old = dx
+            dx = step
+            x = newton
+            if c_pow * h * h * h * step * step <= ROOT_ERR_TOL_N * dd and abs(step) < 1e-3:
+                return x
+    return x
+
+
+def _nearest_right(a, x, hi, f_min):  # pragma: no cover (compiled)
+    """As allocation._nearest_right; returns (found, phi)."""
+    moved = True
+    while moved:
+        moved = False
+        for j in range(a.shape[0]):
+            ai = a[j]
+            if -f_min - ai < x and x < f_min - ai:
+                x = f_min - ai
+                moved = True
+    return x <= hi, x
+
+
+def _nearest_left(a, x, lo, f_min):  # pragma: no cover (compiled)
+    """As allocation._nearest_left; returns (found, phi)."""
+    moved = True
+    while moved:
+        moved = False
+        for j in range(a.shape[0]):
+            ai = a[j]
+            if -f_min - ai < x and x < f_min - ai:
+                x = -f_min - ai
+                moved = True
+    return x >= lo, x
+
+
+def _power(a, phi):  # pragma: no cover (compiled)
+    total = 0.0
+    for j in range(a.shape[0]):
+        y = abs(a[j] + phi)
+        total += y * math.sqrt(y)
+    return total
+
+
+def _power_cost(a, f_rot, phi, eps):  # pragma: no cover (compiled)
+    power = 0.0
+    track = 0.0
+    for j in range(a.shape[0]):
+        y = a[j] + phi
+        ya = abs(y)
+        power += ya * math.sqrt(ya)
+        track += (y - f_rot[j]) * (y - f_rot[j])
+    return power, (1.0 - eps) * power + eps * track
+
+
+def _solve_group(a, fr, active, held, n_held, lsign, lrev, phi_t, lo, hi, base_lo, base_hi, t, f_min, tau, eps,
+                 power_on, margin, last):  # pragma: no cover (compiled)
+    """As ControlAllocator._solve_group with weights None; ``active`` (the locks) is updated in place,
+    ``held`` marks the locks of open-loop rotors (never released), ``n_held`` counts them.
+
+    Returns (found, phi, tau_used)."""
+    m = a.shape[0]
+    tau_used = tau
+    while True:
+        ok_r, right = _nearest_right(a, phi_t if phi_t > lo else lo, hi, f_min)
+        ok_l, left = _nearest_left(a, phi_t if phi_t < hi else hi, lo, f_min)
+        if ok_r or ok_l:
+            break
+        any_lock = False
+        for j in range(m):
+            if active[j]:
+                any_lock = True
+        if not any_lock:
+            return False, 0.0, tau_used
+        # max(t - reversal) over the releasable locks, first maximal kept (Python's max)
+        first = True
+        age_max = 0.0
+        for j in range(m):
+            if active[j] and not (n_held > 0 and held[j]):
+                age = t - lrev[j]
+                if first or age > age_max:
+                    age_max = age
+                    first = False
+        if first:
+            return False, 0.0, tau_used     # only open-loop locks left: no bias
+        tau_used = age_max
+        for j in range(m):
+            if active[j] and not (n_held > 0 and held[j]) and not (t - lrev[j] < tau_used):
+                active[j] = False
+        lo = base_lo
+        hi = base_hi
+        for j in range(m):
+            if active[j]:
+                if lsign[j] > 0.0:
+                    v = f_min - a[j]
+                    if v > lo:
+                        lo = v
+                else:
+                    v = -f_min - a[j]
+                    if v < hi:
+                        hi = v
+        if lo <= phi_t and phi_t <= hi:
+            inside = True
+            for j in range(m):
+                y = a[j] + phi_t
+                if -f_min < y and y < f_min:
+                    inside = False
+                    break
+            if inside:
+                return True, phi_t, tau_used
+    if not ok_l:
+        return True, right, tau_used
+    if not ok_r:
+        return True, left, tau_used
+    if margin > 0.0:
+        n_left = 0
+        n_right = 0
+        for j in range(m):
+            if last[j] != 0.0 and (a[j] + left) * last[j] < 0.0:
+                n_left += 1
+            if last[j] != 0.0 and (a[j] + right) * last[j] < 0.0:
+                n_right += 1
+        if (n_left > 0) != (n_right > 0):
+            if n_left > 0:
+                jump = left
+                stay = right
+            else:
+                jump = right
+                stay = left
+            side = 0.0
+            for j in range(m):
+                if last[j] != 0.0 and (a[j] + jump) * last[j] < 0.0:
+                    side = last[j]
+                    break
+            for j in range(m):
+                reversing = last[j] != 0.0 and (a[j] + jump) * last[j] < 0.0
+                if not reversing and last[j] == side and abs(a[j] + jump) < f_min + margin:
+                    return True, stay, tau_used
+    p_left, j_left = _power_cost(a, fr, left, eps)
+    p_right, j_right = _power_cost(a, fr, right, eps)
+    if power_on:
+        limit = _power(a, phi_t) * (1.0 + POWER_REL_TOL) + 1e-15
+        left_ok = p_left <= limit
+        right_ok = p_right <= limit
+        if left_ok != right_ok:
+            return True, (left if left_ok else right), tau_used
+    return True, (left if j_left <= j_right else right), tau_used
+
+
+def _phi_nonempty(a, f_min, f_max):  # pragma: no cover (compiled)
+    a_min = a[0]
+    a_max = a[0]
+    for j in range(1, a.shape[0]):
+        if a[j] < a_min:
+            a_min = a[j]
+        if a[j] > a_max:
+            a_max = a[j]
+    lo = -f_max - a_min
+    hi = f_max - a_max
+    if lo > hi:
+        return False
+    ok, _ = _nearest_right(a, lo, hi, f_min)
+    return ok
+
+
+def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sign, hard, use_hard, t, f_min, f_max,
+                    c_pow, c_quad, tau, eps, spread_ok, spread_paper, power_on, margin, inv_cf, out,
+                    locked):  # pragma: no cover
+    """Eq. 72-78 over the rotor groups (``groups`` (k, m) rotor indices); results into ``out``/``locked``.
+
+    ``hard`` (n,) bools, used if ``use_hard``: the open-loop rotors whose locks are never released.
+    Returns OK, or GIVE_UP when they leave some group without a bias (``out`` is then incomplete:
+    the caller runs the reference, which scales the command, from the unchanged state).
+    """
+    k = groups.shape[0]
+    m = groups.shape[1]
+    n = a_all.shape[0]
+    ga = np.empty((k, m))
+    gf = np.empty((k, m))
+    g_min = np.empty(k)
+    g_max = np.empty(k)
+    for g in range(k):
+        for j in range(m):
+            ga[g, j] = a_all[groups[g, j]]
+            gf[g, j] = f_all[groups[g, j]]
+        lo_v = ga[g, 0]
+        hi_v = ga[g, 0]
+        for j in range(1, m):
+            if ga[g, j] < lo_v:
+                lo_v = ga[g, j]
+            if ga[g, j] > hi_v:
+                hi_v = ga[g, j]
+        g_min[g] = lo_v
+        g_max[g] = hi_v
+    scale = 1.0
+    saturated = False
+    for g in range(k):
+        if g_max[g] - g_min[g] > spread_ok and not _phi_nonempty(ga[g], f_min, f_max):
+            saturated = True
+            break
+    if saturated:
+        # §V-G paper rule: spread <= 2 f_max - 4 f_min
+        largest = 0.0
+        for g in range(k):
+            s = g_max[g] - g_min[g]
+            if g == 0 or s > largest:
+                largest = s
+        scale = spread_paper / largest
+        if not (scale < 1.0):
+            scale = 1.0
+        for g in range(k):
+            for j in range(m):
+                ga[g, j] = scale * ga[g, j]
+            g_min[g] = scale * g_min[g]
+            g_max[g] = scale * g_max[g]
+    tau_used = tau
+    any_locked = False
+    for i in range(n):
+        locked[i] = False
+    active = np.empty(m, dtype=np.bool_)
+    held = np.zeros(m, dtype=np.bool_)
+    last = np.empty(m)
+    for g in range(k):
+        values = ga[g]
+        frg = gf[g]
+        a_min = g_min[g]
+        a_max = g_max[g]
+        s_f = 0.0
+        s_a = 0.0
+        for j in range(m):
+            s_f += frg[j]
+            s_a += values[j]
+        phi_q = (s_f - s_a) / m
+        phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[g], phi_q)
+        out[2 * n + k + g] = phi_t - phi_q
+        base_lo = -f_max - a_min
+        base_hi = f_max - a_max
+        lo = base_lo
+        hi = base_hi
+        n_locks = 0
+        for j in range(m):
+            active[j] = lock_sign[g, j] != 0.0
+            last[j] = last_sign[groups[g, j]]
+            if active[j]:
+                n_locks += 1
+                x = values[j]
+                if lock_sign[g, j] > 0.0:
+                    if f_min - x > lo:
+                        lo = f_min - x
+                elif -f_min - x < hi:
+                    hi = -f_min - x
+        feasible = lo <= phi_t and phi_t <= hi
+        if feasible and f_min > 0.0:
+            for j in range(m):
+                y = values[j] + phi_t
+                if -f_min < y and y < f_min:
+                    feasible = False
+                    break
+        if feasible:
+            phi = phi_t
+            found = True
+        else:
+            n_held = 0
+            for j in range(m):
+                held[j] = use_hard and active[j] and hard[groups[g, j]]
+                if held[j]:
+                    n_held += 1
+            found, phi, used = _solve_group(values, frg, active, held, n_held, lock_sign[g], lock_rev[g], phi_t, lo,
+                                            hi, base_lo, base_hi, t, f_min, tau, eps, power_on, margin, last)
+            if used < tau_used:
+                tau_used = used
+            if not found and n_held > 0:
+                return GIVE_UP
+        for j in range(m):
+            if active[j]:
+                locked[groups[g, j]] = True
+                any_locked = True
+        if not found:
+            phi = phi_t
+            saturated = True
+            for j in range(m):
+                x = values[j] + phi
+                sign = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 1.0)
+                mag = abs(x)
+                if mag < f_min:
+                    mag = f_min
+                if f_max < mag:
+                    mag = f_max
+                out[groups[g, j]] = sign * mag
+        else:
+            for j in range(m):
+                out[groups[g, j]] = values[j] + phi
+        out[2 * n + g] = phi
+    for i in range(n):
+        f = out[i]
+        out[n + i] = math.copysign(math.sqrt(abs(f) * inv_cf), f)   # eq. 79
+    out[2 * n + 2 * k] = 1.0 if saturated else 0.0
+    out[2 * n + 2 * k + 1] = scale
+    out[2 * n + 2 * k + 2] = tau_used
+    out[2 * n + 2 * k + 3] = 1.0 if any_locked else 0.0
+    return OK
+
+
+_JITTED = ("_root", "_nearest_right", "_nearest_left", "_power", "_power_cost", "_solve_group", "_phi_nonempty",
+           "allocate_groups")
+
+
+def warm_up() -> None:
+    """Run the kernel once on a dummy problem (compiles or loads the cache)."""
+    n = 8
+    groups = np.array([[0, 1, 2, 3], [4, 5, 6, 7]], dtype=np.int64)
+    out = np.empty(2 * n + 2 * 2 + 4)
+    locked = np.empty(n, dtype=np.bool_)
+    globals()["allocate_groups"](np.ones(n), np.ones(n), groups, np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(2),
+                                 np.ones(n), np.zeros(n, dtype=np.bool_), False, 0.0, 0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, True, 0.0, 1.0,
+                                 out, locked)
+
+
+def load():
+    """The compiled kernel, or None if numba is unavailable/disabled (the reason in LOAD_ERROR)."""
+    global _LOADED, _KERNEL, LOAD_ERROR
+    if _LOADED:
+        return _KERNEL
+    _LOADED = True
+    if os.environ.get("OMNI_ALLOC_NO_NUMBA", "") not in ("", "0"):
+        LOAD_ERROR = "disabled by OMNI_ALLOC_NO_NUMBA"
+        return None
+    try:
+        import numba
+    except Exception as error:  # ImportError, or a broken llvmlite
+        LOAD_ERROR = f"numba not importable ({type(error).__name__}: {error})"
+        return None
+    namespace = globals()
+    python_functions = {name: namespace[name] for name in _JITTED}
+    errors = []
+    for cache in (True, False):
+        try:
+            jit = numba.njit(cache=cache, nogil=True)
+            for name, function in python_functions.items():
+                namespace[name] = jit(function)
+            warm_up()
+            _KERNEL = namespace["allocate_groups"]
+            return _KERNEL
+        except Exception as error:
+            errors.append(f"{type(error).__name__}: {error}")
+    namespace.update(python_functions)
+    LOAD_ERROR = "numba failed on the allocator kernel (" + "; ".join(errors) + ")"
+    return None

@@ -1,0 +1,180 @@
+"""The compiled allocator kernel (omni_allocator._kernels) against the Python reference path.
+
+Both must agree bit for bit: thrusts, speeds, biases, scale, saturation, locks, tau_hyst used and the
+hysteresis state left behind, on random command sequences (saturated ones, reversals, shrinking
+tau_hyst, the drag margin) and on closed-loop simulations through omni_sim.runner.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from omni_allocator import _kernels, allocation
+from omni_allocator.allocation import ControlAllocator
+from omni_model import load_vehicle, params_file
+
+DT_S = 0.002            # 500 Hz rate loop (§VI-A)
+
+pytestmark = pytest.mark.skipif(_kernels.load() is None, reason=f"allocator kernel not loaded: {_kernels.LOAD_ERROR}")
+
+
+@pytest.fixture(scope="module")
+def cube():
+    return load_vehicle(params_file("vehicle.yaml"))
+
+
+def _same(r_py, r_k):
+    assert np.array_equal(r_py.rotor_thrust, r_k.rotor_thrust)
+    # Bit for bit, signed zeros included.
+    assert r_py.rotor_thrust.tobytes() == r_k.rotor_thrust.tobytes()
+    assert r_py.rotor_speed.tobytes() == r_k.rotor_speed.tobytes()
+    assert r_py.wrench.tobytes() == r_k.wrench.tobytes()
+    assert r_py.bias.tobytes() == r_k.bias.tobytes()
+    assert r_py.saturated == r_k.saturated
+    assert r_py.scale == r_k.scale
+    assert np.array_equal(r_py.reversal_locked, r_k.reversal_locked)
+    assert r_py.hysteresis_s == r_k.hysteresis_s
+
+
+def _same_state(py, k):
+    assert py._last_sign == k._last_sign
+    assert py._last_reversal == k._last_reversal
+    assert py._offsets == k._offsets
+
+
+def _run_pair(vehicle, commands, dt, open_loop_below_N=0.0, **options):
+    py = ControlAllocator(vehicle, use_kernel=False, **options)
+    kn = ControlAllocator(vehicle, **options)
+    assert py._kernel is None and kn._kernel is not None
+    f_py = np.zeros(vehicle.rotor_count)
+    f_k = np.zeros(vehicle.rotor_count)
+    stats = {"saturated": 0, "locked": 0, "shrunk": 0, "reversals": 0, "open_loop": 0}
+    last = None
+    for step, w in enumerate(commands):
+        t = step * dt
+        # The rate loop's open-loop band: rotors whose last thrust is small (§III-B).
+        band = [abs(x) < open_loop_below_N for x in f_py.tolist()] if open_loop_below_N > 0.0 else None
+        if band is not None and True in band:
+            stats["open_loop"] += 1
+            r_py = py.allocate(w, f_py, t, open_loop=band)
+            r_k = kn.allocate(w, f_k, t, open_loop=list(band))
+        else:
+            r_py = py.allocate(w, f_py, t)
+            r_k = kn.allocate(w, f_k, t)
+        _same(r_py, r_k)
+        _same_state(py, kn)
+        stats["saturated"] += r_py.saturated
+        stats["locked"] += bool(r_py.reversal_locked.any())
+        stats["shrunk"] += r_py.hysteresis_s < py.params.hysteresis_s
+        if last is not None:
+            stats["reversals"] += int(np.sum(np.sign(last) != np.sign(r_py.rotor_thrust)))
+        last = r_py.rotor_thrust
+        f_py, f_k = r_py.rotor_thrust, r_k.rotor_thrust
+    return stats
+
+
+def _random_wrenches(vehicle, rng, count, scale_max=1.6):
+    """Random wrenches B f of random feasible thrusts, some scaled beyond the attainable set."""
+    n = vehicle.rotor_count
+    b = np.asarray(vehicle.wrench_map)
+    out = []
+    for _ in range(count):
+        f = rng.choice((-1.0, 1.0), n) * rng.uniform(vehicle.rotor.f_min_N, vehicle.rotor.f_max_N, n)
+        out.append(b @ f * rng.uniform(0.0, scale_max))
+    return out
+
+
+def test_constants_match_reference():
+    assert _kernels.ROOT_STEP_TOL_N == allocation._ROOT_STEP_TOL_N
+    assert _kernels.ROOT_MAX_ITER == allocation._ROOT_MAX_ITER
+    assert _kernels.ROOT_ERR_TOL_N == allocation._ROOT_ERR_TOL_N
+    assert _kernels.POWER_REL_TOL == allocation._POWER_REL_TOL
+
+
+@pytest.mark.parametrize("options", [{}, {"reversal_drag_margin_N": 0.5}, {"power_constraint": False},
+                                     {"efficacy_thrust": 0.858, "efficacy_torque": 0.805}])
+def test_random_independent_commands_identical(cube, options):
+    # Jumps between unrelated commands every 2 ms: many reversals, locks and shrunk tau_hyst.
+    rng = np.random.default_rng(11)
+    stats = _run_pair(cube, _random_wrenches(cube, rng, 3000), DT_S, **options)
+    assert stats["saturated"] > 50
+    assert stats["locked"] > 100
+    assert stats["shrunk"] > 10
+    assert stats["reversals"] > 100
+
+
+def test_smooth_commands_identical(cube):
+    # Slowly varying commands (the rate loop's case): phi~* warm starts, eq. 78 jumps, the drag margin.
+    rng = np.random.default_rng(5)
+    points = _random_wrenches(cube, rng, 40, scale_max=1.2)
+    commands = []
+    for a, b in zip(points, points[1:]):
+        for s in np.linspace(0.0, 1.0, 100, endpoint=False):
+            commands.append((1.0 - s) * a + s * b)
+    stats = _run_pair(cube, commands, DT_S, reversal_drag_margin_N=0.3)
+    assert stats["reversals"] > 20
+    assert stats["locked"] > 100
+
+
+@pytest.mark.parametrize("options", [{}, {"reversal_drag_margin_N": 0.5}])
+def test_open_loop_hold_identical(cube, options):
+    # Open-loop rotors keep their locks; where that leaves no bias the kernel hands the call back to the
+    # reference (_allocate_held), which must then see the unchanged state.
+    rng = np.random.default_rng(3)
+    stats = _run_pair(cube, _random_wrenches(cube, rng, 3000), DT_S, open_loop_below_N=2.0, **options)
+    assert stats["open_loop"] > 500
+    assert stats["locked"] > 100
+    assert stats["shrunk"] > 5
+
+
+def test_boundary_saturation_uses_reference(cube):
+    allocator = ControlAllocator(cube, saturation="boundary")
+    assert allocator._kernel is None
+
+
+def test_disabled_by_environment(monkeypatch):
+    monkeypatch.setattr(_kernels, "_LOADED", False)
+    monkeypatch.setattr(_kernels, "_KERNEL", None)
+    monkeypatch.setenv("OMNI_ALLOC_NO_NUMBA", "1")
+    assert _kernels.load() is None
+    assert "OMNI_ALLOC_NO_NUMBA" in _kernels.LOAD_ERROR
+
+
+def _closed_loop(monkeypatch, use_kernel, scenario, duration_s):
+    from omni_sim import runner
+
+    original = allocation.ControlAllocator.__init__
+
+    def init(self, *args, **kwargs):
+        kwargs["use_kernel"] = use_kernel
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(allocation.ControlAllocator, "__init__", init)
+    try:
+        return _run_scenario(runner, scenario, duration_s)
+    finally:
+        monkeypatch.setattr(allocation.ControlAllocator, "__init__", original)
+
+
+def _run_scenario(runner, scenario, duration_s):
+    """The run's whole record (states, references, commands) and its scalar metrics."""
+    result = runner.run_scenario(scenario, duration_s=duration_s)
+    out = {f"record.{key}": np.asarray(value) for key, value in result.record.items()}
+    for key, value in result.metrics.items():
+        if isinstance(value, (int, float, bool)) and key not in ("wall_s", "cpu_s", "realtime_factor",
+                                                                  "realtime_factor_cpu"):
+            out[f"metrics.{key}"] = np.asarray(value)
+    return out
+
+
+@pytest.mark.parametrize("scenario,duration_s", [("flip-x", None), ("hover-attitudes", 20.0)])
+def test_closed_loop_identical(monkeypatch, scenario, duration_s):
+    ref = _closed_loop(monkeypatch, False, scenario, duration_s)
+    fast = _closed_loop(monkeypatch, True, scenario, duration_s)
+    assert len(ref) == len(fast) > 0
+    # The scenario exercises reversals (the tuned case of the hysteresis and the drag margin).
+    assert ref["metrics.rotor_reversals"] > 0
+    assert ref["record.rate_reversal_locked"].any()
+    for key in ref:
+        assert np.array_equal(ref[key], fast[key]), key
