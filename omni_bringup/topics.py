@@ -159,8 +159,16 @@ LOCKSTEP_SUBSCRIBERS: dict[str, tuple[str, ...]] = {
 }
 
 
+# ... and who must be publishing: a trajectory node that comes up after the first step would
+# start its reference late, and the flight would depend on start-up order.
+LOCKSTEP_PUBLISHERS: dict[str, tuple[str, ...]] = {
+    "reference/setpoint": ("trajectory",),
+}
+
+
 def missing_subscribers(node, namespace: str) -> list[str]:
-    """``topic <- node`` links of :data:`LOCKSTEP_SUBSCRIBERS` that ``node``'s graph view lacks."""
+    """Links of :data:`LOCKSTEP_SUBSCRIBERS` (``topic <- node``) and :data:`LOCKSTEP_PUBLISHERS`
+    (``node -> topic``) that ``node``'s graph view lacks."""
     missing = []
     ns = namespace.rstrip("/")
     for name, subscribers in LOCKSTEP_SUBSCRIBERS.items():
@@ -168,6 +176,11 @@ def missing_subscribers(node, namespace: str) -> list[str]:
         present = {info.node_name for info in node.get_subscriptions_info_by_topic(fqn)
                    if info.node_namespace.rstrip("/") == ns}
         missing.extend(f"{name} <- {sub}" for sub in subscribers if sub not in present)
+    for name, publishers in LOCKSTEP_PUBLISHERS.items():
+        fqn = name if name.startswith("/") else f"{ns}/{name}"
+        present = {info.node_name for info in node.get_publishers_info_by_topic(fqn)
+                   if info.node_namespace.rstrip("/") == ns}
+        missing.extend(f"{pub} -> {name}" for pub in publishers if pub not in present)
     return missing
 
 
