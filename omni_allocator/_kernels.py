@@ -29,12 +29,17 @@ ROOT_MAX_ITER = 60
 ROOT_ERR_TOL_N = 1e-10
 POWER_REL_TOL = 1e-12
 
+# indices into the constants vector
+C_F_MIN, C_F_MAX, C_C_POW, C_C_QUAD, C_TAU, C_EPS, C_SPREAD_OK, C_SPREAD_PAPER, C_POWER, C_MARGIN, C_INV_CF = range(11)
+C_SIZE = 11
+
 # status codes of the kernel
 OK, GIVE_UP = 0, 1
 
 LOAD_ERROR = ""
 _LOADED = False
 _KERNEL = None
+_RATE: dict = {}
 
 
 def _root(a, f_rot, c_pow, c_quad, a_min, a_max, offset, phi_q):  # pragma: no cover (compiled)
@@ -251,15 +256,25 @@ def _phi_nonempty(a, f_min, f_max):  # pragma: no cover (compiled)
     return ok
 
 
-def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sign, hard, use_hard, t, f_min, f_max,
-                    c_pow, c_quad, tau, eps, spread_ok, spread_paper, power_on, margin, inv_cf, out,
+def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sign, hard, use_hard, t, c, out,
                     locked):  # pragma: no cover
     """Eq. 72-78 over the rotor groups (``groups`` (k, m) rotor indices); results into ``out``/``locked``.
 
     ``hard`` (n,) bools, used if ``use_hard``: the open-loop rotors whose locks are never released.
-    Returns OK, or GIVE_UP when they leave some group without a bias (``out`` is then incomplete:
+    ``c``: the constants, see ``C_*``.  Returns OK, or GIVE_UP when they leave some group without a bias (``out`` is then incomplete:
     the caller runs the reference, which scales the command, from the unchanged state).
     """
+    f_min = c[C_F_MIN]
+    f_max = c[C_F_MAX]
+    c_pow = c[C_C_POW]
+    c_quad = c[C_C_QUAD]
+    tau = c[C_TAU]
+    eps = c[C_EPS]
+    spread_ok = c[C_SPREAD_OK]
+    spread_paper = c[C_SPREAD_PAPER]
+    power_on = c[C_POWER] != 0.0
+    margin = c[C_MARGIN]
+    inv_cf = c[C_INV_CF]
     k = groups.shape[0]
     m = groups.shape[1]
     n = a_all.shape[0]
@@ -389,8 +404,67 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     return OK
 
 
+def rate_prelude(omega_cmd, omega, speeds, last_speed_cmd, last_thrust, j, momentum, spin, k, use_momentum, limit,
+                 hold, redistribution, lead_k, use_lead, torque, unc, band):  # pragma: no cover (compiled)
+    """The cascaded rate loop's tick before the allocator (omni_allocator.rate.OnboardRateLoop.step).
+
+    Eq. 68 (as AngularVelocityController.torque_tuple: ``j`` the inertia diagonal, the rotor momentum ``momentum`` (3, n)
+    = J_rot h_i n_i), the uncontrolled/open-loop flags (as OnboardRateLoop._uncontrolled) and the
+    rotor-momentum lead with ``spin`` (3, n), ``lead_k`` = 1/T.  Into ``torque`` (3), ``unc`` and
+    ``band`` (n); returns False (outputs incomplete) when the torque is not finite.
+    """
+    n = speeds.shape[0]
+    cx = omega_cmd[0]
+    cy = omega_cmd[1]
+    cz = omega_cmd[2]
+    wx = omega[0]
+    wy = omega[1]
+    wz = omega[2]
+    jxx = j[0]
+    jyy = j[1]
+    jzz = j[2]
+    lx = jxx * wx
+    ly = jyy * wy
+    lz = jzz * wz
+    if use_momentum:
+        hx = 0.0
+        hy = 0.0
+        hz = 0.0
+        for i in range(n):
+            w = speeds[i]
+            hx += momentum[0, i] * w
+            hy += momentum[1, i] * w
+            hz += momentum[2, i] * w
+        lx += hx
+        ly += hy
+        lz += hz
+    tx = k * jxx * (cx - wx) + (wy * lz - wz * ly)
+    ty = k * jyy * (cy - wy) + (wz * lx - wx * lz)
+    tz = k * jzz * (cz - wz) + (wx * ly - wy * lx)
+    if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+        return False
+    for i in range(n):
+        w = speeds[i]
+        band[i] = -hold < w and w < hold
+        if redistribution:
+            unc[i] = (-limit < w and w < limit) or w * last_thrust[i] < 0.0
+        else:
+            unc[i] = False
+    if use_lead:
+        for i in range(n):
+            if not unc[i]:
+                d = (last_speed_cmd[i] - speeds[i]) * lead_k
+                tx += spin[0, i] * d
+                ty += spin[1, i] * d
+                tz += spin[2, i] * d
+    torque[0] = tx
+    torque[1] = ty
+    torque[2] = tz
+    return True
+
+
 _JITTED = ("_root", "_nearest_right", "_nearest_left", "_power", "_power_cost", "_solve_group", "_phi_nonempty",
-           "allocate_groups")
+           "allocate_groups", "rate_prelude")
 
 
 def warm_up() -> None:
@@ -400,8 +474,19 @@ def warm_up() -> None:
     out = np.empty(2 * n + 2 * 2 + 4)
     locked = np.empty(n, dtype=np.bool_)
     globals()["allocate_groups"](np.ones(n), np.ones(n), groups, np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(2),
-                                 np.ones(n), np.zeros(n, dtype=np.bool_), False, 0.0, 0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, True, 0.0, 1.0,
-                                 out, locked)
+                                 np.ones(n), np.zeros(n, dtype=np.bool_), False, 0.0,
+                                 np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0]), out, locked)
+    ones = np.ones(n)
+    globals()["rate_prelude"](np.zeros(3), np.zeros(3), ones, ones, ones, np.ones(3), np.ones((3, n)), np.ones((3, n)),
+                              1.0, True, 1.0, 1.0, True, 1.0, True, np.empty(3), np.empty(n, dtype=np.bool_),
+                              np.empty(n, dtype=np.bool_))
+
+
+def load_rate_prelude():
+    """The compiled :func:`rate_prelude`, or None (as :func:`load`)."""
+    if load() is None:
+        return None
+    return _RATE.get("prelude")
 
 
 def load():
@@ -428,6 +513,7 @@ def load():
                 namespace[name] = jit(function)
             warm_up()
             _KERNEL = namespace["allocate_groups"]
+            _RATE["prelude"] = namespace["rate_prelude"]
             return _KERNEL
         except Exception as error:
             errors.append(f"{type(error).__name__}: {error}")

@@ -226,6 +226,19 @@ class ControlAllocator:
         self._spread_paper = 2.0 * f_max - 4.0 * f_min
         # The kernel implements the paper saturation rule only; 'boundary' runs the Python path.
         self._kernel = _kernels.load() if getattr(self, "_kernel_ok", False) and self._paper_rule else None
+        constants = np.zeros(_kernels.C_SIZE)
+        constants[_kernels.C_F_MIN] = f_min
+        constants[_kernels.C_F_MAX] = f_max
+        constants[_kernels.C_C_POW] = self._c_pow
+        constants[_kernels.C_C_QUAD] = self._c_quad
+        constants[_kernels.C_TAU] = self._tau
+        constants[_kernels.C_EPS] = self._eps
+        constants[_kernels.C_SPREAD_OK] = self._spread_ok
+        constants[_kernels.C_SPREAD_PAPER] = self._spread_paper
+        constants[_kernels.C_POWER] = 1.0 if self._power else 0.0
+        constants[_kernels.C_MARGIN] = self._drag_margin
+        constants[_kernels.C_INV_CF] = self._inv_cf
+        self._kernel_constants = constants
 
     def reset(self) -> None:
         """Forget the directions of rotation and reversal times."""
@@ -384,15 +397,14 @@ class ControlAllocator:
         status = self._kernel(
             a_arr, f_arr, self._kernel_groups, self._lock_sign_arr, self._lock_rev_arr, np.array(self._offsets),
             np.array(self._last_sign) if self._drag_margin > 0.0 else self._no_signs,
-            np.array(open_loop, dtype=bool) if hard else self._no_hard, hard, t, self._f_min, self._f_max,
-            self._c_pow, self._c_quad, self._tau, self._eps, self._spread_ok, self._spread_paper, self._power,
-            self._drag_margin, self._inv_cf, out, locked)
+            np.array(open_loop, dtype=bool) if hard else self._no_hard, hard, t, self._kernel_constants, out, locked)
         if status != _kernels.OK:
             return None
-        tail = out[2 * n + k:].tolist()
+        values = out.tolist()
+        tail = values[2 * n + k:]
         self._offsets = tail[:k]
         thrust_array = out[:n]
-        thrust = thrust_array.tolist()
+        thrust = values[:n]
         # Remember directions of rotation: as allocate().
         signs = [1.0 if f > 0.0 else -1.0 for f in thrust]
         last_sign = self._last_sign

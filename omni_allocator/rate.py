@@ -214,6 +214,16 @@ class OnboardRateLoop:
         self._f_min = float(vehicle.rotor.f_min_N)
         self._f_max = float(vehicle.rotor.f_max_N)
         self._pinv_cache: dict[bytes, np.ndarray | None] = {}
+        # Compiled eq. 68 + flags + lead (omni_allocator._kernels.rate_prelude) for the cascaded law; None: the
+        # Python code below (numba missing, OMNI_ALLOC_NO_NUMBA=1, or another rate controller).
+        from omni_allocator import _kernels
+
+        self._prelude = None
+        if law == "cascaded" and type(self.rate_controller) is AngularVelocityController:
+            self._prelude = _kernels.load_rate_prelude()
+        self._spin_c = np.ascontiguousarray(self._spin)
+        self._j_arr = np.array(self.rate_controller._j)
+        self._torque_out = np.empty(3)
         margin = self.params.reversal_drag_margin_N
         params = getattr(allocator, "params", None)
         if margin > 0.0 and params is not None and hasattr(params, "reversal_drag_margin_N") \
@@ -230,6 +240,7 @@ class OnboardRateLoop:
         self._q_des: np.ndarray | None = None
         self._last_thrust = np.zeros(self.vehicle.rotor_count)
         self._last_speed_cmd = [0.0] * self.vehicle.rotor_count
+        self._last_speed_cmd_arr = np.zeros(self.vehicle.rotor_count)
         self._last_speed = None
         self.uncontrolled = [False] * self.vehicle.rotor_count
         self._open_loop = None
@@ -308,6 +319,41 @@ class OnboardRateLoop:
         speeds = None
         if rotor_speed_meas is not None:
             speeds = rotor_speed_meas.tolist() if isinstance(rotor_speed_meas, np.ndarray) else list(rotor_speed_meas)
+        prelude = self._prelude
+        if prelude is not None and self.last_result is not None and self._w_lim > 0.0 \
+                and type(rotor_speed_meas) is np.ndarray and rotor_speed_meas.dtype == np.float64 \
+                and rotor_speed_meas.shape == self._last_thrust_array.shape == self._last_speed_cmd_arr.shape \
+                and type(omega_meas) is np.ndarray and omega_meas.dtype == np.float64 and omega_meas.shape == (3,) \
+                and type(omega_cmd) is np.ndarray and omega_cmd.dtype == np.float64 and omega_cmd.shape == (3,):
+            tx, ty, tz, unc = self._compiled_prelude(prelude, omega_cmd, omega_meas, rotor_speed_meas, speeds)
+        else:
+            tx, ty, tz, unc = self._python_prelude(t, omega_cmd, omega_meas, speeds, dt, attitude)
+        return self._allocate_tick(t, tx, ty, tz, unc, speeds, dt)
+
+    def _compiled_prelude(self, prelude, omega_cmd, omega_meas, rotor_speed_meas, speeds):
+        """:meth:`_python_prelude` for the cascaded law through the compiled kernel (same floats)."""
+        p = self.params
+        n = self.vehicle.rotor_count
+        unc_arr = np.empty(n, dtype=bool)
+        band_arr = np.empty(n, dtype=bool)
+        rc = self.rate_controller
+        lead = p.reaction_lead_s
+        ok = prelude(omega_cmd, omega_meas, rotor_speed_meas, self._last_speed_cmd_arr, self._last_thrust_array,
+                     self._j_arr, rc._momentum_map, self._spin_c, rc.k, bool(rc.gains.rotor_momentum),
+                     p.uncontrolled_speed_ratio * self._w_lim, p.hold_speed_ratio * self._w_lim,
+                     bool(p.reversal_redistribution), 1.0 / lead if lead > 0.0 else 0.0, lead > 0.0,
+                     self._torque_out, unc_arr, band_arr)
+        if not ok:
+            # Not finite: the reference raises the same ValueError.
+            return self._python_prelude(0.0, omega_cmd, omega_meas, speeds, 0.0, None)
+        self._open_loop = band_arr.tolist()
+        unc = unc_arr.tolist()
+        self.uncontrolled = unc
+        tx, ty, tz = self._torque_out.tolist()
+        return tx, ty, tz, unc
+
+    def _python_prelude(self, t, omega_cmd, omega_meas, speeds, dt, attitude):
+        """Eq. 68 (or the geometric moment), the uncontrolled rotors and the reaction lead: (tx, ty, tz, unc)."""
         if self.law == "cascaded" or self._setpoint is None:
             tx, ty, tz = self.rate_controller.torque_tuple(omega_cmd, omega_meas, speeds)
         else:
@@ -328,6 +374,10 @@ class OnboardRateLoop:
                     tx += sx * d
                     ty += sy * d
                     tz += sz * d
+        return tx, ty, tz, unc
+
+    def _allocate_tick(self, t, tx, ty, tz, unc, speeds, dt):
+        """The allocator call of the tick and what follows it."""
         f = self._thrust_cmd
         wrench = np.array((f[0], f[1], f[2], tx, ty, tz))
         self.last_wrench_cmd = wrench
@@ -354,6 +404,7 @@ class OnboardRateLoop:
         # motor loop tracks them, and this keeps the bias a smooth first-order filter.
         self._last_thrust = result.rotor_thrust
         self._last_speed_cmd = result.rotor_speed.tolist()
+        self._last_speed_cmd_arr = np.asarray(result.rotor_speed, dtype=float)
         self.last_result = result
         if any(unc):
             speed = np.array(speeds)

@@ -151,10 +151,13 @@ def _closed_loop(monkeypatch, use_kernel, scenario, duration_s):
         original(self, *args, **kwargs)
 
     monkeypatch.setattr(allocation.ControlAllocator, "__init__", init)
+    if not use_kernel:
+        # The rate loop's compiled prelude (eq. 68, flags, lead) off too: the whole reference path.
+        monkeypatch.setattr(_kernels, "load_rate_prelude", lambda: None)
     try:
         return _run_scenario(runner, scenario, duration_s)
     finally:
-        monkeypatch.setattr(allocation.ControlAllocator, "__init__", original)
+        monkeypatch.undo()
 
 
 def _run_scenario(runner, scenario, duration_s):
@@ -170,8 +173,23 @@ def _run_scenario(runner, scenario, duration_s):
 
 @pytest.mark.parametrize("scenario,duration_s", [("flip-x", None), ("hover-attitudes", 20.0)])
 def test_closed_loop_identical(monkeypatch, scenario, duration_s):
-    ref = _closed_loop(monkeypatch, False, scenario, duration_s)
-    fast = _closed_loop(monkeypatch, True, scenario, duration_s)
+    from omni_allocator import rate
+
+    calls = {"compiled": 0}
+    compiled = rate.OnboardRateLoop._compiled_prelude
+
+    def counting(self, *args):
+        calls["compiled"] += 1
+        return compiled(self, *args)
+
+    rate.OnboardRateLoop._compiled_prelude = counting
+    try:
+        ref = _closed_loop(monkeypatch, False, scenario, duration_s)
+        assert calls["compiled"] == 0
+        fast = _closed_loop(monkeypatch, True, scenario, duration_s)
+        assert calls["compiled"] > 1000
+    finally:
+        rate.OnboardRateLoop._compiled_prelude = compiled
     assert len(ref) == len(fast) > 0
     # The scenario exercises reversals (the tuned case of the hysteresis and the drag margin).
     assert ref["metrics.rotor_reversals"] > 0
