@@ -42,10 +42,10 @@ _KERNEL = None
 _RATE: dict = {}
 
 
-def _root(a, f_rot, c_pow, c_quad, a_min, a_max, offset, phi_q):  # pragma: no cover (compiled)
-    """Eq. 77 root, as allocation._root with weight_sum None."""
+def _root(a, f_rot, c_pow, c_quad, a_min, a_max, offset, phi_q, weight_sum):  # pragma: no cover (compiled)
+    """Eq. 77 root, as allocation._root (``weight_sum`` = m for the unweighted eq. 70)."""
     m = a.shape[0]
-    slope_q = c_quad * m
+    slope_q = c_quad * weight_sum
     if c_pow == 0.0:
         return phi_q
     lo = phi_q if phi_q < -a_max else -a_max
@@ -135,9 +135,16 @@ def _power(a, phi):  # pragma: no cover (compiled)
     return total
 
 
-def _power_cost(a, f_rot, phi, eps):  # pragma: no cover (compiled)
+def _power_cost(a, f_rot, phi, eps, weighted, w):  # pragma: no cover (compiled)
     power = 0.0
     track = 0.0
+    if weighted:
+        for j in range(a.shape[0]):
+            y = a[j] + phi
+            ya = abs(y)
+            power += ya * math.sqrt(ya)
+            track += w[j] * (y - f_rot[j]) * (y - f_rot[j])
+        return power, (1.0 - eps) * power + eps * track
     for j in range(a.shape[0]):
         y = a[j] + phi
         ya = abs(y)
@@ -147,8 +154,8 @@ def _power_cost(a, f_rot, phi, eps):  # pragma: no cover (compiled)
 
 
 def _solve_group(a, fr, active, held, n_held, lsign, lrev, phi_t, lo, hi, base_lo, base_hi, t, f_min, tau, eps,
-                 power_on, margin, last):  # pragma: no cover (compiled)
-    """As ControlAllocator._solve_group with weights None; ``active`` (the locks) is updated in place,
+                 power_on, margin, last, weighted, w):  # pragma: no cover (compiled)
+    """As ControlAllocator._solve_group (eq. 70 weighted by ``w`` if ``weighted``); ``active`` (the locks) is updated in place,
     ``held`` marks the locks of open-loop rotors (never released), ``n_held`` counts them.
 
     Returns (found, phi, tau_used)."""
@@ -229,8 +236,8 @@ def _solve_group(a, fr, active, held, n_held, lsign, lrev, phi_t, lo, hi, base_l
                 reversing = last[j] != 0.0 and (a[j] + jump) * last[j] < 0.0
                 if not reversing and last[j] == side and abs(a[j] + jump) < f_min + margin:
                     return True, stay, tau_used
-    p_left, j_left = _power_cost(a, fr, left, eps)
-    p_right, j_right = _power_cost(a, fr, right, eps)
+    p_left, j_left = _power_cost(a, fr, left, eps, weighted, w)
+    p_right, j_right = _power_cost(a, fr, right, eps, weighted, w)
     if power_on:
         limit = _power(a, phi_t) * (1.0 + POWER_REL_TOL) + 1e-15
         left_ok = p_left <= limit
@@ -256,11 +263,13 @@ def _phi_nonempty(a, f_min, f_max):  # pragma: no cover (compiled)
     return ok
 
 
-def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sign, hard, use_hard, t, c, out,
-                    locked):  # pragma: no cover
+def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sign, hard, use_hard, weights,
+                    use_weights, t, c, out, locked):  # pragma: no cover
     """Eq. 72-78 over the rotor groups (``groups`` (k, m) rotor indices); results into ``out``/``locked``.
 
     ``hard`` (n,) bools, used if ``use_hard``: the open-loop rotors whose locks are never released.
+    ``weights`` (n,), used if ``use_weights``: the eq. 70 tracking weights (a group whose weights are all 1
+    takes the unweighted path, as the reference).
     ``c``: the constants, see ``C_*``.  Returns OK, or GIVE_UP when they leave some group without a bias (``out`` is then incomplete:
     the caller runs the reference, which scales the command, from the unchanged state).
     """
@@ -323,18 +332,36 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     active = np.empty(m, dtype=np.bool_)
     held = np.zeros(m, dtype=np.bool_)
     last = np.empty(m)
+    wg = np.empty(m)
     for g in range(k):
         values = ga[g]
         frg = gf[g]
         a_min = g_min[g]
         a_max = g_max[g]
-        s_f = 0.0
-        s_a = 0.0
-        for j in range(m):
-            s_f += frg[j]
-            s_a += values[j]
-        phi_q = (s_f - s_a) / m
-        phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[g], phi_q)
+        weighted = False
+        if use_weights:
+            for j in range(m):
+                wg[j] = weights[groups[g, j]]
+                if wg[j] != 1.0:
+                    weighted = True
+        if not weighted:
+            s_f = 0.0
+            s_a = 0.0
+            for j in range(m):
+                s_f += frg[j]
+                s_a += values[j]
+            phi_q = (s_f - s_a) / m
+            phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[g], phi_q, float(m))
+        else:
+            # Weighted eq. 70: the quadratic part's minimiser and slope use the weights.
+            w_sum = 0.0
+            for j in range(m):
+                w_sum += wg[j]
+            s_w = 0.0
+            for j in range(m):
+                s_w += wg[j] * (frg[j] - values[j])
+            phi_q = s_w / w_sum
+            phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, 0.0, phi_q, w_sum)
         out[2 * n + k + g] = phi_t - phi_q
         base_lo = -f_max - a_min
         base_hi = f_max - a_max
@@ -369,7 +396,8 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
                 if held[j]:
                     n_held += 1
             found, phi, used = _solve_group(values, frg, active, held, n_held, lock_sign[g], lock_rev[g], phi_t, lo,
-                                            hi, base_lo, base_hi, t, f_min, tau, eps, power_on, margin, last)
+                                            hi, base_lo, base_hi, t, f_min, tau, eps, power_on, margin, last,
+                                            weighted, wg)
             if used < tau_used:
                 tau_used = used
             if not found and n_held > 0:
@@ -474,7 +502,7 @@ def warm_up() -> None:
     out = np.empty(2 * n + 2 * 2 + 4)
     locked = np.empty(n, dtype=np.bool_)
     globals()["allocate_groups"](np.ones(n), np.ones(n), groups, np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(2),
-                                 np.ones(n), np.zeros(n, dtype=np.bool_), False, 0.0,
+                                 np.ones(n), np.zeros(n, dtype=np.bool_), False, np.ones(n), False, 0.0,
                                  np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0]), out, locked)
     ones = np.ones(n)
     globals()["rate_prelude"](np.zeros(3), np.zeros(3), ones, ones, ones, np.ones(3), np.ones((3, n)), np.ones((3, n)),

@@ -331,8 +331,8 @@ class ControlAllocator:
             # First call after reset: the directions of rotation are those of the current thrusts.
             self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
             self._signs_known = True
-        if self._kernel is not None and tracking_weight is None:
-            result = self._allocate_kernel(a_arr, f_arr, t, open_loop)
+        if self._kernel is not None:
+            result = self._allocate_kernel(a_arr, f_arr, t, open_loop, tracking_weight)
             if result is not None:
                 return result
         if self._groups is not None:
@@ -380,10 +380,17 @@ class ControlAllocator:
             tau_used,
         )
 
-    def _allocate_kernel(self, a_arr: np.ndarray, f_arr: np.ndarray, t: float, open_loop) -> AllocationResult | None:
-        """The unweighted call through the compiled _allocate_groups; None (nothing changed) when open-loop
+    def _allocate_kernel(self, a_arr: np.ndarray, f_arr: np.ndarray, t: float, open_loop,
+                         tracking_weight=None) -> AllocationResult | None:
+        """The call through the compiled _allocate_groups; None (nothing changed) when open-loop
         rotors leave a group without a bias: the caller then runs the reference (:meth:`_allocate_held`)."""
         hard = open_loop is not None and True in open_loop
+        if tracking_weight is None:
+            weights = self._no_signs
+        else:
+            weights = np.array([float(x) for x in tracking_weight])
+            if weights.shape != self._shape:
+                return None    # the reference reports it
         if t < self._lock_cache_until and not self._lock_stale:
             pass
         else:
@@ -397,7 +404,8 @@ class ControlAllocator:
         status = self._kernel(
             a_arr, f_arr, self._kernel_groups, self._lock_sign_arr, self._lock_rev_arr, np.array(self._offsets),
             np.array(self._last_sign) if self._drag_margin > 0.0 else self._no_signs,
-            np.array(open_loop, dtype=bool) if hard else self._no_hard, hard, t, self._kernel_constants, out, locked)
+            np.array(open_loop, dtype=bool) if hard else self._no_hard, hard,
+            weights, tracking_weight is not None, t, self._kernel_constants, out, locked)
         if status != _kernels.OK:
             return None
         values = out.tolist()

@@ -43,19 +43,30 @@ def _same_state(py, k):
     assert py._offsets == k._offsets
 
 
-def _run_pair(vehicle, commands, dt, open_loop_below_N=0.0, **options):
+def _run_pair(vehicle, commands, dt, open_loop_below_N=0.0, weight_below_N=0.0, **options):
     py = ControlAllocator(vehicle, use_kernel=False, **options)
     kn = ControlAllocator(vehicle, **options)
     assert py._kernel is None and kn._kernel is not None
     f_py = np.zeros(vehicle.rotor_count)
     f_k = np.zeros(vehicle.rotor_count)
-    stats = {"saturated": 0, "locked": 0, "shrunk": 0, "reversals": 0, "open_loop": 0}
+    stats = {"saturated": 0, "locked": 0, "shrunk": 0, "reversals": 0, "open_loop": 0, "weighted": 0}
     last = None
     for step, w in enumerate(commands):
         t = step * dt
         # The rate loop's open-loop band: rotors whose last thrust is small (§III-B).
         band = [abs(x) < open_loop_below_N for x in f_py.tolist()] if open_loop_below_N > 0.0 else None
-        if band is not None and True in band:
+        weights = None
+        if weight_below_N > 0.0:
+            # The rate loop's tracking of uncontrolled rotors: a large eq. 70 weight on the slow ones.
+            weights = [20.0 if abs(x) < weight_below_N else 1.0 for x in f_py.tolist()]
+            if 20.0 in weights:
+                stats["weighted"] += 1
+        if weights is not None:
+            r_py = py.allocate(w, f_py, t, open_loop=band if band is not None and True in band else None,
+                               tracking_weight=weights)
+            r_k = kn.allocate(w, f_k, t, open_loop=band if band is not None and True in band else None,
+                              tracking_weight=np.array(weights))
+        elif band is not None and True in band:
             stats["open_loop"] += 1
             r_py = py.allocate(w, f_py, t, open_loop=band)
             r_k = kn.allocate(w, f_k, t, open_loop=list(band))
@@ -126,6 +137,21 @@ def test_open_loop_hold_identical(cube, options):
     assert stats["open_loop"] > 500
     assert stats["locked"] > 100
     assert stats["shrunk"] > 5
+
+
+@pytest.mark.parametrize("open_loop_below_N", [0.0, 2.0])
+def test_tracking_weights_identical(cube, open_loop_below_N):
+    rng = np.random.default_rng(8)
+    points = _random_wrenches(cube, rng, 30, scale_max=1.3)
+    commands = []
+    for a, b in zip(points, points[1:]):
+        for s in np.linspace(0.0, 1.0, 50, endpoint=False):
+            commands.append((1.0 - s) * a + s * b)
+    commands += _random_wrenches(cube, rng, 1000)
+    stats = _run_pair(cube, commands, DT_S, open_loop_below_N=open_loop_below_N, weight_below_N=1.0,
+                      reversal_drag_margin_N=0.15)
+    assert stats["weighted"] > 300
+    assert stats["locked"] > 100
 
 
 def test_boundary_saturation_uses_reference(cube):
