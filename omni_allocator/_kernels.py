@@ -34,7 +34,7 @@ C_F_MIN, C_F_MAX, C_C_POW, C_C_QUAD, C_TAU, C_EPS, C_SPREAD_OK, C_SPREAD_PAPER, 
 C_SIZE = 11
 
 # status codes of the kernel
-OK, GIVE_UP = 0, 1
+OK, GIVE_UP, NOT_FINITE = 0, 1, 2
 
 LOAD_ERROR = ""
 _LOADED = False
@@ -270,8 +270,10 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     ``hard`` (n,) bools, used if ``use_hard``: the open-loop rotors whose locks are never released.
     ``weights`` (n,), used if ``use_weights``: the eq. 70 tracking weights (a group whose weights are all 1
     takes the unweighted path, as the reference).
-    ``c``: the constants, see ``C_*``.  Returns OK, or GIVE_UP when they leave some group without a bias (``out`` is then incomplete:
-    the caller runs the reference, which scales the command, from the unchanged state).
+    ``c``: the constants, see ``C_*``.  Returns OK; NOT_FINITE if an entry of ``a_all`` or ``f_all`` is not
+    finite (nothing done: the reference names the argument); GIVE_UP when the open-loop rotors leave some
+    group without a bias (``out`` is then incomplete: the caller runs the reference, which scales the
+    command, from the unchanged state).
     """
     f_min = c[C_F_MIN]
     f_max = c[C_F_MAX]
@@ -287,6 +289,9 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     k = groups.shape[0]
     m = groups.shape[1]
     n = a_all.shape[0]
+    for i in range(n):
+        if not (math.isfinite(a_all[i]) and math.isfinite(f_all[i])):
+            return NOT_FINITE
     ga = np.empty((k, m))
     gf = np.empty((k, m))
     g_min = np.empty(k)
@@ -432,25 +437,38 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     return OK
 
 
-def rate_prelude(omega_cmd, omega, speeds, last_speed_cmd, last_thrust, j, momentum, spin, k, use_momentum, limit,
-                 hold, redistribution, lead_k, use_lead, torque, unc, band):  # pragma: no cover (compiled)
+# indices into the rate prelude's constants vector
+R_JX, R_JY, R_JZ, R_K, R_MOMENTUM, R_LIMIT, R_HOLD, R_REDISTRIBUTION, R_LEAD_K, R_LEAD = range(10)
+R_SIZE = 10
+
+
+def rate_prelude(omega_cmd, omega, speeds, last_speed_cmd, last_thrust, rc, momentum, spin, torque,
+                 flags):  # pragma: no cover (compiled)
     """The cascaded rate loop's tick before the allocator (omni_allocator.rate.OnboardRateLoop.step).
 
-    Eq. 68 (as AngularVelocityController.torque_tuple: ``j`` the inertia diagonal, the rotor momentum ``momentum`` (3, n)
+    Eq. 68 (as AngularVelocityController.torque_tuple, with the rotor momentum ``momentum`` (3, n)
     = J_rot h_i n_i), the uncontrolled/open-loop flags (as OnboardRateLoop._uncontrolled) and the
-    rotor-momentum lead with ``spin`` (3, n), ``lead_k`` = 1/T.  Into ``torque`` (3), ``unc`` and
-    ``band`` (n); returns False (outputs incomplete) when the torque is not finite.
+    rotor-momentum lead with ``spin`` (3, n); constants ``rc`` see ``R_*`` (R_LEAD_K = 1/T).  Into
+    ``torque`` (3) and ``flags`` (2 n: uncontrolled, then open-loop band); returns False (outputs
+    incomplete) when the torque is not finite.
     """
     n = speeds.shape[0]
+    k = rc[R_K]
+    use_momentum = rc[R_MOMENTUM] != 0.0
+    limit = rc[R_LIMIT]
+    hold = rc[R_HOLD]
+    redistribution = rc[R_REDISTRIBUTION] != 0.0
+    lead_k = rc[R_LEAD_K]
+    use_lead = rc[R_LEAD] != 0.0
     cx = omega_cmd[0]
     cy = omega_cmd[1]
     cz = omega_cmd[2]
     wx = omega[0]
     wy = omega[1]
     wz = omega[2]
-    jxx = j[0]
-    jyy = j[1]
-    jzz = j[2]
+    jxx = rc[R_JX]
+    jyy = rc[R_JY]
+    jzz = rc[R_JZ]
     lx = jxx * wx
     ly = jyy * wy
     lz = jzz * wz
@@ -473,14 +491,14 @@ def rate_prelude(omega_cmd, omega, speeds, last_speed_cmd, last_thrust, j, momen
         return False
     for i in range(n):
         w = speeds[i]
-        band[i] = -hold < w and w < hold
+        flags[n + i] = -hold < w and w < hold
         if redistribution:
-            unc[i] = (-limit < w and w < limit) or w * last_thrust[i] < 0.0
+            flags[i] = (-limit < w and w < limit) or w * last_thrust[i] < 0.0
         else:
-            unc[i] = False
+            flags[i] = False
     if use_lead:
         for i in range(n):
-            if not unc[i]:
+            if not flags[i]:
                 d = (last_speed_cmd[i] - speeds[i]) * lead_k
                 tx += spin[0, i] * d
                 ty += spin[1, i] * d
@@ -505,9 +523,8 @@ def warm_up() -> None:
                                  np.ones(n), np.zeros(n, dtype=np.bool_), False, np.ones(n), False, 0.0,
                                  np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0]), out, locked)
     ones = np.ones(n)
-    globals()["rate_prelude"](np.zeros(3), np.zeros(3), ones, ones, ones, np.ones(3), np.ones((3, n)), np.ones((3, n)),
-                              1.0, True, 1.0, 1.0, True, 1.0, True, np.empty(3), np.empty(n, dtype=np.bool_),
-                              np.empty(n, dtype=np.bool_))
+    globals()["rate_prelude"](np.zeros(3), np.zeros(3), ones, ones, ones, np.ones(R_SIZE), np.ones((3, n)),
+                              np.ones((3, n)), np.empty(3), np.empty(2 * n, dtype=np.bool_))
 
 
 def load_rate_prelude():

@@ -305,6 +305,13 @@ class ControlAllocator:
         f_arr = rotor_thrust
         if type(f_arr) is not np.ndarray or f_arr.dtype is not _FLOAT64 or f_arr.shape != self._shape:
             f_arr = self._array(f_arr, self._n, "rotor_thrust")
+        if self._kernel is not None and self._signs_known and type(t) is float and t - t == 0.0 \
+                and t >= self._last_t:
+            # Compiled path: it checks that B^+ v and the thrusts are finite itself; on anything unusual
+            # (None) the checks below run and name the bad argument.
+            result = self._allocate_kernel(self._pinv_eff @ w, f_arr, t, open_loop, tracking_weight)
+            if result is not None:
+                return result
         f_rot = f_arr.tolist()
         total = sum(f_rot)
         if not total - total == 0.0:

@@ -222,7 +222,7 @@ class OnboardRateLoop:
         if law == "cascaded" and type(self.rate_controller) is AngularVelocityController:
             self._prelude = _kernels.load_rate_prelude()
         self._spin_c = np.ascontiguousarray(self._spin)
-        self._j_arr = np.array(self.rate_controller._j)
+        self._prelude_key = None
         self._torque_out = np.empty(3)
         margin = self.params.reversal_drag_margin_N
         params = getattr(allocator, "params", None)
@@ -333,24 +333,42 @@ class OnboardRateLoop:
     def _compiled_prelude(self, prelude, omega_cmd, omega_meas, rotor_speed_meas, speeds):
         """:meth:`_python_prelude` for the cascaded law through the compiled kernel (same floats)."""
         p = self.params
-        n = self.vehicle.rotor_count
-        unc_arr = np.empty(n, dtype=bool)
-        band_arr = np.empty(n, dtype=bool)
         rc = self.rate_controller
-        lead = p.reaction_lead_s
+        key = self._prelude_key
+        if key is None or key[0] is not p or key[1] is not rc._gains or key[2] != rc.k:
+            self._prelude_constants = self._make_prelude_constants()
+        n = self.vehicle.rotor_count
+        flags = np.empty(2 * n, dtype=bool)
         ok = prelude(omega_cmd, omega_meas, rotor_speed_meas, self._last_speed_cmd_arr, self._last_thrust_array,
-                     self._j_arr, rc._momentum_map, self._spin_c, rc.k, bool(rc.gains.rotor_momentum),
-                     p.uncontrolled_speed_ratio * self._w_lim, p.hold_speed_ratio * self._w_lim,
-                     bool(p.reversal_redistribution), 1.0 / lead if lead > 0.0 else 0.0, lead > 0.0,
-                     self._torque_out, unc_arr, band_arr)
+                     self._prelude_constants, rc._momentum_map, self._spin_c, self._torque_out, flags)
         if not ok:
             # Not finite: the reference raises the same ValueError.
             return self._python_prelude(0.0, omega_cmd, omega_meas, speeds, 0.0, None)
-        self._open_loop = band_arr.tolist()
-        unc = unc_arr.tolist()
+        values = flags.tolist()
+        unc = values[:n]
+        self._open_loop = values[n:]
         self.uncontrolled = unc
         tx, ty, tz = self._torque_out.tolist()
         return tx, ty, tz, unc
+
+    def _make_prelude_constants(self) -> np.ndarray:
+        """The constants of the compiled prelude (omni_allocator._kernels.R_*), cached per params and gains."""
+        from omni_allocator import _kernels as k
+
+        p = self.params
+        rc = self.rate_controller
+        c = np.zeros(k.R_SIZE)
+        c[k.R_JX], c[k.R_JY], c[k.R_JZ] = rc._j
+        c[k.R_K] = rc.k
+        c[k.R_MOMENTUM] = 1.0 if rc.gains.rotor_momentum else 0.0
+        c[k.R_LIMIT] = p.uncontrolled_speed_ratio * self._w_lim
+        c[k.R_HOLD] = p.hold_speed_ratio * self._w_lim
+        c[k.R_REDISTRIBUTION] = 1.0 if p.reversal_redistribution else 0.0
+        lead = p.reaction_lead_s
+        c[k.R_LEAD_K] = 1.0 / lead if lead > 0.0 else 0.0
+        c[k.R_LEAD] = 1.0 if lead > 0.0 else 0.0
+        self._prelude_key = (p, rc._gains, rc.k)
+        return c
 
     def _python_prelude(self, t, omega_cmd, omega_meas, speeds, dt, attitude):
         """Eq. 68 (or the geometric moment), the uncontrolled rotors and the reaction lead: (tx, ty, tz, unc)."""

@@ -154,6 +154,23 @@ def test_tracking_weights_identical(cube, open_loop_below_N):
     assert stats["locked"] > 100
 
 
+def test_bad_inputs_named_with_kernel(cube):
+    allocator = ControlAllocator(cube)
+    assert allocator._kernel is not None
+    hover = np.array([0.0, 0.0, 20.0, 0.0, 0.0, 0.0])
+    f = allocator.allocate(hover, np.zeros(8), 0.0).rotor_thrust
+    with pytest.raises(ValueError, match="wrench_cmd"):
+        allocator.allocate(np.array([0.0, np.nan, 20.0, 0.0, 0.0, 0.0]), f, 0.002)
+    with pytest.raises(ValueError, match="rotor_thrust"):
+        allocator.allocate(hover, np.where(np.arange(8) == 3, np.inf, f), 0.002)
+    with pytest.raises(ValueError, match="before the previous call"):
+        allocator.allocate(hover, f, -1.0)
+    # The failed calls left the state alone: the next call equals the reference's.
+    reference = ControlAllocator(cube, use_kernel=False)
+    reference.allocate(hover, np.zeros(8), 0.0)
+    _same(reference.allocate(hover, f, 0.002), allocator.allocate(hover, f, 0.002))
+
+
 def test_boundary_saturation_uses_reference(cube):
     allocator = ControlAllocator(cube, saturation="boundary")
     assert allocator._kernel is None
