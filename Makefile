@@ -77,8 +77,9 @@ $(PROJECT_STAMP): $(ROS_STAMP)
 	# MAVProxy is the independent MAVLink peer of the link tests; its declared GUI
 	# dependencies (about 1 GB) are not needed headless, hence --no-deps.
 	$(PIP) install -q --no-deps mavproxy pyserial
-	# Compile the plant's numba kernel once now, not on the plant node's first start.
+	# Compile the numba kernels (plant, allocator) once now, not on the nodes' first start.
 	$(VPY) -c "import omni_sim._kernels as k; k.load()"
+	$(VPY) -c "import omni_allocator._kernels as k; k.load()"
 	# socat makes the pseudo-terminal pair of the serial-radio test; as root, from Debian.
 	command -v socat >/dev/null || { [ "$$(id -u)" = 0 ] && (apt-get update -qq && apt-get install -y -qq socat) >/dev/null 2>&1; } || echo "make install: socat not installed; the serial-radio test will be skipped"
 	@rm -f $(STAMPS)/project-* && touch $@
