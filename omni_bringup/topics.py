@@ -57,10 +57,16 @@ class Topic:
 
     @property
     def depth(self) -> int:
-        # One second of history: in lockstep a reader (recorder) whose endpoint matches late
-        # still gets the run from its first sample (transient local), and a 160 ms machine stall
-        # (ros-wheels notes) never overflows it.
-        return max(10, int(self.rate_hz * 1.0)) if self.rate_hz else 10
+        # LOCKSTEP_HISTORY_S of history: in lockstep a reader (recorder, monitor) whose endpoint
+        # matches late still gets the run from its first sample (transient local), and a 160 ms
+        # machine stall (ros-wheels notes) never overflows it.
+        return max(10, int(self.rate_hz * LOCKSTEP_HISTORY_S)) if self.rate_hz else 10
+
+
+# Seconds of history a lockstep publisher keeps for readers that match late.  On a fresh
+# checkout (no bytecode yet) the first graph's outside readers were seen to match about 1.2 s
+# after the plant started: 1 s of history lost their first samples.
+LOCKSTEP_HISTORY_S = 5.0
 
 
 TOPICS: dict[str, Topic] = {

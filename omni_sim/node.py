@@ -242,6 +242,9 @@ class PlantNode(Node):
             present = {name for name, namespace in self.get_node_names_and_namespaces()
                        if namespace.rstrip("/") in (ns, "")}
             missing += [f"node {n}" for n in wanted if n not in present]
+            # A node being visible is not its readers being there: wait until each also reads the clock.
+            clock_readers = {info.node_name for info in self.get_subscriptions_info_by_topic(self.pub_clock.topic_name)}
+            missing += [f"{self.pub_clock.topic_name} <- {n}" for n in wanted if n in present and n not in clock_readers]
         if not missing and self._connected_at is None:
             self._connected_at = time.monotonic()
         if missing or time.monotonic() - self._connected_at < self.node_params.start_settle_s:
