@@ -290,7 +290,10 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
                         sub.callback(msg)
                     fed[conn.topic] += 1
                     if has_timers:
-                        executor.spin_once(timeout_sec=0.0)
+                        # Several zero-timeout spins: a sim-time timer made due by this clock
+                        # message must fire before the next one, or rclpy skips the tick.
+                        for _ in range(3):
+                            executor.spin_once(timeout_sec=0.0)
             if has_timers:
                 # A timer made ready by the last clock message may not have been picked up by
                 # the zero-timeout spin above; let ready work drain before comparing.
