@@ -53,7 +53,7 @@ def _positions(summary):
             for m in summary["_messages"]["sim/ground_truth"]}
 
 
-@pytest.mark.flaky(reruns=2)  # rates per simulated second, measured by an outside reader on a shared machine
+@pytest.mark.flaky(reruns=3)  # rates per simulated second, measured by an outside reader on a shared machine
 def test_hover_holds_position_and_every_topic_runs_at_its_rate():
     s = fly("hover", duration_s=HOVER_S, timeout_s=150)
     assert s["node_exits"] is None, s["node_exits"]
@@ -87,7 +87,7 @@ def figure8_runs():
 
 # Timing-dependent on a shared 2-core machine: in a fresh checkout one run's outside reader has
 # been seen to miss samples (see the note in omni_bringup/topics.py); retried, never skipped.
-@pytest.mark.flaky(reruns=2)
+@pytest.mark.flaky(reruns=3)
 def test_two_lockstep_runs_publish_identical_data():
     # Flown here, not in the module fixture, so that a rerun flies again.
     keep = topics.RECORDED

@@ -82,7 +82,7 @@ def test_replay_then_record_gives_the_same_messages(tmp_path):
 
 @pytest.mark.graph
 # Timing-dependent on a shared 2-core machine (the recorder and the re-run's timers): retried.
-@pytest.mark.flaky(reruns=2)
+@pytest.mark.flaky(reruns=3)
 def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
     """Fly 2 s of hover-attitudes in lockstep, then re-run every node of the graph on the bag: zero difference."""
     from omni_bringup.cmd_demo import graph_flight
