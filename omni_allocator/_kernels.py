@@ -19,9 +19,10 @@ Output layout of ``out`` (float64, size 2 n + 2 k + 4)::
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
+
+from omni_model.jit import compile_kernels
 
 # The same constants as omni_allocator.allocation (kept equal by a test).
 ROOT_STEP_TOL_N = 1e-11
@@ -36,7 +37,7 @@ C_SIZE = 11
 # status codes of the kernel
 OK, GIVE_UP, NOT_FINITE = 0, 1, 2
 
-LOAD_ERROR = ""
+LOAD_ERROR: str | None = None
 _LOADED = False
 _KERNEL = None
 _RATE: dict = {}
@@ -540,28 +541,9 @@ def load():
     if _LOADED:
         return _KERNEL
     _LOADED = True
-    if os.environ.get("OMNI_ALLOC_NO_NUMBA", "") not in ("", "0"):
-        LOAD_ERROR = "disabled by OMNI_ALLOC_NO_NUMBA"
+    LOAD_ERROR = compile_kernels(globals(), _JITTED, "OMNI_ALLOC_NO_NUMBA", "allocator", warm_up)
+    if LOAD_ERROR is not None:
         return None
-    try:
-        import numba
-    except Exception as error:  # ImportError, or a broken llvmlite
-        LOAD_ERROR = f"numba not importable ({type(error).__name__}: {error})"
-        return None
-    namespace = globals()
-    python_functions = {name: namespace[name] for name in _JITTED}
-    errors = []
-    for cache in (True, False):
-        try:
-            jit = numba.njit(cache=cache, nogil=True)
-            for name, function in python_functions.items():
-                namespace[name] = jit(function)
-            warm_up()
-            _KERNEL = namespace["allocate_groups"]
-            _RATE["prelude"] = namespace["rate_prelude"]
-            return _KERNEL
-        except Exception as error:
-            errors.append(f"{type(error).__name__}: {error}")
-    namespace.update(python_functions)
-    LOAD_ERROR = "numba failed on the allocator kernel (" + "; ".join(errors) + ")"
-    return None
+    _KERNEL = globals()["allocate_groups"]
+    _RATE["prelude"] = globals()["rate_prelude"]
+    return _KERNEL

@@ -25,9 +25,10 @@ is stored in ``__pycache__`` so a fresh process only loads it (~0.1 s instead of
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
+
+from omni_model.jit import compile_kernels
 
 # numba is imported by load() only (the first Plant), so importing omni_sim.plant stays cheap
 # for the commands and nodes that never step a plant.
@@ -326,34 +327,11 @@ def load():
     if _LOADED:
         return _KERNEL
     _LOADED = True
-    if os.environ.get("OMNI_SIM_NO_NUMBA", "") not in ("", "0"):
-        LOAD_ERROR = "disabled by OMNI_SIM_NO_NUMBA"
+    LOAD_ERROR = compile_kernels(globals(), _JITTED, "OMNI_SIM_NO_NUMBA", "plant", warm_up)
+    if LOAD_ERROR is not None:
         return None
-    try:
-        import numba
-    except Exception as error:  # ImportError, or a broken llvmlite
-        LOAD_ERROR = f"numba not importable ({type(error).__name__}: {error})"
-        return None
-    namespace = globals()
-    python_functions = {name: namespace[name] for name in _JITTED}
-    errors = []
-    # With the on-disk cache first; where no cache directory is writable (a read-only install
-    # without a usable user cache) numba refuses to cache, so compile in memory instead.
-    for cache in (True, False):
-        try:
-            # Replace the module's plain functions by their dispatchers: plant_step calls _deriv and
-            # _motor_substep through the module globals, which numba resolves when it compiles.
-            jit = numba.njit(cache=cache, nogil=True)
-            for name, function in python_functions.items():
-                namespace[name] = jit(function)
-            warm_up()
-            _KERNEL = namespace["plant_step"]
-            return _KERNEL
-        except Exception as error:
-            errors.append(f"{type(error).__name__}: {error}")
-    namespace.update(python_functions)
-    LOAD_ERROR = "numba failed on the plant kernel (" + "; ".join(errors) + ")"
-    return None
+    _KERNEL = globals()["plant_step"]
+    return _KERNEL
 
 
 _JITTED = ("_deriv", "_motor_substep", "plant_step")
