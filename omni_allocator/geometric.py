@@ -112,16 +112,16 @@ class FilteredDerivative:
         return self._value
 
 
-class GeometricAttitudeController:
-    """Seed 003 eq. 10-11 (moment law); :meth:`moment` returns ``M_cmd`` in body axes (N m)."""
+class RotorLagCompensation:
+    """What the force law (eq. 9) and the moment law (eq. 11) share: their gains and ``x + alpha dx/dt``.
 
-    def __init__(self, inertia: np.ndarray, gains: GeometricGains | None = None) -> None:
-        self.inertia = np.asarray(inertia, dtype=float)
+    Both add ``alpha`` times the causal derivative of their desired value to cancel a
+    first-order rotor lag of time constant ``alpha``; both are PD laws without an integral.
+    """
+
+    def __init__(self, gains: GeometricGains | None = None) -> None:
         self._gains = gains or GeometricGains()
         self._derivative = FilteredDerivative(3, self._gains.derivative_filter_s)
-        self.e_R = np.zeros(3)
-        self.e_omega = np.zeros(3)
-        self.last_moment_desired = np.zeros(3)
 
     @property
     def gains(self) -> GeometricGains:
@@ -135,7 +135,23 @@ class GeometricAttitudeController:
         self._derivative.reset()
 
     def saturation_feedback(self, saturated: bool) -> None:
-        """No integral term in seed 003's PD law: nothing to freeze."""
+        """No integral term in seed 003's PD laws: nothing to freeze."""
+
+    def compensate(self, desired: np.ndarray, dt: float) -> np.ndarray:
+        """Eq. 9 / 11: ``desired + alpha d(desired)/dt`` (alpha = 0 with rotor compensation off)."""
+        rate = self._derivative.update(desired, dt)
+        return desired + self._gains.effective_alpha_s * rate
+
+
+class GeometricAttitudeController(RotorLagCompensation):
+    """Seed 003 eq. 10-11 (moment law); :meth:`moment` returns ``M_cmd`` in body axes (N m)."""
+
+    def __init__(self, inertia: np.ndarray, gains: GeometricGains | None = None) -> None:
+        super().__init__(gains)
+        self.inertia = np.asarray(inertia, dtype=float)
+        self.e_R = np.zeros(3)
+        self.e_omega = np.zeros(3)
+        self.last_moment_desired = np.zeros(3)
 
     def moment(self, q: np.ndarray, omega: np.ndarray, q_des: np.ndarray, omega_des: np.ndarray,
                omega_dot_des: np.ndarray, dt: float) -> np.ndarray:
@@ -156,5 +172,4 @@ class GeometricAttitudeController:
             - j @ (hat(omega) @ w_d_body - rt_rd @ omega_dot_des)
         )
         self.last_moment_desired = m_d
-        d_m = self._derivative.update(m_d, dt)
-        return m_d + g.effective_alpha_s * d_m
+        return self.compensate(m_d, dt)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from omni_model.integral import ClampedIntegral
 from omni_model.params import spec, validate
 from omni_model.rotation import quat_to_matrix
 from omni_model.state import Reference
@@ -51,8 +52,7 @@ class AttitudeController:
     """Eq. 65; ``update`` returns the commanded body angular velocity (rad/s)."""
 
     def __init__(self, gains: AttitudeGains | None = None) -> None:
-        self._integral = np.zeros(3)  # int sgn(q0) q~ dt, s (body axes)
-        self._saturated = False
+        self._integral = ClampedIntegral(3)  # int sgn(q0) q~ dt, s (body axes)
         self.set_gains(gains or AttitudeGains())
         self.last_error = np.array([1.0, 0.0, 0.0, 0.0])  # q_err of the last update (w, x, y, z)
 
@@ -64,27 +64,18 @@ class AttitudeController:
         """Replace the gains; eq. 66-67 are evaluated here, at once."""
         self._gains = gains
         self.k_p, self.k_i = gains.pi()
-        self._clamp_integral()
+        self._integral.set_limit(self.k_i, gains.integral_limit_rad_s)
 
     def reset(self) -> None:
-        self._integral[:] = 0.0
-        self._saturated = False
+        self._integral.reset()
 
     def saturation_feedback(self, saturated: bool) -> None:
         """Freeze the integral while the allocator reports saturation (anti-windup)."""
-        self._saturated = bool(saturated)
+        self._integral.freeze(saturated)
 
     @property
     def integral(self) -> np.ndarray:
-        return self._integral.copy()
-
-    def _clamp_integral(self) -> None:
-        limit = self._gains.integral_limit_rad_s
-        if limit <= 0.0:
-            self._integral[:] = 0.0
-            return
-        bound = limit / self.k_i
-        np.clip(self._integral, -bound, bound, out=self._integral)
+        return self._integral.value
 
     def update(self, q: np.ndarray, ref: Reference, dt: float) -> np.ndarray:
         """Eq. 65 for the attitude ``q`` (w, x, y, z body -> world) and the reference ``ref``."""
@@ -104,8 +95,6 @@ class AttitudeController:
         )
         self.last_error = q_err
         e = shortest_error_vector(q_err)
-        if not self._saturated:
-            self._integral += e * dt
-            self._clamp_integral()
+        integral = self._integral.integrate(e, dt)  # frozen while the allocator saturates
         feed_forward = quat_to_matrix(q_err) @ ref.angular_velocity_rad_s  # R(q_err)^-1 omega_des
-        return self.k_p * e + self.k_i * self._integral + feed_forward
+        return self.k_p * e + self.k_i * integral + feed_forward

@@ -11,38 +11,23 @@ import math
 
 import numpy as np
 
-from omni_allocator.geometric import FilteredDerivative, GeometricGains
+from omni_allocator.geometric import GeometricGains, RotorLagCompensation
 from omni_model.rotation import quat_to_matrix
 from omni_model.state import Reference, RigidBodyState
 from omni_position_ctrl.position import check_dt
 
 
-class GeometricPositionController:
+class GeometricPositionController(RotorLagCompensation):
     """Eq. 8-9; ``update`` returns the body-frame force command (N)."""
 
     def __init__(self, gains: GeometricGains | None = None, mass_kg: float = 1.0, gravity_m_s2: float = 9.81) -> None:
         if not (math.isfinite(mass_kg) and mass_kg > 0.0):
             raise ValueError(f"mass_kg = {mass_kg!r} must be > 0")
+        super().__init__(gains)
         self.mass_kg = float(mass_kg)
         self.gravity_m_s2 = float(gravity_m_s2)
-        self._gains = gains or GeometricGains()
-        self._derivative = FilteredDerivative(3, self._gains.derivative_filter_s)
         self.last_force_desired = np.zeros(3)
         self.last_acceleration_world = np.zeros(3)
-
-    @property
-    def gains(self) -> GeometricGains:
-        return self._gains
-
-    def set_gains(self, gains: GeometricGains) -> None:
-        self._gains = gains
-        self._derivative.tau_s = gains.derivative_filter_s
-
-    def reset(self) -> None:
-        self._derivative.reset()
-
-    def saturation_feedback(self, saturated: bool) -> None:
-        """PD law without integral: nothing to freeze."""
 
     def update(self, state: RigidBodyState, ref: Reference, dt: float) -> np.ndarray:
         dt = check_dt(dt, "GeometricPositionController.update")
@@ -55,5 +40,4 @@ class GeometricPositionController:
         self.last_acceleration_world = force_world / m
         f_d = quat_to_matrix(state.quaternion).T @ force_world
         self.last_force_desired = f_d
-        d_f = self._derivative.update(f_d, dt)
-        return f_d + g.effective_alpha_s * d_f
+        return self.compensate(f_d, dt)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from omni_model.integral import ClampedIntegral
 from omni_model.params import spec, validate
 from omni_model.rotation import quat_to_matrix
 from omni_model.state import Reference, RigidBodyState
@@ -63,8 +64,7 @@ class PositionController:
             raise ValueError(f"gravity_m_s2 = {gravity_m_s2!r} must be >= 0")
         self.mass_kg = float(mass_kg)
         self.gravity_m_s2 = float(gravity_m_s2)
-        self._integral = np.zeros(3)  # int p_err dt, m s (world frame)
-        self._saturated = False
+        self._integral = ClampedIntegral(3)  # int p_err dt, m s (world frame)
         self.set_gains(gains or PositionGains())
         # Last commanded acceleration (world, m/s^2, incl. g), for observers and logs.
         self.last_acceleration_world = np.zeros(3)
@@ -77,38 +77,26 @@ class PositionController:
         """Replace the gains; eq. 58-60 are evaluated here, at once."""
         self._gains = gains
         self.k_p, self.k_i, self.k_d = gains.pid()
-        self._clamp_integral()
+        self._integral.set_limit(self.k_i, gains.integral_limit_m_s2)
 
     def reset(self) -> None:
-        self._integral[:] = 0.0
-        self._saturated = False
+        self._integral.reset()
 
     def saturation_feedback(self, saturated: bool) -> None:
         """The allocator reports whether the last command saturated: freeze the integral while it does."""
-        self._saturated = bool(saturated)
+        self._integral.freeze(saturated)
 
     @property
     def integral(self) -> np.ndarray:
-        return self._integral.copy()
-
-    def _clamp_integral(self) -> None:
-        limit = self._gains.integral_limit_m_s2
-        if self.k_i <= 0.0 or limit <= 0.0:
-            self._integral[:] = 0.0
-            return
-        bound = limit / self.k_i
-        np.clip(self._integral, -bound, bound, out=self._integral)
+        return self._integral.value
 
     def update(self, state: RigidBodyState, ref: Reference, dt: float) -> np.ndarray:
         """Eq. 57: ``f_cmd = m R(q) (k_p e + k_i int e + k_d de + a_des + g)``, body frame, N."""
         dt = check_dt(dt, "PositionController.update")
         p_err = ref.position_m - state.position_m
         v_err = ref.velocity_m_s - state.velocity_m_s
-        if not self._saturated:
-            # Anti-windup: integrate only while the allocator can deliver the command.
-            self._integral += p_err * dt
-            self._clamp_integral()
-        acc = self.k_p * p_err + self.k_i * self._integral + self.k_d * v_err + ref.acceleration_m_s2
+        integral = self._integral.integrate(p_err, dt)  # frozen while the allocator saturates
+        acc = self.k_p * p_err + self.k_i * integral + self.k_d * v_err + ref.acceleration_m_s2
         acc = acc + np.array([0.0, 0.0, self.gravity_m_s2])  # the paper's +g of eq. 57 (z up)
         self.last_acceleration_world = acc
         r_bw = quat_to_matrix(state.quaternion)
