@@ -9,9 +9,10 @@ scenario's reference, the rate of every topic (by stamps, i.e. per simulated sec
 loop's counters and the real-time factor.  :func:`fly` is what the graph tests call.
 
 ``--link mavlink [--fc-url URL]``: the flight goes through the MAVLink link instead
-(:func:`omni_mavlink.launch.run`: offboard nodes -> mavlink_bridge -> link_emulator -> fc_endpoint,
-realtime, ``--rate-factor`` to slow the vehicle down); the summary is the RMSE of ``sim/ground_truth``
-against the scenario.  With ``--fc-url`` it flies the real vehicle for ``--start-delay`` + the scenario.
+(:func:`omni_mavlink.launch.run`: offboard nodes -> mavlink_bridge -> link_emulator -> fc_endpoint;
+in sim lockstep by default -- the endpoint advances simulation time as the graph answers and applies
+the 29 ms link latency in simulation time -- or ``--wall-clock`` / ``--rate-factor``); the summary is
+the RMSE of ``sim/ground_truth`` against the scenario (and the wall time).  With ``--fc-url`` it flies the real vehicle for ``--start-delay`` + the scenario.
 """
 
 from __future__ import annotations
@@ -291,7 +292,7 @@ def _fly_link(args: argparse.Namespace) -> int:
 
         largs.domain_id = free_domain_id()  # a simulated flight is isolated, as fly() does for topics
     if args.fc_url:  # a real vehicle: the flight lasts the start delay + the scenario (wall time)
-        wall = float(args.start_delay) + float(args.duration or make_scenario(args.scenario).duration_s) + 1.0
+        wall = link_launch.start_delay(args) + float(args.duration or make_scenario(args.scenario).duration_s) + 1.0
     else:  # sim: until the ground-truth monitor has seen the whole scenario (guarded by --timeout)
         wall = float(args.timeout)
     quiet = args.quiet or args.json
@@ -302,7 +303,15 @@ def _fly_link(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
     elif "rmse_position_m" in summary:
-        print(f"[omni] {args.scenario} over MAVLink: RMSE position {summary['rmse_position_m'] * 1e3:.1f} mm (max "
-              f"{summary['max_position_error_m'] * 1e3:.1f} mm), attitude "
-              f"{np.degrees(summary['rmse_attitude_rad']):.2f} deg over {summary.get('t_max_s', 0):.1f} s")
+        clock = "lockstep" if summary.get("lockstep") else f"wall clock x {args.rate_factor:g}"
+        print(f"[omni] {args.scenario} over MAVLink ({clock}): RMSE position {summary['rmse_position_m'] * 1e3:.1f} mm "
+              f"(max {summary['max_position_error_m'] * 1e3:.1f} mm), attitude "
+              f"{np.degrees(summary['rmse_attitude_rad']):.2f} deg over {summary.get('t_max_s', 0):.1f} s; "
+              f"{summary.get('wall_s')} s wall")
+        fc = summary.get("fc_status") or {}
+        if summary.get("lockstep") and fc:
+            lk = fc.get("lockstep", {})
+            print(f"[omni] fc_endpoint: {fc.get('setpoints', 0)} setpoints applied, {fc.get('lost_setpoints', 0)} "
+                  f"lost ({lk.get('lost_seen', 0)} seen, {lk.get('lost_timeout', 0)} after the wait), "
+                  f"{fc.get('failsafes', 0)} failsafes, {fc.get('rtf')}x real time")
     return code

@@ -8,7 +8,8 @@ input.
 ``--link topics`` (default): the six-node graph, everything on ROS topics.
 ``--link mavlink``: the offboard nodes talk to the flight computer over MAVLink 2
 (:mod:`omni_mavlink.launch`): without ``--fc-url`` the whole loop flies in sim through
-mavlink_bridge -> link_emulator -> fc_endpoint (FC rate loop + plant), realtime; with
+mavlink_bridge -> link_emulator -> fc_endpoint (FC rate loop + plant), lockstep by default
+(``--wall-clock`` / ``--rate-factor``: on wall time); with
 ``--fc-url URL`` the offboard nodes and the bridge go to the external flight computer at URL
 (``udpout:HOST:PORT``, ``udpin:HOST:PORT``, ``serial:DEVICE[:BAUD]``), on wall time.
 """
@@ -60,6 +61,9 @@ def check_link_arguments(args: argparse.Namespace) -> None:
         parse_url(args.fc_url)  # LinkError (a ValueError) names the URL and the valid forms
     if args.rate_factor <= 0 or args.rate_factor > 1:
         raise ValueError(f"--rate-factor {args.rate_factor:g} outside (0, 1]")
+    from omni_mavlink import launch as link_launch
+
+    link_launch.lockstep(args)  # --lockstep with --fc-url or --rate-factor: a ValueError naming both
 
 
 def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean stop as Ctrl-C
@@ -111,8 +115,9 @@ def _run_link(args: argparse.Namespace) -> int:
     from omni_mavlink import launch as link_launch
 
     where = f"flight computer at {args.fc_url}" if args.fc_url else "emulated flight computer (fc_endpoint)"
+    clock = "lockstep" if link_launch.lockstep(args) else f"wall clock, rate factor {args.rate_factor:g}"
     print(f"[omni] launching the offboard graph in {args.namespace} over MAVLink to the {where} "
-          f"(realtime, scenario {args.scenario}, rate factor {args.rate_factor:g})", flush=True)
+          f"({clock}, scenario {args.scenario})", flush=True)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         return link_launch.run(args)

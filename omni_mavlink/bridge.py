@@ -43,6 +43,7 @@ from omni_mavlink import frames
 from omni_mavlink import protocol as P
 
 PROFILES = ("rates_thrust_body", "px4_attitude_thrust_body")
+SETPOINT_TIMES = ("wall", "stamp")
 
 # Sequence states, in order.
 WAITING = "waiting_heartbeat"
@@ -85,10 +86,15 @@ class BridgeParams:
     refusal_retry_s: float = spec("after a refusal, ask again after this long", "s", 0.1, 3600.0, default=5.0)
     auto_offboard: bool = spec("request OFFBOARD and arm once setpoints stream", "", default=True)
     auto_arm: bool = spec("arm after OFFBOARD is accepted", "", default=True)
+    setpoint_time: str = spec("time_boot_ms of SET_ATTITUDE_TARGET: wall (ms since the bridge started) | stamp (the "
+                              "command's stamp in ms, sim time; every command is sent at once, so a lockstep "
+                              "fc_endpoint can place each on the offboard tick it answers)", "", default="wall")
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
             raise ParameterError(f"mavlink.profile = {self.profile!r}; valid: {', '.join(PROFILES)}")
+        if self.setpoint_time not in SETPOINT_TIMES:
+            raise ParameterError(f"mavlink.setpoint_time = {self.setpoint_time!r}; valid: {', '.join(SETPOINT_TIMES)}")
         validate(self, "mavlink.")
 
 
@@ -158,10 +164,14 @@ class OffboardBridge:
         self._last_streaming = False
         self._new_command = False
         self._last_sp_t = -math.inf
+        self._cmd_stamp_s: float | None = None
 
     # -- inputs from the stack ------------------------------------------------------------------
-    def set_rates_thrust(self, t: float, thrust_body_N, omega_cmd_rad_s=None) -> bool:
-        """cmd/thrust (body FLU, N) and cmd/angular_velocity (body FLU, rad/s); False if not finite."""
+    def set_rates_thrust(self, t: float, thrust_body_N, omega_cmd_rad_s=None, stamp_s: float | None = None) -> bool:
+        """cmd/thrust (body FLU, N) and cmd/angular_velocity (body FLU, rad/s); False if not finite.
+
+        ``stamp_s``: the commands' stamp (sim time), sent as time_boot_ms with ``setpoint_time: stamp``.
+        """
         thrust = np.asarray(thrust_body_N, dtype=float)
         if thrust.shape != (3,) or not np.all(np.isfinite(thrust)):
             return False
@@ -174,6 +184,7 @@ class OffboardBridge:
             self._fresh_since = float(t)
         self._thrust_flu = thrust.copy()
         self._cmd_t = float(t)
+        self._cmd_stamp_s = None if stamp_s is None else float(stamp_s)
         self._new_command = True
         return True
 
@@ -328,7 +339,9 @@ class OffboardBridge:
             # A new command goes out at once (no added sampling delay), the grid keeps the stream alive
             # at setpoint_rate_hz; never faster than twice that rate (radio budget).
             period = 1.0 / p.setpoint_rate_hz
-            if t >= self._next_sp or (self._new_command and t - self._last_sp_t >= 0.5 * period):
+            # With setpoint_time stamp every command goes out (a lockstep FC waits for each one).
+            burst_ok = p.setpoint_time == "stamp" or t - self._last_sp_t >= 0.5 * period
+            if t >= self._next_sp or (self._new_command and burst_ok):
                 self._next_sp = t + period if self._new_command else _advance(self._next_sp, t, period)
                 self._new_command = False
                 sp = self._setpoint_message(t)
@@ -387,8 +400,12 @@ class OffboardBridge:
             q = [float(x) for x in frames.quat_enu_flu_to_ned_frd(self._q_sp)]
             rates = np.zeros(3)
         self.counters["setpoints_sent"] += 1
+        if self.params.setpoint_time == "stamp" and self._cmd_stamp_s is not None:
+            boot_ms = int(round(max(0.0, self._cmd_stamp_s) * 1000.0)) & 0xFFFFFFFF
+        else:
+            boot_ms = self._boot_ms(t)
         return self.mod.MAVLink_set_attitude_target_message(
-            self._boot_ms(t), self.params.target_system, self.params.target_component, mask, q,
+            boot_ms, self.params.target_system, self.params.target_component, mask, q,
             float(rates[0]), float(rates[1]), float(rates[2]), collective, [float(x) for x in thrust_body])
 
     def _odometry_message(self, t: float) -> Any | None:

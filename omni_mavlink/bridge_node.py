@@ -13,7 +13,9 @@ Parameters: ``mavlink.*`` (BridgeParams; ``thrust_scale_N`` defaults to the vehi
 frames.default_thrust_scale), ``link.*`` (url, signing key file, pose source, connect timeout).  A bad
 URL, port or key file stops the node at start with one line naming it (exit 2); a flight computer
 that does not answer is reported every ``link.connect_timeout_s`` (the node keeps trying, it never
-takes the graph down).  Wall time: the link is real time whatever the graph's clock.
+takes the graph down).  Wall time: the link is real time whatever the graph's clock; with
+``mavlink.setpoint_time: stamp`` each setpoint carries its command's stamp (sim time) in time_boot_ms
+and every command pair is sent (what a lockstep ``fc_endpoint`` needs, docs/mavlink.md).
 """
 
 from __future__ import annotations
@@ -73,8 +75,8 @@ class MavlinkBridgeNode(Node):
         key = load_signing_key(lp.signing_key_file) if lp.signing_key_file else None
         self.io = BridgeIO(lp.url, bridge_params, signing_key=key)
         self.bridge = self.io.bridge
-        self._thrust: tuple[float, np.ndarray] | None = None
-        self._omega: tuple[float, np.ndarray] | None = None
+        self._thrusts: dict[float, np.ndarray] = {}  # stamp -> command, until its pair arrives
+        self._omegas: dict[float, np.ndarray] = {}
         self._last_paired = -math.inf
         self._started = time.monotonic()
         self._last_silence_report = self._started
@@ -118,22 +120,31 @@ class MavlinkBridgeNode(Node):
             self.get_logger().warning(f"non-finite {which} command dropped", throttle_duration_sec=1.0)
             return
         stamp, v = decoded
-        if which == "thrust":
-            self._thrust = (stamp, v)
-        else:
-            self._omega = (stamp, v)
-        if self._thrust is None or self._omega is None:
+        # Pair by stamp, not by arrival: DDS delivers the two topics independently, so under load a
+        # thrust of the next tick can arrive before this tick's angular velocity.
+        mine, other = (self._thrusts, self._omegas) if which == "thrust" else (self._omegas, self._thrusts)
+        mine[stamp] = v
+        match = next((s for s in other if abs(s - stamp) <= self.link_params.pair_window_s), None)
+        for d in (self._thrusts, self._omegas):
+            while len(d) > 16:
+                d.pop(next(iter(d)))
+        if match is None:
             return
-        if abs(self._thrust[0] - self._omega[0]) <= self.link_params.pair_window_s and \
-                self._thrust[0] != self._last_paired:
-            self._last_paired = self._thrust[0]
-            now = time.monotonic()
-            if self._references:
-                q = self._reference_for(self._thrust[0])
-                if q is not None:
-                    self.bridge.set_attitude_setpoint(q)
-            self.bridge.set_rates_thrust(now, self._thrust[1], self._omega[1])
-            self._poll(now)  # send at once: no sampling delay added to the loop's latency
+        t_stamp = stamp if which == "thrust" else match
+        thrust = mine.pop(stamp) if which == "thrust" else other.pop(match)
+        omega = other.pop(match) if which == "thrust" else mine.pop(stamp)
+        if t_stamp == self._last_paired:
+            return
+        if t_stamp < self._last_paired and self.bridge.params.setpoint_time != "stamp":
+            return  # on wall time an older pair would replace the newer command
+        self._last_paired = max(self._last_paired, t_stamp)
+        now = time.monotonic()
+        if self._references:
+            q = self._reference_for(t_stamp)
+            if q is not None:
+                self.bridge.set_attitude_setpoint(q)
+        self.bridge.set_rates_thrust(now, thrust, omega, stamp_s=t_stamp)
+        self._poll(now)  # send at once: no sampling delay added to the loop's latency
 
     def _on_pose(self, msg) -> None:
         decoded = convert.pose_from_msg(msg)

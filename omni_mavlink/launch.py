@@ -3,10 +3,11 @@
 For cmd_launch (owned by the graph engineer) this module offers:
 
 * :func:`add_arguments(parser)` -- the link options (``--fc-url``, ``--link-transport``, ``--link-latency``,
-  ``--link-loss``, ``--link-baud``, ``--signing-key``, ``--mavlink-profile``, ``--start-delay``);
+  ``--link-loss``, ``--link-baud``, ``--signing-key``, ``--mavlink-profile``, ``--start-delay``,
+  ``--lockstep`` / ``--wall-clock``, ``--rate-factor``);
 * :func:`graph_options(args)` -- keyword arguments for :class:`omni_bringup.graph.Graph`: the offboard
-  nodes only (mocap_bridge, trajectory, position_controller, attitude_controller), realtime, and the
-  per-node overrides of link mode;
+  nodes only (mocap_bridge, trajectory, position_controller, attitude_controller), lockstep or
+  realtime (:func:`lockstep`), and the per-node overrides of link mode;
 * :func:`processes(args)` -> list of :class:`LinkProcess` (name, argv): what to start besides the graph;
 * :func:`run(args)` -- all of it supervised (start, wait, stop on Ctrl-C or ``--duration``), printing
   a summary (figure RMSE from ``sim/ground_truth`` in sim).
@@ -17,6 +18,14 @@ asked for (UDP, or a serial pseudo-terminal pair made with socat), and the ``mav
 Default latency: the profile's ``latency_s - mocap_delay_s`` (29 ms for ``paper``), so pose capture to
 command on board is the paper's 39 ms.  The trajectory starts ``--start-delay`` s after the clock (the
 vehicle is armed and hovering by then).
+
+Clock in sim (:func:`lockstep`): **lockstep** by default -- the offboard nodes run in lockstep and
+``fc_endpoint --lockstep`` advances simulation time only as their answers come over the link (every
+SET_ATTITUDE_TARGET carries its command's stamp, ``mavlink.setpoint_time: stamp``, and acts
+``--link-latency`` after its offboard tick, in simulation time; the emulator adds no latency, only loss
+and baud rate), so a loaded machine slows the flight down instead of changing it.  ``--wall-clock`` (or
+``--rate-factor`` < 1): the endpoint follows the wall clock and the emulator delays the frames, as a
+real vehicle and radio do.
 
 With ``--fc-url URL``: only the bridge node towards the real flight computer at URL, the graph on wall
 time (no ``/clock``); poses from a real mocap source (``-p mocap_bridge.source=qtm`` etc.).
@@ -39,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 OFFBOARD_NODES = ("mocap_bridge", "trajectory", "position_controller", "attitude_controller")
+MONITOR_NODE = "link_flight_monitor"  # scores sim/ground_truth; a lockstep fc_endpoint waits for it
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -62,10 +72,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (both ends)")
     g.add_argument("--mavlink-profile", choices=("rates_thrust_body", "px4_attitude_thrust_body"),
                    default="rates_thrust_body")
-    g.add_argument("--start-delay", type=float, default=8.0, help="s of sim time before the trajectory starts")
+    g.add_argument("--start-delay", type=float, default=None,
+                   help="s of sim time before the trajectory starts (default 3 in lockstep, 8 on wall time)")
+    clock = g.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="link_lockstep", action="store_true", default=None,
+                       help="sim (default there): fc_endpoint advances simulation time only as the offboard graph "
+                            "answers; the latency is applied in simulation time (the emulator adds none)")
+    clock.add_argument("--wall-clock", dest="link_lockstep", action="store_false",
+                       help="sim on wall time (as a real vehicle): fc_endpoint follows the monotonic clock x "
+                            "--rate-factor, the emulator delays frames by the latency")
     g.add_argument("--rate-factor", type=float, default=1.0,
-                   help="sim seconds per wall second of the emulated vehicle (< 1 on a busy machine); the "
-                        "emulated latency is scaled so that it stays --link-latency in sim time")
+                   help="wall-clock mode: sim seconds per wall second of the emulated vehicle (< 1 on a busy "
+                        "machine); the emulated latency is scaled so that it stays --link-latency in sim time")
+
+
+def lockstep(args: Any) -> bool:
+    """Whether the link flight runs lockstep: asked for, else in sim unless --rate-factor/--wall-clock say wall.
+
+    Raises ValueError for --lockstep with --fc-url (a real vehicle is wall time) or with --rate-factor.
+    """
+    asked = getattr(args, "link_lockstep", None)
+    factor = float(getattr(args, "rate_factor", 1.0) or 1.0)
+    if getattr(args, "fc_url", None):
+        if asked:
+            raise ValueError(f"--lockstep with --fc-url {args.fc_url}: a real flight computer runs on wall time")
+        return False
+    if asked and factor != 1.0:
+        raise ValueError(f"--lockstep with --rate-factor {factor:g}: the rate factor is for --wall-clock")
+    return factor == 1.0 if asked is None else bool(asked)
+
+
+def start_delay(args: Any) -> float:
+    """--start-delay, or its default: 3 s in lockstep (armed ~1.5 s in), 8 s on wall time."""
+    value = getattr(args, "start_delay", None)
+    if value is not None:
+        return float(value)
+    return 3.0 if lockstep(args) else 8.0
 
 
 def _free_udp_port() -> int:
@@ -84,8 +126,8 @@ def _latency(args: Any) -> float:
 
 
 def graph_options(args: Any) -> dict[str, Any]:
-    """Keyword arguments for omni_bringup.graph.Graph in link mode."""
-    overrides: dict[str, dict[str, Any]] = {"trajectory": {"start_time_s": float(args.start_delay)}}
+    """Keyword arguments for omni_bringup.graph.Graph in link mode (lockstep or realtime offboard nodes)."""
+    overrides: dict[str, dict[str, Any]] = {"trajectory": {"start_time_s": start_delay(args)}}
     if getattr(args, "fc_url", None):
         # No /clock from a real vehicle: wall time, and the trajectory starts --start-delay s after the
         # trajectory node's start (start_mode node_start; its clock reads epoch seconds).
@@ -94,7 +136,8 @@ def graph_options(args: Any) -> dict[str, Any]:
             overrides.setdefault(node, {})["use_sim_time"] = False
     else:
         overrides["mocap_bridge"] = {"observer.prediction_horizon_s": _latency(args)}
-    return {"nodes": OFFBOARD_NODES, "time_mode": "realtime", "overrides": overrides}
+    return {"nodes": OFFBOARD_NODES, "time_mode": "lockstep" if lockstep(args) else "realtime",
+            "overrides": overrides}
 
 
 def overrides_params_file(overrides: dict[str, dict[str, Any]], scenario: str) -> str:
@@ -143,11 +186,17 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
         if args.signing_key:
             fc += ["--signing-key", args.signing_key]
         factor = float(getattr(args, "rate_factor", 1.0) or 1.0)
+        lock = lockstep(args)
         if factor != 1.0:
             fc += ["--rate-factor", repr(factor)]
+        if lock:
+            # The latency is the FC's, in sim time: a tick's command acts _latency after the tick (the
+            # observer's horizon is the same value); the monitor must read the ground truth from t = 0.
+            fc += ["--lockstep", "--command-delay", repr(_latency(args)), "--wait-for-nodes", MONITOR_NODE]
         out.append(LinkProcess("fc_endpoint", fc))
+        emu_latency = 0.0 if lock else _latency(args) / factor
         emu = [py, "-m", "omni_mavlink.link_emulator", "--b", f"udpout:127.0.0.1:{fc_port}",
-               "--latency", repr(_latency(args) / factor), "--loss", repr(args.link_loss), "--baud", repr(args.link_baud)]
+               "--latency", repr(emu_latency), "--loss", repr(args.link_loss), "--baud", repr(args.link_baud)]
         setup: list[list[str]] = []
         if args.link_transport == "serial":
             if shutil.which("socat") is None:
@@ -171,6 +220,13 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
             bridge_params += ["-p", f"mavlink.pre_stream_s:={1.0 / factor!r}",
                               "-p", f"mavlink.input_timeout_s:={0.2 / factor!r}",
                               "-p", f"mavlink.heartbeat_timeout_s:={2.5 / factor!r}"]
+        if lock:
+            # Each command pair goes out with its stamp as time_boot_ms (the FC places it by that).  The
+            # FC's heartbeat and ACKs come in its sim time, which may run slower than the wall clock: the
+            # bridge's wall-time link-loss and staleness limits are widened; a refused OFFBOARD (the FC
+            # counts its 0.5 s of streaming in sim time) is asked again after 1 s instead of 5.
+            bridge_params += ["-p", "mavlink.setpoint_time:=stamp", "-p", "mavlink.heartbeat_timeout_s:=30.0",
+                              "-p", "mavlink.input_timeout_s:=5.0", "-p", "mavlink.refusal_retry_s:=1.0"]
         if args.link_baud and args.link_baud < 200_000:
             # A radio: keep the uplink inside its budget (setpoints only; our FC needs no odometry).
             bridge_params += ["-p", "mavlink.odometry_rate_hz:=0.0"]
@@ -243,7 +299,7 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
         # Sim: stop at the end of the flight (the monitor says so); this is only the guard against a stall.
         from omni_position_ctrl.trajectory import make_scenario
 
-        flight_s = float(args.start_delay) + make_scenario(getattr(args, "scenario", "figure8") or "figure8").duration_s
+        flight_s = start_delay(args) + make_scenario(getattr(args, "scenario", "figure8") or "figure8").duration_s
         duration_s = 60.0 + 3.0 * flight_s / float(getattr(args, "rate_factor", 1.0) or 1.0)
     if args.fc_url:
         from omni_mavlink.link import parse_url
@@ -255,6 +311,7 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
             raise ValueError(f"-p {node}.{next(iter(values))}: node {node!r} does not run in link mode; "
                              f"offboard nodes: {', '.join(OFFBOARD_NODES)}")
         opts["overrides"].setdefault(node, {}).update(values)
+    lock = lockstep(args)
     link_procs = processes(args)
     # One mechanism for every per-node value (scenario, start, observer horizon, -p NODE.PARAM=V): the
     # Graph writes them into a /**/<node> params file loaded after these (a bare -p would lose).
@@ -266,13 +323,14 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
     sup = _Supervisor(graph.env, output)
     monitor = None
     code = 0
+    t_launch = time.monotonic()
     try:
         for lp in link_procs:
             sup.start(lp)
         graph.start()
         if not args.fc_url:
             monitor = _TruthMonitor(graph.env, graph.namespace, getattr(args, "scenario", "figure8") or "figure8",
-                                    float(args.start_delay))
+                                    start_delay(args), lock)
         t0 = time.monotonic()
         while True:
             if graph.poll() or sup.exited():
@@ -292,12 +350,20 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
     finally:
         graph.stop()
         sup.stop()
+        wall_s = time.monotonic() - t_launch
         last = next((l for l in reversed(sup.lines.get("fc_endpoint", [])) if l.startswith('{"status"')), None)
         if last and output is not None:
             print(f"[omni] fc_endpoint at the end: {last}", file=output)
         if monitor is not None:
-            summary = monitor.summary()
+            import json
+
+            summary = dict(monitor.summary())
             monitor.close()
+            summary.update(lockstep=lock, wall_s=round(wall_s, 1), start_delay_s=start_delay(args))
+            try:
+                summary["fc_status"] = json.loads(last)["status"] if last else None
+            except (ValueError, KeyError):
+                summary["fc_status"] = None
             if output is not None:
                 for h in monitor.history[:-1]:
                     print(f"[omni] link flight so far: t {h.get('t_max_s', 0):.1f} s, error "
@@ -311,8 +377,10 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
 class _TruthMonitor:
     """Subscribes sim/ground_truth in a child process-free thread and scores it against the scenario."""
 
-    def __init__(self, env: dict[str, str], namespace: str, scenario: str, start_s: float) -> None:
-        self.script = [sys.executable, "-m", "omni_mavlink.launch", "--_monitor", namespace, scenario, repr(start_s)]
+    def __init__(self, env: dict[str, str], namespace: str, scenario: str, start_s: float,
+                 lockstep: bool = False) -> None:
+        self.script = [sys.executable, "-m", "omni_mavlink.launch", "--_monitor", namespace, scenario, repr(start_s),
+                       "lockstep" if lockstep else "wall"]
         from omni_bringup.graph import die_with_parent
 
         self.proc = subprocess.Popen(self.script, env=env, stdout=subprocess.PIPE, text=True, start_new_session=True,
@@ -348,7 +416,7 @@ class _TruthMonitor:
             self.proc.kill()
 
 
-def _monitor_main(namespace: str, scenario: str, start_s: float) -> int:
+def _monitor_main(namespace: str, scenario: str, start_s: float, clock: str = "wall") -> int:
     """Child process: RMSE of sim/ground_truth against the scenario over its duration (stdout JSON)."""
     import json
 
@@ -362,7 +430,7 @@ def _monitor_main(namespace: str, scenario: str, start_s: float) -> int:
 
     traj = make_scenario(scenario)
     rclpy.init()
-    node = rclpy.create_node("link_flight_monitor", namespace=namespace)
+    node = rclpy.create_node(MONITOR_NODE, namespace=namespace)
     errs: list[tuple[float, float, float]] = []
     closed: list[bool] = []
 
@@ -378,7 +446,8 @@ def _monitor_main(namespace: str, scenario: str, start_s: float) -> int:
                          rotation_angle(state.quaternion, ref.quaternion)))
 
     node.create_subscription(topics.msg_class(topics.topic("sim/ground_truth").msg_type), "sim/ground_truth",
-                             on_truth, qos_profile_sensor_data)
+                             on_truth, topics.subscriber_qos("sim/ground_truth", lockstep=True)
+                             if clock == "lockstep" else qos_profile_sensor_data)  # lockstep: lose nothing
 
     def report(complete: bool) -> None:
         if errs and not closed:
@@ -415,7 +484,7 @@ def _monitor_main(namespace: str, scenario: str, start_s: float) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--_monitor"]:
-        return _monitor_main(argv[1], argv[2], float(argv[3]))
+        return _monitor_main(argv[1], argv[2], float(argv[3]), *argv[4:5])
     parser = argparse.ArgumentParser(prog="omni-link", description="offboard graph over the MAVLink link")
     parser.add_argument("--scenario", default="figure8")
     parser.add_argument("--profile", default="paper")

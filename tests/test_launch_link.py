@@ -84,12 +84,39 @@ def test_link_mode_values_reach_the_nodes_through_the_file_loaded_last():
         assert Path(files[-1]).parent != Path(files[0]).parent  # the overrides file comes after the shipped ones
         assert "-p" not in argv
         values = _node_file(g, node)
-        assert values["time_mode"] == "realtime" and values["use_sim_time"] is True  # fc_endpoint's /clock
+        # In sim lockstep by default: fc_endpoint's /clock paces the nodes, which wait for their inputs.
+        assert values["time_mode"] == "lockstep" and values["use_sim_time"] is True
+    wall = _graph(_link_args("--link", "mavlink", "--scenario", "figure8", "--wall-clock"))
+    assert all(_node_file(wall, n)["time_mode"] == "realtime" for n in launch.OFFBOARD_NODES)
     traj = _node_file(g, "trajectory")
     assert traj["scenario"] == "figure8" and traj["start_time_s"] == 6.0 and "start_mode" not in traj
     # Pose capture to command on board = the paper's 39 ms: 10 ms mocap + 29 ms link; the observer
     # predicts over the link part.
     assert _node_file(g, "mocap_bridge")["observer.prediction_horizon_s"] == pytest.approx(0.029)
+
+
+def test_lockstep_link_processes_carry_the_latency_in_sim_time_not_in_the_emulator():
+    args = _link_args("--link", "mavlink", "--scenario", "figure8", "--link-loss", "0.01")
+    assert launch.lockstep(args) and launch.start_delay(args) == 3.0
+    fc, emu, bridge = launch.processes(args)
+    i = fc.argv.index("--command-delay")
+    assert "--lockstep" in fc.argv and float(fc.argv[i + 1]) == pytest.approx(0.029)  # 39 ms - 10 ms mocap
+    assert fc.argv[fc.argv.index("--wait-for-nodes") + 1] == launch.MONITOR_NODE
+    assert float(emu.argv[emu.argv.index("--latency") + 1]) == 0.0  # applied by the FC in sim time
+    assert float(emu.argv[emu.argv.index("--loss") + 1]) == 0.01
+    assert "mavlink.setpoint_time:=stamp" in bridge.argv
+    wall = _link_args("--link", "mavlink", "--wall-clock")
+    fc, emu, bridge = launch.processes(wall)
+    assert "--lockstep" not in fc.argv and float(emu.argv[emu.argv.index("--latency") + 1]) == pytest.approx(0.029)
+    assert not any("setpoint_time" in a for a in bridge.argv) and launch.start_delay(wall) == 8.0
+    assert not launch.lockstep(_link_args("--link", "mavlink", "--rate-factor", "0.5"))
+
+
+def test_lockstep_is_refused_with_a_real_flight_computer_or_a_rate_factor(capsys):
+    code, err = _omni(capsys, "launch", "--link", "mavlink", "--lockstep", "--fc-url", "udpout:127.0.0.1:14540")
+    assert code == 2 and "--lockstep" in err and "wall time" in err, err
+    code, err = _omni(capsys, "fly", "hover", "--link", "mavlink", "--lockstep", "--rate-factor", "0.5")
+    assert code == 2 and "--rate-factor 0.5" in err, err
 
 
 def test_with_an_external_flight_computer_the_graph_runs_on_wall_time_and_starts_at_node_start():

@@ -1,7 +1,8 @@
-"""`omni launch --link mavlink` in sim: offboard nodes -> mavlink_bridge -> link_emulator (29 ms) -> fc_endpoint.
+"""`omni launch --link mavlink --wall-clock` in sim: offboard nodes -> mavlink_bridge -> link_emulator (29 ms)
+-> fc_endpoint, on wall time.
 
-Real time on a shared machine: hover within 1 cm; the figure-of-eight comparison with the topics
-flight is done deterministically in test_mavlink_flight.py (the graph figures are in docs/mavlink.md).
+Real time on a shared machine: hover within 1 cm.  The figure of eight over the link (lockstep, the
+default in sim) against the topics graph is tests/test_mavlink_graph_figure8.py.
 """
 
 import argparse
@@ -28,7 +29,7 @@ def _args(**kw):
 
 
 def test_processes_for_link_mode():
-    args = _args(link_latency=0.039, link_loss=0.01)
+    args = _args(link_latency=0.039, link_loss=0.01, link_lockstep=False)  # wall clock: the emulator delays
     procs = launch.processes(args)
     assert [p.name for p in procs] == ["fc_endpoint", "link_emulator", "mavlink_bridge"]
     emu = procs[1].argv
@@ -41,9 +42,10 @@ def test_processes_for_link_mode():
     assert opts["nodes"] == launch.OFFBOARD_NODES and opts["time_mode"] == "realtime"
 
 
-def test_hover_through_the_whole_link_graph():
+def test_hover_through_the_whole_link_graph_on_wall_time():
+    """The wall-clock mode (a real vehicle's): fc_endpoint follows the monotonic clock, the emulator delays."""
     out = io.StringIO()
-    code = launch.run(_args(), duration_s=90.0, output=out)
+    code = launch.run(_args(link_lockstep=False), duration_s=90.0, output=out)
     text = out.getvalue()
     summary = launch.run.last_summary
     assert code == 0, text[-3000:]
