@@ -6,16 +6,57 @@ calling each other resolve the compiled versions) by numba dispatchers, first wi
 cache and then in memory (numba refuses to cache where no cache directory is writable), and
 ``warm_up`` runs them once so compile errors surface here.  If everything fails the Python
 functions are put back.
+
+``depends``: other source files whose compiled functions these kernels call (the onboard
+segment calls the plant and allocator kernels).  numba links the callees' machine code into
+the caller's cache entry but stamps that entry with the caller's own file only, so an edit of
+a callee would leave a stale cached caller; with ``depends`` the stamp covers those files too.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
-from typing import Callable
+from typing import Callable, Sequence
+
+_DEPENDS: dict[str, tuple[str, ...]] = {}   # caller source file -> the files it depends on
+_LOCATORS_INSTALLED = False
+
+
+def _install_dependency_locators() -> None:
+    """Put cache locators in front of numba's that stamp a registered file with its dependencies."""
+    global _LOCATORS_INSTALLED
+    if _LOCATORS_INSTALLED:
+        return
+    from numba.core import caching
+
+    def make(base):
+        class DependencyLocator(base):
+            def get_source_stamp(self):
+                stamps = [super().get_source_stamp()]
+                for path in _DEPENDS.get(os.path.abspath(self._py_file), ()):
+                    with open(path, "rb") as handle:
+                        stamps.append(hashlib.sha256(handle.read()).hexdigest())
+                return tuple(stamps)
+
+            @classmethod
+            def from_function(cls, py_func, py_file):
+                if os.path.abspath(py_file) not in _DEPENDS:
+                    return None
+                return super().from_function(py_func, py_file)
+
+        DependencyLocator.__name__ = "Dependency" + base.__name__
+        return DependencyLocator
+
+    bases = [getattr(caching, name) for name in ("UserProvidedCacheLocator", "InTreeCacheLocator",
+                                                 "UserWideCacheLocator") if hasattr(caching, name)]
+    impl = getattr(caching, "_CacheImpl", None) or caching.CacheImpl
+    impl._locator_classes = [make(base) for base in bases] + list(impl._locator_classes)
+    _LOCATORS_INSTALLED = True
 
 
 def compile_kernels(namespace: dict, names: tuple[str, ...], disable_env: str, what: str,
-                    warm_up: Callable[[], None]) -> str | None:
+                    warm_up: Callable[[], None], depends: Sequence[str] = ()) -> str | None:
     """Compile ``names`` in ``namespace``; None on success, else the reason it did not."""
     if os.environ.get(disable_env, "") not in ("", "0"):
         return f"disabled by {disable_env}"
@@ -23,9 +64,20 @@ def compile_kernels(namespace: dict, names: tuple[str, ...], disable_env: str, w
         import numba
     except Exception as error:  # ImportError, or a broken llvmlite
         return f"numba not importable ({type(error).__name__}: {error})"
+    if depends:
+        try:
+            _DEPENDS[os.path.abspath(namespace["__file__"])] = tuple(os.path.abspath(p) for p in depends)
+            _install_dependency_locators()
+        except Exception as error:   # a numba without these internals: no on-disk cache for this module
+            _DEPENDS.pop(os.path.abspath(namespace["__file__"]), None)
+            caches: tuple[bool, ...] = (False,)
+            errors = [f"dependency-aware cache unavailable ({type(error).__name__}: {error})"]
+        else:
+            caches, errors = (True, False), []
+    else:
+        caches, errors = (True, False), []
     python_functions = {name: namespace[name] for name in names}
-    errors = []
-    for cache in (True, False):
+    for cache in caches:
         try:
             jit = numba.njit(cache=cache, nogil=True)
             for name, function in python_functions.items():

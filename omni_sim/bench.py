@@ -11,8 +11,10 @@ reported separately: ``kernel_load_s`` (this process: numba import plus loading 
 a cold cache, compiling -- the kernel) and ``cold_start_s`` (a fresh process importing the
 plant and loading the kernel from the cache, what the ROS plant node pays at start).
 
-``--breakdown`` adds the CPU time per simulated ms of each part of the loop (plant, onboard
-rate loop + allocator, observer, sensors, offboard controllers, the runner's own bookkeeping),
+``--breakdown`` adds the CPU time per simulated ms of each part of the loop (the compiled onboard
+segment -- gyro, rate loop, allocator and plant between Python-level events, omni_sim._segment --,
+the ticks it hands to the Python rate loop + allocator and plant, observer, sensors, offboard
+controllers, the runner's own bookkeeping),
 measured with per-call timers that add ~0.3 us per call (so the total exceeds the plain run).
 """
 
@@ -115,7 +117,7 @@ def breakdown(scenario: str = "figure8", profile: str = "paper", duration_s: flo
 
     from omni_allocator import rate as rate_mod
     from omni_mocap_bridge import observer as obs_mod
-    from omni_sim import plant as plant_mod, runner as runner_mod, sensors as sens_mod
+    from omni_sim import _segment as segment_mod, plant as plant_mod, runner as runner_mod, sensors as sens_mod
 
     spent: collections.Counter = collections.Counter()
     patched = []
@@ -134,6 +136,7 @@ def breakdown(scenario: str = "figure8", profile: str = "paper", duration_s: flo
         setattr(owner, name, timed)
 
     wrap(plant_mod.Plant, "step", "plant")
+    wrap(segment_mod.OnboardSegment, "run", "onboard_segment_compiled")
     wrap(rate_mod.OnboardRateLoop, "step", "rate_loop_and_allocator")
     wrap(obs_mod.LuenbergerObserver, "update_pose", "observer_update")
     wrap(sens_mod.MocapSensor, "poll", "mocap")

@@ -41,8 +41,9 @@ from omni_model.vehicle import Vehicle
 from omni_position_ctrl.geometric import GeometricPositionController
 from omni_position_ctrl.position import PositionController, PositionGains
 from omni_position_ctrl.trajectory import Trajectory, make_scenario
-from omni_sim import metrics as metrics_mod
+from omni_sim import _segment, metrics as metrics_mod
 from omni_sim.plant import PAPER_THRUST_EFFICACY, PAPER_TORQUE_EFFICACY, Plant, PlantParams
+from omni_sim.sensors import BufferedNormals
 
 LAWS = ("cascaded", "geometric")
 
@@ -320,90 +321,137 @@ def run(config: SimConfig) -> SimResult:
     n_rate = n_ticks // div_rate + 1
     n_rec = n_ticks // div_rec + 1
     n = vehicle.rotor_count
-    rec_rate = {
-        "t": np.zeros(n_rate), "rotor_speed_cmd": np.zeros((n_rate, n)), "rotor_thrust_cmd": np.zeros((n_rate, n)),
-        "rotor_speed": np.zeros((n_rate, n)), "wrench_cmd": np.zeros((n_rate, 6)), "wrench_alloc": np.zeros((n_rate, 6)),
-        "bias": np.zeros((n_rate, max(1, len(init.bias)))), "saturated": np.zeros(n_rate, bool),
-        "reversal_locked": np.zeros((n_rate, n), bool), "hysteresis_s": np.zeros(n_rate),
-    }
+    n_groups = len(init.bias)
+    rate_cols = _segment.record_layout(n, n_groups)
     rec = {"t": np.zeros(n_rec), "p": np.zeros((n_rec, 3)), "q": np.zeros((n_rec, 4)), "p_ref": np.zeros((n_rec, 3)),
            "q_ref": np.zeros((n_rec, 4)), "omega": np.zeros((n_rec, 3)), "q_err": np.zeros((n_rec, 4))}
     i_rate = i_rec = 0
     pending: deque[tuple[float, OffboardCommand]] = deque()
     saturated_since_offboard = False
     diverged: Divergence | None = None
-    omega_meas = state.angular_velocity_rad_s
     # Ticks from each tick to the next event, periodic with the least common multiple of the periods.
     periods = (div_rate, div_mocap if mocap is not None else div_rate, div_off, div_rec)
     cycle = math.lcm(*periods)
     next_event = [_ticks_to_next_event(k, periods) for k in range(cycle)]
+    # Ticks with Python-level work: mocap, offboard, record (and a command reaching the vehicle).
+    python_periods = tuple(sorted({div_off, div_rec} | ({div_mocap} if mocap is not None else set())))
+    # The onboard side between those ticks: compiled (omni_sim._segment) when it covers this loop, else the
+    # Python loop below -- the same ticks, the same code for every tick the segment hands back.
+    normals = gyro.rng if gyro is not None else None
+    segment = None
+    if _segment.OnboardSegment.usable(plant, onboard) and (normals is None or isinstance(normals, BufferedNormals)):
+        segment = _segment.OnboardSegment(plant, onboard, gyro, normals, state, rotor_cmd, n_rate, div_rate,
+                                          next_event, base_dt, n_ticks)
+        state = segment.state       # views of the segment's buffer: current whenever Python looks
+        rec_rate = segment.rec
+    else:
+        rec_rate = np.zeros((n_rate, rate_cols["width"][0]))
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
     tick = 0
+    rate_done = False  # the rate tick at `tick` was flown by the Python path (the segment handed it back)
     try:
         while tick <= n_ticks:
             t = tick * base_dt
-            # -- sensors and offboard (the order within a tick: measure, then act) --
-            if tick % div_mocap == 0 and mocap is not None:
-                # Captures every 5 ms; the sensor releases each one mocap_delay_s later.
-                for s in mocap.poll(t, state.position_m, state.quaternion):
-                    offboard.on_pose(s.capture_time_s, s.position_m, s.quaternion)
-            if tick % div_off == 0:
-                offboard.saturation_feedback(saturated_since_offboard)
-                saturated_since_offboard = False
-                truth = state if profile.perfect_state else None
-                cmd = offboard.tick(t, trajectory, truth, div_off * base_dt)
-                if cmd is not None:
-                    pending.append((t + command_delay, cmd))
-            if tick % div_rec == 0:
-                ref = trajectory.sample(min(t, trajectory.duration_s))
-                _check(state, ref, t, config)
-                rec["t"][i_rec] = t
-                rec["p"][i_rec] = state.position_m
-                rec["q"][i_rec] = state.quaternion
-                rec["p_ref"][i_rec] = ref.position_m
-                rec["q_ref"][i_rec] = ref.quaternion
-                rec["omega"][i_rec] = state.angular_velocity_rad_s
-                i_rec += 1
-            # -- onboard 500 Hz --
-            if tick % div_rate == 0:
-                while pending and pending[0][0] <= t + 1e-9:
-                    _, cmd = pending.popleft()
-                    onboard.set_command(t, cmd.thrust_body_N, cmd.omega_cmd_rad_s)
-                    if cmd.attitude_setpoint is not None:
-                        onboard.set_attitude_setpoint(cmd.attitude_setpoint)
-                omega_meas = (state.angular_velocity_rad_s if gyro is None
-                              else gyro.measure(state.angular_velocity_rad_s))
-                attitude = state.quaternion if profile.perfect_state else None
-                result = onboard.step(t, omega_meas, state.rotor_speed_rad_s, rate_dt, attitude)
-                rotor_cmd = result.rotor_speed
-                saturated_since_offboard |= bool(result.saturated)
-                k = i_rate
-                rec_rate["t"][k] = t
-                rec_rate["rotor_speed_cmd"][k] = rotor_cmd
-                rec_rate["rotor_thrust_cmd"][k] = result.rotor_thrust
-                rec_rate["rotor_speed"][k] = state.rotor_speed_rad_s
-                rec_rate["wrench_cmd"][k] = onboard.last_wrench_cmd
-                rec_rate["wrench_alloc"][k] = result.wrench
-                if len(result.bias):
-                    rec_rate["bias"][k] = result.bias
-                rec_rate["saturated"][k] = result.saturated
-                rec_rate["reversal_locked"][k] = result.reversal_locked
-                rec_rate["hysteresis_s"][k] = result.hysteresis_s
-                i_rate += 1
-            if tick == n_ticks:
-                break
-            # -- plant up to the next event --
-            step_ticks = next_event[tick % cycle]
-            state = plant.step(state, rotor_cmd, step_ticks * base_dt)
-            tick += step_ticks
+            if not rate_done:
+                # -- sensors and offboard (the order within a tick: measure, then act) --
+                if tick % div_mocap == 0 and mocap is not None:
+                    # Captures every 5 ms; the sensor releases each one mocap_delay_s later.
+                    for s in mocap.poll(t, state.position_m, state.quaternion):
+                        offboard.on_pose(s.capture_time_s, s.position_m, s.quaternion)
+                if tick % div_off == 0:
+                    if segment is not None:
+                        saturated_since_offboard |= segment.take_saturated()
+                    offboard.saturation_feedback(saturated_since_offboard)
+                    saturated_since_offboard = False
+                    truth = None if not profile.perfect_state else (state if segment is None else state.copy())
+                    cmd = offboard.tick(t, trajectory, truth, div_off * base_dt)
+                    if cmd is not None:
+                        pending.append((t + command_delay, cmd))
+                if tick % div_rec == 0:
+                    ref = trajectory.sample(min(t, trajectory.duration_s))
+                    _check(state, ref, t, config)
+                    rec["t"][i_rec] = t
+                    rec["p"][i_rec] = state.position_m
+                    rec["q"][i_rec] = state.quaternion
+                    rec["p_ref"][i_rec] = ref.position_m
+                    rec["q_ref"][i_rec] = ref.quaternion
+                    rec["omega"][i_rec] = state.angular_velocity_rad_s
+                    i_rec += 1
+                if tick % div_rate == 0:
+                    while pending and pending[0][0] <= t + 1e-9:
+                        _, cmd = pending.popleft()
+                        onboard.set_command(t, cmd.thrust_body_N, cmd.omega_cmd_rad_s)
+                        if cmd.attitude_setpoint is not None:
+                            onboard.set_attitude_setpoint(cmd.attitude_setpoint)
+                        if segment is not None:
+                            segment.load_command()
+            end = _next_python_tick(tick, python_periods, pending, div_rate, base_dt)
+            if segment is not None:
+                # -- onboard 500 Hz and plant, compiled, up to the next Python-level tick --
+                tick, status = segment.run(tick, end, rate_done)
+                rate_done = False
+                if status == _segment.BAIL:
+                    # A tick the compiled tick does not cover: OnboardRateLoop.step flies it.
+                    t = tick * base_dt
+                    segment.store()
+                    attitude = state.quaternion.copy() if profile.perfect_state else None
+                    result = onboard.step(t, segment.gyro_reading(), state.rotor_speed_rad_s.copy(), rate_dt,
+                                          attitude)
+                    segment.cmd[:] = result.rotor_speed
+                    saturated_since_offboard |= bool(result.saturated)
+                    i_rate = segment.next_row()
+                    _segment.write_record_row(rec_rate, rate_cols, i_rate, t, result, onboard.last_wrench_cmd,
+                                              state.rotor_speed_rad_s)
+                    segment.load()
+                    rate_done = True
+                elif status == _segment.PLANT_BAD:
+                    plant.step(segment.final_state(t), segment.cmd, base_dt)   # raises the plant's error
+                    raise RuntimeError("the compiled plant refused a command the plant accepts")
+                elif status == _segment.DONE:
+                    break
+                continue
+            # -- onboard 500 Hz and plant, Python, up to the next Python-level tick --
+            while True:
+                if tick % div_rate == 0 and not rate_done:
+                    t = tick * base_dt
+                    omega_meas = (state.angular_velocity_rad_s if gyro is None
+                                  else gyro.measure(state.angular_velocity_rad_s))
+                    attitude = state.quaternion if profile.perfect_state else None
+                    result = onboard.step(t, omega_meas, state.rotor_speed_rad_s, rate_dt, attitude)
+                    rotor_cmd = result.rotor_speed
+                    saturated_since_offboard |= bool(result.saturated)
+                    _segment.write_record_row(rec_rate, rate_cols, i_rate, t, result, onboard.last_wrench_cmd,
+                                              state.rotor_speed_rad_s)
+                    i_rate += 1
+                rate_done = False
+                if tick == n_ticks:
+                    break
+                step_ticks = next_event[tick % cycle]
+                state = plant.step(state, rotor_cmd, step_ticks * base_dt)
+                tick += step_ticks
+                if tick >= end:
+                    break
+            if tick == n_ticks and not tick >= end:
+                break   # the last tick flown
     except Divergence as error:
         diverged = error
     wall = time.perf_counter() - wall0
     cpu = time.process_time() - cpu0
+    if segment is not None:
+        segment.store()
+        i_rate = segment.rows()
+        state = segment.final_state(tick * base_dt)
 
     record = {k: v[:i_rec] for k, v in rec.items()}
-    record.update({"rate_" + k: v[:i_rate] for k, v in rec_rate.items()})
+    for name, (a, b) in rate_cols.items():
+        if name == "width":
+            continue
+        column = rec_rate[:i_rate, a] if b == a + 1 and name in ("t", "saturated", "hysteresis_s") \
+            else rec_rate[:i_rate, a:b]
+        if name in ("saturated", "reversal_locked"):
+            column = column != 0.0
+        record["rate_" + name] = np.ascontiguousarray(column)
     sim_s = record["t"][-1] if i_rec else 0.0
     m = metrics_mod.summarize(record["t"], record["p_ref"], record["p"], record["q_ref"], record["q"],
                               record["rate_rotor_speed_cmd"], state.energy_J, wall, sim_s)
@@ -436,6 +484,19 @@ def _matrix(q: np.ndarray) -> np.ndarray:
 
 def _ticks_to_next_event(tick: int, periods: tuple[int, ...]) -> int:
     return min(p - tick % p for p in periods)
+
+
+def _next_python_tick(tick: int, periods: tuple[int, ...], pending, div_rate: int, base_dt: float) -> int:
+    """The next tick after ``tick`` with Python-level work: a multiple of ``periods`` or the first rate tick
+    at which the oldest pending command reaches the vehicle (the test of the loop, ``<= t + 1e-9``)."""
+    end = min((tick // p + 1) * p for p in periods)
+    if pending:
+        arrival = pending[0][0]
+        k = (tick // div_rate + 1) * div_rate
+        while k < end and not arrival <= k * base_dt + 1e-9:
+            k += div_rate
+        end = min(end, k)
+    return end
 
 
 def _check(state, ref: Reference, t: float, config: SimConfig) -> None:

@@ -174,6 +174,17 @@ class BufferedNormals:
         self._buffer = rng.standard_normal(self._block)
         self._next = 0
 
+    def reserve(self, size: int) -> None:
+        """Make sure the block holds the next ``size`` normals (refilled as :meth:`standard_normal` would).
+
+        For the compiled onboard segment (omni_sim._segment), which reads the gyro's normals from
+        the block at ``_next`` itself: the stream is the Generator's, whatever the block size.
+        """
+        start = self._next
+        if start + size > self._buffer.size:
+            self._buffer = np.concatenate((self._buffer[start:], self.rng.standard_normal(max(self._block, size))))
+            self._next = 0
+
     def standard_normal(self, size: int) -> np.ndarray:
         """The next ``size`` standard normals (a view of the block; blocks are never rewritten)."""
         start = self._next

@@ -218,21 +218,32 @@ def _run_scenario(runner, scenario, duration_s):
 def test_closed_loop_identical(monkeypatch, scenario, duration_s):
     from omni_allocator import rate
 
-    calls = {"compiled": 0}
+    calls = {"compiled": 0, "python_ticks": 0}
     compiled = rate.OnboardRateLoop._compiled_prelude
+    step = rate.OnboardRateLoop.step
 
     def counting(self, *args):
         calls["compiled"] += 1
         return compiled(self, *args)
 
+    def counting_step(self, *args, **kwargs):
+        calls["python_ticks"] += 1
+        return step(self, *args, **kwargs)
+
     rate.OnboardRateLoop._compiled_prelude = counting
+    rate.OnboardRateLoop.step = counting_step
     try:
         ref = _closed_loop(monkeypatch, False, scenario, duration_s)
         assert calls["compiled"] == 0
+        calls["python_ticks"] = 0
         fast = _closed_loop(monkeypatch, True, scenario, duration_s)
-        assert calls["compiled"] > 1000
+        # Compiled ticks: through the compiled prelude in OnboardRateLoop.step, or the whole tick in the
+        # runner's compiled onboard segment (omni_sim._segment; the ticks it does not hand to step()).
+        segment_ticks = len(fast["record.rate_t"]) - calls["python_ticks"]
+        assert calls["compiled"] + segment_ticks > 1000
     finally:
         rate.OnboardRateLoop._compiled_prelude = compiled
+        rate.OnboardRateLoop.step = step
     assert len(ref) == len(fast) > 0
     # The scenario exercises reversals (the tuned case of the hysteresis and the drag margin).
     assert ref["metrics.rotor_reversals"] > 0

@@ -1,0 +1,211 @@
+"""The onboard 500 Hz tick compiled whole: eq. 68 + flags + lead, then eq. 72-79 (omni_allocator.rate).
+
+:func:`onboard_tick` is one tick of :meth:`omni_allocator.rate.OnboardRateLoop.step` for its
+common case -- cascaded law, compiled prelude (``_kernels.rate_prelude``), fresh command, no
+uncontrolled rotor, the allocator's compiled groups kernel (``_kernels.allocate_groups``) --
+including the Python glue around those two kernels (the wrench, the open-loop band handed to
+the allocator as its hold, the lock set of eq. 71's hysteresis, the directions of rotation and
+reversal times, the last thrusts and speed commands).  It calls the very kernels the Python
+path calls and does the glue operation for operation like it, so both give the same floats.
+
+Every other tick (uncontrolled rotors and their redistribution, stale command or safe hold,
+a non-finite input, the allocator kernel's GIVE_UP, the first tick after a reset) is not done
+here: the tick returns BAIL *before changing anything* and the caller runs the Python path.
+
+The state it keeps is a flat float64 vector ``s`` (offsets from :func:`layout`): the loop's
+command and flags, the allocator's scalars, then per rotor the last thrusts and speed
+commands, the directions of rotation and reversal times, the per-group warm starts, and the
+outputs of the last tick.  :class:`omni_sim._segment.OnboardSegment` copies it from and to the
+Python objects when the path changes.
+
+Matrix products (B^+ v of eq. 73, B f of the reported wrench) use ``np.dot``, which calls the
+same BLAS routine as numpy's ``@`` (bit-for-bit on this stack; tests/test_segment.py compares
+whole closed-loop runs of both paths).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from omni_allocator import _kernels as ak
+from omni_model.jit import compile_kernels
+
+# scalar slots of the state vector
+S_THRUST_CMD = 0          # 3: the offboard thrust command (N, body)
+S_OMEGA_CMD = 3           # 3: the clipped rate command (rad/s)
+S_CMD_TIME = 6            # time of the last command (s)
+S_SAFE_HOLD = 7           # 1.0 while the loop holds (the Python path owns that state)
+S_PRIMED = 8              # 1.0 once a tick ran (last_result is not None)
+S_LAST_T = 9              # allocator: time of the last allocation
+S_LATEST_REV = 10         # allocator: latest reversal time
+S_SIGNS_KNOWN = 11        # allocator: directions of rotation known
+S_TICKS = 12              # ticks done here since the last sync
+S_DIRTY = 13              # 1.0: the Python objects are behind this vector
+S_SCALE = 14              # last tick: scale of the command (§V-G)
+S_SATURATED = 15          # last tick: saturated
+S_TAU = 16                # last tick: tau_hyst used
+S_ANY_LOCKED = 17         # last tick: some rotor locked
+S_SCALARS = 18
+
+# constants vector ``p`` of the tick (besides the prelude's and the allocator's own)
+P_TIMEOUT, P_HOLD_OPEN_LOOP, P_MARGIN, P_SIZE = 0, 1, 2, 3
+
+# status
+OK, BAIL = 0, 1
+
+
+def layout(n: int, k: int) -> dict[str, int]:
+    """Offsets of the per-rotor blocks in the state vector for ``n`` rotors in ``k`` groups."""
+    o = {}
+    at = S_SCALARS
+    for name, size in (("last_thrust", n), ("last_speed_cmd", n), ("last_sign", n), ("last_reversal", n),
+                       ("offsets", k), ("wrench_cmd", 6), ("wrench", 6), ("bias", k), ("locked", n),
+                       ("open_loop", n), ("speeds", n)):
+        o[name] = at
+        at += size
+    o["size"] = at
+    return o
+
+
+def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_eff, b_eff, lock_sign, lock_rev,
+                 flags, torque, out, locked, zeros_n, no_hard, weights):  # pragma: no cover (compiled)
+    """One tick at ``t`` from the gyro ``omega`` (3) and rotor ``speeds`` (n); OK (``s`` updated) or BAIL.
+
+    ``p``: P_* constants; ``rc``/``momentum``/``spin``: the prelude's (OnboardRateLoop._prelude_constants,
+    the rate controller's momentum map, J_rot h_i n_i); ``ac``/``groups``/``pinv_eff``/``b_eff``: the
+    allocator's kernel constants, groups and efficacy-scaled maps; the rest is scratch.
+    """
+    n = speeds.shape[0]
+    k = groups.shape[0]
+    m = groups.shape[1]
+    o_thrust = S_SCALARS
+    o_speed = o_thrust + n
+    o_sign = o_speed + n
+    o_rev = o_sign + n
+    o_off = o_rev + n
+    o_wcmd = o_off + k
+    o_wrench = o_wcmd + 6
+    o_bias = o_wrench + 6
+    o_locked = o_bias + k
+    o_open = o_locked + n
+    o_speeds = o_open + n
+    # OnboardRateLoop.step: a stale command (safe hold) and the first tick run the Python path.
+    if s[S_PRIMED] == 0.0 or s[S_SAFE_HOLD] != 0.0 or (t - s[S_CMD_TIME]) > p[P_TIMEOUT]:
+        return BAIL
+    last_thrust = s[o_thrust:o_thrust + n]
+    last_speed_cmd = s[o_speed:o_speed + n]
+    if not ak.rate_prelude(s[S_OMEGA_CMD:S_OMEGA_CMD + 3], omega, speeds, last_speed_cmd, last_thrust, rc, momentum,
+                           spin, torque, flags):
+        return BAIL                       # not finite: the Python path raises
+    for i in range(n):
+        if flags[i]:
+            return BAIL                   # an uncontrolled rotor: tracking weights and redistribution
+    hard = False
+    if p[P_HOLD_OPEN_LOOP] != 0.0:
+        for i in range(n):
+            if flags[n + i]:
+                hard = True
+    # ControlAllocator.allocate: the compiled path needs known directions and time not going back.
+    last_t = s[S_LAST_T]
+    if s[S_SIGNS_KNOWN] == 0.0 or not (t >= last_t):
+        return BAIL
+    wrench = np.empty(6)
+    wrench[0] = s[S_THRUST_CMD]
+    wrench[1] = s[S_THRUST_CMD + 1]
+    wrench[2] = s[S_THRUST_CMD + 2]
+    wrench[3] = torque[0]
+    wrench[4] = torque[1]
+    wrench[5] = torque[2]
+    a = np.dot(pinv_eff, wrench)          # eq. 73, efficacy-compensated
+    # The hysteresis locks (ControlAllocator._group_locks): rotors that reversed within tau_hyst.
+    tau = ac[ak.C_TAU]
+    for g in range(k):
+        for j in range(m):
+            i = groups[g, j]
+            sign = s[o_sign + i]
+            rev = s[o_rev + i]
+            if t - rev < tau and sign != 0.0:
+                lock_sign[g, j] = sign
+                lock_rev[g, j] = rev
+            else:
+                lock_sign[g, j] = 0.0
+                lock_rev[g, j] = 0.0
+    last_sign = s[o_sign:o_sign + n] if p[P_MARGIN] > 0.0 else zeros_n
+    status = ak.allocate_groups(a, last_thrust, groups, lock_sign, lock_rev, s[o_off:o_off + k], last_sign,
+                                flags[n:] if hard else no_hard, hard, weights, False, t, ac, out, locked)
+    if status != ak.OK:
+        return BAIL                       # not finite, or the open-loop hold needs the reference's scaling
+    # -- commit (ControlAllocator._allocate_kernel, then OnboardRateLoop._allocate_tick) --
+    for g in range(k):
+        s[o_off + g] = out[2 * n + k + g]
+    for i in range(n):
+        f = out[i]
+        if f == 0.0:
+            continue
+        sg = 1.0 if f > 0.0 else -1.0
+        if sg != s[o_sign + i]:
+            if s[o_sign + i] != 0.0:
+                s[o_rev + i] = t
+                s[S_LATEST_REV] = t
+            s[o_sign + i] = sg
+    s[S_LAST_T] = t
+    achieved = np.dot(b_eff, out[:n])
+    for i in range(n):
+        s[o_thrust + i] = out[i]
+        s[o_speed + i] = out[n + i]
+        s[o_open + i] = 1.0 if flags[n + i] else 0.0
+        s[o_speeds + i] = speeds[i]
+    for j in range(6):
+        s[o_wcmd + j] = wrench[j]
+        s[o_wrench + j] = achieved[j]
+    for g in range(k):
+        s[o_bias + g] = out[2 * n + g]
+    tail = 2 * n + 2 * k
+    any_locked = out[tail + 3] != 0.0
+    for i in range(n):
+        s[o_locked + i] = 1.0 if (any_locked and locked[i]) else 0.0
+    s[S_SATURATED] = out[tail]
+    s[S_SCALE] = out[tail + 1]
+    s[S_TAU] = out[tail + 2]
+    s[S_ANY_LOCKED] = 1.0 if any_locked else 0.0
+    s[S_TICKS] += 1.0
+    s[S_DIRTY] = 1.0
+    return OK
+
+
+_JITTED = ("onboard_tick",)
+LOAD_ERROR: str | None = None
+_LOADED = False
+_KERNEL = None
+
+
+def _warm_up() -> None:
+    n, k, m = 8, 2, 4
+    o = layout(n, k)
+    s = np.zeros(o["size"])
+    groups = np.array([[0, 1, 2, 3], [4, 5, 6, 7]], dtype=np.int64)
+    ac = np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0])
+    globals()["onboard_tick"](0.0, np.zeros(3), np.ones(n), s, np.zeros(P_SIZE), np.ones(ak.R_SIZE),
+                              np.ones((3, n)), np.ones((3, n)), ac, groups, np.ones((n, 6)), np.ones((6, n)),
+                              np.zeros((k, m)), np.zeros((k, m)), np.zeros(2 * n, dtype=np.bool_), np.empty(3),
+                              np.empty(2 * n + 2 * k + 4), np.empty(n, dtype=np.bool_), np.zeros(n),
+                              np.zeros(n, dtype=np.bool_), np.zeros(n))
+
+
+def load():
+    """The compiled :func:`onboard_tick`, or None (numba unavailable or OMNI_ALLOC_NO_NUMBA=1; LOAD_ERROR)."""
+    global _LOADED, _KERNEL, LOAD_ERROR
+    if _LOADED:
+        return _KERNEL
+    _LOADED = True
+    if ak.load() is None:
+        LOAD_ERROR = ak.LOAD_ERROR
+        return None
+    LOAD_ERROR = compile_kernels(globals(), _JITTED, "OMNI_ALLOC_NO_NUMBA", "onboard tick", _warm_up,
+                                 depends=(ak.__file__,))
+    if LOAD_ERROR is not None:
+        return None
+    _KERNEL = globals()["onboard_tick"]
+    return _KERNEL

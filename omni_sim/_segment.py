@@ -1,0 +1,421 @@
+"""The onboard part of the ROS-free loop between two Python-level events, compiled (omni_sim.runner).
+
+Between two events that need Python -- a mocap capture (5 ms), an offboard step (20 ms), a
+record sample (10 ms), a command reaching the vehicle -- the loop only runs the onboard side:
+at 500 Hz the gyro and :class:`omni_allocator.rate.OnboardRateLoop`'s tick, at 1 kHz the plant.
+:func:`run_segment` does all of those ticks in one compiled call:
+
+* the gyro of :class:`omni_sim.sensors.Gyro` (bias, noise, quantisation), its standard normals
+  read from the run's :class:`~omni_sim.sensors.BufferedNormals` block at the shared index, so
+  the noise stream is the one the Python sensors would have drawn, in the same order;
+* :func:`omni_allocator._tick.onboard_tick`, the rate loop's tick with the very kernels the
+  Python path calls (rate prelude, allocator groups kernel) and the glue between them;
+* ``omni_sim._kernels.plant_step`` over the same steps the Python loop takes (``next_event``);
+* the rate loop's record row.
+
+A tick :func:`onboard_tick` does not cover returns BAIL before it changes anything: the
+segment stops there with the gyro reading made, :class:`OnboardSegment` brings the Python
+objects up to date, the runner flies that tick with ``OnboardRateLoop.step`` and the segment
+resumes.  So the simulation keeps flying the code the rate_loop node runs, and both paths give
+the same floats (tests/test_segment.py compares whole runs).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from omni_allocator import _tick
+from omni_allocator.allocation import AllocationResult
+from omni_model.jit import compile_kernels
+from omni_sim import _kernels as pk
+
+# slots of the segment's own small vector ``q``
+Q_I_RATE, Q_NORMAL, Q_SATURATED, Q_STATUS, Q_OMEGA = 0, 1, 2, 3, 4
+Q_SIZE = 7
+
+# gyro constants ``gc``: in use, bias (3), noise std dev, quantisation step
+G_USE, G_BIAS, G_NOISE, G_STEP, G_SIZE = 0, 1, 4, 5, 6
+
+# how a segment ended
+END, DONE, BAIL, PLANT_BAD = 0, 1, 2, 3
+
+
+def record_layout(n: int, k: int) -> dict[str, tuple[int, int]]:
+    """Columns (start, stop) of the rate loop's record row: the runner's ``rate_*`` signals."""
+    cols = {}
+    at = 0
+    for name, size in (("t", 1), ("rotor_speed_cmd", n), ("rotor_thrust_cmd", n), ("rotor_speed", n),
+                       ("wrench_cmd", 6), ("wrench_alloc", 6), ("bias", max(1, k)), ("saturated", 1),
+                       ("reversal_locked", n), ("hysteresis_s", 1)):
+        cols[name] = (at, at + size)
+        at += size
+    cols["width"] = (at, at)
+    return cols
+
+
+def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y, ol, cmd, pc, cols, pspin, model,
+                rows, gc, normals, rec, q, s, p, rc, momentum, spin, ac, groups, pinv_eff,
+                b_eff):  # pragma: no cover (compiled)
+    """Fly the onboard side from ``tick`` until the event tick ``end`` (or the end of the run); returns the tick.
+
+    ``skip_rate``: the rate tick at ``tick`` was already flown (by the Python path after a BAIL).
+    ``q[Q_STATUS]`` says how it ended: END (reached ``end``), DONE (the run's last tick), BAIL (the rate
+    tick at the returned tick needs the Python path; its gyro reading is in ``q[Q_OMEGA:]``), PLANT_BAD
+    (the plant refused the command: the Python plant raises the error).
+    """
+    n = cmd.shape[0]
+    k = groups.shape[0]
+    m = groups.shape[1]
+    o_speed = 13
+    o_energy = 13 + 3 * n + rows * n
+    o = S_OFFSETS(n, k)
+    o_thrust, o_speed_cmd, o_wcmd, o_wrench, o_bias, o_locked = o[0], o[1], o[2], o[3], o[4], o[5]
+    c_t = 0
+    c_speed_cmd = 1
+    c_thrust = c_speed_cmd + n
+    c_speed = c_thrust + n
+    c_wcmd = c_speed + n
+    c_wrench = c_wcmd + 6
+    c_bias = c_wrench + 6
+    c_sat = c_bias + (k if k > 0 else 1)
+    c_locked = c_sat + 1
+    c_hyst = c_locked + n
+    cycle = next_event.shape[0]
+    lock_sign = np.zeros((k, m))
+    lock_rev = np.zeros((k, m))
+    flags = np.zeros(2 * n, dtype=np.bool_)
+    torque = np.empty(3)
+    out = np.empty(2 * n + 2 * k + 4)
+    locked = np.empty(n, dtype=np.bool_)
+    zeros_n = np.zeros(n)
+    no_hard = np.zeros(n, dtype=np.bool_)
+    omega = np.empty(3)
+    use_gyro = gc[G_USE] != 0.0
+    noise = gc[G_NOISE]
+    step_q = gc[G_STEP]
+    while True:
+        if tick % div_rate == 0 and not skip_rate:
+            # Gyro.measure: (omega + bias) + noise z, quantised (np.round: half to even)
+            if use_gyro:
+                j0 = int(q[Q_NORMAL])
+                for j in range(3):
+                    r = y[10 + j] + gc[G_BIAS + j]
+                    if noise > 0.0:
+                        r += noise * normals[j0 + j]
+                    if step_q > 0.0:
+                        r = np.rint(r / step_q) * step_q
+                    omega[j] = r
+                if noise > 0.0:
+                    q[Q_NORMAL] = j0 + 3
+            else:
+                for j in range(3):
+                    omega[j] = y[10 + j]
+            t = tick * base_dt
+            status = _tick.onboard_tick(t, omega, y[o_speed:o_speed + n], s, p, rc, momentum, spin, ac, groups,
+                                        pinv_eff, b_eff, lock_sign, lock_rev, flags, torque, out, locked, zeros_n,
+                                        no_hard, zeros_n)
+            if status != _tick.OK:
+                for j in range(3):
+                    q[Q_OMEGA + j] = omega[j]
+                q[Q_STATUS] = BAIL
+                return tick
+            i = int(q[Q_I_RATE])
+            rec[i, c_t] = t
+            for r_ in range(n):
+                cmd[r_] = s[o_speed_cmd + r_]
+                rec[i, c_speed_cmd + r_] = s[o_speed_cmd + r_]
+                rec[i, c_thrust + r_] = s[o_thrust + r_]
+                rec[i, c_speed + r_] = y[o_speed + r_]
+                rec[i, c_locked + r_] = s[o_locked + r_]
+            for j in range(6):
+                rec[i, c_wcmd + j] = s[o_wcmd + j]
+                rec[i, c_wrench + j] = s[o_wrench + j]
+            for g in range(k):
+                rec[i, c_bias + g] = s[o_bias + g]
+            rec[i, c_sat] = s[_tick.S_SATURATED]
+            rec[i, c_hyst] = s[_tick.S_TAU]
+            q[Q_I_RATE] = i + 1
+            if s[_tick.S_SATURATED] != 0.0:
+                q[Q_SATURATED] = 1.0
+        skip_rate = False
+        if tick == n_ticks:
+            q[Q_STATUS] = DONE
+            return tick
+        steps = next_event[tick % cycle]
+        status = pk.plant_step(y, ol, cmd, pc, cols, pspin, model, rows, steps * base_dt, y[o_energy], y, ol)
+        if status != pk.OK:
+            q[Q_STATUS] = PLANT_BAD
+            return tick
+        tick += steps
+        if tick > n_ticks:
+            q[Q_STATUS] = DONE
+            return tick
+        if tick >= end:
+            q[Q_STATUS] = END
+            return tick
+
+
+def S_OFFSETS(n, k):  # pragma: no cover (compiled)
+    """Offsets in the onboard state vector (as omni_allocator._tick.layout) of the blocks the segment reads."""
+    o_thrust = _tick.S_SCALARS
+    o_speed_cmd = o_thrust + n
+    o_off = o_speed_cmd + 3 * n
+    o_wcmd = o_off + k
+    o_wrench = o_wcmd + 6
+    o_bias = o_wrench + 6
+    o_locked = o_bias + k
+    return o_thrust, o_speed_cmd, o_wcmd, o_wrench, o_bias, o_locked
+
+
+_JITTED = ("S_OFFSETS", "run_segment")
+LOAD_ERROR: str | None = None
+_LOADED = False
+_KERNEL = None
+
+
+def load():
+    """The compiled :func:`run_segment`, or None (numba missing/disabled: LOAD_ERROR says why)."""
+    global _LOADED, _KERNEL, LOAD_ERROR
+    if _LOADED:
+        return _KERNEL
+    _LOADED = True
+    if pk.load() is None:
+        LOAD_ERROR = pk.LOAD_ERROR
+        return None
+    if _tick.load() is None:
+        LOAD_ERROR = _tick.LOAD_ERROR
+        return None
+    import os
+
+    if os.environ.get("OMNI_SIM_NO_SEGMENT", "") not in ("", "0"):
+        LOAD_ERROR = "disabled by OMNI_SIM_NO_SEGMENT"
+        return None
+    from omni_allocator import _kernels as ak
+
+    LOAD_ERROR = compile_kernels(globals(), _JITTED, "OMNI_SIM_NO_NUMBA", "onboard segment", _warm_up,
+                                 depends=(pk.__file__, _tick.__file__, ak.__file__))
+    if LOAD_ERROR is not None:
+        return None
+    _KERNEL = globals()["run_segment"]
+    return _KERNEL
+
+
+def _warm_up() -> None:
+    """One run of the dummy 8-rotor problem (compiles, or loads the cache)."""
+    n, k, rows = 8, 2, 3
+    size = pk.layout(n, rows)["size"]
+    y = np.zeros(size)
+    y[6] = 1.0
+    c = np.zeros(pk.C_SIZE)
+    c[pk.C_H_MAX] = 1e-3
+    c[pk.C_CF] = 1e-6
+    s = np.zeros(_tick.layout(n, k)["size"])
+    width = record_layout(n, k)["width"][0]
+    globals()["run_segment"](0, 2, 2, False, 2, np.array([2, 1], dtype=np.int64), 1e-3, y, np.zeros(n, np.bool_),
+                             np.zeros(n), c, np.zeros((n, 6)), np.zeros((n, 3)), pk.MODEL_MOTOR, rows,
+                             np.zeros(G_SIZE), np.zeros(8), np.zeros((4, width)), np.zeros(Q_SIZE), s,
+                             np.zeros(_tick.P_SIZE), np.ones(_kernels_r_size()), np.ones((3, n)), np.ones((3, n)),
+                             np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0]),
+                             np.array([[0, 1, 2, 3], [4, 5, 6, 7]], dtype=np.int64), np.ones((n, 6)),
+                             np.ones((6, n)))
+
+
+def _kernels_r_size() -> int:
+    from omni_allocator import _kernels as ak
+
+    return ak.R_SIZE
+
+
+class OnboardSegment:
+    """The compiled onboard side of one run: state vectors shared with the Python objects.
+
+    ``plant`` (a Plant with its kernel), ``onboard`` (an OnboardRateLoop, cascaded law, compiled
+    prelude), its allocator (compiled groups kernel), ``gyro`` (or None: the true rate), ``normals``
+    (the BufferedNormals the sensors draw from, or None).  :meth:`usable` says whether a run can use it.
+    The Python objects are the truth whenever the runner touches them: :meth:`store` before and
+    :meth:`load` after (both cheap when nothing changed).
+    """
+
+    def __init__(self, plant, onboard, gyro, normals, state, rotor_cmd, n_rate: int, div_rate: int,
+                 next_event, base_dt: float, n_ticks: int) -> None:
+        self.plant = plant
+        self.onboard = onboard
+        self.allocator = onboard.allocator
+        self.gyro = gyro
+        self.normals = normals
+        n = plant.rotor_count
+        self.n = n
+        self.k = self.allocator._kernel_groups.shape[0]
+        self._o = _tick.layout(n, self.k)
+        self.s = np.zeros(self._o["size"])
+        self.q = np.zeros(Q_SIZE)
+        self.cols = record_layout(n, self.k)
+        self.rec = np.zeros((n_rate, self.cols["width"][0]))
+        y, ol = plant._pack(state if plant._own_buffers(state) is not None else plant._complete(state))
+        self.y = np.array(y, dtype=float)
+        self.y[plant._ko["energy"]] = float(state.energy_J)
+        self.ol = np.array(ol, dtype=np.bool_)
+        self.state = plant._unpack(self.y, self.ol, state.time_s)   # views of y: current between calls
+        self.cmd = np.array(rotor_cmd, dtype=float)
+        gc = np.zeros(G_SIZE)
+        if gyro is not None:
+            gc[G_USE] = 1.0
+            gc[G_BIAS:G_BIAS + 3] = gyro._bias
+            gc[G_NOISE] = gyro._noise
+            gc[G_STEP] = gyro._resolution
+        self.gc = gc
+        self.next_event = np.asarray(next_event, dtype=np.int64)
+        self.div_rate = int(div_rate)
+        self.base_dt = float(base_dt)
+        self.n_ticks = int(n_ticks)
+        params = onboard.params
+        self.p = np.zeros(_tick.P_SIZE)
+        self.p[_tick.P_TIMEOUT] = params.command_timeout_s
+        self.p[_tick.P_HOLD_OPEN_LOOP] = 1.0 if params.hold_open_loop_reversals else 0.0
+        self.p[_tick.P_MARGIN] = self.allocator._drag_margin
+        self._kernel = load()
+        self.load()
+
+    @staticmethod
+    def usable(plant, onboard) -> bool:
+        """Whether the compiled segment flies this plant and rate loop (else the Python path does)."""
+        allocator = onboard.allocator
+        return (load() is not None and type(plant).__name__ == "Plant" and plant._kernel is not None
+                and onboard.law == "cascaded" and onboard._prelude is not None and onboard._w_lim > 0.0
+                and getattr(allocator, "_kernel", None) is not None and allocator._kernel_groups is not None)
+
+    # -- sync with the Python objects --------------------------------------
+    def load(self) -> None:
+        """Copy the rate loop's and allocator's state into the vector (after the Python path ran)."""
+        ob, al, s, o = self.onboard, self.allocator, self.s, self._o
+        n, k = self.n, self.k
+        rc = ob.rate_controller
+        key = ob._prelude_key
+        if key is None or key[0] is not ob.params or key[1] is not rc._gains or key[2] != rc.k:
+            ob._prelude_constants = ob._make_prelude_constants()
+        self.rc = ob._prelude_constants
+        self.momentum = rc._momentum_map
+        self.spin = ob._spin_c
+        self.ac = al._kernel_constants
+        self.pinv_eff = np.ascontiguousarray(al._pinv_eff)
+        self.b_eff = np.ascontiguousarray(al._b_eff)
+        self.load_command()
+        s[_tick.S_SAFE_HOLD] = 1.0 if ob.status.safe_hold else 0.0
+        s[_tick.S_PRIMED] = 1.0 if ob.last_result is not None else 0.0
+        s[_tick.S_LAST_T] = al._last_t
+        s[_tick.S_LATEST_REV] = al._latest_reversal
+        s[_tick.S_SIGNS_KNOWN] = 1.0 if al._signs_known else 0.0
+        s[_tick.S_TICKS] = 0.0
+        s[_tick.S_DIRTY] = 0.0
+        s[o["last_thrust"]:o["last_thrust"] + n] = ob._last_thrust_array
+        s[o["last_speed_cmd"]:o["last_speed_cmd"] + n] = ob._last_speed_cmd_arr
+        s[o["last_sign"]:o["last_sign"] + n] = al._last_sign
+        s[o["last_reversal"]:o["last_reversal"] + n] = al._last_reversal
+        s[o["offsets"]:o["offsets"] + k] = al._offsets
+
+    def load_command(self) -> None:
+        """Copy the offboard command (after OnboardRateLoop.set_command)."""
+        ob, s = self.onboard, self.s
+        s[_tick.S_THRUST_CMD:_tick.S_THRUST_CMD + 3] = ob._thrust_cmd
+        s[_tick.S_OMEGA_CMD:_tick.S_OMEGA_CMD + 3] = ob._omega_cmd
+        s[_tick.S_CMD_TIME] = ob._command_time
+
+    def store(self) -> None:
+        """Bring the Python objects up to date with the ticks flown here (nothing if none were)."""
+        s = self.s
+        if s[_tick.S_DIRTY] == 0.0:
+            return
+        ob, al, o = self.onboard, self.allocator, self._o
+        n, k = self.n, self.k
+
+        def block(name: str, size: int) -> np.ndarray:
+            return s[o[name]:o[name] + size].copy()
+
+        ob.status.ticks += int(s[_tick.S_TICKS])
+        thrust = block("last_thrust", n)
+        speed = block("last_speed_cmd", n)
+        ob._last_thrust = thrust
+        ob._last_speed_cmd = speed.tolist()
+        ob._last_speed_cmd_arr = speed
+        ob._last_speed = block("speeds", n).tolist()
+        ob.uncontrolled = [False] * n
+        ob._open_loop = [x != 0.0 for x in block("open_loop", n).tolist()]
+        ob.last_wrench_cmd = block("wrench_cmd", 6)
+        locked = block("locked", n) != 0.0 if s[_tick.S_ANY_LOCKED] != 0.0 else al._no_locks
+        ob.last_result = AllocationResult(thrust.copy(), speed.copy(), block("wrench", 6), block("bias", k),
+                                          bool(s[_tick.S_SATURATED] != 0.0), float(s[_tick.S_SCALE]), locked,
+                                          float(s[_tick.S_TAU]))
+        al._last_sign = block("last_sign", n).tolist()
+        al._last_reversal = block("last_reversal", n).tolist()
+        al._last_t = float(s[_tick.S_LAST_T])
+        al._latest_reversal = float(s[_tick.S_LATEST_REV])
+        al._offsets = block("offsets", k).tolist()
+        al._lock_stale = True          # the lock cache is rebuilt from the directions and reversal times
+        s[_tick.S_TICKS] = 0.0
+        s[_tick.S_DIRTY] = 0.0
+
+    # -- flying --------------------------------------------------------------
+    def run(self, tick: int, end: int, skip_rate: bool) -> tuple[int, int]:
+        """Fly from ``tick`` to the event tick ``end``; returns (tick reached, END/DONE/BAIL/PLANT_BAD)."""
+        q = self.q
+        normals = self.normals
+        if normals is not None:
+            normals.reserve(3 * ((end - tick) // self.div_rate + 1))
+            q[Q_NORMAL] = normals._next
+            buffer = normals._buffer
+        else:
+            buffer = _NO_NORMALS
+        reached = self._kernel(tick, end, self.n_ticks, skip_rate, self.div_rate, self.next_event, self.base_dt,
+                               self.y, self.ol, self.cmd, self.plant._kc, self.plant._kcols, self.plant._kspin,
+                               self.plant._kmodel, self.plant._history_rows, self.gc, buffer, self.rec, q, self.s,
+                               self.p, self.rc, self.momentum, self.spin, self.ac, self.allocator._kernel_groups,
+                               self.pinv_eff, self.b_eff)
+        if normals is not None:
+            normals._next = int(q[Q_NORMAL])
+        return reached, int(q[Q_STATUS])
+
+    def gyro_reading(self) -> np.ndarray:
+        """The gyro reading of the tick a BAIL stopped at."""
+        return self.q[Q_OMEGA:Q_OMEGA + 3].copy()
+
+    def take_saturated(self) -> bool:
+        """Whether a tick flown here saturated since the last call (the offboard's saturation feedback)."""
+        value = self.q[Q_SATURATED] != 0.0
+        self.q[Q_SATURATED] = 0.0
+        return bool(value)
+
+    def next_row(self) -> int:
+        """Index of the record row for a tick the Python path flies (reserved)."""
+        i = int(self.q[Q_I_RATE])
+        self.q[Q_I_RATE] = i + 1
+        return i
+
+    def rows(self) -> int:
+        """Record rows written so far."""
+        return int(self.q[Q_I_RATE])
+
+    def final_state(self, time_s: float):
+        """A copy of the plant state (a PlantState of its own buffers)."""
+        return self.plant._unpack(self.y.copy(), self.ol.copy(), time_s)
+
+
+def write_record_row(rec: np.ndarray, cols: dict, i: int, t: float, result, wrench_cmd, speeds) -> None:
+    """Row ``i`` of the rate loop's record for a tick the Python path flew (as the kernel writes it)."""
+    row = rec[i]
+    c = cols
+    row[0] = t
+    row[slice(*c["rotor_speed_cmd"])] = result.rotor_speed
+    row[slice(*c["rotor_thrust_cmd"])] = result.rotor_thrust
+    row[slice(*c["rotor_speed"])] = speeds
+    row[slice(*c["wrench_cmd"])] = wrench_cmd
+    row[slice(*c["wrench_alloc"])] = result.wrench
+    if len(result.bias):
+        row[slice(*c["bias"])] = result.bias
+    row[c["saturated"][0]] = 1.0 if result.saturated else 0.0
+    row[slice(*c["reversal_locked"])] = result.reversal_locked
+    row[c["hysteresis_s"][0]] = result.hysteresis_s
+
+
+_NO_NORMALS = np.zeros(1)

@@ -1,0 +1,80 @@
+"""The compiled onboard segment (omni_sim._segment) flies exactly what the Python loop flies.
+
+Each case runs the ROS-free loop twice, once with the compiled segment and once with it
+disabled (every tick through OnboardRateLoop.step and Plant.step, the code the rate_loop node
+runs), and compares every recorded signal bit for bit, and the metrics.  The cases include
+rotor reversals (ticks the segment hands back to the Python path) and the open-loop hold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from omni_allocator import rate as rate_mod
+from omni_sim import _segment
+from omni_sim.runner import SimConfig, run
+
+pytestmark = pytest.mark.skipif(_segment.load() is None, reason=f"segment not compiled: {_segment.LOAD_ERROR}")
+
+TIMING = ("wall_s", "realtime_factor", "cpu_s", "realtime_factor_cpu")
+
+
+def _fly(config: SimConfig, compiled: bool, monkeypatch) -> tuple[dict, dict, int]:
+    python_ticks = [0]
+    step = rate_mod.OnboardRateLoop.step
+
+    def counted(self, *args, **kwargs):
+        python_ticks[0] += 1
+        return step(self, *args, **kwargs)
+
+    with monkeypatch.context() as m:
+        m.setattr(rate_mod.OnboardRateLoop, "step", counted)
+        if not compiled:
+            m.setattr(_segment.OnboardSegment, "usable", staticmethod(lambda plant, onboard: False))
+        result = run(config)
+    metrics = {k: v for k, v in result.metrics.items() if k not in TIMING}
+    return result.record, metrics, python_ticks[0]
+
+
+@pytest.mark.parametrize("config", [
+    SimConfig(scenario="figure8", profile="paper", duration_s=4.0),
+    SimConfig(scenario="figure8", profile="ideal", duration_s=2.0),
+    SimConfig(scenario="flip-x", duration_s=4.0),
+    SimConfig(scenario="hover-attitudes", profile="paper", seed=1, duration_s=4.0),
+], ids=["figure8-paper", "figure8-ideal", "flip-x", "hover-attitudes"])
+def test_segment_equals_python_loop(config, monkeypatch):
+    record_c, metrics_c, python_ticks_c = _fly(config, True, monkeypatch)
+    record_p, metrics_p, python_ticks_p = _fly(config, False, monkeypatch)
+    assert python_ticks_p == len(record_p["rate_t"])          # the reference flew every tick in Python
+    assert python_ticks_c < python_ticks_p / 2                # the segment flew most of them
+    assert record_c.keys() == record_p.keys()
+    for key in record_p:
+        assert record_c[key].dtype == record_p[key].dtype, key
+        assert record_c[key].shape == record_p[key].shape, key
+        assert np.array_equal(record_c[key], record_p[key]), f"{key} differs"
+    assert metrics_c == metrics_p
+
+
+def test_segment_hands_reversal_ticks_to_python(monkeypatch):
+    """flip-x reverses rotors: those ticks (uncontrolled rotors) run OnboardRateLoop.step."""
+    record, metrics, python_ticks = _fly(SimConfig(scenario="flip-x", duration_s=4.0), True, monkeypatch)
+    assert metrics["rotor_reversals"] > 0
+    assert python_ticks > 0
+
+
+def test_segment_cache_stamp_covers_the_kernels_it_calls():
+    """An edit of the plant or allocator kernel must invalidate the cached segment (numba stamps one file)."""
+    from omni_allocator import _kernels as ak
+    from omni_sim import _kernels as pk
+
+    impl = getattr(_segment.run_segment, "_cache", None)
+    locator = getattr(getattr(impl, "_impl", None), "locator", None)
+    if locator is None:
+        pytest.skip("segment compiled without an on-disk cache")
+    stamp = locator.get_source_stamp()
+    assert isinstance(stamp, tuple) and len(stamp) == 4    # own file + plant, tick and allocator kernels
+    from omni_model import jit
+
+    assert set(jit._DEPENDS[__import__("os").path.abspath(_segment.__file__)]) >= {
+        __import__("os").path.abspath(pk.__file__), __import__("os").path.abspath(ak.__file__)}
