@@ -12,7 +12,8 @@ loop's counters and the real-time factor.  :func:`fly` is what the graph tests c
 (:func:`omni_mavlink.launch.run`: offboard nodes -> mavlink_bridge -> link_emulator -> fc_endpoint;
 in sim lockstep by default -- the endpoint advances simulation time as the graph answers and applies
 the 29 ms link latency in simulation time -- or ``--wall-clock`` / ``--rate-factor``); the summary is
-the RMSE of ``sim/ground_truth`` against the scenario (and the wall time).  With ``--fc-url`` it flies the real vehicle for ``--start-delay`` + the scenario.
+the RMSE of ``sim/ground_truth`` against the scenario (and the wall time); ``--record DIR`` records the
+link-mode topics (omni_mavlink.launch.RECORDED: offboard graph, FC telemetry, ground truth).  With ``--fc-url`` it flies the real vehicle for ``--start-delay`` + the scenario.
 """
 
 from __future__ import annotations
@@ -314,4 +315,6 @@ def _fly_link(args: argparse.Namespace) -> int:
             print(f"[omni] fc_endpoint: {fc.get('setpoints', 0)} setpoints applied, {fc.get('lost_setpoints', 0)} "
                   f"lost ({lk.get('lost_seen', 0)} seen, {lk.get('lost_timeout', 0)} after the wait), "
                   f"{fc.get('failsafes', 0)} failsafes, {fc.get('rtf')}x real time")
+    if summary.get("bag") and not args.json:
+        print(f"[omni] bag: {summary['bag']} (recorder exit {summary.get('recorder_exit')})")
     return code

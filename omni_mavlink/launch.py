@@ -49,6 +49,10 @@ from typing import Any
 
 OFFBOARD_NODES = ("mocap_bridge", "trajectory", "position_controller", "attitude_controller")
 MONITOR_NODE = "link_flight_monitor"  # scores sim/ground_truth; a lockstep fc_endpoint waits for it
+RECORDER_NODE = "omni_recorder"  # omni_bringup.recorder's node name (--record DIR)
+# What a link-mode flight records (--record): the offboard graph's topics, the FC's telemetry, the truth.
+RECORDED = ("/clock", "mocap/pose", "state/odometry", "reference/setpoint", "cmd/thrust", "cmd/angular_velocity",
+            "sim/ground_truth", "fc/status", "fc/imu", "fc/battery", "fc/esc", "fc/status_text")
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -192,7 +196,8 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
         if lock:
             # The latency is the FC's, in sim time: a tick's command acts _latency after the tick (the
             # observer's horizon is the same value); the monitor must read the ground truth from t = 0.
-            fc += ["--lockstep", "--command-delay", repr(_latency(args)), "--wait-for-nodes", MONITOR_NODE]
+            readers = [MONITOR_NODE] + ([RECORDER_NODE] if getattr(args, "record", None) else [])
+            fc += ["--lockstep", "--command-delay", repr(_latency(args)), "--wait-for-nodes", ",".join(readers)]
         out.append(LinkProcess("fc_endpoint", fc))
         emu_latency = 0.0 if lock else _latency(args) / factor
         emu = [py, "-m", "omni_mavlink.link_emulator", "--b", f"udpout:127.0.0.1:{fc_port}",
@@ -324,7 +329,12 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
     monitor = None
     code = 0
     t_launch = time.monotonic()
+    record_dir = getattr(args, "record", None)
+    recorder = None
     try:
+        if record_dir:
+            recorder = _start_recorder(record_dir, graph, getattr(args, "scenario", "figure8") or "figure8", lock,
+                                       bool(args.fc_url))
         for lp in link_procs:
             sup.start(lp)
         graph.start()
@@ -348,6 +358,12 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
     except KeyboardInterrupt:
         code = 130
     finally:
+        if recorder is not None and recorder.poll() is None:
+            recorder.send_signal(signal.SIGINT)  # first: it closes the bag while the publishers still run
+            try:
+                recorder.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                recorder.kill()
         graph.stop()
         sup.stop()
         wall_s = time.monotonic() - t_launch
@@ -360,6 +376,8 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
             summary = dict(monitor.summary())
             monitor.close()
             summary.update(lockstep=lock, wall_s=round(wall_s, 1), start_delay_s=start_delay(args))
+            if record_dir:
+                summary.update(bag=str(record_dir), recorder_exit=recorder.returncode if recorder else None)
             try:
                 summary["fc_status"] = json.loads(last)["status"] if last else None
             except (ValueError, KeyError):
@@ -372,6 +390,23 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
                 print(f"[omni] link flight: {summary}", file=output)
             run.last_summary = summary  # type: ignore[attr-defined]
     return code
+
+
+def _start_recorder(bag: str, graph: Any, scenario: str, lock: bool, real_vehicle: bool) -> subprocess.Popen:
+    """``omni record BAG`` on the link-mode topics (sim time unless flying a real vehicle)."""
+    from omni_bringup.graph import die_with_parent
+
+    ns = graph.namespace.rstrip("/")
+    names = [t if t.startswith("/") else f"{ns}/{t}" for t in RECORDED]
+    argv = [sys.executable, "-m", "omni_bringup.cli", "record", bag, *names, "--overwrite", "--namespace", graph.namespace,
+            "--time", "lockstep" if lock else "realtime", "--meta", f"scenario={scenario}", "--meta", "link=mavlink",
+            "--meta", f"time_mode={'lockstep' if lock else 'realtime'}", "--meta", f"namespace={graph.namespace}"]
+    if not real_vehicle:
+        argv.append("--use-sim-time")
+    Path(bag).parent.mkdir(parents=True, exist_ok=True)
+    log = open(Path(bag).parent / f".{Path(bag).name}.recorder.log", "w")  # a pipe could fill and block it
+    return subprocess.Popen(argv, env=graph.env, stdout=log, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True, preexec_fn=die_with_parent)
 
 
 class _TruthMonitor:

@@ -54,3 +54,27 @@ def test_hover_through_the_whole_link_graph_on_wall_time():
     # Measured 0.6 mm (max 1.3 mm) in real time on the loaded 2-core machine; 1 cm leaves room for stalls.
     assert summary["rmse_position_m"] < 0.01, summary
     assert summary["t_max_s"] >= 0.99 * 10.0  # the whole 10 s hover was scored
+
+
+def test_lockstep_hover_with_frame_loss_never_stalls_and_records_the_link_topics(tmp_path):
+    """Lockstep over a lossy link: lost setpoints are given up (seen by the next frame), counted, and the
+    flight goes on; --record writes the offboard, FC and truth topics on sim time."""
+    from omni_bringup.bag import read_decoded
+
+    out = io.StringIO()
+    bag = tmp_path / "hover"
+    args = _args(start_delay=None, link_loss=0.05, record=str(bag))
+    assert launch.lockstep(args)
+    code = launch.run(args, output=out)
+    summary = launch.run.last_summary
+    assert code == 0, out.getvalue()[-3000:]
+    assert summary.get("complete") and summary["rmse_position_m"] < 0.005, summary
+    fc = summary["fc_status"]
+    # 5 % of ~650 uplink frames lost, each noticed by a later one (no wall-time give-up), no failsafe.
+    assert fc["lockstep"]["lost_seen"] >= 10 and fc["failsafes"] == 0 and fc["mode"] == "OFFBOARD", fc
+    assert fc["lockstep"]["lost_seen"] + fc["setpoints"] >= 0.99 * 50 * (fc["t"] - 1.5), fc
+    assert summary["recorder_exit"] == 0
+    msgs = read_decoded(bag, ["/omni/sim/ground_truth", "/omni/cmd/thrust", "/clock"])
+    truth = [t for t, _ in msgs["/omni/sim/ground_truth"]]
+    assert len(truth) >= 100 * 12 and truth[0] <= 0.011e9  # sim-time stamps from t = 0, 100 Hz
+    assert len(msgs["/omni/cmd/thrust"]) >= 50 * 12
