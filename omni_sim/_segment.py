@@ -32,8 +32,11 @@ from omni_model.jit import compile_kernels
 from omni_sim import _kernels as pk
 
 # slots of the segment's own small vector ``q``
-Q_I_RATE, Q_NORMAL, Q_SATURATED, Q_STATUS, Q_OMEGA = 0, 1, 2, 3, 4
-Q_SIZE = 7
+Q_I_RATE, Q_NORMAL, Q_SATURATED, Q_STATUS, Q_OMEGA, Q_POSES = 0, 1, 2, 3, 4, 7
+Q_SIZE = 8
+
+# mocap constants ``mc``: captured here, period in ticks, position and attitude noise std dev
+M_USE, M_DIV, M_POS_NOISE, M_ATT_NOISE, M_SIZE = 0, 1, 2, 3, 4
 
 # gyro constants ``gc``: in use, bias (3), noise std dev, quantisation step
 G_USE, G_BIAS, G_NOISE, G_STEP, G_SIZE = 0, 1, 4, 5, 6
@@ -55,12 +58,74 @@ def record_layout(n: int, k: int) -> dict[str, tuple[int, int]]:
     return cols
 
 
+def mocap_capture(t, y, mc, normals, q, poses):  # pragma: no cover (compiled)
+    """MocapSensor.measure of the pose in ``y`` at ``t`` into row ``q[Q_POSES]`` of ``poses`` (t, p, q).
+
+    The same floats as the Python sensor: position noise, then the attitude noise q (x) exp(r) with
+    r in the body frame, then the normalisation; its normals from the shared block, in order.
+    """
+    px = y[0]
+    py = y[1]
+    pz = y[2]
+    q0 = y[6]
+    q1 = y[7]
+    q2 = y[8]
+    q3 = y[9]
+    sp = mc[M_POS_NOISE]
+    sa = mc[M_ATT_NOISE]
+    if sp > 0.0 or sa > 0.0:
+        j = int(q[Q_NORMAL])
+        q[Q_NORMAL] = j + (6 if sp > 0.0 and sa > 0.0 else 3)
+        if sp > 0.0:
+            px += sp * normals[j]
+            py += sp * normals[j + 1]
+            pz += sp * normals[j + 2]
+            j += 3
+        if sa > 0.0:
+            rx = sa * normals[j]
+            ry = sa * normals[j + 1]
+            rz = sa * normals[j + 2]
+            angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+            if angle < 1e-12:
+                e0 = 1.0
+                e1 = 0.5 * rx
+                e2 = 0.5 * ry
+                e3 = 0.5 * rz
+            else:
+                kk = math.sin(0.5 * angle) / angle
+                e0 = math.cos(0.5 * angle)
+                e1 = kk * rx
+                e2 = kk * ry
+                e3 = kk * rz
+            a0 = q0 * e0 - q1 * e1 - q2 * e2 - q3 * e3
+            a1 = q0 * e1 + q1 * e0 + q2 * e3 - q3 * e2
+            a2 = q0 * e2 - q1 * e3 + q2 * e0 + q3 * e1
+            a3 = q0 * e3 + q1 * e2 - q2 * e1 + q3 * e0
+            q0 = a0
+            q1 = a1
+            q2 = a2
+            q3 = a3
+    k = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    i = int(q[Q_POSES])
+    poses[i, 0] = t
+    poses[i, 1] = px
+    poses[i, 2] = py
+    poses[i, 3] = pz
+    poses[i, 4] = q0 * k
+    poses[i, 5] = q1 * k
+    poses[i, 6] = q2 * k
+    poses[i, 7] = q3 * k
+    q[Q_POSES] = i + 1
+
+
 def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y, ol, cmd, pc, cols, pspin, model,
-                rows, gc, normals, rec, q, s, p, rc, momentum, spin, ac, groups, pinv_eff,
+                rows, gc, mc, normals, poses, rec, q, s, p, rc, momentum, spin, ac, groups, pinv_eff,
                 b_eff):  # pragma: no cover (compiled)
     """Fly the onboard side from ``tick`` until the event tick ``end`` (or the end of the run); returns the tick.
 
     ``skip_rate``: the rate tick at ``tick`` was already flown (by the Python path after a BAIL).
+    Mocap captures (``mc``) are taken here at the ticks after ``tick`` (the caller takes the one at
+    ``tick``, before its offboard step), into ``poses``.
     ``q[Q_STATUS]`` says how it ended: END (reached ``end``), DONE (the run's last tick), BAIL (the rate
     tick at the returned tick needs the Python path; its gyro reading is in ``q[Q_OMEGA:]``), PLANT_BAD
     (the plant refused the command: the Python plant raises the error).
@@ -95,7 +160,13 @@ def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y,
     use_gyro = gc[G_USE] != 0.0
     noise = gc[G_NOISE]
     step_q = gc[G_STEP]
+    use_mocap = mc[M_USE] != 0.0
+    div_mocap = int(mc[M_DIV]) if use_mocap else 1
+    first = True
     while True:
+        if use_mocap and not first and tick % div_mocap == 0:
+            mocap_capture(tick * base_dt, y, mc, normals, q, poses)
+        first = False
         if tick % div_rate == 0 and not skip_rate:
             # Gyro.measure: (omega + bias) + noise z, quantised (np.round: half to even)
             if use_gyro:
@@ -169,7 +240,7 @@ def S_OFFSETS(n, k):  # pragma: no cover (compiled)
     return o_thrust, o_speed_cmd, o_wcmd, o_wrench, o_bias, o_locked
 
 
-_JITTED = ("S_OFFSETS", "run_segment")
+_JITTED = ("S_OFFSETS", "mocap_capture", "run_segment")
 LOAD_ERROR: str | None = None
 _LOADED = False
 _KERNEL = None
@@ -215,7 +286,8 @@ def _warm_up() -> None:
     width = record_layout(n, k)["width"][0]
     globals()["run_segment"](0, 2, 2, False, 2, np.array([2, 1], dtype=np.int64), 1e-3, y, np.zeros(n, np.bool_),
                              np.zeros(n), c, np.zeros((n, 6)), np.zeros((n, 3)), pk.MODEL_MOTOR, rows,
-                             np.zeros(G_SIZE), np.zeros(8), np.zeros((4, width)), np.zeros(Q_SIZE), s,
+                             np.zeros(G_SIZE), np.array([1.0, 1.0, 1e-3, 1e-3]), np.zeros(64), np.zeros((4, 8)),
+                             np.zeros((4, width)), np.zeros(Q_SIZE), s,
                              np.zeros(_tick.P_SIZE), np.ones(_kernels_r_size()), np.ones((3, n)), np.ones((3, n)),
                              np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0]),
                              np.array([[0, 1, 2, 3], [4, 5, 6, 7]], dtype=np.int64), np.ones((n, 6)),
@@ -239,7 +311,7 @@ class OnboardSegment:
     """
 
     def __init__(self, plant, onboard, gyro, normals, state, rotor_cmd, n_rate: int, div_rate: int,
-                 next_event, base_dt: float, n_ticks: int) -> None:
+                 next_event, base_dt: float, n_ticks: int, mocap=None, div_mocap: int = 1) -> None:
         self.plant = plant
         self.onboard = onboard
         self.allocator = onboard.allocator
@@ -266,6 +338,18 @@ class OnboardSegment:
             gc[G_NOISE] = gyro._noise
             gc[G_STEP] = gyro._resolution
         self.gc = gc
+        # Mocap captured here (MocapSensor.measure; the runner delivers them): without dropouts only.
+        mc = np.zeros(M_SIZE)
+        if mocap is not None:
+            mc[M_USE] = 1.0
+            mc[M_DIV] = div_mocap
+            mc[M_POS_NOISE] = mocap.params.position_noise_m
+            mc[M_ATT_NOISE] = mocap.params.attitude_noise_rad
+        self.mc = mc
+        self.mocap = mocap
+        self.div_mocap = int(div_mocap)
+        self.poses = np.zeros((n_ticks // self.div_mocap + 2 if mocap is not None else 1, 8))
+        self._delivered = 0
         self.next_event = np.asarray(next_event, dtype=np.int64)
         self.div_rate = int(div_rate)
         self.base_dt = float(base_dt)
@@ -277,6 +361,28 @@ class OnboardSegment:
         self.p[_tick.P_MARGIN] = self.allocator._drag_margin
         self._kernel = load()
         self.load()
+
+    def capture(self, t: float) -> None:
+        """The mocap capture at an event tick ``t`` (before its offboard step), with the Python sensor."""
+        sample = self.mocap.measure(t, self.state.position_m, self.state.quaternion)
+        i = int(self.q[Q_POSES])
+        row = self.poses[i]
+        row[0] = sample.capture_time_s
+        row[1:4] = sample.position_m
+        row[4:8] = sample.quaternion
+        self.q[Q_POSES] = i + 1
+
+    def deliver(self, t: float):
+        """The captured poses (t, p, q) delivered by ``t`` (capture + delay_s <= t, as MocapSensor.poll), in order."""
+        delay = self.mocap.params.delay_s
+        poses = self.poses
+        i = self._delivered
+        count = int(self.q[Q_POSES])
+        while i < count and poses[i, 0] + delay <= t + 1e-9:
+            row = poses[i]
+            yield row[0], row[1:4], row[4:8]
+            i += 1
+            self._delivered = i
 
     @staticmethod
     def usable(plant, onboard) -> bool:
@@ -362,14 +468,15 @@ class OnboardSegment:
         q = self.q
         normals = self.normals
         if normals is not None:
-            normals.reserve(3 * ((end - tick) // self.div_rate + 1))
+            normals.reserve(3 * ((end - tick) // self.div_rate + 1) + 6 * ((end - tick) // self.div_mocap + 1))
             q[Q_NORMAL] = normals._next
             buffer = normals._buffer
         else:
             buffer = _NO_NORMALS
         reached = self._kernel(tick, end, self.n_ticks, skip_rate, self.div_rate, self.next_event, self.base_dt,
                                self.y, self.ol, self.cmd, self.plant._kc, self.plant._kcols, self.plant._kspin,
-                               self.plant._kmodel, self.plant._history_rows, self.gc, buffer, self.rec, q, self.s,
+                               self.plant._kmodel, self.plant._history_rows, self.gc, self.mc, buffer, self.poses,
+                               self.rec, q, self.s,
                                self.p, self.rc, self.momentum, self.spin, self.ac, self.allocator._kernel_groups,
                                self.pinv_eff, self.b_eff)
         if normals is not None:

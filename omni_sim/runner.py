@@ -333,19 +333,25 @@ def run(config: SimConfig) -> SimResult:
     periods = (div_rate, div_mocap if mocap is not None else div_rate, div_off, div_rec)
     cycle = math.lcm(*periods)
     next_event = [_ticks_to_next_event(k, periods) for k in range(cycle)]
-    # Ticks with Python-level work: mocap, offboard, record (and a command reaching the vehicle).
-    python_periods = tuple(sorted({div_off, div_rec} | ({div_mocap} if mocap is not None else set())))
-    # The onboard side between those ticks: compiled (omni_sim._segment) when it covers this loop, else the
-    # Python loop below -- the same ticks, the same code for every tick the segment hands back.
-    normals = gyro.rng if gyro is not None else None
+    # The onboard side between the ticks with Python-level work: compiled (omni_sim._segment) when it covers
+    # this loop, else the Python loop below -- the same ticks, the same code for every tick the segment hands
+    # back.  The segment also takes the mocap captures (the runner delivers them to the observer before its
+    # offboard step, which is the only reader), so Python-level ticks are offboard and record ticks (and a
+    # command reaching the vehicle); without it mocap ticks are too.
+    normals = gyro.rng if gyro is not None else (mocap.rng if mocap is not None else None)
     segment = None
-    if _segment.OnboardSegment.usable(plant, onboard) and (normals is None or isinstance(normals, BufferedNormals)):
+    if _segment.OnboardSegment.usable(plant, onboard) and (normals is None or isinstance(normals, BufferedNormals)) \
+            and (mocap is None or (not mocap.dropouts and mocap.rng is normals)):
         segment = _segment.OnboardSegment(plant, onboard, gyro, normals, state, rotor_cmd, n_rate, div_rate,
-                                          next_event, base_dt, n_ticks)
+                                          next_event, base_dt, n_ticks, mocap, div_mocap)
         state = segment.state       # views of the segment's buffer: current whenever Python looks
         rec_rate = segment.rec
+        python_periods: tuple[int, ...] = (div_off, div_rec)
     else:
         rec_rate = np.zeros((n_rate, rate_cols["width"][0]))
+        python_periods = tuple(sorted({div_off, div_rec} | ({div_mocap} if mocap is not None else set())))
+    python_cycle = math.lcm(*python_periods)
+    next_python = [min(p - k % p for p in python_periods) for k in range(python_cycle)]
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
     tick = 0
@@ -355,7 +361,14 @@ def run(config: SimConfig) -> SimResult:
             t = tick * base_dt
             if not rate_done:
                 # -- sensors and offboard (the order within a tick: measure, then act) --
-                if tick % div_mocap == 0 and mocap is not None:
+                if mocap is not None and segment is not None:
+                    # Captures every 5 ms (between Python-level ticks the segment takes them); each is
+                    # delivered mocap_delay_s later, at the first mocap tick from then, as the sensor does.
+                    if tick % div_mocap == 0:
+                        segment.capture(t)
+                    for capture_t, position, quaternion in segment.deliver((tick - tick % div_mocap) * base_dt):
+                        offboard.on_pose(capture_t, position, quaternion)
+                elif tick % div_mocap == 0 and mocap is not None:
                     # Captures every 5 ms; the sensor releases each one mocap_delay_s later.
                     for s in mocap.poll(t, state.position_m, state.quaternion):
                         offboard.on_pose(s.capture_time_s, s.position_m, s.quaternion)
@@ -386,7 +399,9 @@ def run(config: SimConfig) -> SimResult:
                             onboard.set_attitude_setpoint(cmd.attitude_setpoint)
                         if segment is not None:
                             segment.load_command()
-            end = _next_python_tick(tick, python_periods, pending, div_rate, base_dt)
+            end = tick + next_python[tick % python_cycle]
+            if pending:
+                end = _pending_tick(tick, end, pending[0][0], div_rate, base_dt)
             if segment is not None:
                 # -- onboard 500 Hz and plant, compiled, up to the next Python-level tick --
                 tick, status = segment.run(tick, end, rate_done)
@@ -486,17 +501,13 @@ def _ticks_to_next_event(tick: int, periods: tuple[int, ...]) -> int:
     return min(p - tick % p for p in periods)
 
 
-def _next_python_tick(tick: int, periods: tuple[int, ...], pending, div_rate: int, base_dt: float) -> int:
-    """The next tick after ``tick`` with Python-level work: a multiple of ``periods`` or the first rate tick
-    at which the oldest pending command reaches the vehicle (the test of the loop, ``<= t + 1e-9``)."""
-    end = min((tick // p + 1) * p for p in periods)
-    if pending:
-        arrival = pending[0][0]
-        k = (tick // div_rate + 1) * div_rate
-        while k < end and not arrival <= k * base_dt + 1e-9:
-            k += div_rate
-        end = min(end, k)
-    return end
+def _pending_tick(tick: int, end: int, arrival: float, div_rate: int, base_dt: float) -> int:
+    """``end``, or the first rate tick after ``tick`` before it at which a command sent to arrive at ``arrival``
+    reaches the vehicle (the loop's test, ``arrival <= t + 1e-9``)."""
+    k = (tick // div_rate + 1) * div_rate
+    while k < end and not arrival <= k * base_dt + 1e-9:
+        k += div_rate
+    return min(end, k)
 
 
 def _check(state, ref: Reference, t: float, config: SimConfig) -> None:
