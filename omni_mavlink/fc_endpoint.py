@@ -117,9 +117,11 @@ class _Sim:
         graph's PLANT_STEP_S) with the mocap polled after each inner step, so captures fall on the
         sensor's own 5 ms grid.  Returns the mocap samples delivered inside the tick (after ``t_s``).
         """
+        # The gyro samples every tick, motors on or not: its noise sequence stays tied to the time (a
+        # lockstep flight armed a few ticks later still sees the same noise at the same instant).
+        omega = self.gyro.measure(self.state.angular_velocity_rad_s)
         if fc_cmd.motors_on:
             self.loop.set_command(t, fc_cmd.thrust_body_N, fc_cmd.omega_cmd_rad_s)
-            omega = self.gyro.measure(self.state.angular_velocity_rad_s)
             result = self.loop.step(t, omega, self.state.rotor_speed_rad_s, dt)
             self.rotor_cmd = result.rotor_speed
         else:
