@@ -7,6 +7,7 @@ default in sim) against the topics graph is tests/test_mavlink_graph_figure8.py.
 
 import argparse
 import io
+import shutil
 
 import pytest
 
@@ -56,14 +57,16 @@ def test_hover_through_the_whole_link_graph_on_wall_time():
     assert summary["t_max_s"] >= 0.99 * 10.0  # the whole 10 s hover was scored
 
 
-def test_lockstep_hover_with_frame_loss_never_stalls_and_records_the_link_topics(tmp_path):
-    """Lockstep over a lossy link: lost setpoints are given up (seen by the next frame), counted, and the
-    flight goes on; --record writes the offboard, FC and truth topics on sim time."""
+@pytest.mark.skipif(shutil.which("socat") is None, reason="the serial pty pair needs socat")
+def test_lockstep_hover_over_a_lossy_serial_link_never_stalls_and_records_the_link_topics(tmp_path):
+    """Lockstep over a lossy serial link (bridge <-> socat pty pair <-> emulator, 5 % loss): lost setpoints
+    are given up (seen by the next frame), counted, and the flight goes on; --record writes the offboard,
+    FC and truth topics on sim time."""
     from omni_bringup.bag import read_decoded
 
     out = io.StringIO()
     bag = tmp_path / "hover"
-    args = _args(start_delay=None, link_loss=0.05, record=str(bag))
+    args = _args(start_delay=None, link_loss=0.05, record=str(bag), link_transport="serial")
     assert launch.lockstep(args)
     code = launch.run(args, output=out)
     summary = launch.run.last_summary
