@@ -261,7 +261,7 @@ def _make_observer(profile: SimProfile, vehicle: Vehicle):
     # The observer bridges the pose's own delay with its capture stamp; its horizon is the rest of
     # the latency, from sending a command to its effect on board.
     params = obs.ObserverParams(prediction_horizon_s=profile.latency_s - profile.mocap_delay_s)
-    return obs.LuenbergerObserver(params, vehicle.body.mass_kg, vehicle.body.gravity_m_s2)
+    return obs.make_observer(params, vehicle.body.mass_kg, vehicle.body.gravity_m_s2)
 
 
 def run(config: SimConfig) -> SimResult:
