@@ -18,6 +18,22 @@ Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` cl
   the receive time minus ``latency_s`` (set it to the system's known latency, e.g. 0.5 ms for
   OptiTrack at 120 fps).  A body missing from a frame gives ``valid`` False.  ``mock`` streams the
   static poses given in ``rigid_bodies`` ("name(x,y,z,qw,qx,qy,qz)") -- plumbing only.
+* ``optitrack`` as the 1.1 wheel behaves (measured against natnet_test_server, tests/test_mocap_natnet.py):
+  config keys ``hostname`` (numeric IPv4 only: we resolve ``host`` first), ``port_command`` (``port``,
+  default 1510) and ``interface_ip`` (multicast join, default 0.0.0.0).  It sends NAT_CONNECT and
+  NAT_REQUEST_MODELDEF from an ephemeral port, reads the NatNet version, data port and unicast/multicast
+  flag from NAT_SERVERINFO (NatNet 3.0, 3.1, 4.0 and 4.1 frames parse), then binds 0.0.0.0:<data port>
+  (SO_REUSEADDR) and, if multicast, joins the group; no keep-alives.  Positions and quaternions pass
+  through untouched (so ``up_axis``/``units`` are ours to set: Motive's defaults are y up, metres); a
+  body whose tracking-valid bit is clear is left out of the frame (``valid`` False here); the reported
+  position is the streamed one *plus the model's parent offset* (zero for Motive's top-level bodies).
+  ``connect`` waits for the server's replies with no timeout while holding the GIL, so this source first
+  asks for NAT_SERVERINFO itself (``timeout_s``) and raises MocapError instead of freezing the process.
+  ``waitForNextFrame`` has no timeout either: ``close()`` wakes the reader with a 4-byte datagram to
+  127.0.0.1:<data port> (the wheel skips packets of <= 4 bytes).  Multicast: set ``interface_ip`` to
+  the address of the interface Motive's group arrives on when that is not the one of the route to the
+  group.  (With the ``mock`` backend a reader thread still inside ``waitForNextFrame`` at interpreter
+  exit aborts the process, "terminate called without an active exception": close sources first.)
 
 Axes: ``up_axis='y'`` (OptiTrack Motive's default) converts a right-handed y-up frame to z-up by the
 rotation of +90 deg about x, applied to the world and to the body frame (bodies defined level in the
@@ -33,6 +49,8 @@ import asyncio
 import dataclasses
 import math
 import queue
+import socket
+import struct
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -47,7 +65,7 @@ from omni_model.rotation import matrix_to_quat, quat_multiply, quat_normalize
 KINDS = ("qtm", "vicon", "qualisys", "optitrack", "vrpn", "mock")
 SOURCES = KINDS  # the names mocap_bridge offers for its ``source`` parameter besides "topic"
 LIBMOTIONCAPTURE_KINDS = ("vicon", "qualisys", "optitrack", "vrpn", "mock")
-DEFAULT_PORTS = {"qtm": 22223}
+DEFAULT_PORTS = {"qtm": 22223, "optitrack": 1510}
 
 # +90 deg about x: y-up -> z-up.
 _C_YUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -73,6 +91,8 @@ class SourceOptions:
     latency_s: float = spec("subtracted from receive times where the system gives no capture time", "s",
                             0.0, 1.0, default=0.0)
     qtm_version: str = spec("QTM RT protocol version requested", "", default="1.25")
+    interface_ip: str = spec("optitrack multicast: address of the local interface to join the group on "
+                             "(0.0.0.0 = the interface of the route to the group)", "", default="0.0.0.0")
     rigid_bodies: str = spec("mock backend: 'name(x,y,z,qw,qx,qy,qz)' list", "", default="")
     frequency_hz: float = spec("mock backend: frame rate", "Hz", 1.0, 10000.0, default=200.0)
 
@@ -319,14 +339,63 @@ class MotionCaptureLibSource(MocapSource):
         self.kind = kind
         self.scale = 1e-3 if options.units == "mm" else 1.0
         self.bodies_seen: set[str] = set()
+        self._data_port = 0  # optitrack: the NatNet data port the wheel listens on
+
+    def close(self) -> None:
+        if self._data_port and self._thread is not None and self._thread.is_alive():
+            # waitForNextFrame has no timeout: with Motive silent the reader would block for ever.  A
+            # 4-byte datagram to the data port wakes it; the wheel ignores packets of 4 bytes or less.
+            self._stop.set()
+            try:
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                    sock.sendto(b"\xff\xff\0\0", ("127.0.0.1", self._data_port))
+            except OSError:
+                pass
+        super().close()
 
     def _config(self) -> dict[str, str]:
         o = self.options
         if self.kind == "mock":
             bodies = o.rigid_bodies or f"{o.body}(0,0,1,1,0,0,0)"
             return {"rigid_bodies": bodies, "frequency": f"{o.frequency_hz:g}"}
+        if self.kind == "optitrack":
+            # The wheel's NatNet client takes a numeric IPv4 address ("localhost" or "host:port" raise
+            # "Invalid argument") and the command port as its own key.
+            return {"hostname": self._optitrack_address(), "port_command": str(o.port or DEFAULT_PORTS["optitrack"]),
+                    "interface_ip": o.interface_ip}
         config = {"hostname": o.host if not o.port else f"{o.host}:{o.port}"}
         return config
+
+    def _optitrack_address(self) -> str:
+        try:
+            return socket.gethostbyname(self.options.host)
+        except OSError as error:
+            raise MocapError(f"{self.where}: cannot resolve host {self.options.host!r}: {error}") from None
+
+    def _probe_natnet(self) -> None:
+        """Ask the NatNet command port for NAT_SERVERINFO ourselves first.
+
+        motioncapture.connect("optitrack") waits for that reply with no timeout and without releasing the
+        GIL: with no Motive answering, the whole process (node, executor, our open() timeout) would freeze.
+        """
+        o = self.options
+        address = (self._optitrack_address(), o.port or DEFAULT_PORTS["optitrack"])
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.connect(address)  # connected: a closed local port reports ECONNREFUSED at once
+                sock.send(struct.pack("<HH", 0, 0))  # NAT_CONNECT, no payload
+                deadline = time.monotonic() + o.timeout_s
+                while True:
+                    sock.settimeout(max(1e-3, deadline - time.monotonic()))
+                    reply = sock.recv(65535)
+                    if len(reply) >= 268 and struct.unpack_from("<H", reply)[0] == 1:  # NAT_SERVERINFO
+                        if len(reply) >= 4 + 256 + 8 + 8 + 2 and reply[264] >= 3:  # NatNet >= 3: data port
+                            self._data_port = struct.unpack_from("<H", reply, 276)[0]
+                        return
+            except (socket.timeout, OSError) as error:
+                raise MocapError(f"no NatNet server answers at {address[0]}:{address[1]} (NAT_CONNECT got no "
+                                 f"NAT_SERVERINFO within {o.timeout_s:g} s: {error or 'timeout'}); is Motive "
+                                 "streaming with this command port?") from None
 
     def _run(self) -> None:
         try:
@@ -336,7 +405,12 @@ class MotionCaptureLibSource(MocapSource):
                                        "motioncapture)"))
             return
         try:
+            if self.kind == "optitrack":
+                self._probe_natnet()
             mc = motioncapture.connect(self.kind, self._config())
+        except MocapError as error:
+            self._fail_open(error)
+            return
         except Exception as error:
             self._fail_open(MocapError(f"cannot connect to {self.where} through motioncapture: {error}"))
             return
@@ -353,6 +427,8 @@ class MotionCaptureLibSource(MocapSource):
                     return
                 time.sleep(0.1)
                 continue
+            if self._stop.is_set():  # woken by close(), not by a frame
+                break
             receive = time.monotonic()
             n += 1
             bodies = mc.rigidBodies

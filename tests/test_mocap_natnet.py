@@ -187,3 +187,37 @@ def test_packet_layouts_have_the_natnet_sizes():
     # 4.0 model: markers' names follow; 4.1 also prefixes each dataset with its size.
     assert len(model_def((4, 1), ("omni",))) - len(model_def((4, 0), ("omni",))) == 2 * 4
     assert math.isclose(np.frombuffer(f31[4 + 4 + markerset + count + count + 4:][:12], "<f4")[2], 3.0)
+
+
+def test_optitrack_multicast_on_loopback_needs_the_interface():
+    """Motive's multicast (group 239.255.42.99) kept on lo (TTL 0): received when mocap.interface_ip names lo.
+
+    With the default 0.0.0.0 the wheel joins the group on the interface of the route to it (here not
+    lo), which is what a client on a dedicated mocap network card would also run into.
+    """
+    motion = Motion()
+    config = NatNetConfig(BODIES, 200.0, motion, natnet_version=(4, 1), data_port=_free_udp_port(), multicast=True,
+                          multicast_interface="127.0.0.1")
+    with ServerProcess(config) as server:
+        src = make_source("optitrack", {"body": "omni", "port": server.command_port, "up_axis": "y",
+                                        "interface_ip": "127.0.0.1"})
+        try:
+            time.sleep(0.5)
+            frames = src.read_all()
+            sent = server.snapshot()
+        finally:
+            src.close()
+    assert len(frames) >= 70 and all(f.valid for f in frames) and not server.errors
+    errors = _match(frames, sent, motion, BODIES.index("omni"))
+    assert errors[:, 0].max() < 1e-5 and errors[:, 1].max() < 1e-5
+
+
+def test_close_returns_at_once_when_the_server_is_gone():
+    server = ServerProcess(NatNetConfig(("omni",), data_port=_free_udp_port()))
+    src = make_source("optitrack", {"body": "omni", "port": server.command_port})
+    time.sleep(0.1)
+    server.stop()  # Motive gone: the wheel's waitForNextFrame would block for ever
+    time.sleep(0.1)
+    t = time.monotonic()
+    src.close()
+    assert time.monotonic() - t < 0.5 and not src._thread.is_alive()
