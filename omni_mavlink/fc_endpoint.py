@@ -63,8 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--command-delay", type=float, default=None,
                         help="lockstep: s from an offboard tick to its command on board (default: the profile's "
                              "latency - mocap delay, 0.029 for paper)")
-    parser.add_argument("--setpoint-wait", type=float, default=0.5,
-                        help="lockstep: wall s to wait for a missing setpoint before giving it up (counted)")
+    parser.add_argument("--setpoint-wait", type=float, default=2.0,
+                        help="lockstep: wall s to wait for a missing setpoint before giving it up (counted) when no "
+                             "later one has come")
     parser.add_argument("--wait-for-nodes", default="",
                         help="lockstep: comma-separated nodes that must read sim/ground_truth before the start")
     parser.add_argument("--start-settle", type=float, default=0.5,

@@ -14,9 +14,11 @@ the observer's prediction horizon, which link mode sets to ``command_delay_s``. 
 ``j = round((time_boot_ms / 1000 - command_delay_s) / period_s)`` (exact when horizon = delay; a
 horizon within half a period of the delay still places the frame right).
 
-Lost frames never deadlock: a missing tick is given up as soon as a frame of a later tick has arrived
-(the link keeps order, so the missing one was lost), or after ``wait_timeout_s`` of wall time without
-one; both are counted.  Ticks before the first placed frame (the bridge was not streaming yet) are
+Lost frames never deadlock: a missing tick is given up once a frame of a later tick has arrived and
+``reorder_wait_s`` of wall time has passed (the link keeps order, so the missing one was lost; the short
+wait covers a pair the bridge completed late), or after ``wait_timeout_s`` of wall time without one (the
+bridge's 50 Hz keep-alive resends its latest command, so a lone lost frame usually comes again first);
+both are counted.  Ticks before the first placed frame (the bridge was not streaming yet) are
 skipped without waiting, and so is every missing tick while ``strict`` is off.
 """
 
@@ -36,8 +38,11 @@ class LockstepParams:
     period_s: float = spec("offboard tick period (50 Hz, seed 000 §VI)", "s", 0.001, 1.0, default=0.02)
     command_delay_s: float = spec("offboard tick to command on board (the paper's 39 ms minus the 10 ms mocap "
                                   "delay)", "s", 0.0, 1.0, default=0.029)
-    wait_timeout_s: float = spec("wall time to wait for a tick's setpoint before giving it up (lost frame)", "s",
-                                 0.01, 60.0, default=0.5)
+    wait_timeout_s: float = spec("wall time to wait for a tick's setpoint before giving it up when no later one "
+                                 "has come (lost frame and its keep-alive resends; a stalled process on a loaded "
+                                 "machine must not count as loss)", "s", 0.01, 60.0, default=2.0)
+    reorder_wait_s: float = spec("wall time a later tick's frame may precede a missing one before that one counts "
+                                 "as lost (the bridge sends pairs as they complete)", "s", 0.0, 10.0, default=0.1)
     max_ahead_ticks: int = spec("frames placed further ahead than this are refused (not a stamp-mode bridge)", "",
                                 1, 10**7, default=3000)
 
@@ -110,17 +115,22 @@ class SetpointSchedule:
                 self.counters["applied"] += 1
             elif self.first_placed is None or j < self.first_placed:
                 self.counters["before_stream"] += 1  # the bridge was not streaming yet
-            elif any(k > j for k in self._pending):
-                self.counters["lost_seen"] += 1  # a later frame is here: this one was lost on the link
             elif not strict:
                 self.counters["skipped"] += 1
             else:
                 if self._waiting_since is None:
                     self._waiting_since = float(wall_s)
+                waited = wall_s - self._waiting_since
+                if any(k > j for k in self._pending):
+                    # A later tick's frame is here: this one was lost on the link (which keeps order) --
+                    # unless the bridge paired it late (DDS delivered one of its two commands late).
+                    if waited < self.params.reorder_wait_s:
+                        return out, j
+                    self.counters["lost_seen"] += 1
+                elif waited < self.params.wait_timeout_s:
                     return out, j
-                if wall_s - self._waiting_since < self.params.wait_timeout_s:
-                    return out, j
-                self.counters["lost_timeout"] += 1
+                else:
+                    self.counters["lost_timeout"] += 1
             self._end_wait(wall_s)
             self.next_tick += 1
         self._end_wait(wall_s)

@@ -69,7 +69,8 @@ def test_figure8_over_the_link_graph_within_30_percent_of_the_topics_graph():
     # The whole figure was scored, through the link, with nothing lost and no failsafe.
     assert link.get("complete") and link["t_max_s"] >= 20.0, link
     fc = link["fc_status"]
-    assert fc["lost_setpoints"] == 0 and fc["failsafes"] == 0 and fc["mode"] == "OFFBOARD", fc
+    assert fc["lost_setpoints"] == 0 and fc["failsafes"] == 0 and fc["mode"] == "OFFBOARD", \
+        (fc["lockstep"], fc["failsafes"], fc["mode"])
     # Every offboard tick from the stream's start came over the link: 50 Hz over >= 22 s of flight.
     assert fc["setpoints"] >= 50 * 22, fc
     assert "[active] armed in OFFBOARD" in text

@@ -50,7 +50,7 @@ def test_a_horizon_off_by_less_than_half_a_period_is_still_placed_right():
 
 
 def test_missing_setpoint_is_awaited_then_given_up_after_the_wall_timeout():
-    s = SetpointSchedule(LockstepParams(command_delay_s=0.029, wait_timeout_s=0.5))
+    s = SetpointSchedule(LockstepParams(command_delay_s=0.029, wait_timeout_s=0.5))  # (default 2 s)
     s.offer(_Frame(_stamp_ms(0)))
     out, awaited = s.release(0.030, 10.0, strict=True)
     assert len(out) == 1 and awaited is None
@@ -70,13 +70,26 @@ def test_missing_setpoint_is_awaited_then_given_up_after_the_wall_timeout():
     assert not s.offer(_Frame(_stamp_ms(2)))  # arriving after it was given up: refused (late)
 
 
-def test_a_later_frame_shows_the_missing_one_was_lost_without_waiting():
-    s = SetpointSchedule()
+def test_a_later_frame_shows_the_missing_one_was_lost_after_a_short_wait():
+    s = SetpointSchedule(LockstepParams(reorder_wait_s=0.1, wait_timeout_s=2.0))
     s.offer(_Frame(_stamp_ms(0)))
-    s.offer(_Frame(_stamp_ms(2)))  # tick 1 lost on the link (order is kept)
+    s.offer(_Frame(_stamp_ms(2)))  # tick 1 lost on the link (order is kept), or paired late by the bridge
     s.release(0.030, 0.0, strict=True)
-    assert s.release(0.050, 0.0, strict=True) == ([], None)
+    assert s.release(0.050, 0.0, strict=True) == ([], 1)
+    assert s.release(0.050, 0.05, strict=True) == ([], 1)  # it may still come (bridge reordering)
+    assert s.release(0.050, 0.1, strict=True) == ([], None)  # not the 2 s timeout
     assert s.counters["lost_seen"] == 1 and s.counters["lost_timeout"] == 0
+
+
+def test_a_late_paired_frame_within_the_reorder_wait_is_still_applied_in_order():
+    s = SetpointSchedule()
+    f0, f1, f2 = (_Frame(_stamp_ms(j)) for j in range(3))
+    s.offer(f0)
+    s.offer(f2)
+    assert s.release(0.050, 0.0, strict=True) == ([f0], 1)
+    s.offer(f1)
+    assert s.release(0.050, 0.02, strict=True) == ([f1], None)
+    assert s.release(0.070, 0.02, strict=True) == ([f2], None) and s.lost == 0
 
 
 def test_duplicates_and_ticks_before_the_stream_started_are_not_waited_for():
