@@ -1,16 +1,17 @@
 """The onboard 500 Hz tick compiled whole: eq. 68 + flags + lead, then eq. 72-79 (omni_allocator.rate).
 
 :func:`onboard_tick` is one tick of :meth:`omni_allocator.rate.OnboardRateLoop.step` for its
-common case -- cascaded law, compiled prelude (``_kernels.rate_prelude``), fresh command, no
-uncontrolled rotor, the allocator's compiled groups kernel (``_kernels.allocate_groups``) --
-including the Python glue around those two kernels (the wrench, the open-loop band handed to
-the allocator as its hold, the lock set of eq. 71's hysteresis, the directions of rotation and
-reversal times, the last thrusts and speed commands).  It calls the very kernels the Python
+common case -- cascaded law, compiled prelude (``_kernels.rate_prelude``), fresh command, the
+allocator's compiled groups kernel (``_kernels.allocate_groups``) -- including the Python glue
+around those two kernels (the wrench, the open-loop band handed to the allocator as its hold,
+the tracking weights of uncontrolled rotors, the lock set of eq. 71's hysteresis, the
+directions of rotation and reversal times, the last thrusts and speed commands, the
+redistribution of what uncontrolled rotors miss).  It calls the very kernels the Python
 path calls and does the glue operation for operation like it, so both give the same floats.
 
-Every other tick (uncontrolled rotors and their redistribution, stale command or safe hold,
-a non-finite input, the allocator kernel's GIVE_UP, the first tick after a reset) is not done
-here: the tick returns BAIL *before changing anything* and the caller runs the Python path.
+Every other tick (stale command or safe hold, a non-finite input, the allocator kernel's
+GIVE_UP, an uncontrolled-rotor pattern whose pseudo-inverse the Python path has not computed
+yet, the first tick after a reset) is not done here: the tick returns BAIL *before changing anything* and the caller runs the Python path.
 
 The state it keeps is a flat float64 vector ``s`` (offsets from :func:`layout`): the loop's
 command and flags, the allocator's scalars, then per rotor the last thrusts and speed
@@ -47,10 +48,11 @@ S_SCALE = 14              # last tick: scale of the command (§V-G)
 S_SATURATED = 15          # last tick: saturated
 S_TAU = 16                # last tick: tau_hyst used
 S_ANY_LOCKED = 17         # last tick: some rotor locked
-S_SCALARS = 18
+S_HAS_LAST_SPEED = 18     # the speeds block holds the last tick's measured speeds (OnboardRateLoop._last_speed)
+S_SCALARS = 19
 
 # constants vector ``p`` of the tick (besides the prelude's and the allocator's own)
-P_TIMEOUT, P_HOLD_OPEN_LOOP, P_MARGIN, P_SIZE = 0, 1, 2, 3
+P_TIMEOUT, P_HOLD_OPEN_LOOP, P_MARGIN, P_WEIGHT, P_CF, P_F_MIN, P_F_MAX, P_DT, P_SIZE = range(9)
 
 # status
 OK, BAIL = 0, 1
@@ -62,20 +64,25 @@ def layout(n: int, k: int) -> dict[str, int]:
     at = S_SCALARS
     for name, size in (("last_thrust", n), ("last_speed_cmd", n), ("last_sign", n), ("last_reversal", n),
                        ("offsets", k), ("wrench_cmd", 6), ("wrench", 6), ("bias", k), ("locked", n),
-                       ("open_loop", n), ("speeds", n)):
+                       ("open_loop", n), ("speeds", n), ("unc", n), ("out_thrust", n), ("out_speed", n)):
         o[name] = at
         at += size
     o["size"] = at
     return o
 
 
-def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_eff, b_eff, lock_sign, lock_rev,
-                 flags, torque, out, locked, zeros_n, no_hard, weights):  # pragma: no cover (compiled)
+def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_eff, b_eff, b_map, pinv_table,
+                 pinv_ok, lock_sign, lock_rev, flags, torque, out, locked, zeros_n, no_hard,
+                 weights):  # pragma: no cover (compiled)
     """One tick at ``t`` from the gyro ``omega`` (3) and rotor ``speeds`` (n); OK (``s`` updated) or BAIL.
 
     ``p``: P_* constants; ``rc``/``momentum``/``spin``: the prelude's (OnboardRateLoop._prelude_constants,
     the rate controller's momentum map, J_rot h_i n_i); ``ac``/``groups``/``pinv_eff``/``b_eff``: the
-    allocator's kernel constants, groups and efficacy-scaled maps; the rest is scratch.
+    allocator's kernel constants, groups and efficacy-scaled maps; ``b_map`` the wrench map (6, n) and
+    ``pinv_table``/``pinv_ok`` the rate loop's redistribution pseudo-inverses by uncontrolled-rotor
+    bit mask (rows of the controlled rotors; ``pinv_ok`` 1: C-contiguous, 2: column-major, as numpy
+    had it, 0: not there yet, a BAIL; filled from OnboardRateLoop._pinv_cache); the rest is scratch (``weights`` (n) included).  The tick's commands go to
+    the out_thrust / out_speed blocks, the allocator's own result to last_thrust / last_speed_cmd.
     """
     n = speeds.shape[0]
     k = groups.shape[0]
@@ -91,6 +98,9 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
     o_locked = o_bias + k
     o_open = o_locked + n
     o_speeds = o_open + n
+    o_unc = o_speeds + n
+    o_out_thrust = o_unc + n
+    o_out_speed = o_out_thrust + n
     # OnboardRateLoop.step: a stale command (safe hold) and the first tick run the Python path.
     if s[S_PRIMED] == 0.0 or s[S_SAFE_HOLD] != 0.0 or (t - s[S_CMD_TIME]) > p[P_TIMEOUT]:
         return BAIL
@@ -99,9 +109,30 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
     if not ak.rate_prelude(s[S_OMEGA_CMD:S_OMEGA_CMD + 3], omega, speeds, last_speed_cmd, last_thrust, rc, momentum,
                            spin, torque, flags):
         return BAIL                       # not finite: the Python path raises
+    # Uncontrolled rotors (OnboardRateLoop._allocate_tick): eq. 70 about their measured thrust with a large
+    # weight, then the redistribution of what they miss (needs the pseudo-inverse of the pattern).
+    mask = 0
+    n_ctrl = 0
     for i in range(n):
         if flags[i]:
-            return BAIL                   # an uncontrolled rotor: tracking weights and redistribution
+            mask |= 1 << i
+        else:
+            n_ctrl += 1
+    any_unc = mask != 0
+    if any_unc and n_ctrl >= 3 and pinv_ok[mask] == 0:
+        return BAIL
+    f_all = last_thrust
+    use_weights = False
+    if any_unc and p[P_WEIGHT] > 0.0:
+        f_all = last_thrust.copy()
+        cf = p[P_CF]
+        for i in range(n):
+            weights[i] = 1.0
+            if flags[i]:
+                w = speeds[i]
+                f_all[i] = cf * w * abs(w)
+                weights[i] = p[P_WEIGHT]
+        use_weights = True
     hard = False
     if p[P_HOLD_OPEN_LOOP] != 0.0:
         for i in range(n):
@@ -133,8 +164,8 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
                 lock_sign[g, j] = 0.0
                 lock_rev[g, j] = 0.0
     last_sign = s[o_sign:o_sign + n] if p[P_MARGIN] > 0.0 else zeros_n
-    status = ak.allocate_groups(a, last_thrust, groups, lock_sign, lock_rev, s[o_off:o_off + k], last_sign,
-                                flags[n:] if hard else no_hard, hard, weights, False, t, ac, out, locked)
+    status = ak.allocate_groups(a, f_all, groups, lock_sign, lock_rev, s[o_off:o_off + k], last_sign,
+                                flags[n:] if hard else no_hard, hard, weights, use_weights, t, ac, out, locked)
     if status != ak.OK:
         return BAIL                       # not finite, or the open-loop hold needs the reference's scaling
     # -- commit (ControlAllocator._allocate_kernel, then OnboardRateLoop._allocate_tick) --
@@ -153,10 +184,71 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
     s[S_LAST_T] = t
     achieved = np.dot(b_eff, out[:n])
     for i in range(n):
+        s[o_out_thrust + i] = out[i]
+        s[o_out_speed + i] = out[n + i]
+    if any_unc and n_ctrl >= 3:
+        # OnboardRateLoop._redistribute: the least-norm change of the controlled rotors' thrusts that
+        # produces the thrust deficit and reaction torque of the uncontrolled ones (same products, same order).
+        cf = p[P_CF]
+        n_unc = n - n_ctrl
+        # numpy's B[:, unc] is column-major: built as its transpose so np.dot calls the same BLAS routine
+        b_unc_t = np.empty((n_unc, 6))
+        deficit = np.empty(n_unc)
+        col = 0
+        for i in range(n):
+            if flags[i]:
+                for r in range(6):
+                    b_unc_t[col, r] = b_map[r, i]
+                w = speeds[i]
+                deficit[col] = out[i] - cf * w * abs(w)
+                col += 1
+        missing = np.dot(b_unc_t.T, deficit)
+        dt = p[P_DT]
+        if s[S_HAS_LAST_SPEED] != 0.0 and dt > 0.0:
+            spin_unc_t = np.empty((n_unc, 3))
+            change = np.empty(n_unc)
+            col = 0
+            for i in range(n):
+                if flags[i]:
+                    for r in range(3):
+                        spin_unc_t[col, r] = spin[r, i]
+                    change[col] = (speeds[i] - s[o_speeds + i]) / dt
+                    col += 1
+            reaction = np.dot(spin_unc_t.T, change)
+            for r in range(3):
+                missing[3 + r] += reaction[r]
+        if pinv_ok[mask] == 1:            # a C-contiguous pseudo-inverse (n_ctrl, 6)
+            pinv = np.empty((n_ctrl, 6))
+            for r in range(n_ctrl):
+                for c in range(6):
+                    pinv[r, c] = pinv_table[mask, r, c]
+            correction = np.dot(pinv, missing)
+        else:                             # column-major: stored transposed, used as numpy uses it
+            pinv_t = np.empty((6, n_ctrl))
+            for r in range(n_ctrl):
+                for c in range(6):
+                    pinv_t[c, r] = pinv_table[mask, r, c]
+            correction = np.dot(pinv_t.T, missing)
+        f_min = p[P_F_MIN]
+        f_max = p[P_F_MAX]
+        col = 0
+        for i in range(n):
+            if not flags[i]:
+                f = out[i]
+                x = f + correction[col]
+                sign = 1.0 if f >= 0.0 else -1.0
+                x = sign * min(max(sign * x, f_min), f_max)
+                s[o_out_thrust + i] = x
+                sg = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+                s[o_out_speed + i] = sg * math.sqrt(abs(x) / cf)
+                col += 1
+    for i in range(n):
         s[o_thrust + i] = out[i]
         s[o_speed + i] = out[n + i]
         s[o_open + i] = 1.0 if flags[n + i] else 0.0
+        s[o_unc + i] = 1.0 if flags[i] else 0.0
         s[o_speeds + i] = speeds[i]
+    s[S_HAS_LAST_SPEED] = 1.0
     for j in range(6):
         s[o_wcmd + j] = wrench[j]
         s[o_wrench + j] = achieved[j]
@@ -189,6 +281,7 @@ def _warm_up() -> None:
     ac = np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0])
     globals()["onboard_tick"](0.0, np.zeros(3), np.ones(n), s, np.zeros(P_SIZE), np.ones(ak.R_SIZE),
                               np.ones((3, n)), np.ones((3, n)), ac, groups, np.ones((n, 6)), np.ones((6, n)),
+                              np.ones((6, n)), np.zeros((1 << n, n, 6)), np.zeros(1 << n, dtype=np.int8),
                               np.zeros((k, m)), np.zeros((k, m)), np.zeros(2 * n, dtype=np.bool_), np.empty(3),
                               np.empty(2 * n + 2 * k + 4), np.empty(n, dtype=np.bool_), np.zeros(n),
                               np.zeros(n, dtype=np.bool_), np.zeros(n))

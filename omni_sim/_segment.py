@@ -120,7 +120,7 @@ def mocap_capture(t, y, mc, normals, q, poses):  # pragma: no cover (compiled)
 
 def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y, ol, cmd, pc, cols, pspin, model,
                 rows, gc, mc, normals, poses, rec, q, s, p, rc, momentum, spin, ac, groups, pinv_eff,
-                b_eff):  # pragma: no cover (compiled)
+                b_eff, b_map, pinv_table, pinv_ok):  # pragma: no cover (compiled)
     """Fly the onboard side from ``tick`` until the event tick ``end`` (or the end of the run); returns the tick.
 
     ``skip_rate``: the rate tick at ``tick`` was already flown (by the Python path after a BAIL).
@@ -155,6 +155,7 @@ def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y,
     out = np.empty(2 * n + 2 * k + 4)
     locked = np.empty(n, dtype=np.bool_)
     zeros_n = np.zeros(n)
+    weights = np.ones(n)
     no_hard = np.zeros(n, dtype=np.bool_)
     omega = np.empty(3)
     use_gyro = gc[G_USE] != 0.0
@@ -185,8 +186,8 @@ def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y,
                     omega[j] = y[10 + j]
             t = tick * base_dt
             status = _tick.onboard_tick(t, omega, y[o_speed:o_speed + n], s, p, rc, momentum, spin, ac, groups,
-                                        pinv_eff, b_eff, lock_sign, lock_rev, flags, torque, out, locked, zeros_n,
-                                        no_hard, zeros_n)
+                                        pinv_eff, b_eff, b_map, pinv_table, pinv_ok, lock_sign, lock_rev, flags,
+                                        torque, out, locked, zeros_n, no_hard, weights)
             if status != _tick.OK:
                 for j in range(3):
                     q[Q_OMEGA + j] = omega[j]
@@ -229,15 +230,16 @@ def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y,
 
 
 def S_OFFSETS(n, k):  # pragma: no cover (compiled)
-    """Offsets in the onboard state vector (as omni_allocator._tick.layout) of the blocks the segment reads."""
-    o_thrust = _tick.S_SCALARS
-    o_speed_cmd = o_thrust + n
-    o_off = o_speed_cmd + 3 * n
+    """Offsets in the onboard state vector (as omni_allocator._tick.layout) of the blocks the segment reads:
+    the tick's thrust and speed commands, wrench command, achieved wrench, biases, locks."""
+    o_off = _tick.S_SCALARS + 4 * n
     o_wcmd = o_off + k
     o_wrench = o_wcmd + 6
     o_bias = o_wrench + 6
     o_locked = o_bias + k
-    return o_thrust, o_speed_cmd, o_wcmd, o_wrench, o_bias, o_locked
+    o_out_thrust = o_locked + 4 * n
+    o_out_speed = o_out_thrust + n
+    return o_out_thrust, o_out_speed, o_wcmd, o_wrench, o_bias, o_locked
 
 
 _JITTED = ("S_OFFSETS", "mocap_capture", "run_segment")
@@ -291,7 +293,8 @@ def _warm_up() -> None:
                              np.zeros(_tick.P_SIZE), np.ones(_kernels_r_size()), np.ones((3, n)), np.ones((3, n)),
                              np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0]),
                              np.array([[0, 1, 2, 3], [4, 5, 6, 7]], dtype=np.int64), np.ones((n, 6)),
-                             np.ones((6, n)))
+                             np.ones((6, n)), np.ones((6, n)), np.zeros((1 << n, n, 6)),
+                             np.zeros(1 << n, dtype=np.int8))
 
 
 def _kernels_r_size() -> int:
@@ -359,6 +362,17 @@ class OnboardSegment:
         self.p[_tick.P_TIMEOUT] = params.command_timeout_s
         self.p[_tick.P_HOLD_OPEN_LOOP] = 1.0 if params.hold_open_loop_reversals else 0.0
         self.p[_tick.P_MARGIN] = self.allocator._drag_margin
+        self.p[_tick.P_WEIGHT] = params.uncontrolled_tracking_weight
+        self.p[_tick.P_CF] = onboard._cf
+        self.p[_tick.P_F_MIN] = onboard._f_min
+        self.p[_tick.P_F_MAX] = onboard._f_max
+        self.p[_tick.P_DT] = div_rate * base_dt
+        self.b_map = np.ascontiguousarray(onboard._b, dtype=float)
+        # The redistribution's pseudo-inverses by uncontrolled-rotor bit mask, copied from the rate loop's
+        # cache as the Python path fills it (a C-contiguous (n_ctrl, 6) matrix, as numpy's @ gets it).
+        self.pinv_table = np.zeros((1 << n, n, 6))
+        self.pinv_ok = np.zeros(1 << n, dtype=np.int8)   # 0: not yet, 1: C-contiguous, 2: column-major
+        self._pinv_seen: set[bytes] = set()
         self._kernel = load()
         self.load()
 
@@ -389,6 +403,7 @@ class OnboardSegment:
         """Whether the compiled segment flies this plant and rate loop (else the Python path does)."""
         allocator = onboard.allocator
         return (load() is not None and type(plant).__name__ == "Plant" and plant._kernel is not None
+                and plant.rotor_count <= 12
                 and onboard.law == "cascaded" and onboard._prelude is not None and onboard._w_lim > 0.0
                 and getattr(allocator, "_kernel", None) is not None and allocator._kernel_groups is not None)
 
@@ -420,6 +435,22 @@ class OnboardSegment:
         s[o["last_sign"]:o["last_sign"] + n] = al._last_sign
         s[o["last_reversal"]:o["last_reversal"] + n] = al._last_reversal
         s[o["offsets"]:o["offsets"] + k] = al._offsets
+        last_speed = ob._last_speed
+        s[_tick.S_HAS_LAST_SPEED] = 0.0 if last_speed is None else 1.0
+        if last_speed is not None:
+            s[o["speeds"]:o["speeds"] + n] = last_speed
+        if len(ob._pinv_cache) != len(self._pinv_seen):
+            for key, pinv in ob._pinv_cache.items():
+                if key in self._pinv_seen:
+                    continue
+                self._pinv_seen.add(key)
+                unc = np.frombuffer(key, dtype=np.bool_)
+                if pinv is None or unc.size != n or pinv.shape != (n - unc.sum(), 6) or pinv.dtype != np.float64 \
+                        or not (pinv.flags.c_contiguous or pinv.flags.f_contiguous):
+                    continue
+                mask = int(sum(1 << i for i in range(n) if unc[i]))
+                self.pinv_table[mask, :pinv.shape[0]] = pinv
+                self.pinv_ok[mask] = 1 if pinv.flags.c_contiguous else 2
 
     def load_command(self) -> None:
         """Copy the offboard command (after OnboardRateLoop.set_command)."""
@@ -445,8 +476,9 @@ class OnboardSegment:
         ob._last_thrust = thrust
         ob._last_speed_cmd = speed.tolist()
         ob._last_speed_cmd_arr = speed
-        ob._last_speed = block("speeds", n).tolist()
-        ob.uncontrolled = [False] * n
+        unc = [x != 0.0 for x in block("unc", n).tolist()]
+        ob._last_speed = block("speeds", n) if any(unc) else block("speeds", n).tolist()
+        ob.uncontrolled = unc
         ob._open_loop = [x != 0.0 for x in block("open_loop", n).tolist()]
         ob.last_wrench_cmd = block("wrench_cmd", 6)
         locked = block("locked", n) != 0.0 if s[_tick.S_ANY_LOCKED] != 0.0 else al._no_locks
@@ -478,7 +510,7 @@ class OnboardSegment:
                                self.plant._kmodel, self.plant._history_rows, self.gc, self.mc, buffer, self.poses,
                                self.rec, q, self.s,
                                self.p, self.rc, self.momentum, self.spin, self.ac, self.allocator._kernel_groups,
-                               self.pinv_eff, self.b_eff)
+                               self.pinv_eff, self.b_eff, self.b_map, self.pinv_table, self.pinv_ok)
         if normals is not None:
             normals._next = int(q[Q_NORMAL])
         return reached, int(q[Q_STATUS])
