@@ -237,8 +237,9 @@ def frame_of_data(version: tuple[int, int], frame: int, bodies: list[BodySample]
     out += struct.pack("<d", timestamp_s)
     out += struct.pack("<QQQ", mid_exposure_ticks, received_ticks, transmit_ticks)
     if _v41(version):
-        secs = int(timestamp_s)
-        out += struct.pack("<II", secs, int((timestamp_s - secs) * 2**32) & 0xFFFFFFFF)
+        t = max(0.0, timestamp_s)
+        secs = int(t)
+        out += struct.pack("<II", secs & 0xFFFFFFFF, int((t - secs) * 2**32) & 0xFFFFFFFF)
     out += struct.pack("<hi", 0, 0)  # frame params (not recording, models unchanged), end of data
     return message(NAT_FRAMEOFDATA, out)
 
@@ -391,7 +392,10 @@ class NatNetTestServer:
                 frame += 1
                 dropped = self._in_dropout(now - self._stream_t0)
                 if not (dropped and c.dropout_mode == "silence"):
-                    self._send(frame, now, not dropped, scale, targets)
+                    try:
+                        self._send(frame, now, not dropped, scale, targets)
+                    except Exception as error:  # keep streaming; tests see it in `errors`
+                        self.errors.append(f"frame {frame}: {type(error).__name__}: {error}")
             next_t += period
             delay = next_t - time.monotonic()
             if delay < -0.1:  # stalled (busy machine): skip ahead instead of bursting
@@ -407,7 +411,9 @@ class NatNetTestServer:
         for i, name in enumerate(c.bodies):
             p, q = to_system(*body_pose(c.motion, i, t_capture), c.up_axis, scale)
             samples.append(BodySample(body_id(i), name, p, q, tracked))
-        ticks = lambda t: int(round(t * c.clock_hz))  # noqa: E731
+        # High-resolution stamps count from the host's boot, like Motive's performance counter (and are
+        # never negative, whereas t_capture is for the first few ms after start).
+        ticks = lambda t: int(round((self.t0 + t) * c.clock_hz))  # noqa: E731
         packet = frame_of_data(self.version, frame, samples, t_capture, ticks(t_capture),
                                ticks(t_capture + c.camera_latency_s), ticks(now - self.t0), c.clock_hz, scale)
         self.sent.append(SentFrame(time.monotonic(), frame, t_capture, tracked))  # before: a client may stamp first

@@ -67,11 +67,14 @@ def test_optitrack_y_up_at_200hz_survives_a_half_second_dropout():
             sent = server.snapshot()
         finally:
             src.close()  # while the server still streams: the reader thread returns after its next frame
+    assert not server.errors
     valid = [f for f in frames if f.valid]
     invalid = [f for f in frames if not f.valid]
     # ~200 Hz for 2.5 s, ~0.5 s of it with the body untracked (absent from the wheel's rigidBodies).
-    assert 400 <= len(frames) <= 520
-    assert 80 <= len(invalid) <= 110
+    # The wheel reads only the newest of the datagrams queued when it is late, so a busy machine
+    # loses frames (~180 of 200 per second with load 13 on 2 cores), never delivers extra ones.
+    assert 350 <= len(frames) <= 510
+    assert 70 <= len(invalid) <= 105
     dt = np.diff([f.receive_time_s for f in valid])
     assert np.median(dt) == pytest.approx(0.005, abs=0.0007)
     # One dropout, contiguous, ~0.5 s, and tracking resumed after it.
@@ -105,7 +108,7 @@ def test_optitrack_natnet_versions_axes_and_units(version, up_axis, units, host)
             sent = server.snapshot()
         finally:
             src.close()
-    assert len(frames) >= 70 and all(f.valid for f in frames)
+    assert len(frames) >= 70 and all(f.valid for f in frames) and not server.errors
     errors = _match(frames, sent, motion, BODIES.index("omni"))
     assert errors[:, 0].max() < (1e-4 if units == "mm" else 1e-5) and errors[:, 1].max() < 1e-5
 
