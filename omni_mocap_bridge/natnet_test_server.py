@@ -202,7 +202,7 @@ class BodySample:
 
 
 def frame_of_data(version: tuple[int, int], frame: int, bodies: list[BodySample], timestamp_s: float,
-                  mid_exposure_ticks: int, received_ticks: int, transmit_ticks: int, clock_hz: int,
+                  mid_exposure_ticks: int, received_ticks: int, transmit_ticks: int,
                   marker_scale: float = 1.0) -> bytes:
     """``NAT_FRAMEOFDATA`` (layout in the module docstring)."""
     markersets, labeled, rbs = b"", b"", b""
@@ -313,7 +313,8 @@ class NatNetTestServer:
         data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if self.config.multicast:
             # Keep multicast on the chosen interface and on this host (TTL 0): nothing reaches a wire.
-            data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(self.config.multicast_interface))
+            interface = socket.inet_aton(self.config.multicast_interface)
+            data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, interface)
             data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
             data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
         # Source port is any free one: the data port itself is the client's to bind on this host.
@@ -385,7 +386,10 @@ class NatNetTestServer:
         while not self._stop.is_set():
             now = time.monotonic()
             with self._lock:
-                targets = [(c.multicast_group, c.data_port)] if c.multicast else [(ip, c.data_port) for ip in self.clients]
+                if c.multicast:
+                    targets = [(c.multicast_group, c.data_port)]
+                else:
+                    targets = [(ip, c.data_port) for ip in self.clients]
             if targets and self._stream_t0 is None:
                 self._stream_t0 = now  # dropouts count from the first frame a client could get
             if targets:
@@ -415,7 +419,7 @@ class NatNetTestServer:
         # never negative, whereas t_capture is for the first few ms after start).
         ticks = lambda t: int(round((self.t0 + t) * c.clock_hz))  # noqa: E731
         packet = frame_of_data(self.version, frame, samples, t_capture, ticks(t_capture),
-                               ticks(t_capture + c.camera_latency_s), ticks(now - self.t0), c.clock_hz, scale)
+                               ticks(t_capture + c.camera_latency_s), ticks(now - self.t0), scale)
         self.sent.append(SentFrame(time.monotonic(), frame, t_capture, tracked))  # before: a client may stamp first
         for target in targets:
             try:
@@ -435,7 +439,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=200.0, help="Hz")
     parser.add_argument("--up-axis", choices=("y", "z"), default="y")
     parser.add_argument("--units", choices=("m", "mm"), default="m")
-    parser.add_argument("--multicast", action="store_true", help=f"stream to {DEFAULT_MULTICAST_GROUP} instead of unicast")
+    parser.add_argument("--multicast", action="store_true",
+                        help=f"stream to {DEFAULT_MULTICAST_GROUP} (TTL 0) instead of unicast")
     parser.add_argument("--multicast-interface", default="127.0.0.1")
     parser.add_argument("--radius", type=float, default=1.0, help="m")
     parser.add_argument("--period", type=float, default=4.0, help="s")

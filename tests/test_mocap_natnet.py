@@ -32,7 +32,8 @@ def _match(frames, sent, motion, index):
     """Per valid frame: (position error m, attitude error rad, receive - send s) of the best sent frame.
 
     The client keeps only the newest datagram when several are queued, so a frame is matched to the
-    sent frame (among those stamped up to 20 ms after its receipt: the server process may stamp late) whose pose is closest.
+    sent frame (among those stamped up to 20 ms after its receipt: the server process may stamp late)
+    whose pose is closest.
     """
     send_t = np.array([s.send_time_s for s in sent])
     out = []
@@ -177,8 +178,8 @@ def test_packet_layouts_have_the_natnet_sizes():
     assert len(info) == 283 and info[:4] == bytes([1, 0, 23, 1]) and info[264:268] == bytes([3, 1, 0, 0])
     # A rigid body in a 3.1 frame is 38 bytes (id, 7 floats, error, int16 params); 4.1 adds byte counts.
     sample = BodySample(20, "omni", np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, 0.0, 1.0]), True)
-    f31 = frame_of_data((3, 1), 7, [sample], 1.0, 1, 2, 3, 10_000_000)
-    f41 = frame_of_data((4, 1), 7, [sample], 1.0, 1, 2, 3, 10_000_000)
+    f31 = frame_of_data((3, 1), 7, [sample], 1.0, 1, 2, 3)
+    f41 = frame_of_data((4, 1), 7, [sample], 1.0, 1, 2, 3)
     header, count = 4, 4
     markerset = count + len(b"omni\0") + 4 + 4 * 12
     labeled = count + 4 * (4 + 12 + 4 + 2 + 4)
@@ -224,3 +225,55 @@ def test_close_returns_at_once_when_the_server_is_gone():
     t = time.monotonic()
     src.close()
     assert time.monotonic() - t < 0.5 and not src._thread.is_alive()
+
+
+@pytest.mark.graph
+def test_mocap_bridge_node_with_the_optitrack_source_publishes_odometry():
+    """mocap_bridge (source optitrack, mocap.up_axis y) -> the wheel's NatNet client -> state/odometry."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    rclpy = pytest.importorskip("rclpy")
+    from nav_msgs.msg import Odometry
+
+    motion = Motion(radius_m=1.0, period_s=4.0, height_m=1.0, tilt_rad=0.2)
+    server = ServerProcess(NatNetConfig(BODIES, 200.0, motion, data_port=_free_udp_port()))
+    domain = str(120 + os.getpid() % 19)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]), ROS_DOMAIN_ID=domain,
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    node_proc = subprocess.Popen([sys.executable, "-m", "omni_mocap_bridge.node", "--ros-args", "-r", "__ns:=/omni",
+                                  "-p", "source:=optitrack", "-p", "time_mode:=realtime",
+                                  # quoted: YAML (ROS parameter values) reads a bare y as true
+                                  "-p", f"mocap.port:={server.command_port}", "-p", "mocap.up_axis:='y'",
+                                  "-p", "mocap.body:=omni"], env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    old = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = domain
+    rclpy.init()
+    probe = rclpy.create_node("probe", namespace="/omni")
+    got = []
+    probe.create_subscription(Odometry, "state/odometry", got.append, 10)
+    try:
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and len(got) < 100:
+            rclpy.spin_once(probe, timeout_sec=0.05)
+        assert len(got) >= 100, node_proc.stdout.read() if node_proc.poll() is not None else "too few"
+        # On the circle at 1 m height (z up after the y-up conversion), within the observer's lag.
+        for msg in got[-20:]:
+            p = msg.pose.pose.position
+            assert math.hypot(p.x, p.y) == pytest.approx(1.0, abs=0.05) and p.z == pytest.approx(1.0, abs=0.02)
+    finally:
+        probe.destroy_node()
+        rclpy.try_shutdown()
+        if old is None:
+            os.environ.pop("ROS_DOMAIN_ID", None)
+        else:
+            os.environ["ROS_DOMAIN_ID"] = old
+        node_proc.terminate()
+        try:
+            out, _ = node_proc.communicate(timeout=10)
+        finally:
+            server.stop()
+    assert node_proc.returncode in (0, -15), out[-2000:]
