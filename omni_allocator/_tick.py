@@ -267,6 +267,170 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
     return OK
 
 
+
+class CompiledTick:
+    """:func:`onboard_tick` bound to one OnboardRateLoop and its allocator: the state vector and constants.
+
+    The Python objects stay the truth between calls: :meth:`load` copies their state in,
+    :meth:`store` copies a compiled tick's result back (both cheap).  :meth:`step` is one tick
+    through it (what ``OnboardRateLoop.step`` calls first), omni_sim._segment runs many.
+    """
+
+    def __init__(self, onboard) -> None:
+        from omni_allocator.allocation import AllocationResult
+
+        self._result_type = AllocationResult
+        self.onboard = onboard
+        self.allocator = onboard.allocator
+        n = onboard.vehicle.rotor_count
+        self.n = n
+        self.k = self.allocator._kernel_groups.shape[0]
+        self.groups = self.allocator._kernel_groups
+        self._o = layout(n, self.k)
+        self.s = np.zeros(self._o["size"])
+        self.p = np.zeros(P_SIZE)
+        self.b_map = np.ascontiguousarray(onboard._b, dtype=float)
+        # The redistribution's pseudo-inverses by uncontrolled-rotor bit mask, copied from the rate loop's
+        # cache as the Python path fills it (in numpy's layout, so np.dot makes numpy's BLAS call).
+        self.pinv_table = np.zeros((1 << n, n, 6))
+        self.pinv_ok = np.zeros(1 << n, dtype=np.int8)   # 0: not yet, 1: C-contiguous, 2: column-major
+        self._pinv_seen: set[bytes] = set()
+        m = self.groups.shape[1]
+        self._scratch = (np.zeros((self.k, m)), np.zeros((self.k, m)), np.zeros(2 * n, dtype=np.bool_), np.empty(3),
+                         np.empty(2 * n + 2 * self.k + 4), np.empty(n, dtype=np.bool_), np.zeros(n),
+                         np.zeros(n, dtype=np.bool_), np.ones(n))
+        self._kernel = load()
+        self.load()
+
+    @staticmethod
+    def usable(onboard) -> bool:
+        """Whether :func:`onboard_tick` covers this rate loop's common ticks (else only its Python path runs)."""
+        allocator = onboard.allocator
+        return (load() is not None and onboard.law == "cascaded" and onboard._prelude is not None
+                and onboard._w_lim > 0.0 and onboard.vehicle.rotor_count <= 12
+                and getattr(allocator, "_kernel", None) is not None
+                and getattr(allocator, "_kernel_groups", None) is not None)
+
+    def step(self, t: float, omega: np.ndarray, speeds: np.ndarray, dt: float):
+        """One tick (float64 arrays omega (3), speeds (n)); its AllocationResult, or None: the Python path must run."""
+        if self.allocator._kernel is None:
+            return None
+        self.load()
+        self.p[P_DT] = dt
+        status = self._kernel(t, omega, speeds, self.s, self.p, self.rc, self.momentum, self.spin, self.ac,
+                              self.groups, self.pinv_eff, self.b_eff, self.b_map, self.pinv_table, self.pinv_ok,
+                              *self._scratch)
+        if status != OK:
+            return None
+        self.store()
+        return self.result()
+
+    def result(self):
+        """What the last compiled tick returned (the redistributed commands, the allocator's wrench and bias)."""
+        s, o, n, k = self.s, self._o, self.n, self.k
+        locked = s[o["locked"]:o["locked"] + n] != 0.0 if s[S_ANY_LOCKED] != 0.0 else self.allocator._no_locks
+        return self._result_type(s[o["out_thrust"]:o["out_thrust"] + n].copy(),
+                                 s[o["out_speed"]:o["out_speed"] + n].copy(), s[o["wrench"]:o["wrench"] + 6].copy(),
+                                 s[o["bias"]:o["bias"] + k].copy(), bool(s[S_SATURATED] != 0.0), float(s[S_SCALE]),
+                                 locked, float(s[S_TAU]))
+
+    # -- sync with the Python objects --------------------------------------
+    def load(self) -> None:
+        """Copy the rate loop's and allocator's state into the vector (after the Python path ran)."""
+        ob, al, s, o = self.onboard, self.allocator, self.s, self._o
+        n, k = self.n, self.k
+        rc = ob.rate_controller
+        key = ob._prelude_key
+        if key is None or key[0] is not ob.params or key[1] is not rc._gains or key[2] != rc.k:
+            ob._prelude_constants = ob._make_prelude_constants()
+        self.rc = ob._prelude_constants
+        self.momentum = rc._momentum_map
+        self.spin = ob._spin_c
+        self.ac = al._kernel_constants
+        self.pinv_eff = np.ascontiguousarray(al._pinv_eff)
+        self.b_eff = np.ascontiguousarray(al._b_eff)
+        params = ob.params
+        p = self.p
+        p[P_TIMEOUT] = params.command_timeout_s
+        p[P_HOLD_OPEN_LOOP] = 1.0 if params.hold_open_loop_reversals else 0.0
+        p[P_MARGIN] = al._drag_margin
+        p[P_WEIGHT] = params.uncontrolled_tracking_weight
+        p[P_CF] = ob._cf
+        p[P_F_MIN] = ob._f_min
+        p[P_F_MAX] = ob._f_max
+        self.load_command()
+        s[S_SAFE_HOLD] = 1.0 if ob.status.safe_hold else 0.0
+        s[S_PRIMED] = 1.0 if ob.last_result is not None else 0.0
+        s[S_LAST_T] = al._last_t
+        s[S_LATEST_REV] = al._latest_reversal
+        s[S_SIGNS_KNOWN] = 1.0 if al._signs_known else 0.0
+        s[S_TICKS] = 0.0
+        s[S_DIRTY] = 0.0
+        s[o["last_thrust"]:o["last_thrust"] + n] = ob._last_thrust_array
+        s[o["last_speed_cmd"]:o["last_speed_cmd"] + n] = ob._last_speed_cmd_arr
+        s[o["last_sign"]:o["last_sign"] + n] = al._last_sign
+        s[o["last_reversal"]:o["last_reversal"] + n] = al._last_reversal
+        s[o["offsets"]:o["offsets"] + k] = al._offsets
+        last_speed = ob._last_speed
+        s[S_HAS_LAST_SPEED] = 0.0 if last_speed is None else 1.0
+        if last_speed is not None:
+            s[o["speeds"]:o["speeds"] + n] = last_speed
+        if len(ob._pinv_cache) != len(self._pinv_seen):
+            for key, pinv in ob._pinv_cache.items():
+                if key in self._pinv_seen:
+                    continue
+                self._pinv_seen.add(key)
+                unc = np.frombuffer(key, dtype=np.bool_)
+                if pinv is None or unc.size != n or pinv.shape != (n - unc.sum(), 6) or pinv.dtype != np.float64 \
+                        or not (pinv.flags.c_contiguous or pinv.flags.f_contiguous):
+                    continue
+                mask = int(sum(1 << i for i in range(n) if unc[i]))
+                self.pinv_table[mask, :pinv.shape[0]] = pinv
+                self.pinv_ok[mask] = 1 if pinv.flags.c_contiguous else 2
+
+    def load_command(self) -> None:
+        """Copy the offboard command (after OnboardRateLoop.set_command)."""
+        ob, s = self.onboard, self.s
+        s[S_THRUST_CMD:S_THRUST_CMD + 3] = ob._thrust_cmd
+        s[S_OMEGA_CMD:S_OMEGA_CMD + 3] = ob._omega_cmd
+        s[S_CMD_TIME] = ob._command_time
+
+    def store(self) -> None:
+        """Bring the Python objects up to date with the ticks flown here (nothing if none were)."""
+        s = self.s
+        if s[S_DIRTY] == 0.0:
+            return
+        ob, al, o = self.onboard, self.allocator, self._o
+        n, k = self.n, self.k
+
+        def block(name: str, size: int) -> np.ndarray:
+            return s[o[name]:o[name] + size].copy()
+
+        ob.status.ticks += int(s[S_TICKS])
+        thrust = block("last_thrust", n)
+        speed = block("last_speed_cmd", n)
+        ob._last_thrust = thrust
+        ob._last_speed_cmd = speed.tolist()
+        ob._last_speed_cmd_arr = speed
+        unc = [x != 0.0 for x in block("unc", n).tolist()]
+        ob._last_speed = block("speeds", n) if any(unc) else block("speeds", n).tolist()
+        ob.uncontrolled = unc
+        ob._open_loop = [x != 0.0 for x in block("open_loop", n).tolist()]
+        ob.last_wrench_cmd = block("wrench_cmd", 6)
+        locked = block("locked", n) != 0.0 if s[S_ANY_LOCKED] != 0.0 else al._no_locks
+        ob.last_result = self._result_type(thrust.copy(), speed.copy(), block("wrench", 6), block("bias", k),
+                                          bool(s[S_SATURATED] != 0.0), float(s[S_SCALE]), locked,
+                                          float(s[S_TAU]))
+        al._last_sign = block("last_sign", n).tolist()
+        al._last_reversal = block("last_reversal", n).tolist()
+        al._last_t = float(s[S_LAST_T])
+        al._latest_reversal = float(s[S_LATEST_REV])
+        al._offsets = block("offsets", k).tolist()
+        al._lock_stale = True          # the lock cache is rebuilt from the directions and reversal times
+        s[S_TICKS] = 0.0
+        s[S_DIRTY] = 0.0
+
+
 _JITTED = ("onboard_tick",)
 LOAD_ERROR: str | None = None
 _LOADED = False

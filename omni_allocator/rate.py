@@ -230,6 +230,15 @@ class OnboardRateLoop:
                 and params.reversal_drag_margin_N != margin:
             allocator.set_params(dataclasses.replace(params, reversal_drag_margin_N=margin))
         self.reset()
+        # The whole common tick compiled (omni_allocator._tick.onboard_tick, the same floats as the Python
+        # code below, which runs every tick it hands back): step() tries it first; omni_sim's runner runs
+        # that same tick many at a time between its Python-level events.  None: Python code only.
+        self._compiled_tick = None
+        if self._prelude is not None:
+            from omni_allocator import _tick
+
+            if _tick.CompiledTick.usable(self):
+                self._compiled_tick = _tick.CompiledTick(self)
 
     def reset(self) -> None:
         self._thrust_cmd = self._hover.copy()
@@ -310,6 +319,15 @@ class OnboardRateLoop:
         ``attitude``: a measured attitude for the geometric law (perfect-state runs); otherwise
         the loop's own estimate, propagated with ``omega_meas``.
         """
+        compiled = self._compiled_tick
+        if compiled is not None and type(t) is float and type(omega_meas) is np.ndarray \
+                and type(rotor_speed_meas) is np.ndarray and omega_meas.dtype == np.float64 \
+                and rotor_speed_meas.dtype == np.float64 and omega_meas.shape == (3,) \
+                and rotor_speed_meas.shape == self._last_thrust_array.shape and omega_meas.flags.c_contiguous \
+                and rotor_speed_meas.flags.c_contiguous:
+            result = compiled.step(t, omega_meas, rotor_speed_meas, float(dt))
+            if result is not None:
+                return result
         self.status.ticks += 1
         stale = (t - self._command_time) > self.params.command_timeout_s
         if stale != self.status.safe_hold:

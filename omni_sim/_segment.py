@@ -27,7 +27,6 @@ import math
 import numpy as np
 
 from omni_allocator import _tick
-from omni_allocator.allocation import AllocationResult
 from omni_model.jit import compile_kernels
 from omni_sim import _kernels as pk
 
@@ -323,8 +322,6 @@ class OnboardSegment:
         n = plant.rotor_count
         self.n = n
         self.k = self.allocator._kernel_groups.shape[0]
-        self._o = _tick.layout(n, self.k)
-        self.s = np.zeros(self._o["size"])
         self.q = np.zeros(Q_SIZE)
         self.cols = record_layout(n, self.k)
         self.rec = np.zeros((n_rate, self.cols["width"][0]))
@@ -357,22 +354,9 @@ class OnboardSegment:
         self.div_rate = int(div_rate)
         self.base_dt = float(base_dt)
         self.n_ticks = int(n_ticks)
-        params = onboard.params
-        self.p = np.zeros(_tick.P_SIZE)
-        self.p[_tick.P_TIMEOUT] = params.command_timeout_s
-        self.p[_tick.P_HOLD_OPEN_LOOP] = 1.0 if params.hold_open_loop_reversals else 0.0
-        self.p[_tick.P_MARGIN] = self.allocator._drag_margin
-        self.p[_tick.P_WEIGHT] = params.uncontrolled_tracking_weight
-        self.p[_tick.P_CF] = onboard._cf
-        self.p[_tick.P_F_MIN] = onboard._f_min
-        self.p[_tick.P_F_MAX] = onboard._f_max
-        self.p[_tick.P_DT] = div_rate * base_dt
-        self.b_map = np.ascontiguousarray(onboard._b, dtype=float)
-        # The redistribution's pseudo-inverses by uncontrolled-rotor bit mask, copied from the rate loop's
-        # cache as the Python path fills it (a C-contiguous (n_ctrl, 6) matrix, as numpy's @ gets it).
-        self.pinv_table = np.zeros((1 << n, n, 6))
-        self.pinv_ok = np.zeros(1 << n, dtype=np.int8)   # 0: not yet, 1: C-contiguous, 2: column-major
-        self._pinv_seen: set[bytes] = set()
+        self.rate_dt = div_rate * base_dt
+        self.tick = onboard._compiled_tick if getattr(onboard, "_compiled_tick", None) is not None \
+            else _tick.CompiledTick(onboard)
         self._kernel = load()
         self.load()
 
@@ -401,103 +385,28 @@ class OnboardSegment:
     @staticmethod
     def usable(plant, onboard) -> bool:
         """Whether the compiled segment flies this plant and rate loop (else the Python path does)."""
-        allocator = onboard.allocator
         return (load() is not None and type(plant).__name__ == "Plant" and plant._kernel is not None
-                and plant.rotor_count <= 12
-                and onboard.law == "cascaded" and onboard._prelude is not None and onboard._w_lim > 0.0
-                and getattr(allocator, "_kernel", None) is not None and allocator._kernel_groups is not None)
+                and _tick.CompiledTick.usable(onboard))
 
-    # -- sync with the Python objects --------------------------------------
+    # -- sync with the Python objects (omni_allocator._tick.CompiledTick) --
     def load(self) -> None:
-        """Copy the rate loop's and allocator's state into the vector (after the Python path ran)."""
-        ob, al, s, o = self.onboard, self.allocator, self.s, self._o
-        n, k = self.n, self.k
-        rc = ob.rate_controller
-        key = ob._prelude_key
-        if key is None or key[0] is not ob.params or key[1] is not rc._gains or key[2] != rc.k:
-            ob._prelude_constants = ob._make_prelude_constants()
-        self.rc = ob._prelude_constants
-        self.momentum = rc._momentum_map
-        self.spin = ob._spin_c
-        self.ac = al._kernel_constants
-        self.pinv_eff = np.ascontiguousarray(al._pinv_eff)
-        self.b_eff = np.ascontiguousarray(al._b_eff)
-        self.load_command()
-        s[_tick.S_SAFE_HOLD] = 1.0 if ob.status.safe_hold else 0.0
-        s[_tick.S_PRIMED] = 1.0 if ob.last_result is not None else 0.0
-        s[_tick.S_LAST_T] = al._last_t
-        s[_tick.S_LATEST_REV] = al._latest_reversal
-        s[_tick.S_SIGNS_KNOWN] = 1.0 if al._signs_known else 0.0
-        s[_tick.S_TICKS] = 0.0
-        s[_tick.S_DIRTY] = 0.0
-        s[o["last_thrust"]:o["last_thrust"] + n] = ob._last_thrust_array
-        s[o["last_speed_cmd"]:o["last_speed_cmd"] + n] = ob._last_speed_cmd_arr
-        s[o["last_sign"]:o["last_sign"] + n] = al._last_sign
-        s[o["last_reversal"]:o["last_reversal"] + n] = al._last_reversal
-        s[o["offsets"]:o["offsets"] + k] = al._offsets
-        last_speed = ob._last_speed
-        s[_tick.S_HAS_LAST_SPEED] = 0.0 if last_speed is None else 1.0
-        if last_speed is not None:
-            s[o["speeds"]:o["speeds"] + n] = last_speed
-        if len(ob._pinv_cache) != len(self._pinv_seen):
-            for key, pinv in ob._pinv_cache.items():
-                if key in self._pinv_seen:
-                    continue
-                self._pinv_seen.add(key)
-                unc = np.frombuffer(key, dtype=np.bool_)
-                if pinv is None or unc.size != n or pinv.shape != (n - unc.sum(), 6) or pinv.dtype != np.float64 \
-                        or not (pinv.flags.c_contiguous or pinv.flags.f_contiguous):
-                    continue
-                mask = int(sum(1 << i for i in range(n) if unc[i]))
-                self.pinv_table[mask, :pinv.shape[0]] = pinv
-                self.pinv_ok[mask] = 1 if pinv.flags.c_contiguous else 2
+        """Copy the rate loop's and allocator's state in (after the Python path ran)."""
+        self.tick.load()
+        self.tick.p[_tick.P_DT] = self.rate_dt
 
     def load_command(self) -> None:
-        """Copy the offboard command (after OnboardRateLoop.set_command)."""
-        ob, s = self.onboard, self.s
-        s[_tick.S_THRUST_CMD:_tick.S_THRUST_CMD + 3] = ob._thrust_cmd
-        s[_tick.S_OMEGA_CMD:_tick.S_OMEGA_CMD + 3] = ob._omega_cmd
-        s[_tick.S_CMD_TIME] = ob._command_time
+        """Copy the offboard command in (after OnboardRateLoop.set_command)."""
+        self.tick.load_command()
 
     def store(self) -> None:
         """Bring the Python objects up to date with the ticks flown here (nothing if none were)."""
-        s = self.s
-        if s[_tick.S_DIRTY] == 0.0:
-            return
-        ob, al, o = self.onboard, self.allocator, self._o
-        n, k = self.n, self.k
-
-        def block(name: str, size: int) -> np.ndarray:
-            return s[o[name]:o[name] + size].copy()
-
-        ob.status.ticks += int(s[_tick.S_TICKS])
-        thrust = block("last_thrust", n)
-        speed = block("last_speed_cmd", n)
-        ob._last_thrust = thrust
-        ob._last_speed_cmd = speed.tolist()
-        ob._last_speed_cmd_arr = speed
-        unc = [x != 0.0 for x in block("unc", n).tolist()]
-        ob._last_speed = block("speeds", n) if any(unc) else block("speeds", n).tolist()
-        ob.uncontrolled = unc
-        ob._open_loop = [x != 0.0 for x in block("open_loop", n).tolist()]
-        ob.last_wrench_cmd = block("wrench_cmd", 6)
-        locked = block("locked", n) != 0.0 if s[_tick.S_ANY_LOCKED] != 0.0 else al._no_locks
-        ob.last_result = AllocationResult(thrust.copy(), speed.copy(), block("wrench", 6), block("bias", k),
-                                          bool(s[_tick.S_SATURATED] != 0.0), float(s[_tick.S_SCALE]), locked,
-                                          float(s[_tick.S_TAU]))
-        al._last_sign = block("last_sign", n).tolist()
-        al._last_reversal = block("last_reversal", n).tolist()
-        al._last_t = float(s[_tick.S_LAST_T])
-        al._latest_reversal = float(s[_tick.S_LATEST_REV])
-        al._offsets = block("offsets", k).tolist()
-        al._lock_stale = True          # the lock cache is rebuilt from the directions and reversal times
-        s[_tick.S_TICKS] = 0.0
-        s[_tick.S_DIRTY] = 0.0
+        self.tick.store()
 
     # -- flying --------------------------------------------------------------
     def run(self, tick: int, end: int, skip_rate: bool) -> tuple[int, int]:
         """Fly from ``tick`` to the event tick ``end``; returns (tick reached, END/DONE/BAIL/PLANT_BAD)."""
         q = self.q
+        tk = self.tick
         normals = self.normals
         if normals is not None:
             normals.reserve(3 * ((end - tick) // self.div_rate + 1) + 6 * ((end - tick) // self.div_mocap + 1))
@@ -508,9 +417,8 @@ class OnboardSegment:
         reached = self._kernel(tick, end, self.n_ticks, skip_rate, self.div_rate, self.next_event, self.base_dt,
                                self.y, self.ol, self.cmd, self.plant._kc, self.plant._kcols, self.plant._kspin,
                                self.plant._kmodel, self.plant._history_rows, self.gc, self.mc, buffer, self.poses,
-                               self.rec, q, self.s,
-                               self.p, self.rc, self.momentum, self.spin, self.ac, self.allocator._kernel_groups,
-                               self.pinv_eff, self.b_eff, self.b_map, self.pinv_table, self.pinv_ok)
+                               self.rec, q, tk.s, tk.p, tk.rc, tk.momentum, tk.spin, tk.ac, tk.groups, tk.pinv_eff,
+                               tk.b_eff, tk.b_map, tk.pinv_table, tk.pinv_ok)
         if normals is not None:
             normals._next = int(q[Q_NORMAL])
         return reached, int(q[Q_STATUS])

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from omni_allocator import rate as rate_mod
+from omni_allocator import _tick, rate as rate_mod
 from omni_sim import _segment
 from omni_sim.runner import SimConfig, run
 
@@ -20,7 +20,9 @@ pytestmark = pytest.mark.skipif(_segment.load() is None, reason=f"segment not co
 TIMING = ("wall_s", "realtime_factor", "cpu_s", "realtime_factor_cpu")
 
 
-def _fly(config: SimConfig, compiled: bool, monkeypatch) -> tuple[dict, dict, int]:
+def _fly(config: SimConfig, compiled, monkeypatch) -> tuple[dict, dict, int]:
+    """compiled: True (segment), "step" (no segment; OnboardRateLoop.step with its compiled tick), False
+    (the Python rate loop around the prelude and allocator kernels, the reference)."""
     python_ticks = [0]
     step = rate_mod.OnboardRateLoop.step
 
@@ -30,8 +32,10 @@ def _fly(config: SimConfig, compiled: bool, monkeypatch) -> tuple[dict, dict, in
 
     with monkeypatch.context() as m:
         m.setattr(rate_mod.OnboardRateLoop, "step", counted)
-        if not compiled:
+        if compiled is not True:
             m.setattr(_segment.OnboardSegment, "usable", staticmethod(lambda plant, onboard: False))
+        if compiled is False:
+            m.setattr(_tick.CompiledTick, "usable", staticmethod(lambda onboard: False))
         result = run(config)
     metrics = {k: v for k, v in result.metrics.items() if k not in TIMING}
     return result.record, metrics, python_ticks[0]
@@ -44,16 +48,18 @@ def _fly(config: SimConfig, compiled: bool, monkeypatch) -> tuple[dict, dict, in
     SimConfig(scenario="hover-attitudes", profile="paper", seed=1, duration_s=4.0),
 ], ids=["figure8-paper", "figure8-ideal", "flip-x", "hover-attitudes"])
 def test_segment_equals_python_loop(config, monkeypatch):
-    record_c, metrics_c, python_ticks_c = _fly(config, True, monkeypatch)
     record_p, metrics_p, python_ticks_p = _fly(config, False, monkeypatch)
     assert python_ticks_p == len(record_p["rate_t"])          # the reference flew every tick in Python
-    assert python_ticks_c < python_ticks_p / 2                # the segment flew most of them
-    assert record_c.keys() == record_p.keys()
-    for key in record_p:
-        assert record_c[key].dtype == record_p[key].dtype, key
-        assert record_c[key].shape == record_p[key].shape, key
-        assert np.array_equal(record_c[key], record_p[key]), f"{key} differs"
-    assert metrics_c == metrics_p
+    for variant in (True, "step"):
+        record_c, metrics_c, python_ticks_c = _fly(config, variant, monkeypatch)
+        if variant is True:
+            assert python_ticks_c < python_ticks_p / 10       # the segment flew nearly all of them
+        assert record_c.keys() == record_p.keys()
+        for key in record_p:
+            assert record_c[key].dtype == record_p[key].dtype, key
+            assert record_c[key].shape == record_p[key].shape, key
+            assert np.array_equal(record_c[key], record_p[key]), f"{variant}: {key} differs"
+        assert metrics_c == metrics_p
 
 
 def test_segment_hands_reversal_ticks_to_python(monkeypatch):
