@@ -546,4 +546,12 @@ def load():
         return None
     _KERNEL = globals()["allocate_groups"]
     _RATE["prelude"] = globals()["rate_prelude"]
+    # The rate loop's whole compiled tick (omni_allocator._tick) calls these kernels: loaded with them, so
+    # that warming the allocator kernel (make install) warms it too.  Its failure leaves this kernel usable.
+    try:
+        from omni_allocator import _tick
+
+        _tick.load()
+    except Exception:
+        pass
     return _KERNEL

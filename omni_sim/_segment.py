@@ -34,8 +34,9 @@ from omni_sim import _kernels as pk
 Q_I_RATE, Q_NORMAL, Q_SATURATED, Q_STATUS, Q_OMEGA, Q_POSES = 0, 1, 2, 3, 4, 7
 Q_SIZE = 8
 
-# mocap constants ``mc``: captured here, period in ticks, position and attitude noise std dev
-M_USE, M_DIV, M_POS_NOISE, M_ATT_NOISE, M_SIZE = 0, 1, 2, 3, 4
+# mocap constants ``mc``: captured here, period in ticks, position and attitude noise std dev, also at the
+# first tick of a segment (a positive delay: no pose captured at an event tick reaches the offboard step there)
+M_USE, M_DIV, M_POS_NOISE, M_ATT_NOISE, M_FIRST, M_SIZE = 0, 1, 2, 3, 4, 5
 
 # gyro constants ``gc``: in use, bias (3), noise std dev, quantisation step
 G_USE, G_BIAS, G_NOISE, G_STEP, G_SIZE = 0, 1, 4, 5, 6
@@ -123,8 +124,8 @@ def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y,
     """Fly the onboard side from ``tick`` until the event tick ``end`` (or the end of the run); returns the tick.
 
     ``skip_rate``: the rate tick at ``tick`` was already flown (by the Python path after a BAIL).
-    Mocap captures (``mc``) are taken here at the ticks after ``tick`` (the caller takes the one at
-    ``tick``, before its offboard step), into ``poses``.
+    Mocap captures (``mc``) are taken here into ``poses`` at the ticks after ``tick``, and at ``tick``
+    too with ``mc[M_FIRST]`` (else the caller takes that one, before its offboard step).
     ``q[Q_STATUS]`` says how it ended: END (reached ``end``), DONE (the run's last tick), BAIL (the rate
     tick at the returned tick needs the Python path; its gyro reading is in ``q[Q_OMEGA:]``), PLANT_BAD
     (the plant refused the command: the Python plant raises the error).
@@ -162,7 +163,7 @@ def run_segment(tick, end, n_ticks, skip_rate, div_rate, next_event, base_dt, y,
     step_q = gc[G_STEP]
     use_mocap = mc[M_USE] != 0.0
     div_mocap = int(mc[M_DIV]) if use_mocap else 1
-    first = True
+    first = not (mc[M_FIRST] != 0.0 and not skip_rate)   # a resumed tick had its capture before the BAIL
     while True:
         if use_mocap and not first and tick % div_mocap == 0:
             mocap_capture(tick * base_dt, y, mc, normals, q, poses)
@@ -287,7 +288,7 @@ def _warm_up() -> None:
     width = record_layout(n, k)["width"][0]
     globals()["run_segment"](0, 2, 2, False, 2, np.array([2, 1], dtype=np.int64), 1e-3, y, np.zeros(n, np.bool_),
                              np.zeros(n), c, np.zeros((n, 6)), np.zeros((n, 3)), pk.MODEL_MOTOR, rows,
-                             np.zeros(G_SIZE), np.array([1.0, 1.0, 1e-3, 1e-3]), np.zeros(64), np.zeros((4, 8)),
+                             np.zeros(G_SIZE), np.array([1.0, 1.0, 1e-3, 1e-3, 1.0]), np.zeros(64), np.zeros((4, 8)),
                              np.zeros((4, width)), np.zeros(Q_SIZE), s,
                              np.zeros(_tick.P_SIZE), np.ones(_kernels_r_size()), np.ones((3, n)), np.ones((3, n)),
                              np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0]),
@@ -345,6 +346,9 @@ class OnboardSegment:
             mc[M_DIV] = div_mocap
             mc[M_POS_NOISE] = mocap.params.position_noise_m
             mc[M_ATT_NOISE] = mocap.params.attitude_noise_rad
+            # A pose captured at an event tick cannot reach that tick's offboard step when delayed: the
+            # segment takes it too (after the offboard step, which draws no noise: the same stream).
+            mc[M_FIRST] = 1.0 if mocap.params.delay_s > 1e-9 else 0.0
         self.mc = mc
         self.mocap = mocap
         self.div_mocap = int(div_mocap)
@@ -359,6 +363,11 @@ class OnboardSegment:
             else _tick.CompiledTick(onboard)
         self._kernel = load()
         self.load()
+
+    @property
+    def captures_at_events(self) -> bool:
+        """Whether the runner takes the mocap captures at its event ticks (:meth:`capture`; zero delay only)."""
+        return self.mocap is not None and self.mc[M_FIRST] == 0.0
 
     def capture(self, t: float) -> None:
         """The mocap capture at an event tick ``t`` (before its offboard step), with the Python sensor."""

@@ -5,10 +5,11 @@ latency) ``--count`` times and reports the best and median realtime factor, in w
 and in CPU time (on the shared machine the wall-clock factor also measures the neighbours'
 load), with the cost per simulated millisecond.
 
-Before timing, a short warm-up run loads the compiled plant kernel (omni_sim._kernels) and
-fills the Python-level caches, so no JIT or cache load is timed; the cost of that start is
-reported separately: ``kernel_load_s`` (this process: numba import plus loading -- or, with
-a cold cache, compiling -- the kernel) and ``cold_start_s`` (a fresh process importing the
+Before timing, a short warm-up run loads the compiled kernels (plant omni_sim._kernels, onboard
+segment omni_sim._segment with the rate loop tick and allocator, observer) and fills the
+Python-level caches, so no JIT or cache load is timed; the cost of that start is reported
+separately: ``kernel_load_s`` (this process: numba import plus loading -- or, with a cold
+cache, compiling -- the kernels) and ``cold_start_s`` (a fresh process importing the
 plant and loading the kernel from the cache, what the ROS plant node pays at start).
 
 ``--breakdown`` adds the CPU time per simulated ms of each part of the loop (the compiled onboard
@@ -44,12 +45,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def kernel_load_s() -> tuple[float, float, str]:
-    """(wall s, CPU s to import numba and load the plant kernel in this process, backend name)."""
+    """(wall s, CPU s to import numba and load the loop's kernels in this process, backend name).
+
+    The kernels: the plant's, the onboard segment's (with the rate loop tick and allocator kernels it
+    calls) and the observer's.  The backend names what flies: ``numba`` (plant kernel) plus
+    ``+segment`` / ``+observer`` when those compiled too.
+    """
     started, cpu = time.perf_counter(), time.process_time()
-    from omni_sim import _kernels
+    from omni_mocap_bridge import observer
+    from omni_sim import _kernels, _segment
 
     kernel = _kernels.load()
     backend = "numba" if kernel is not None else f"python ({_kernels.LOAD_ERROR})"
+    if kernel is not None:
+        backend += "+segment" if _segment.load() is not None else f" (no segment: {_segment.LOAD_ERROR})"
+        backend += "+observer" if observer.load_kernels() is None else " (no compiled observer)"
     return time.perf_counter() - started, time.process_time() - cpu, backend
 
 
@@ -58,7 +68,7 @@ def cold_start_s() -> float:
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, (str(root), os.environ.get("PYTHONPATH")))))
     code = ("import time; t = time.perf_counter(); import omni_sim.plant, omni_sim._kernels as k; k.load(); "
-            "print(time.perf_counter() - t)")
+            "print(time.perf_counter() - t)")   # the plant node's start (it flies no segment)
     result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     if result.returncode != 0:
         return float("nan")

@@ -364,7 +364,7 @@ def run(config: SimConfig) -> SimResult:
                 if mocap is not None and segment is not None:
                     # Captures every 5 ms (between Python-level ticks the segment takes them); each is
                     # delivered mocap_delay_s later, at the first mocap tick from then, as the sensor does.
-                    if tick % div_mocap == 0:
+                    if tick % div_mocap == 0 and segment.captures_at_events:
                         segment.capture(t)
                     for capture_t, position, quaternion in segment.deliver((tick - tick % div_mocap) * base_dt):
                         offboard.on_pose(capture_t, position, quaternion)

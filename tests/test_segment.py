@@ -62,11 +62,28 @@ def test_segment_equals_python_loop(config, monkeypatch):
         assert metrics_c == metrics_p
 
 
+def test_segment_with_undelayed_mocap_equals_python_loop(monkeypatch):
+    """A zero mocap delay: the pose captured at an offboard tick reaches that tick's observer update."""
+    import dataclasses
+
+    from omni_sim import runner
+
+    profile = dataclasses.replace(runner.PROFILES["paper"], name="paper-no-mocap-delay", mocap_delay_s=0.0)
+    monkeypatch.setitem(runner.PROFILES, profile.name, profile)
+    config = SimConfig(scenario="figure8", profile=profile.name, duration_s=2.0)
+    record_p, metrics_p, _ = _fly(config, False, monkeypatch)
+    record_c, metrics_c, _ = _fly(config, True, monkeypatch)
+    for key in record_p:
+        assert np.array_equal(record_c[key], record_p[key]), key
+    assert metrics_c == metrics_p
+
+
 def test_segment_hands_reversal_ticks_to_python(monkeypatch):
-    """flip-x reverses rotors: those ticks (uncontrolled rotors) run OnboardRateLoop.step."""
+    """flip-x reverses rotors: the first tick of each new uncontrolled-rotor pattern runs OnboardRateLoop.step
+    (it computes the pattern's pseudo-inverse), the later ones the compiled tick."""
     record, metrics, python_ticks = _fly(SimConfig(scenario="flip-x", duration_s=4.0), True, monkeypatch)
     assert metrics["rotor_reversals"] > 0
-    assert python_ticks > 0
+    assert 0 < python_ticks < 50
 
 
 def test_segment_cache_stamp_covers_the_kernels_it_calls():
