@@ -17,6 +17,16 @@ controllers see the true state; ``paper`` -- mocap and gyro noise, 39 ms latency
 
 A run stops early, with ``diverged`` set and the time and reason reported, when the state is
 not finite or leaves the bounds of :class:`SimConfig`.
+
+Speed: Python runs only the ticks with Python-level work (offboard 50 Hz, record 100 Hz, a
+command reaching the vehicle); between them :mod:`omni_sim._segment` flies the onboard side in
+one compiled call -- gyro, mocap capture, the rate loop's compiled tick
+(:class:`omni_allocator._tick.CompiledTick`, the one ``OnboardRateLoop.step`` runs too),
+plant, record row -- and hands any tick that tick does not cover back to
+``OnboardRateLoop.step``.  Without numba (or with the segment not applicable: geometric law,
+other plants) the same loop runs every tick in Python; both give the same floats
+(tests/test_segment.py).  The observer is the compiled variant of the reference
+(``omni_mocap_bridge.observer.make_observer``).
 """
 
 from __future__ import annotations
