@@ -65,7 +65,8 @@ from omni_model.rotation import matrix_to_quat, quat_multiply, quat_normalize
 KINDS = ("qtm", "vicon", "qualisys", "optitrack", "vrpn", "mock")
 SOURCES = KINDS  # the names mocap_bridge offers for its ``source`` parameter besides "topic"
 LIBMOTIONCAPTURE_KINDS = ("vicon", "qualisys", "optitrack", "vrpn", "mock")
-DEFAULT_PORTS = {"qtm": 22223, "optitrack": 1510}
+DEFAULT_PORTS = {"qtm": 22223, "optitrack": 1510, "qualisys": 22223}
+QUALISYS_UDP_PORT = 6734  # where the wheel's Qualisys SDK always has QTM stream (StreamFrames ... UDP:6734)
 
 # +90 deg about x: y-up -> z-up.
 _C_YUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -342,6 +343,15 @@ class MotionCaptureLibSource(MocapSource):
         self._data_port = 0  # optitrack: the NatNet data port the wheel listens on
 
     def close(self) -> None:
+        if self.kind == "qualisys" and self._thread is not None and self._thread.is_alive():
+            # waitForNextFrame waits for the next data packet on UDP 6734 with no timeout (QTM silent:
+            # for ever).  A data packet with no components wakes it; the loop then sees _stop.
+            self._stop.set()
+            try:
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                    sock.sendto(struct.pack("<IIqII", 24, 3, 0, 0, 0), ("127.0.0.1", QUALISYS_UDP_PORT))
+            except OSError:
+                pass
         if self._data_port and self._thread is not None and self._thread.is_alive():
             # waitForNextFrame has no timeout: with Motive silent the reader would block for ever.  A
             # 4-byte datagram to the data port wakes it; the wheel ignores packets of 4 bytes or less.
@@ -363,6 +373,12 @@ class MotionCaptureLibSource(MocapSource):
             # "Invalid argument") and the command port as its own key.
             return {"hostname": self._optitrack_address(), "port_command": str(o.port or DEFAULT_PORTS["optitrack"]),
                     "interface_ip": o.interface_ip}
+        if self.kind == "qualisys":
+            # The wheel takes QTM's *base* port (default 22222) as "port" and connects to base + 1 (the
+            # little-endian RT port, ours); "host:port" in hostname is looked up as a name and fails.
+            # "enable_pointcloud" (spelt so in the 1.1 wheel) "0": no unlabelled markers in each frame.
+            return {"hostname": o.host, "port": str((o.port or DEFAULT_PORTS["qualisys"]) - 1),
+                    "enable_pointcloud": "0"}
         config = {"hostname": o.host if not o.port else f"{o.host}:{o.port}"}
         return config
 
@@ -397,6 +413,71 @@ class MotionCaptureLibSource(MocapSource):
                                  f"NAT_SERVERINFO within {o.timeout_s:g} s: {error or 'timeout'}); is Motive "
                                  "streaming with this command port?") from None
 
+    def _probe_qtm(self) -> None:
+        """Check QTM ourselves first: RT port, protocol 1.19 (the wheel's), the body in the 6D settings.
+
+        motioncapture.connect("qualisys") waits for every reply with no timeout and without releasing
+        the GIL (a QTM that accepts but does not answer would freeze the process), and it reads only
+        the bodies QTM tracks in each frame; the 6D settings name them all.  UDP 6734 taken (by another
+        client of the wheel on this host) makes connect fail with no reason given: say so.
+        """
+        o = self.options
+        port = o.port or DEFAULT_PORTS["qualisys"]
+        where = f"{o.host}:{port}"
+
+        def recv_packet(sock: socket.socket) -> tuple[int, bytes]:
+            head = b""
+            while len(head) < 8:
+                chunk = sock.recv(8 - len(head))
+                if not chunk:
+                    raise OSError("connection closed by the server")
+                head += chunk
+            size, kind = struct.unpack("<II", head)
+            body = b""
+            while len(body) < size - 8:
+                chunk = sock.recv(size - 8 - len(body))
+                if not chunk:
+                    raise OSError("connection closed by the server")
+                body += chunk
+            return kind, body
+
+        def command(sock: socket.socket, text: str) -> tuple[int, bytes]:
+            data = text.encode() + b"\0"
+            sock.sendall(struct.pack("<II", 8 + len(data), 1) + data)
+            while True:
+                kind, body = recv_packet(sock)
+                if kind != 6:  # skip events
+                    return kind, body
+
+        try:
+            with socket.create_connection((o.host, port), timeout=o.timeout_s) as sock:
+                sock.settimeout(o.timeout_s)
+                kind, body = recv_packet(sock)
+                if kind != 1 or not body.startswith(b"QTM RT Interface connected"):
+                    raise OSError(f"unexpected welcome {body[:40]!r}")
+                kind, body = command(sock, "Version 1.19")
+                if kind != 1 or not body.startswith(b"Version set to"):
+                    raise OSError(f"QTM refused protocol 1.19: {body.rstrip(bytes(1)).decode(errors='replace')}")
+                kind, body = command(sock, "GetParameters 6D")
+                if kind != 2:
+                    raise OSError(f"GetParameters 6D: {body.rstrip(bytes(1)).decode(errors='replace')}")
+        except (socket.timeout, OSError) as error:
+            raise MocapError(f"no QTM RT server answers at {where}: {error or 'timeout'} (timeout {o.timeout_s:g} s); "
+                             "is QTM running with real-time output on this port?") from None
+        try:
+            names = [el.text or "" for el in ET.fromstring(body.rstrip(b"\0")).findall(".//The_6D/Body/Name")]
+        except ET.ParseError as error:
+            raise MocapError(f"QTM at {where}: unreadable 6D settings ({error})") from None
+        if o.body not in names:
+            raise MocapError(f"rigid body {o.body!r} is not in the 6D settings of QTM at {where}; bodies: "
+                             f"{', '.join(names) or '(none)'}")
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                sock.bind(("0.0.0.0", QUALISYS_UDP_PORT))
+        except OSError as error:
+            raise MocapError(f"{self.where}: UDP port {QUALISYS_UDP_PORT}, where the motioncapture wheel has QTM "
+                             f"stream, is in use on this host ({error.strerror}); another qualisys client?") from None
+
     def _run(self) -> None:
         try:
             import motioncapture
@@ -407,6 +488,8 @@ class MotionCaptureLibSource(MocapSource):
         try:
             if self.kind == "optitrack":
                 self._probe_natnet()
+            elif self.kind == "qualisys":
+                self._probe_qtm()
             mc = motioncapture.connect(self.kind, self._config())
         except MocapError as error:
             self._fail_open(error)
