@@ -26,6 +26,8 @@ from typing import Any
 # Fields measured on the wall clock: they differ between any two runs and are reported apart.
 WALL_CLOCK_FIELDS = ("compute_time_s",)
 IGNORED_TOPICS = ("/rosout", "/parameter_events")
+# History of each republishing writer (the recorder's readers keep 1000 too).
+REPUBLISH_DEPTH = 1000
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,7 +57,9 @@ def _qos_from_bag(profiles: list) -> Any:
     p = profiles[0] if profiles else None
     reliable = p is None or p.reliability.name.lower() == "reliable"
     transient = p is not None and p.durability.name.lower() == "transient_local"
-    depth = max(10, int(getattr(p, "depth", 10) or 10))
+    # Deep enough that a subscriber falling behind for a moment (a recorder on a loaded machine)
+    # does not lose samples: a reliable keep-last writer drops its oldest ones even unacknowledged.
+    depth = max(REPUBLISH_DEPTH, int(getattr(p, "depth", 10) or 10))
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
@@ -256,12 +260,14 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
         Publisher.publish = capture
         node = _node_class(graphmod.module_of(node_name))()
         outputs = [p.topic_name for p in node.publishers if p.topic_name not in IGNORED_TOPICS]
-        inputs = {}
+        # Every subscription of a topic gets its messages: a node may subscribe to one twice
+        # (the trajectory's own /clock subscription next to its time source's).
+        inputs: dict[str, list] = defaultdict(list)
         for sub in list(node.subscriptions):
             name = sub.topic_name
             if name in IGNORED_TOPICS or name not in bag_topics:
                 continue
-            inputs[name] = sub
+            inputs[name].append(sub)
         if not inputs:
             raise ValueError(f"the bag has none of {node_name}'s inputs "
                              f"({', '.join(s.topic_name for s in node.subscriptions)})")
@@ -282,12 +288,12 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
                 conns = [c for c in reader.connections if c.topic in inputs]
                 cls = {c.topic: message_class(c.msgtype) for c in conns}
                 for conn, _t, data in reader.messages(connections=conns):
-                    sub = inputs[conn.topic]
                     msg = deserialize_message(bytes(data), cls[conn.topic])
-                    if sub._callback_type == Subscription.CallbackType.WithMessageInfo:
-                        sub.callback(msg, {})
-                    else:
-                        sub.callback(msg)
+                    for sub in inputs[conn.topic]:
+                        if sub._callback_type == Subscription.CallbackType.WithMessageInfo:
+                            sub.callback(msg, {})
+                        else:
+                            sub.callback(msg)
                     fed[conn.topic] += 1
                     if has_timers:
                         # Several zero-timeout spins: a sim-time timer made due by this clock

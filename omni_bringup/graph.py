@@ -356,11 +356,83 @@ def default_params_files(vehicle_file: str = "vehicle.yaml") -> list[str]:
     return [str(directory / n) for n in (vehicle_file, "control.yaml", "sim.yaml") if (directory / n).is_file()]
 
 
+# Domains free_domain_id() draws from.  20-101 only: higher domains put Fast DDS's ports
+# (7400 + 250 d + ...) into the Linux ephemeral range, where a random local socket can take one;
+# low ones are left to users.  98 and 99 are the fixed domains of single-process parameter tests.
+DOMAIN_POOL = tuple(d for d in range(20, 102) if d not in (98, 99))
+# How many domains one process keeps reserved (its most recent ones); an older reservation is
+# given back: its graph has long stopped (flights of one process run one after the other).
+MAX_RESERVED_DOMAINS = 8
+_reserved: list[tuple[int, int]] = []  # (domain, fd of its lock file), oldest first
+
+
+def _domain_lock_dir() -> Path:
+    import tempfile
+
+    directory = Path(tempfile.gettempdir()) / "omni-ros-domains"
+    directory.mkdir(mode=0o777, exist_ok=True)
+    return directory
+
+
+def _domain_in_use(domain: int) -> bool:
+    """Whether a DDS participant on this host already listens in ``domain``.
+
+    Fast DDS binds the metatraffic unicast port 7410 + 250 d + 2 i for its participant i (RTPS
+    port mapping, d0 = 7400, offset 10): one bound for i < 4 means the domain is taken.
+    """
+    import socket
+
+    for i in range(4):
+        port = 7400 + 250 * domain + 10 + 2 * i
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("0.0.0.0", port))
+            except OSError:
+                return True
+    return False
+
+
 def free_domain_id() -> int:
-    """A ROS domain for an isolated graph (tests, bench): other graphs on this machine stay apart."""
-    # 0-101 only: higher domains put Fast DDS's ports (7400 + 250 d + ...) into the Linux
-    # ephemeral range, where a random local socket can take one.  Low ones are left to users.
-    return random.Random(os.getpid() ^ time.time_ns()).randint(20, 101)
+    """A ROS domain no other graph on this machine uses (tests, bench, demo), reserved for this process.
+
+    Several engineers run graphs side by side on this machine; a random draw (before: one in 82,
+    and the fixed domains of some tests inside the same range) now and then put two graphs into
+    one domain, where their plants fed each other's nodes.  A domain is taken only if its lock
+    file (``$TMPDIR/omni-ros-domains/<d>.lock``, flock'ed for this process's lifetime) is free
+    and no DDS participant listens in it (:func:`_domain_in_use`).
+    """
+    import fcntl
+
+    rng = random.Random(os.getpid() ^ time.time_ns())
+    candidates = list(DOMAIN_POOL)
+    rng.shuffle(candidates)
+    held = {d for d, _ in _reserved}
+    try:
+        directory = _domain_lock_dir()
+    except OSError:
+        directory = None
+    for domain in candidates:
+        if domain in held:
+            continue
+        fd = None
+        if directory is not None:
+            try:
+                fd = os.open(directory / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                if fd is not None:
+                    os.close(fd)
+                continue  # another process holds it
+        if _domain_in_use(domain):
+            if fd is not None:
+                os.close(fd)
+            continue
+        if fd is not None:
+            _reserved.append((domain, fd))
+            while len(_reserved) > MAX_RESERVED_DOMAINS:
+                os.close(_reserved.pop(0)[1])
+        return domain
+    return candidates[0]  # every domain is taken: the old behaviour (a random one)
 
 
 def add_graph_arguments(parser: Any) -> None:

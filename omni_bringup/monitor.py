@@ -3,6 +3,15 @@
 It subscribes with :func:`omni_bringup.topics.subscriber_qos` (compatible with both time
 modes), spins in a background thread, and keeps for every topic the header stamps, the wall
 arrival times (``time.perf_counter``) and, for the topics asked for, the messages themselves.
+
+Completeness.  A lockstep graph does not wait for this reader, so on a loaded machine it can run
+far ahead of it: the samples wait in the reader's history (5 s deep, topics.LOCKSTEP_HISTORY_S),
+not lost, but not yet taken.  Two things keep that from showing as missing samples: every
+callback takes everything else queued on its topic (rclpy's executor serves the ready
+subscriptions one message each per wait, so under load a 500 Hz topic fell behind the 100 Hz
+/clock by over a second of simulation time), and :meth:`snapshot` first takes whatever is still
+queued: samples delivered before the graph stopped stay in the reader's history after their
+writers have gone, and were lost only because nobody took them.
 """
 
 from __future__ import annotations
@@ -36,11 +45,13 @@ class Monitor:
         # source timestamp (both system time, from the middleware's MessageInfo).
         self.latencies_ns: dict[str, list[int]] = defaultdict(list)
         self._lock = threading.Lock()
+        self._take_lock = threading.Lock()  # one taker at a time per monitor (callback drain vs snapshot)
+        self._subs: dict[str, Any] = {}
         for name in topic_names:
             spec = topics.topic(name)
-            self.node.create_subscription(topics.msg_class(spec.msg_type), clock_topic if name == "/clock" else name,
-                                          lambda msg, info, n=name: self._on(n, msg, info),
-                                          topics.subscriber_qos(name, lockstep))
+            self._subs[name] = self.node.create_subscription(
+                topics.msg_class(spec.msg_type), clock_topic if name == "/clock" else name,
+                lambda msg, info, n=name: self._on_message(n, msg, info), topics.subscriber_qos(name, lockstep))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -51,6 +62,41 @@ class Monitor:
             self.executor.spin()
         except Exception:  # noqa: BLE001 -- shutdown races end the thread quietly
             pass
+
+    def _on_message(self, name: str, msg: Any, info: Any = None) -> None:
+        """The executor's callback: this message, then the rest queued on the topic."""
+        try:
+            self._on(name, msg, info)
+            with self._take_lock:
+                self._drain(name)
+        except Exception:  # noqa: BLE001 -- shutdown races (handle destroyed) end the drain quietly
+            pass
+
+    def _drain(self, name: str, limit: int = 100_000) -> int:
+        """Take and handle every sample queued on ``name``'s subscription; returns how many."""
+        sub = self._subs.get(name)
+        if sub is None:
+            return 0
+        n = 0
+        while n < limit:
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, False)
+            if taken is None:
+                break
+            self._on(name, taken[0], taken[1])
+            n += 1
+        return n
+
+    def drain(self) -> int:
+        """Take everything queued on every subscription now (what the executor has not served yet)."""
+        total = 0
+        with self._take_lock:
+            for name in list(self._subs):
+                try:
+                    total += self._drain(name)
+                except Exception:  # noqa: BLE001 -- a destroyed handle (closed monitor): nothing to take
+                    pass
+        return total
 
     def _on(self, name: str, msg: Any, info: Any = None) -> None:
         now = time.perf_counter()
@@ -85,6 +131,8 @@ class Monitor:
         return False
 
     def snapshot(self) -> tuple[dict[str, list[int]], dict[str, list[float]], dict[str, list[Any]]]:
+        """(stamps, arrival times, kept messages) per topic, including what was still queued."""
+        self.drain()
         with self._lock:
             return ({k: list(v) for k, v in self.stamps.items()}, {k: list(v) for k, v in self.arrivals.items()},
                     {k: list(v) for k, v in self.messages.items()})

@@ -207,6 +207,40 @@ class Recorder(Node):
         except Exception as error:  # noqa: BLE001
             self.get_logger().error(f"recorder tick failed: {error}")
 
+    def drain(self, quiet_s: float = 0.2, max_s: float = 2.0) -> int:
+        """Write every sample still queued on the subscriptions (at stop), until none came for ``quiet_s``.
+
+        The executor serves the subscriptions in turns, so a recorder short of CPU has samples
+        waiting in its readers' histories when it is told to stop (a lockstep graph does not
+        wait for it); before this they were lost with the bag's tail and a re-run against the
+        bag missed the inputs of the last recorded outputs.  Returns how many were written.
+        """
+        total = 0
+        start = quiet_since = time.monotonic()
+        while True:
+            taken_now = 0
+            for topic, sub in list(self._subs.items()):
+                if sub is None:
+                    continue
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, True)
+                except Exception:  # noqa: BLE001 -- a destroyed handle: nothing to take
+                    continue
+                if taken is None:
+                    continue
+                before = self.received.get(topic, 0)
+                sub.callback(taken[0], taken[1])  # writes it and whatever else is queued on the topic
+                taken_now += self.received.get(topic, 0) - before
+            total += taken_now
+            now = time.monotonic()
+            if taken_now:
+                quiet_since = now
+            elif now - quiet_since >= quiet_s or now - start >= max_s:
+                return total
+            else:
+                time.sleep(0.01)
+
     @property
     def missing(self) -> list[str]:
         """Requested topics not (yet) subscribed."""
@@ -258,6 +292,13 @@ def record(
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     finally:
+        if node is not None:
+            try:
+                drained = node.drain()
+                if drained:
+                    print(f"[record] {drained} queued messages written at stop", flush=True)
+            except Exception as error:  # noqa: BLE001 -- the bag is closed whatever happens
+                print(f"[record] could not drain the queues at stop: {error}", flush=True)
         writer.close()
         counts = dict(node.received) if node is not None else {}
         missing = node.missing if node is not None else []

@@ -75,12 +75,21 @@ class TrajectoryNode(Node):
         self._period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
         self._origin_s: float | None = 0.0 if self.start_mode == "clock" else None
         self._publish_until(self.get_clock().now().nanoseconds)
-        self.create_timer(topics.OFFBOARD_PERIOD_S / 2, self._on_timer)  # ROS (simulation) time
+        use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        if lock and use_sim_time:
+            from rosgraph_msgs.msg import Clock
+
+            self.create_subscription(Clock, "/clock", self._on_clock, topics.qos("/clock", True))
+        else:
+            self.create_timer(topics.OFFBOARD_PERIOD_S / 2, self._on_timer)  # ROS (simulation) time
         self.get_logger().info(f"trajectory up: {self.scenario_name}, {self.trajectory.duration_s:.1f} s, "
                                f"start_mode {self.start_mode}")
 
     def _on_timer(self) -> None:
         self._publish_until(self.get_clock().now().nanoseconds)
+
+    def _on_clock(self, msg) -> None:
+        self._publish_until(convert.time_ns(msg.clock))
 
     def _publish_until(self, now_ns: int) -> None:
         if self._origin_s is None:

@@ -260,7 +260,10 @@ def test_sigkill_recorder_leaves_readable_bag(tmp_path):
     """Recorder on a 400 Hz publisher, SIGKILLed after ~3 s: rosbags reads it up to about the kill."""
     from rosbags.highlevel import AnyReader
 
-    env = dict(os.environ, PYTHONPATH=str(REPO), ROS_DOMAIN_ID=str(60 + os.getpid() % 40))
+    from omni_bringup.graph import free_domain_id
+
+    # A domain reserved machine-wide: other engineers' graphs and tests run on this host too.
+    env = dict(os.environ, PYTHONPATH=str(REPO), ROS_DOMAIN_ID=str(free_domain_id()))
     topic = "/kill_test/pose"
     pub = subprocess.Popen([PY, "-c", _PUBLISHER, topic, "400"], env=env)
     path = tmp_path / "killed"

@@ -53,7 +53,6 @@ def _positions(summary):
             for m in summary["_messages"]["sim/ground_truth"]}
 
 
-@pytest.mark.flaky(reruns=3)  # rates per simulated second, measured by an outside reader on a shared machine
 def test_hover_holds_position_and_every_topic_runs_at_its_rate():
     s = fly("hover", duration_s=HOVER_S, timeout_s=150)
     assert s["node_exits"] is None, s["node_exits"]
@@ -85,11 +84,9 @@ def figure8_runs():
     return a, c, answers
 
 
-# Timing-dependent on a shared 2-core machine: in a fresh checkout one run's outside reader has
-# been seen to miss samples (see the note in omni_bringup/topics.py); retried, never skipped.
-@pytest.mark.flaky(reruns=3)
 def test_two_lockstep_runs_publish_identical_data():
-    # Flown here, not in the module fixture, so that a rerun flies again.
+    # Every sample counts: the monitor (the outside reader) takes what is still queued before its
+    # snapshot (omni_bringup.monitor), so a loaded machine slows this test down but fails nothing.
     keep = topics.RECORDED
     a = fly("figure8", duration_s=FIGURE8_S, keep=keep, timeout_s=150)
     b = fly("figure8", duration_s=FIGURE8_S, keep=keep, timeout_s=150)

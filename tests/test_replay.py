@@ -41,7 +41,11 @@ def test_compare_reports_field_differences():
 
 
 def _env():
-    return dict(os.environ, PYTHONPATH=str(REPO), ROS_DOMAIN_ID=str(100 + os.getpid() % 20),
+    from omni_bringup.graph import free_domain_id
+
+    # A domain reserved machine-wide (before: 100 + pid % 20, which another engineer's run of this
+    # test, or a graph's random draw, could share): a stranger's /replay_test/pose in the bag fails it.
+    return dict(os.environ, PYTHONPATH=str(REPO), ROS_DOMAIN_ID=str(free_domain_id()),
                 ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
 
 
@@ -81,8 +85,6 @@ def test_replay_then_record_gives_the_same_messages(tmp_path):
 
 
 @pytest.mark.graph
-# Timing-dependent on a shared 2-core machine (the recorder and the re-run's timers): retried.
-@pytest.mark.flaky(reruns=3)
 def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
     """Fly 2 s of hover-attitudes in lockstep, then re-run every node of the graph on the bag: zero difference."""
     from omni_bringup.cmd_demo import graph_flight
