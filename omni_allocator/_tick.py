@@ -11,7 +11,8 @@ path calls and does the glue operation for operation like it, so both give the s
 
 Every other tick (stale command or safe hold, a non-finite input, the allocator kernel's
 GIVE_UP, an uncontrolled-rotor pattern whose pseudo-inverse the Python path has not computed
-yet, the first tick after a reset) is not done here: the tick returns BAIL *before changing anything* and the caller runs the Python path.
+yet, the first tick after a reset) is not done here: the tick returns BAIL *before changing
+anything* and the caller runs the Python path.
 
 The state it keeps is a flat float64 vector ``s`` (offsets from :func:`layout`): the loop's
 command and flags, the allocator's scalars, then per rotor the last thrusts and speed
@@ -19,9 +20,10 @@ commands, the directions of rotation and reversal times, the per-group warm star
 outputs of the last tick.  :class:`omni_sim._segment.OnboardSegment` copies it from and to the
 Python objects when the path changes.
 
-Matrix products (B^+ v of eq. 73, B f of the reported wrench) use ``np.dot``, which calls the
-same BLAS routine as numpy's ``@`` (bit-for-bit on this stack; tests/test_segment.py compares
-whole closed-loop runs of both paths).
+Matrix products (B^+ v of eq. 73, B f of the reported wrench, the redistribution's) use
+``np.dot`` on arrays in numpy's memory layout (``B[:, unc]`` is column-major), so it makes the
+same BLAS call as numpy's ``@``, FMA and summation order included: bit-for-bit on this stack
+(tests/test_rate_tick.py tick by tick, tests/test_segment.py whole closed-loop runs).
 """
 
 from __future__ import annotations
@@ -81,7 +83,8 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
     allocator's kernel constants, groups and efficacy-scaled maps; ``b_map`` the wrench map (6, n) and
     ``pinv_table``/``pinv_ok`` the rate loop's redistribution pseudo-inverses by uncontrolled-rotor
     bit mask (rows of the controlled rotors; ``pinv_ok`` 1: C-contiguous, 2: column-major, as numpy
-    had it, 0: not there yet, a BAIL; filled from OnboardRateLoop._pinv_cache); the rest is scratch (``weights`` (n) included).  The tick's commands go to
+    had it, 0: not there yet, a BAIL; filled from OnboardRateLoop._pinv_cache); the rest is scratch
+    (``weights`` (n) included).  The tick's commands go to
     the out_thrust / out_speed blocks, the allocator's own result to last_thrust / last_speed_cmd.
     """
     n = speeds.shape[0]
@@ -299,6 +302,12 @@ class CompiledTick:
         self._scratch = (np.zeros((self.k, m)), np.zeros((self.k, m)), np.zeros(2 * n, dtype=np.bool_), np.empty(3),
                          np.empty(2 * n + 2 * self.k + 4), np.empty(n, dtype=np.bool_), np.zeros(n),
                          np.zeros(n, dtype=np.bool_), np.ones(n))
+        sizes = {"last_thrust": n, "last_speed_cmd": n, "last_sign": n, "last_reversal": n, "offsets": self.k,
+                 "wrench_cmd": 6, "wrench": 6, "bias": self.k, "locked": n, "open_loop": n, "speeds": n, "unc": n,
+                 "out_thrust": n, "out_speed": n}
+        self._slices = {name: slice(self._o[name], self._o[name] + size) for name, size in sizes.items()}
+        self._token = None
+        self._any_unc = False
         self._kernel = load()
         self.load()
 
@@ -312,10 +321,17 @@ class CompiledTick:
                 and getattr(allocator, "_kernel_groups", None) is not None)
 
     def step(self, t: float, omega: np.ndarray, speeds: np.ndarray, dt: float):
-        """One tick (float64 arrays omega (3), speeds (n)); its AllocationResult, or None: the Python path must run."""
+        """One tick (float64 arrays omega (3), speeds (n)); its AllocationResult, or None: the Python path must run.
+
+        The state is copied in only when the objects changed since this tick's last :meth:`store` (another
+        path ran, prime/reset, new params: their identities tell); the command on every call.
+        """
         if self.allocator._kernel is None:
             return None
-        self.load()
+        if not self._current():
+            self.load()
+        else:
+            self.load_command()
         self.p[P_DT] = dt
         status = self._kernel(t, omega, speeds, self.s, self.p, self.rc, self.momentum, self.spin, self.ac,
                               self.groups, self.pinv_eff, self.b_eff, self.b_map, self.pinv_table, self.pinv_ok,
@@ -325,14 +341,30 @@ class CompiledTick:
         self.store()
         return self.result()
 
+    def _current(self) -> bool:
+        """Whether the objects still hold what the last load/store put there (identity of what they replace)."""
+        token = self._token
+        ob, al = self.onboard, self.allocator
+        return (token is not None and ob.last_result is token[0] and ob._last_thrust_array is token[1]
+                and al._offsets is token[2] and al._last_sign is token[3] and al._last_reversal is token[4]
+                and ob.params is token[5] and al.params is token[6] and ob.rate_controller._gains is token[7]
+                and ob.status is token[8] and ob._last_speed is token[9])
+
+    def _remember(self) -> None:
+        ob, al = self.onboard, self.allocator
+        self._token = (ob.last_result, ob._last_thrust_array, al._offsets, al._last_sign, al._last_reversal,
+                       ob.params, al.params, ob.rate_controller._gains, ob.status, ob._last_speed)
+
     def result(self):
-        """What the last compiled tick returned (the redistributed commands, the allocator's wrench and bias)."""
-        s, o, n, k = self.s, self._o, self.n, self.k
-        locked = s[o["locked"]:o["locked"] + n] != 0.0 if s[S_ANY_LOCKED] != 0.0 else self.allocator._no_locks
+        """What the last compiled tick returned: the allocator's result, or with uncontrolled rotors the
+        redistributed commands with the allocator's wrench and bias (as OnboardRateLoop._redistribute)."""
+        s, o, n = self.s, self._o, self.n
+        last = self.onboard.last_result
+        if not self._any_unc:
+            return last
         return self._result_type(s[o["out_thrust"]:o["out_thrust"] + n].copy(),
-                                 s[o["out_speed"]:o["out_speed"] + n].copy(), s[o["wrench"]:o["wrench"] + 6].copy(),
-                                 s[o["bias"]:o["bias"] + k].copy(), bool(s[S_SATURATED] != 0.0), float(s[S_SCALE]),
-                                 locked, float(s[S_TAU]))
+                                 s[o["out_speed"]:o["out_speed"] + n].copy(), last.wrench, last.bias,
+                                 last.saturated, last.scale, last.reversal_locked, last.hysteresis_s)
 
     # -- sync with the Python objects --------------------------------------
     def load(self) -> None:
@@ -387,6 +419,7 @@ class CompiledTick:
                 mask = int(sum(1 << i for i in range(n) if unc[i]))
                 self.pinv_table[mask, :pinv.shape[0]] = pinv
                 self.pinv_ok[mask] = 1 if pinv.flags.c_contiguous else 2
+        self._remember()
 
     def load_command(self) -> None:
         """Copy the offboard command (after OnboardRateLoop.set_command)."""
@@ -400,36 +433,32 @@ class CompiledTick:
         s = self.s
         if s[S_DIRTY] == 0.0:
             return
-        ob, al, o = self.onboard, self.allocator, self._o
-        n, k = self.n, self.k
-
-        def block(name: str, size: int) -> np.ndarray:
-            return s[o[name]:o[name] + size].copy()
-
+        ob, al, sl = self.onboard, self.allocator, self._slices
         ob.status.ticks += int(s[S_TICKS])
-        thrust = block("last_thrust", n)
-        speed = block("last_speed_cmd", n)
-        ob._last_thrust = thrust
+        thrust = s[sl["last_thrust"]].copy()
+        speed = s[sl["last_speed_cmd"]].copy()
+        ob._last_thrust_array = thrust          # the _last_thrust property's two forms
+        ob._last_thrust_list = thrust.tolist()
         ob._last_speed_cmd = speed.tolist()
         ob._last_speed_cmd_arr = speed
-        unc = [x != 0.0 for x in block("unc", n).tolist()]
-        ob._last_speed = block("speeds", n) if any(unc) else block("speeds", n).tolist()
+        unc = (s[sl["unc"]] != 0.0).tolist()
+        self._any_unc = True in unc
+        ob._last_speed = s[sl["speeds"]].copy() if self._any_unc else s[sl["speeds"]].tolist()
         ob.uncontrolled = unc
-        ob._open_loop = [x != 0.0 for x in block("open_loop", n).tolist()]
-        ob.last_wrench_cmd = block("wrench_cmd", 6)
-        locked = block("locked", n) != 0.0 if s[S_ANY_LOCKED] != 0.0 else al._no_locks
-        ob.last_result = self._result_type(thrust.copy(), speed.copy(), block("wrench", 6), block("bias", k),
-                                          bool(s[S_SATURATED] != 0.0), float(s[S_SCALE]), locked,
-                                          float(s[S_TAU]))
-        al._last_sign = block("last_sign", n).tolist()
-        al._last_reversal = block("last_reversal", n).tolist()
+        ob._open_loop = (s[sl["open_loop"]] != 0.0).tolist()
+        ob.last_wrench_cmd = s[sl["wrench_cmd"]].copy()
+        locked = s[sl["locked"]] != 0.0 if s[S_ANY_LOCKED] != 0.0 else al._no_locks
+        ob.last_result = self._result_type(thrust.copy(), speed.copy(), s[sl["wrench"]].copy(), s[sl["bias"]].copy(),
+                                           s[S_SATURATED] != 0.0, float(s[S_SCALE]), locked, float(s[S_TAU]))
+        al._last_sign = s[sl["last_sign"]].tolist()
+        al._last_reversal = s[sl["last_reversal"]].tolist()
         al._last_t = float(s[S_LAST_T])
         al._latest_reversal = float(s[S_LATEST_REV])
-        al._offsets = block("offsets", k).tolist()
+        al._offsets = s[sl["offsets"]].tolist()
         al._lock_stale = True          # the lock cache is rebuilt from the directions and reversal times
         s[S_TICKS] = 0.0
         s[S_DIRTY] = 0.0
-
+        self._remember()
 
 _JITTED = ("onboard_tick",)
 LOAD_ERROR: str | None = None
