@@ -35,6 +35,28 @@ Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` cl
   group.  (With the ``mock`` backend a reader thread still inside ``waitForNextFrame`` at interpreter
   exit aborts the process, "terminate called without an active exception": close sources first.)
 
+* ``qualisys`` as the 1.1 wheel behaves (Qualisys' C++ SDK; measured against qtm_test_server,
+  tests/test_mocap_qualisys_wheel.py): our ``port`` is QTM's RT port as for ``qtm`` (default 22223);
+  the wheel's config wants the *base* port (``port`` = ours - 1, its default 22222) and connects to
+  base + 1 ("host:port" in ``hostname`` is looked up as a name: "Error connecting QTM" at once).
+  Host names resolve.  It sends ``Version 1.19``, ``GetState``, ``GetParameters 6D`` (the pre-1.21 XML
+  layout: Bodies, Body/Name, RGBColor, Point), ``StreamFrames AllFrames UDP:6734 [3DNoLabels]
+  6DEuler`` and ``QTMVersion``: QTM streams to UDP port 6734 of this host, always that port (one such
+  client per host; a firewall must let QTM's datagrams in).  Key ``enable_pointcloud`` (so spelt in
+  the wheel; libmotioncapture's source reads ``enable_pointclout``, which the wheel ignores) is set
+  "0": no unlabelled markers in each frame.  Poses come from the 6DEuler component: mm / 1000 and
+  R = Rx(a1) Ry(a2) Rz(a3) in degrees, i.e. QTM's default Euler definition (rotated axes x, y, z):
+  with other Euler settings in QTM the attitude is wrong.  ``units`` stays m (the wheel divides).
+  A NaN body is left out of the frame (``valid`` False).  ``connect`` waits for each reply with no
+  timeout, GIL held, so this source first does the handshake itself (RT welcome, ``Version 1.19``,
+  ``GetParameters 6D``: the body must be in the 6D settings) within ``timeout_s`` and checks that
+  UDP 6734 is free.  ``waitForNextFrame`` releases the GIL but has no timeout: ``close()`` wakes it
+  with a data packet of no components to 127.0.0.1:6734.  When QTM closes the connection the SDK
+  retries reading the TCP socket at end-of-file for ever (half a core to a core, never returning):
+  a watch peeks at that socket every 0.1 s and on end-of-file puts a never-readable, non-blocking UDP
+  socket on its descriptor (dup2), wakes the reader, drops the wheel's client and connects again
+  every 0.5 s (``reconnects``, ``last_error``).
+
 Axes: ``up_axis='y'`` (OptiTrack Motive's default) converts a right-handed y-up frame to z-up by the
 rotation of +90 deg about x, applied to the world and to the body frame (bodies defined level in the
 y-up system are level here): p_z = (x, -z, y), R_z = C R_y C^T.
@@ -48,6 +70,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
+import os
 import queue
 import socket
 import struct
@@ -332,6 +355,82 @@ class QtmSource(MocapSource):
         self._opened.set()
 
 
+def _qtm_wake(port: int = QUALISYS_UDP_PORT) -> None:
+    """A data packet with no components to the wheel's UDP port: its waitForNextFrame returns."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.sendto(struct.pack("<IIqII", 24, 3, 0, 0, 0), ("127.0.0.1", port))
+    except OSError:
+        pass
+
+
+def _stream_fds_to(peer: tuple[str, int]) -> set[int]:
+    """This process's TCP sockets connected to ``peer`` (Linux /proc; empty elsewhere)."""
+    found = set()
+    try:
+        names = os.listdir("/proc/self/fd")
+    except OSError:
+        return found
+    for name in names:
+        try:
+            sock = socket.socket(fileno=int(name))  # not ours: detached below, never closed
+        except (OSError, ValueError):
+            continue
+        try:
+            if sock.type == socket.SOCK_STREAM and sock.getpeername()[:2] == peer:
+                found.add(int(name))
+        except OSError:
+            pass
+        finally:
+            sock.detach()
+    return found
+
+
+class _QtmWatch:
+    """Watches the wheel's TCP connection to QTM; when QTM closes it, stops the wheel spinning.
+
+    With the connection closed, the SDK's receive loop (inside waitForNextFrame) finds the TCP socket
+    readable, reads end-of-file and tries again, for ever, at most of a core, never returning.  On
+    end-of-file (seen with a non-consuming peek every 0.1 s) the socket's descriptor is replaced
+    (dup2) by a non-blocking UDP socket that never becomes readable, so the SDK waits on its UDP port
+    again, and a wake-up datagram lets waitForNextFrame return; ``lost`` is then set.
+    """
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.lost = threading.Event()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="mocap-qualisys-watch", daemon=True)
+        self._thread.start()
+
+    def _closed(self) -> bool:
+        sock = socket.socket(fileno=self.fd)
+        try:
+            return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+        except BlockingIOError:
+            return False
+        except OSError:
+            return True
+        finally:
+            sock.detach()
+
+    def _run(self) -> None:
+        while not self._done.wait(0.1):
+            if self._closed():
+                dummy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                dummy.setblocking(False)  # the SDK may be about to recv() on it: EAGAIN, not a hang
+                os.dup2(dummy.fileno(), self.fd)  # drops the dead TCP socket too
+                dummy.close()
+                self.lost.set()
+                _qtm_wake()
+                return
+
+    def finish(self) -> None:
+        """Stop watching; call before the wheel's object (which owns ``fd``) is destroyed."""
+        self._done.set()
+        self._thread.join(1.0)
+
+
 class MotionCaptureLibSource(MocapSource):
     """Backends of the motioncapture library (module docstring)."""
 
@@ -341,17 +440,14 @@ class MotionCaptureLibSource(MocapSource):
         self.scale = 1e-3 if options.units == "mm" else 1.0
         self.bodies_seen: set[str] = set()
         self._data_port = 0  # optitrack: the NatNet data port the wheel listens on
+        self._watch: _QtmWatch | None = None  # qualisys: watches the wheel's TCP connection to QTM
 
     def close(self) -> None:
         if self.kind == "qualisys" and self._thread is not None and self._thread.is_alive():
             # waitForNextFrame waits for the next data packet on UDP 6734 with no timeout (QTM silent:
             # for ever).  A data packet with no components wakes it; the loop then sees _stop.
             self._stop.set()
-            try:
-                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                    sock.sendto(struct.pack("<IIqII", 24, 3, 0, 0, 0), ("127.0.0.1", QUALISYS_UDP_PORT))
-            except OSError:
-                pass
+            _qtm_wake()
         if self._data_port and self._thread is not None and self._thread.is_alive():
             # waitForNextFrame has no timeout: with Motive silent the reader would block for ever.  A
             # 4-byte datagram to the data port wakes it; the wheel ignores packets of 4 bytes or less.
@@ -489,50 +585,99 @@ class MotionCaptureLibSource(MocapSource):
             if self.kind == "optitrack":
                 self._probe_natnet()
             elif self.kind == "qualisys":
-                self._probe_qtm()
-            mc = motioncapture.connect(self.kind, self._config())
+                mc, watch = self._connect_qualisys(motioncapture)
+            if self.kind != "qualisys":
+                mc, watch = motioncapture.connect(self.kind, self._config()), None
         except MocapError as error:
             self._fail_open(error)
             return
         except Exception as error:
             self._fail_open(MocapError(f"cannot connect to {self.where} through motioncapture: {error}"))
             return
+        holder = [mc]  # _frames holds the only reference: dropping it runs the wheel's destructor
+        del mc
+        self._frames(motioncapture, holder, watch)
+
+    def _connect_qualisys(self, motioncapture: Any) -> tuple[Any, "_QtmWatch | None"]:
+        """Probe, connect the wheel, watch its TCP connection (the one to QTM it opened)."""
+        self._probe_qtm()
+        o = self.options
+        try:
+            peer = (socket.gethostbyname(o.host), o.port or DEFAULT_PORTS["qualisys"])
+        except OSError:
+            peer = None
+        before = _stream_fds_to(peer) if peer else set()
+        mc = motioncapture.connect(self.kind, self._config())
+        fds = (_stream_fds_to(peer) - before) if peer else set()
+        self._watch = _QtmWatch(fds.pop()) if len(fds) == 1 else None
+        return mc, self._watch
+
+    def _reconnect_qualisys(self, motioncapture: Any) -> tuple[Any, "_QtmWatch | None"]:
+        """QTM closed the connection: connect again every 0.5 s until it answers or we are closed."""
+        self.last_error = f"connection to QTM at {self.where} lost; reconnecting"
+        while not self._stop.wait(0.5):
+            try:
+                mc, watch = self._connect_qualisys(motioncapture)
+            except (MocapError, RuntimeError) as error:
+                self.last_error = f"connection to QTM at {self.where} lost; reconnecting: {error}"
+                continue
+            self.reconnects += 1
+            self.last_error = ""
+            return mc, watch
+        return None, None
+
+    def _frames(self, motioncapture: Any, holder: list, watch: "_QtmWatch | None") -> None:
+        mc = holder.pop()  # the only reference: ``del mc`` runs the wheel's destructor
         o = self.options
         started = time.monotonic()
         n = 0
-        while not self._stop.is_set():
-            try:
-                mc.waitForNextFrame()
-            except Exception as error:
-                self.last_error = f"{self.where}: {error}"
-                if not self._opened.is_set():
-                    self._fail_open(MocapError(self.last_error))
-                    return
-                time.sleep(0.1)
-                continue
-            if self._stop.is_set():  # woken by close(), not by a frame
-                break
-            receive = time.monotonic()
-            n += 1
-            bodies = mc.rigidBodies
-            self.bodies_seen.update(bodies.keys())
-            body = bodies.get(o.body)
-            if body is None:
-                if not self._opened.is_set() and receive - started > o.timeout_s:
-                    self._fail_open(MocapError(
-                        f"rigid body {o.body!r} is not in the stream of {self.where}; bodies: "
-                        f"{', '.join(sorted(self.bodies_seen)) or '(none)'}"))
-                    return
-                if self._opened.is_set():
-                    self._put(MocapFrame(o.body, receive - o.latency_s, receive, np.full(3, np.nan),
-                                         np.full(4, np.nan), False, n))
-                continue
-            r = body.rotation
-            p, q = convert_quaternion(np.asarray(body.position, dtype=float), [r.w, r.x, r.y, r.z],
-                                      o.up_axis, self.scale)
-            valid = bool(np.all(np.isfinite(p)) and np.all(np.isfinite(q)))
-            self._put(MocapFrame(o.body, receive - o.latency_s, receive, p, q, valid, n))
-            self._opened.set()
+        bodies = body = r = None
+        try:
+            while not self._stop.is_set():
+                if watch is not None and watch.lost.is_set():
+                    watch.finish()
+                    # The wheel's destructor closes its sockets (UDP 6734 among them); the bodies read
+                    # from it keep it alive (pybind reference_internal), so they go first.
+                    bodies = body = r = None
+                    del mc
+                    mc, watch = self._reconnect_qualisys(motioncapture)
+                    if mc is None:
+                        return
+                try:
+                    mc.waitForNextFrame()
+                except Exception as error:
+                    self.last_error = f"{self.where}: {error}"
+                    if not self._opened.is_set():
+                        self._fail_open(MocapError(self.last_error))
+                        return
+                    time.sleep(0.1)
+                    continue
+                if self._stop.is_set() or (watch is not None and watch.lost.is_set()):  # woken, not a frame
+                    continue
+                receive = time.monotonic()
+                n += 1
+                bodies = mc.rigidBodies
+                self.bodies_seen.update(bodies.keys())
+                body = bodies.get(o.body)
+                if body is None:
+                    if not self._opened.is_set() and receive - started > o.timeout_s:
+                        self._fail_open(MocapError(
+                            f"rigid body {o.body!r} is not in the stream of {self.where}; bodies: "
+                            f"{', '.join(sorted(self.bodies_seen)) or '(none)'}"))
+                        return
+                    if self._opened.is_set():
+                        self._put(MocapFrame(o.body, receive - o.latency_s, receive, np.full(3, np.nan),
+                                             np.full(4, np.nan), False, n))
+                    continue
+                r = body.rotation
+                p, q = convert_quaternion(np.asarray(body.position, dtype=float), [r.w, r.x, r.y, r.z],
+                                          o.up_axis, self.scale)
+                valid = bool(np.all(np.isfinite(p)) and np.all(np.isfinite(q)))
+                self._put(MocapFrame(o.body, receive - o.latency_s, receive, p, q, valid, n))
+                self._opened.set()
+        finally:
+            if self._watch is not None:  # before the wheel's object (owner of the watched fd) goes
+                self._watch.finish()
 
 
 def make_source(kind: str, options: Any = None, callback: Any = None, open: bool = True) -> Any:

@@ -357,8 +357,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         print(f"qtm_test_server: error: --dropout expects START:END seconds, got {args.dropout}", file=sys.stderr)
         return 2
-    config = ServerConfig(tuple(args.body or ["omni"]), args.rate, Motion(args.radius, args.period, args.height, args.tilt),
-                          dropouts, args.dropout_mode)
+    motion = Motion(args.radius, args.period, args.height, args.tilt)
+    config = ServerConfig(tuple(args.body or ["omni"]), args.rate, motion, dropouts, args.dropout_mode)
 
     async def serve() -> None:
         server = QtmTestServer(config)

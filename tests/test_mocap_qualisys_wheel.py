@@ -184,3 +184,44 @@ def test_qualisys_config_missing_body_no_server_and_silent_server_are_named():
                                              r"timed out \(timeout 0.5 s\)"):
             make_source("qualisys", {"body": "omni", "port": mute.getsockname()[1], "timeout_s": 0.5})
         assert time.monotonic() - t0 < 1.5
+
+
+def test_qtm_gone_stops_the_sdk_spinning_and_the_source_reconnects():
+    """QTM closing the connection leaves the SDK retrying a read at end-of-file for ever (about half
+    a core here, never returning); the source's watch must stop that, report it and reconnect."""
+    import resource
+
+    def cpu_s():
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    server = ServerProcess(ServerConfig(("omni",), 200.0))
+    port = server.port
+    src = make_source("qualisys", {"body": "omni", "port": port})
+    try:
+        time.sleep(0.3)
+        assert len(src.read_all()) > 30
+        server.stop()  # QTM goes away
+        time.sleep(0.4)
+        assert f"connection to QTM at qualisys://127.0.0.1:{port} lost; reconnecting" in src.last_error
+        c0 = cpu_s()
+        time.sleep(1.0)
+        assert cpu_s() - c0 < 0.1  # the reader waits (and retries every 0.5 s), it does not spin
+        assert src._thread.is_alive() and src.reconnects == 0
+        server = ServerProcess(ServerConfig(("omni",), 200.0), port=port)  # back on the same port
+        deadline = time.monotonic() + 4.0
+        while src.reconnects == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        src.read_all()
+        time.sleep(0.3)
+        frames = src.read_all()
+        assert src.reconnects == 1 and src.last_error == ""
+        assert len(frames) > 40 and all(f.valid for f in frames)
+        server.stop()  # and away again: close() must still end the reader at once
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        src.close()
+        assert time.monotonic() - t0 < 0.5 and not src._thread.is_alive()
+    finally:
+        src.close()
+        server.stop()
