@@ -53,7 +53,7 @@ Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` cl
   UDP 6734 is free.  ``waitForNextFrame`` releases the GIL but has no timeout: ``close()`` wakes it
   with a data packet of no components to 127.0.0.1:6734.  When QTM closes the connection the SDK
   retries reading the TCP socket at end-of-file for ever (half a core to a core, never returning):
-  a watch peeks at that socket every 0.1 s and on end-of-file puts a never-readable, non-blocking UDP
+  a watch polls that socket (found in /proc: Linux) every 0.1 s and on end-of-file puts a never-readable, non-blocking UDP
   socket on its descriptor (dup2), wakes the reader, drops the wheel's client and connects again
   every 0.5 s (``reconnects``, ``last_error``).
 
@@ -72,6 +72,7 @@ import dataclasses
 import math
 import os
 import queue
+import select
 import socket
 import struct
 import threading
@@ -365,25 +366,28 @@ def _qtm_wake(port: int = QUALISYS_UDP_PORT) -> None:
 
 
 def _stream_fds_to(peer: tuple[str, int]) -> set[int]:
-    """This process's TCP sockets connected to ``peer`` (Linux /proc; empty elsewhere)."""
-    found = set()
+    """This process's descriptors of TCP (IPv4) sockets connected to ``peer`` (Linux /proc; else empty).
+
+    Read from /proc only: wrapping another library's descriptors in socket objects could change their
+    blocking mode (socket.setdefaulttimeout).
+    """
     try:
-        names = os.listdir("/proc/self/fd")
-    except OSError:
-        return found
-    for name in names:
-        try:
-            sock = socket.socket(fileno=int(name))  # not ours: detached below, never closed
-        except (OSError, ValueError):
-            continue
-        try:
-            if sock.type == socket.SOCK_STREAM and sock.getpeername()[:2] == peer:
+        packed = socket.inet_aton(peer[0])
+        remote = f"{struct.unpack('<I', packed)[0]:08X}:{peer[1]:04X}"  # /proc/net/tcp: host-order hex
+        with open("/proc/self/net/tcp") as table:
+            inodes = {fields[9] for fields in (line.split() for line in list(table)[1:])
+                      if len(fields) > 9 and fields[2] == remote}
+        found = set()
+        for name in os.listdir("/proc/self/fd"):
+            try:
+                link = os.readlink(f"/proc/self/fd/{name}")
+            except OSError:
+                continue
+            if link.startswith("socket:[") and link[8:-1] in inodes:
                 found.add(int(name))
-        except OSError:
-            pass
-        finally:
-            sock.detach()
-    return found
+        return found
+    except (OSError, ValueError, struct.error):
+        return set()
 
 
 class _QtmWatch:
@@ -391,9 +395,10 @@ class _QtmWatch:
 
     With the connection closed, the SDK's receive loop (inside waitForNextFrame) finds the TCP socket
     readable, reads end-of-file and tries again, for ever, at most of a core, never returning.  On
-    end-of-file (seen with a non-consuming peek every 0.1 s) the socket's descriptor is replaced
+    end-of-file (polled every 0.1 s) the socket's descriptor is replaced
     (dup2) by a non-blocking UDP socket that never becomes readable, so the SDK waits on its UDP port
-    again, and a wake-up datagram lets waitForNextFrame return; ``lost`` is then set.
+    again, and a wake-up datagram lets waitForNextFrame return; ``lost`` is then set.  (The check
+    polls the descriptor, never reads it.)
     """
 
     def __init__(self, fd: int) -> None:
@@ -404,15 +409,11 @@ class _QtmWatch:
         self._thread.start()
 
     def _closed(self) -> bool:
-        sock = socket.socket(fileno=self.fd)
-        try:
-            return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
-        except BlockingIOError:
-            return False
-        except OSError:
-            return True
-        finally:
-            sock.detach()
+        # Peer's FIN -> POLLRDHUP (Linux); reset -> POLLERR/POLLHUP.  Data (QTM events) alone is fine.
+        poller = select.poll()
+        poller.register(self.fd, select.POLLIN | getattr(select, "POLLRDHUP", 0))
+        events = sum(e for _, e in poller.poll(0))
+        return bool(events & (getattr(select, "POLLRDHUP", 0) | select.POLLHUP | select.POLLERR | select.POLLNVAL))
 
     def _run(self) -> None:
         while not self._done.wait(0.1):
