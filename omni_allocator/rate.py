@@ -284,18 +284,24 @@ class OnboardRateLoop:
 
     def set_command(self, t: float, thrust_body_N, omega_cmd_rad_s=None) -> bool:
         """The offboard command (cmd/thrust + cmd/angular_velocity); False if rejected."""
+        # Float checks on the 3-vectors (numpy's per-call overhead dominated this 50 Hz call); same values.
         thrust = np.asarray(thrust_body_N, dtype=float)
-        if thrust.shape != (3,) or not np.all(np.isfinite(thrust)):
+        if thrust.shape != (3,) or not all(map(math.isfinite, thrust.tolist())):
             return self._reject(f"non-finite or malformed thrust command {thrust_body_N!r}")
         if omega_cmd_rad_s is not None:
             omega = np.asarray(omega_cmd_rad_s, dtype=float)
-            if omega.shape != (3,) or not np.all(np.isfinite(omega)):
+            values = omega.tolist() if omega.shape == (3,) else None
+            if values is None or not all(map(math.isfinite, values)):
                 return self._reject(f"non-finite or malformed angular velocity command {omega_cmd_rad_s!r}")
             limit = self.params.max_rate_cmd_rad_s
-            self._omega_cmd = np.clip(omega, -limit, limit)
-        norm = float(np.linalg.norm(thrust))
-        if norm > self.params.max_thrust_cmd_N:
-            thrust = thrust * (self.params.max_thrust_cmd_N / norm)
+            self._omega_cmd = np.array([min(max(w, -limit), limit) for w in values])   # np.clip's values
+        limit = self.params.max_thrust_cmd_N
+        fx, fy, fz = thrust.tolist()
+        if fx * fx + fy * fy + fz * fz > (limit * (1.0 - 1e-9)) ** 2:
+            # At or beyond the limit: numpy's norm decides and scales, as it always did.
+            norm = float(np.linalg.norm(thrust))
+            if norm > limit:
+                thrust = thrust * (limit / norm)
         self._thrust_cmd = thrust
         self._command_time = float(t)
         return True

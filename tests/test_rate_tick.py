@@ -107,3 +107,43 @@ def test_compiled_step_equals_the_python_step(vehicle, monkeypatch):
     assert fast.status.ticks == ref.status.ticks == 1500 - 1100          # since the reset (the NaN tick counts)
     # the compiled tick flew most ticks, uncontrolled ones included; stale ones and new patterns went back
     assert compiled["ok"] > 1000 and 100 < compiled["handed_back"] < 400
+
+
+def test_set_command_float_checks_give_numpys_values(vehicle):
+    """set_command's float fast path: the same acceptance, clipping (signed zeros too) and scaling as numpy."""
+    loop = OnboardRateLoop(vehicle, ControlAllocator(vehicle))
+    p = loop.params
+
+    def reference(thrust, omega):
+        thrust = np.asarray(thrust, dtype=float)
+        if thrust.shape != (3,) or not np.all(np.isfinite(thrust)):
+            return None
+        clipped = None
+        if omega is not None:
+            omega = np.asarray(omega, dtype=float)
+            if omega.shape != (3,) or not np.all(np.isfinite(omega)):
+                return None
+            clipped = np.clip(omega, -p.max_rate_cmd_rad_s, p.max_rate_cmd_rad_s)
+        norm = float(np.linalg.norm(thrust))
+        return (thrust * (p.max_thrust_cmd_N / norm) if norm > p.max_thrust_cmd_N else thrust), clipped
+
+    rng = np.random.default_rng(2)
+    edge = p.max_thrust_cmd_N / math.sqrt(3.0)
+    cases = [(rng.standard_normal(3) * s, rng.standard_normal(3) * w) for s in (1.0, 115.0, 200.0, 400.0)
+             for w in (0.1, 30.0) for _ in range(200)]
+    cases += [(np.array([p.max_thrust_cmd_N, 0.0, 0.0]), np.array([-0.0, 20.0, -25.0])), (np.full(3, edge), None),
+              ([1, 2, 3], [0, 0, 0]), (np.array([np.nan, 0.0, 0.0]), None), (np.zeros(3), [np.inf, 0.0, 0.0]),
+              (np.zeros(4), None), (np.zeros(3), np.zeros(2))]
+    rejected = 0
+    for thrust, omega in cases:
+        expected = reference(thrust, omega)
+        accepted = loop.set_command(1.0, thrust, omega)
+        assert accepted == (expected is not None)
+        if expected is None:
+            rejected += 1
+            continue
+        assert np.array_equal(loop._thrust_cmd, expected[0])
+        if omega is not None:
+            assert np.array_equal(loop._omega_cmd, expected[1])
+            assert np.array_equal(np.signbit(loop._omega_cmd), np.signbit(expected[1]))
+    assert rejected == 4 and loop.status.rejected_inputs == 4
