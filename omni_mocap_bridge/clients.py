@@ -53,9 +53,9 @@ Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` cl
   UDP 6734 is free.  ``waitForNextFrame`` releases the GIL but has no timeout: ``close()`` wakes it
   with a data packet of no components to 127.0.0.1:6734.  When QTM closes the connection the SDK
   retries reading the TCP socket at end-of-file for ever (half a core to a core, never returning):
-  a watch polls that socket (found in /proc: Linux) every 0.1 s and on end-of-file puts a never-readable, non-blocking UDP
-  socket on its descriptor (dup2), wakes the reader, drops the wheel's client and connects again
-  every 0.5 s (``reconnects``, ``last_error``).
+  a watch polls that socket (found through /proc: Linux) every 0.1 s and on end-of-file puts a
+  never-readable, non-blocking UDP socket on its descriptor (dup2), wakes the reader, drops the
+  wheel's client and connects again every 0.5 s (``reconnects``, ``last_error``).
 
 Axes: ``up_axis='y'`` (OptiTrack Motive's default) converts a right-handed y-up frame to z-up by the
 rotation of +90 deg about x, applied to the world and to the body frame (bodies defined level in the
@@ -394,11 +394,10 @@ class _QtmWatch:
     """Watches the wheel's TCP connection to QTM; when QTM closes it, stops the wheel spinning.
 
     With the connection closed, the SDK's receive loop (inside waitForNextFrame) finds the TCP socket
-    readable, reads end-of-file and tries again, for ever, at most of a core, never returning.  On
-    end-of-file (polled every 0.1 s) the socket's descriptor is replaced
-    (dup2) by a non-blocking UDP socket that never becomes readable, so the SDK waits on its UDP port
-    again, and a wake-up datagram lets waitForNextFrame return; ``lost`` is then set.  (The check
-    polls the descriptor, never reads it.)
+    readable, reads end-of-file and tries again, for ever, on up to a core, never returning.  On
+    end-of-file (polled every 0.1 s; the descriptor is never read here) the socket's descriptor is
+    replaced (dup2) by a non-blocking UDP socket that never becomes readable, so the SDK waits on its
+    UDP port again, and a wake-up datagram lets waitForNextFrame return; ``lost`` is then set.
     """
 
     def __init__(self, fd: int) -> None:
@@ -585,9 +584,9 @@ class MotionCaptureLibSource(MocapSource):
         try:
             if self.kind == "optitrack":
                 self._probe_natnet()
-            elif self.kind == "qualisys":
+            if self.kind == "qualisys":
                 mc, watch = self._connect_qualisys(motioncapture)
-            if self.kind != "qualisys":
+            else:
                 mc, watch = motioncapture.connect(self.kind, self._config()), None
         except MocapError as error:
             self._fail_open(error)
