@@ -45,7 +45,9 @@ class Monitor:
         # source timestamp (both system time, from the middleware's MessageInfo).
         self.latencies_ns: dict[str, list[int]] = defaultdict(list)
         self._lock = threading.Lock()
-        self._take_lock = threading.Lock()  # one taker at a time per monitor (callback drain vs snapshot)
+        self._take_lock = threading.Lock()  # one taker at a time: the spin thread or drain()
+        self._drain_waiting = False
+        self._closing = False
         self._subs: dict[str, Any] = {}
         for name in topic_names:
             spec = topics.topic(name)
@@ -58,17 +60,23 @@ class Monitor:
         self._thread.start()
 
     def _spin(self) -> None:
+        # Each spin (its take and its callback) under _take_lock: drain() from another thread then
+        # runs between two of them, never with a sample taken but not yet recorded, so every
+        # topic's samples are recorded in the order they were taken.
         try:
-            self.executor.spin()
+            while not self._closing and self.context.ok():
+                with self._take_lock:
+                    self.executor.spin_once(timeout_sec=0.05)
+                if self._drain_waiting:
+                    time.sleep(0.001)  # let drain() have the lock (threading.Lock is not fair)
         except Exception:  # noqa: BLE001 -- shutdown races end the thread quietly
             pass
 
     def _on_message(self, name: str, msg: Any, info: Any = None) -> None:
-        """The executor's callback: this message, then the rest queued on the topic."""
+        """The executor's callback (under _take_lock): this message, then the rest queued on the topic."""
         try:
             self._on(name, msg, info)
-            with self._take_lock:
-                self._drain(name)
+            self._drain(name)
         except Exception:  # noqa: BLE001 -- shutdown races (handle destroyed) end the drain quietly
             pass
 
@@ -90,7 +98,9 @@ class Monitor:
     def drain(self) -> int:
         """Take everything queued on every subscription now (what the executor has not served yet)."""
         total = 0
+        self._drain_waiting = True
         with self._take_lock:
+            self._drain_waiting = False
             for name in list(self._subs):
                 try:
                     total += self._drain(name)
@@ -147,6 +157,8 @@ class Monitor:
     def close(self) -> None:
         import rclpy
 
+        self._closing = True
+        self._thread.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)

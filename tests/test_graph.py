@@ -200,3 +200,40 @@ def test_supervisor_says_which_node_died_and_stops_the_rest():
     assert all(p.process.poll() is not None for p in graph.processes.values())
     # The others stopped cleanly on SIGINT (rclpy shutdown, exit code 0).
     assert all(p.process.returncode == 0 for n, p in graph.processes.items() if n != "attitude_controller")
+
+
+def test_free_domain_id_skips_domains_taken_by_other_processes_or_participants(monkeypatch):
+    """Graphs of several engineers share this host: a reserved or live domain is never handed out."""
+    import os
+    import subprocess
+    import sys
+
+    import rclpy
+    from rclpy.context import Context
+
+    from omni_bringup import graph as graphmod
+
+    mine = [graphmod.free_domain_id() for _ in range(3)]
+    assert len(set(mine)) == 3 and set(mine) <= set(graphmod.DOMAIN_POOL)
+    # Another process reserves a domain through the same function (its lock file stays held while it lives).
+    child = subprocess.Popen([sys.executable, "-c", "import time; from omni_bringup.graph import free_domain_id; "
+                              "print(free_domain_id(), flush=True); time.sleep(60)"],
+                             stdout=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONPATH=str(__import__("pathlib").Path(__file__).parents[1])))
+    context = Context()
+    try:
+        theirs = int(child.stdout.readline())
+        # A participant started without the function (a fixed-domain test) is found by its ports.
+        free = [d for d in graphmod.DOMAIN_POOL if d not in mine and d != theirs]
+        live, spare = free[0], next(d for d in free[1:] if not graphmod._domain_in_use(d))
+        rclpy.init(context=context, domain_id=live)
+        node = rclpy.create_node("domain_probe", context=context)
+        assert graphmod._domain_in_use(live)
+        # Of these only `spare` is free: mine are held by this process, theirs by the child, live in use.
+        monkeypatch.setattr(graphmod, "DOMAIN_POOL", (*mine, theirs, live, spare))
+        assert graphmod.free_domain_id() == spare, (mine, theirs, live, spare)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+        child.kill()
+        child.wait()
