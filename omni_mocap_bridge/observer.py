@@ -587,6 +587,19 @@ def _k_update(f, initialized, times, cmds, counts, t, p, qm, l1p, l2p, l1q, l2q,
     return _K_OK
 
 
+def _k_update_rows(f, initialized, times, cmds, counts, rows, start, gains, g, inv_m,
+                   h_max):  # pragma: no cover (compiled)
+    """_k_update for rows[start:] (t, p, q) with their gains (l1p, l2p, l1q, l2q) in order, up to the first
+    row it rejects: returns that row's index (rows.shape[0] when none was)."""
+    for j in range(start, rows.shape[0]):
+        status = _k_update(f, initialized, times, cmds, counts, rows[j, 0], rows[j, 1:4], rows[j, 4:8], gains[j, 0],
+                           gains[j, 1], gains[j, 2], gains[j, 3], g, inv_m, h_max)
+        if status != _K_OK:
+            return j
+        initialized = True
+    return rows.shape[0]
+
+
 def _k_estimate(f, t, times, cmds, count, g, inv_m, h_max, out):  # pragma: no cover (compiled)
     """LuenbergerObserver.estimate (t finite): (p, v, q, rate) at max(t, f.t) into ``out`` (13)."""
     state = np.empty(14)
@@ -605,7 +618,7 @@ def _k_estimate(f, t, times, cmds, count, g, inv_m, h_max, out):  # pragma: no c
 
 
 _K_NAMES = ("_k_qmul", "_k_qexp", "_k_qlog", "_k_qnorm", "_k_count_le", "_k_propagate", "_k_prune", "_k_update",
-            "_k_estimate")
+            "_k_update_rows", "_k_estimate")
 _K_LOADED = False
 _K_ERROR: str | None = None
 
@@ -622,6 +635,10 @@ def _k_warm_up() -> None:
     globals()["_k_update"](f, False, times, cmds, counts, 0.0, p, q, 0.5, 0.5, 0.5, 0.5, g, 1.0, 0.005)
     globals()["_k_update"](f, True, times, cmds, counts, 0.005, p, q, 0.5, 0.5, 0.5, 0.5, g, 1.0, 0.005)
     globals()["_k_estimate"](f, 0.01, times, cmds, 0, g, 1.0, 0.005, np.empty(13))
+    rows = np.zeros((2, 8))
+    rows[:, 0] = (0.01, 0.015)
+    rows[:, 4] = 1.0
+    globals()["_k_update_rows"](f, True, times, cmds, counts, rows, 0, np.full((2, 4), 0.5), g, 1.0, 0.005)
 
 
 def load_kernels() -> str | None:
@@ -711,6 +728,42 @@ class CompiledLuenbergerObserver(LuenbergerObserver):
         self._initialized = True
         self._last_pose_time = t
         return True
+
+    def update_poses(self, rows: np.ndarray) -> int:
+        """:meth:`update_pose` for each row (t, p (3), q (4)) of a float64 (k, 8) array, in order, in one
+        compiled call (the gains of each row from the reference's memoised function); returns how many
+        were used."""
+        rows = np.ascontiguousarray(rows, dtype=float)
+        count = rows.shape[0]
+        if rows.ndim != 2 or rows.shape[1] != 8:
+            raise ValueError(f"rows of shape {rows.shape}; allowed: (k, 8) = (t, p, q) per pose")
+        times = rows[:, 0].tolist()
+        bw_p = self.params.position_bandwidth_rad_s
+        bw_q = self.params.attitude_bandwidth_rad_s
+        accepted = 0
+        start = 0
+        while start < count:
+            # Gains for every row from ``start`` as if each were used (a rejected one restarts the rest).
+            gains = np.zeros((count, 4))
+            last = self._last_pose_time
+            f_t = float(self._f[0]) if self._initialized else None
+            for j in range(start, count):
+                t = times[j]
+                if f_t is not None and t > f_t and math.isfinite(t):
+                    interval = t - last
+                    gains[j, 0], gains[j, 1] = self._gains(bw_p, interval)
+                    gains[j, 2], gains[j, 3] = self._gains(bw_q, interval)
+                last = f_t = t
+            stop = _k_update_rows(self._f, self._initialized, self._times, self._cmd_values, self._counts, rows,
+                                  start, gains, self._gvec, self._inv_m, self.params.propagation_step_s)
+            if stop > start:
+                self._initialized = True
+                self._last_pose_time = times[stop - 1]
+                accepted += stop - start
+            if stop < count:
+                self.rejected_poses += 1
+            start = stop + 1
+        return accepted
 
     def raw_estimate(self) -> RigidBodyState:
         self._require()

@@ -379,6 +379,17 @@ class OnboardSegment:
         row[4:8] = sample.quaternion
         self.q[Q_POSES] = i + 1
 
+    def deliver_rows(self, t: float) -> np.ndarray:
+        """As :meth:`deliver`, the rows (t, p, q) of the poses delivered by ``t`` as one (k, 8) array."""
+        delay = self.mocap.params.delay_s
+        poses = self.poses
+        i = start = self._delivered
+        count = int(self.q[Q_POSES])
+        while i < count and poses[i, 0] + delay <= t + 1e-9:
+            i += 1
+        self._delivered = i
+        return poses[start:i]
+
     def deliver(self, t: float):
         """The captured poses (t, p, q) delivered by ``t`` (capture + delay_s <= t, as MocapSensor.poll), in order."""
         delay = self.mocap.params.delay_s

@@ -169,6 +169,17 @@ class OffboardController:
         if self.observer is not None:
             self.observer.update_pose(capture_time_s, position_m, quaternion)
 
+    def on_poses(self, rows: np.ndarray) -> None:
+        """:meth:`on_pose` for each row (t, p, q) of a (k, 8) array, in order (one call if the observer batches)."""
+        if self.observer is None or not len(rows):
+            return
+        batch = getattr(self.observer, "update_poses", None)
+        if batch is not None:
+            batch(rows)
+            return
+        for row in rows:
+            self.observer.update_pose(float(row[0]), row[1:4], row[4:8])
+
     def estimate(self, t: float, true_state: RigidBodyState | None = None) -> tuple[RigidBodyState, float]:
         """(state the controllers act on, the time it is for)."""
         if self.observer is None:
@@ -373,11 +384,12 @@ def run(config: SimConfig) -> SimResult:
                 # -- sensors and offboard (the order within a tick: measure, then act) --
                 if mocap is not None and segment is not None:
                     # Captures every 5 ms (between Python-level ticks the segment takes them); each is
-                    # delivered mocap_delay_s later, at the first mocap tick from then, as the sensor does.
+                    # delivered mocap_delay_s later, at the first mocap tick from then, as the sensor does --
+                    # to the observer in one batch before the offboard step, its only reader.
                     if tick % div_mocap == 0 and segment.captures_at_events:
                         segment.capture(t)
-                    for capture_t, position, quaternion in segment.deliver((tick - tick % div_mocap) * base_dt):
-                        offboard.on_pose(capture_t, position, quaternion)
+                    if tick % div_off == 0:
+                        offboard.on_poses(segment.deliver_rows((tick - tick % div_mocap) * base_dt))
                 elif tick % div_mocap == 0 and mocap is not None:
                     # Captures every 5 ms; the sensor releases each one mocap_delay_s later.
                     for s in mocap.poll(t, state.position_m, state.quaternion):

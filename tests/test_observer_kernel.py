@@ -83,3 +83,36 @@ def test_simulator_records_the_same_with_either_observer(monkeypatch):
     ref = runner.run(config).record
     for key in ref:
         assert np.array_equal(ref[key], fast[key]), key
+
+
+def test_batched_pose_updates_equal_one_by_one_updates():
+    """update_poses (the runner's batch per offboard step) = update_pose row by row, rejections included."""
+    _, one = _pair(prediction_horizon_s=0.029)
+    _, batch = _pair(prediction_horizon_s=0.029)
+    rng = np.random.default_rng(9)
+    for obs_ in (one, batch):
+        obs_.record_command(0.0, [0.0, 0.0, 39.6], [0.1, 0.0, 0.0])
+    t = 0.0
+    for block in range(60):
+        rows = []
+        for _ in range(int(rng.integers(0, 6))):
+            t += 0.005
+            q = rng.standard_normal(4)
+            q /= np.linalg.norm(q)
+            rows.append([t, *(0.01 * rng.standard_normal(3)), *q])
+        if block % 7 == 3 and rows:
+            rows[0][1] = np.nan                      # rejected: not finite
+        if block % 11 == 5 and len(rows) > 1:
+            rows[1][4:8] = [0.0, 0.0, 0.0, 0.0]     # rejected: zero quaternion
+        if block % 13 == 6 and len(rows) > 2:
+            rows[2][0] = rows[0][0] - 0.001          # rejected: older than the last
+        rows = np.array(rows, dtype=float).reshape(-1, 8)
+        used = sum(one.update_pose(float(r[0]), r[1:4].copy(), r[4:8].copy()) for r in rows)
+        assert batch.update_poses(rows) == used
+        assert one.rejected_poses == batch.rejected_poses
+        assert one.initialized == batch.initialized
+        if one.initialized:
+            _same_state(one.predict(t), batch.predict(t))
+        for obs_ in (one, batch):
+            obs_.record_command(t, [0.1 * block, 0.0, 39.6], [0.0, 0.05, 0.0])
+    assert one.rejected_poses >= 10
