@@ -62,6 +62,21 @@ def test_segment_equals_python_loop(config, monkeypatch):
         assert metrics_c == metrics_p
 
 
+@pytest.mark.parametrize("config", [
+    SimConfig(scenario="hover", duration_s=1.0, plant_overrides={"disturbance_force_world_N": (300.0, 0.0, 0.0)}),
+    SimConfig(scenario="figure8", profile="paper", duration_s=2.0,
+              plant_overrides={"disturbance_torque_body_N_m": (3.0, 0.0, 0.0)}),
+], ids=["hover-pushed-away", "figure8-torqued"])
+def test_segment_diverges_where_the_python_loop_does(config, monkeypatch):
+    """A run that diverges stops at the same record tick, with the same records, energy and reason."""
+    record_p, metrics_p, _ = _fly(config, False, monkeypatch)
+    record_c, metrics_c, _ = _fly(config, True, monkeypatch)
+    assert metrics_p["diverged"] and metrics_p["diverged_at_s"] < config.duration_s
+    assert metrics_c == metrics_p
+    for key in record_p:
+        assert np.array_equal(record_c[key], record_p[key]), key
+
+
 def test_segment_with_undelayed_mocap_equals_python_loop(monkeypatch):
     """A zero mocap delay: the pose captured at an offboard tick reaches that tick's observer update."""
     import dataclasses
