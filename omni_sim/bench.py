@@ -150,6 +150,7 @@ def breakdown(scenario: str = "figure8", profile: str = "paper", duration_s: flo
     wrap(rate_mod.OnboardRateLoop, "step", "rate_loop_and_allocator")
     wrap(obs_mod.LuenbergerObserver, "update_pose", "observer_update")
     wrap(obs_mod.CompiledLuenbergerObserver, "update_pose", "observer_update")
+    wrap(obs_mod.CompiledLuenbergerObserver, "update_poses", "observer_update")
     wrap(sens_mod.MocapSensor, "poll", "mocap")
     wrap(sens_mod.Gyro, "measure", "gyro")
     wrap(runner_mod.OffboardController, "tick", "offboard_incl_observer_predict")
