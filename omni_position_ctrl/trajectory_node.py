@@ -7,6 +7,13 @@ the reference at the time their command acts (the odometry stamp, 29-39 ms ahead
 stream must lead the clock.  The stamps do not depend on when the node runs, so the stream is
 the same in every lockstep run.
 
+What moves the stream on: in lockstep (with ``use_sim_time``), the arrival of each ``/clock``
+message, through a subscription of its own, so the setpoints published are a function of the
+clock messages received -- the same in the graph and in ``omni replay --rerun``, which feeds the
+recorded clock.  A timer on simulation time is not: rclpy skips or merges its ticks when
+``/clock`` jumps, and a re-run published the last setpoints or not depending on how its spins
+fell.  In realtime (or on wall time) a timer of half the period does it.
+
 Start of the trajectory (``start_mode``):
 
 * ``clock`` (default): trajectory time = stamp - ``start_time_s``, an absolute time on the node's
@@ -79,6 +86,9 @@ class TrajectoryNode(Node):
         if lock and use_sim_time:
             from rosgraph_msgs.msg import Clock
 
+            # The lockstep QoS of /clock (transient local, topics.qos): a subscription that matches
+            # the plant's clock late still gets the clocks before, so the stream never waits for a
+            # clock that was published before it listened (the plant would wait for it for ever).
             self.create_subscription(Clock, "/clock", self._on_clock, topics.qos("/clock", True))
         else:
             self.create_timer(topics.OFFBOARD_PERIOD_S / 2, self._on_timer)  # ROS (simulation) time
