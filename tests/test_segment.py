@@ -77,6 +77,31 @@ def test_segment_diverges_where_the_python_loop_does(config, monkeypatch):
         assert np.array_equal(record_c[key], record_p[key]), key
 
 
+def test_rejected_commands_count_alike_up_to_a_divergence(monkeypatch):
+    """Every third offboard command from 0.4 s is not finite (the rate loop rejects it on arrival); the run
+    diverges at a record tick between two offboard steps (1.47 s) just as such a command arrives: it is not
+    counted (the Python loop stops before applying it), the earlier ones are."""
+    from omni_sim import runner
+
+    tick = runner.OffboardController.tick
+
+    def bad_tick(self, t, *args, **kwargs):
+        command = tick(self, t, *args, **kwargs)
+        if command is not None and t >= 0.4 and int(round(t / 0.02)) % 3 == 0:
+            command.thrust_body_N = np.array([np.nan, 0.0, 0.0])
+        return command
+
+    monkeypatch.setattr(runner.OffboardController, "tick", bad_tick)
+    config = SimConfig(scenario="figure8", profile="paper", duration_s=1.5,
+                       plant_overrides={"disturbance_torque_body_N_m": (3.0, 0.0, 0.0)})
+    record_p, metrics_p, _ = _fly(config, False, monkeypatch)
+    record_c, metrics_c, _ = _fly(config, True, monkeypatch)
+    assert metrics_p["diverged"] and metrics_p["rate_loop_rejected_inputs"] > 10
+    assert metrics_c == metrics_p
+    for key in record_p:
+        assert np.array_equal(record_c[key], record_p[key]), key
+
+
 def test_segment_with_undelayed_mocap_equals_python_loop(monkeypatch):
     """A zero mocap delay: the pose captured at an offboard tick reaches that tick's observer update."""
     import dataclasses
