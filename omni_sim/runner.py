@@ -467,8 +467,8 @@ def run(config: SimConfig) -> SimResult:
                 step_ticks = next_event[tick % cycle]
                 state = plant.step(state, rotor_cmd, step_ticks * base_dt)
                 tick += step_ticks
-                if tick >= end:
-                    break
+                if tick >= end or tick > n_ticks:
+                    break   # the next Python-level tick, or past the run's last tick (no rate tick there)
             if tick == n_ticks and not tick >= end:
                 break   # the last tick flown
     except Divergence as error:

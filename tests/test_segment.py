@@ -46,7 +46,9 @@ def _fly(config: SimConfig, compiled, monkeypatch) -> tuple[dict, dict, int]:
     SimConfig(scenario="figure8", profile="ideal", duration_s=2.0),
     SimConfig(scenario="flip-x", duration_s=4.0),
     SimConfig(scenario="hover-attitudes", profile="paper", seed=1, duration_s=4.0),
-], ids=["figure8-paper", "figure8-ideal", "flip-x", "hover-attitudes"])
+    SimConfig(scenario="figure8", profile="paper", duration_s=1.0013),     # the last tick is no rate tick
+    SimConfig(scenario="hover", duration_s=0.4017, rate_loop_hz=250, plant_rate_hz=2000),
+], ids=["figure8-paper", "figure8-ideal", "flip-x", "hover-attitudes", "odd-duration", "other-rates"])
 def test_segment_equals_python_loop(config, monkeypatch):
     record_p, metrics_p, python_ticks_p = _fly(config, False, monkeypatch)
     assert python_ticks_p == len(record_p["rate_t"])          # the reference flew every tick in Python
