@@ -77,9 +77,12 @@ $(PROJECT_STAMP): $(ROS_STAMP)
 	# MAVProxy is the independent MAVLink peer of the link tests; its declared GUI
 	# dependencies (about 1 GB) are not needed headless, hence --no-deps.
 	$(PIP) install -q --no-deps mavproxy pyserial
-	# Compile the numba kernels (plant, allocator) once now, not on the nodes' first start.
+	# Compile the numba kernels once now, not on the nodes' first start: plant, allocator (with
+	# the compiled rate-loop tick), the sim's onboard segment, the observer.
 	$(VPY) -c "import omni_sim._kernels as k; k.load()"
 	$(VPY) -c "import omni_allocator._kernels as k; k.load()"
+	$(VPY) -c "import omni_sim._segment as k; k.load()"
+	$(VPY) -c "import omni_mocap_bridge.observer as k; k.load_kernels()"
 	# Bytecode now: every node process would otherwise compile the packages at its start
 	# (environments with PYTHONDONTWRITEBYTECODE never cache it), slowing the graph's start-up.
 	$(VPY) -m compileall -q omni_model omni_position_ctrl omni_attitude_ctrl omni_allocator omni_sim omni_mocap_bridge omni_mavlink omni_bringup
