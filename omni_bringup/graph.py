@@ -31,6 +31,8 @@ from typing import Any, Callable, TextIO
 from omni_bringup import topics
 
 GRAPH_NODES = tuple(topics.NODES)
+# Fast DDS defaults of the node processes (writer heartbeat period; the file says why).
+FASTDDS_PROFILES = Path(__file__).resolve().parent / "fastdds_graph.xml"
 
 
 def module_of(node: str) -> str:
@@ -164,6 +166,9 @@ class Graph:
         self.env.update(PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0", RCUTILS_LOGGING_BUFFERED_STREAM="0",
                         RCUTILS_CONSOLE_OUTPUT_FORMAT="[{severity}] [{time}] {message}")
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # no traffic off this host
+        if not self.env.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+            # 100 ms writer heartbeats: a dropped sample is repaired within one period (see the file).
+            self.env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILES)
         root = str(Path(__file__).resolve().parents[1])
         self.env["PYTHONPATH"] = root + (os.pathsep + self.env["PYTHONPATH"] if self.env.get("PYTHONPATH") else "")
         if domain_id is not None:
@@ -358,8 +363,9 @@ def default_params_files(vehicle_file: str = "vehicle.yaml") -> list[str]:
 
 # Domains free_domain_id() draws from.  20-101 only: higher domains put Fast DDS's ports
 # (7400 + 250 d + ...) into the Linux ephemeral range, where a random local socket can take one;
-# low ones are left to users.  98 and 99 are the fixed domains of single-process parameter tests.
-DOMAIN_POOL = tuple(d for d in range(20, 102) if d not in (98, 99))
+# low ones are left to users.  98-101 are taken by tests with fixed domains (parameter tests: 98,
+# 99; the mocap client tests: 100 + pid % 19).
+DOMAIN_POOL = tuple(range(20, 98))
 # How many domains one process keeps reserved (its most recent ones); an older reservation is
 # given back: its graph has long stopped (flights of one process run one after the other).
 MAX_RESERVED_DOMAINS = 8

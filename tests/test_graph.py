@@ -47,6 +47,16 @@ def _by_stamp(messages, name):
     return out
 
 
+def _gaps(by_stamp, name):
+    """Where a run's stream of ``name`` has holes: (first, last stamp s, [(after s, before s), ...])."""
+    stamps = sorted(by_stamp)
+    if not stamps:
+        return None
+    period = 1e9 / topics.topic(name).rate_hz
+    return (stamps[0] * 1e-9, stamps[-1] * 1e-9,
+            [(a * 1e-9, b * 1e-9) for a, b in zip(stamps, stamps[1:]) if b - a > 1.5 * period][:5])
+
+
 def _positions(summary):
     return {convert.time_ns(m.header.stamp): np.array([m.pose.pose.position.x, m.pose.pose.position.y,
                                                         m.pose.pose.position.z])
@@ -95,7 +105,7 @@ def test_two_lockstep_runs_publish_identical_data():
         ra, rb = _by_stamp(a["_messages"], name), _by_stamp(b["_messages"], name)
         common = [s for s in ra if s in rb and s <= end_ns]
         expected = topics.topic(name).rate_hz * (FIGURE8_S - 0.05)
-        assert len(common) >= 0.95 * expected, (name, len(common), expected)
+        assert len(common) >= 0.95 * expected, (name, len(common), expected, _gaps(ra, name), _gaps(rb, name))
         if name == "rate_loop/status":  # compute_time_s is wall-clock time: not part of the comparison
             continue
         differing = [s * 1e-9 for s in common if ra[s] != rb[s]]
