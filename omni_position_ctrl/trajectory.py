@@ -11,7 +11,8 @@ Scenarios (``SCENARIOS``; :func:`make_scenario`):
 
 * ``hover``: hold a position and the identity attitude.
 * ``hover-attitudes``: 100 uniformly random attitudes in turn (seedable); each is reached by
-  rotating in place along the shortest path with a minimum-jerk angle profile, then held.
+  rotating in place along the shortest path (smooth ramps to a 0.4 rad/s cruise rate; a
+  minimum-jerk angle profile on request), then held.
 * ``figure8``: seed 000 §VI-C.  Two circle arcs of radius 1.2 m in the world xz plane joined
   by quintic splines that match position, velocity and acceleration (so the nominal thrust
   m(a + g) is continuous), 1 m/s on the arcs, while rotating about the body axis
@@ -164,23 +165,71 @@ class _AttitudeSegment:
     hold_s: float
     rotation: FixedAxisRotation
     angle_rad: float
+    warp: TimeWarp | None = None      # profile "cruise": theta = peak rate x warp(t)
+    scale_rad_s: float = 0.0          # the cruise rate of this segment (rad/s)
+
+    def angle_profile(self, t: float) -> tuple[float, float, float]:
+        """(theta, theta', theta'') at absolute time ``t`` (held at the end after ``rotate_s``)."""
+        if self.warp is not None:
+            s, ds, dds = self.warp(t)
+            return self.scale_rad_s * s, self.scale_rad_s * ds, self.scale_rad_s * dds
+        s, ds, dds = smoothstep5((t - self.start_s) / self.rotate_s)
+        return self.angle_rad * s, self.angle_rad * ds / self.rotate_s, self.angle_rad * dds / self.rotate_s**2
+
+
+HOVER_ATTITUDE_PROFILES = ("cruise", "minimum-jerk")
 
 
 class HoverAttitudes(Trajectory):
-    """Random attitudes in turn, each reached along the shortest rotation and held (seedable)."""
+    """Random attitudes in turn, each reached along the shortest rotation and held (seedable).
+
+    Angle profiles between two attitudes (``profile``):
+
+    * ``cruise`` (default): the body rate ramps up to ``peak_rate_rad_s`` in ``ramp_s`` (quintic rate
+      ramp of :class:`TimeWarp`: angular acceleration continuous, with continuous derivative), turns
+      at that constant rate and ramps down again; angles below ``peak_rate_rad_s ramp_s`` use two
+      ramps at a proportionally lower rate.  Rotation time ``angle / rate + ramp_s`` (>= 2 ramp_s).
+    * ``minimum-jerk``: quintic smoothstep in angle over ``max(min_rotate_s, 1.875 angle / peak)``
+      (the rate peaks at mid-rotation, 1.875 times its mean).
+
+    Why a 0.4 rad/s cruise (measured, profile paper, 100 attitudes, seeds 0-9): the worst position
+    error of a run is made where the body-frame weight crosses the zero-thrust planes of two
+    parallel rotor pairs (cube diagonals) a fraction of a second apart: each pair reverses through
+    the ESC's open-loop band (178 rad/s, ~0.24 s, §III-B/§VII) while the other pairs' thrusts,
+    fixed by the force once a pair is uncontrolled, move with the body rate.  That force impulse
+    grows with the rate: one such crossing (seed 1, attitude 87) made 4.8 / 3.3 / 1.8 cm at a
+    0.8 / 0.6 / 0.4 rad/s minimum-jerk peak.  Too slow a turn lingers where a pair's demand sits
+    near zero, and the allocator then flips those rotors at every expiry of tau_hyst (each flip a
+    burst of uncontrolled thrust; runs diverged).  Worst errors of the ten seeds: minimum-jerk at
+    0.8 rad/s 4.4-5.5 cm typical, 11 cm twice, 2 divergences; cruise 0.5 rad/s 2.9-3.7 cm, 18 cm
+    once, 2 divergences; 0.4 rad/s 2.1-3.2 cm, 4.8 cm once, 1 divergence (seed 7: rotors flipped
+    back at the expiry of tau_hyst after torque scaling, the allocator's); 0.3 rad/s 4 divergences.
+    0.4 rad/s is figure8's rate; a run takes ~20 % longer than with the 0.8 rad/s minimum-jerk
+    peak (2.5 s/rad + 1 s per turn).
+    """
 
     name = "hover-attitudes"
 
-    def __init__(self, count: int = 100, seed: int = 0, position_m=(0.0, 0.0, 1.0), peak_rate_rad_s: float = 0.8,
-                 min_rotate_s: float = 1.0, hold_s: float = 1.5, lead_s: float = 1.0, skip: int = 0) -> None:
+    def __init__(self, count: int = 100, seed: int = 0, position_m=(0.0, 0.0, 1.0), peak_rate_rad_s: float = 0.4,
+                 min_rotate_s: float = 1.0, hold_s: float = 1.5, lead_s: float = 1.0, skip: int = 0,
+                 profile: str = "cruise", ramp_s: float = 1.0) -> None:
         """``skip``: drop the first attitudes of the seeded sequence and start held at the last one
-        dropped (to replay one part of a long run)."""
+        dropped (to replay one part of a long run).  ``min_rotate_s`` applies to ``minimum-jerk``,
+        ``ramp_s`` to ``cruise``."""
         if count < 1:
             raise ValueError(f"hover-attitudes: count = {count} must be >= 1")
         if not 0 <= skip < count:
             raise ValueError(f"hover-attitudes: skip = {skip} must be in [0, count)")
         if not peak_rate_rad_s > 0:
             raise ValueError(f"hover-attitudes: peak_rate_rad_s = {peak_rate_rad_s} must be > 0")
+        if profile not in HOVER_ATTITUDE_PROFILES:
+            raise ValueError(f"hover-attitudes: profile = {profile!r}; valid: {', '.join(HOVER_ATTITUDE_PROFILES)}")
+        if not ramp_s > 0:
+            raise ValueError(f"hover-attitudes: ramp_s = {ramp_s} must be > 0")
+        if not min_rotate_s > 0:
+            raise ValueError(f"hover-attitudes: min_rotate_s = {min_rotate_s} must be > 0")
+        self.profile = profile
+        self.peak_rate_rad_s = float(peak_rate_rad_s)
         self.position = np.asarray(position_m, dtype=float)
         rng = np.random.default_rng(seed)
         self.attitudes = [random_quaternion(rng) for _ in range(count)]
@@ -192,12 +241,21 @@ class HoverAttitudes(Trajectory):
         for target in self.attitudes:
             rotvec = quat_log(quat_multiply(quat_conjugate(q), target))  # shortest, angle <= pi, body axes
             angle = float(np.linalg.norm(rotvec))
-            # Minimum-jerk angle profile: peak rate 1.875 angle / T.
-            rotate_s = max(min_rotate_s, 1.875 * angle / peak_rate_rad_s)
-            self.segments.append(_AttitudeSegment(t, rotate_s, hold_s, FixedAxisRotation(q, rotvec), angle))
-            t += rotate_s + hold_s
+            rotation = FixedAxisRotation(q, rotvec)
+            if profile == "cruise":
+                # Angle covered by the two ramps at rate r: r ramp_s (each ramp covers half).
+                rate = min(float(peak_rate_rad_s), angle / ramp_s)
+                cruise = angle / rate - ramp_s if rate > 0 else 0.0
+                warp = TimeWarp(t, float(ramp_s), max(0.0, cruise))
+                segment = _AttitudeSegment(t, warp.end_s - t, hold_s, rotation, angle, warp, rate)
+            else:
+                # Minimum-jerk angle profile: peak rate 1.875 angle / T.
+                rotate_s = max(min_rotate_s, 1.875 * angle / peak_rate_rad_s)
+                segment = _AttitudeSegment(t, rotate_s, hold_s, rotation, angle)
+            self.segments.append(segment)
+            t += segment.rotate_s + hold_s
             # Continue from the exact end attitude of this segment (equal to target up to sign).
-            q = self.segments[-1].rotation(angle, 0.0, 0.0)[0]
+            q = rotation(segment.angle_profile(t)[0], 0.0, 0.0)[0]
         self.lead_s = float(lead_s)
         self.duration_s = t
         self._starts = np.array([s.start_s for s in self.segments])
@@ -212,10 +270,7 @@ class HoverAttitudes(Trajectory):
             q, w, dw = self.start_attitude.copy(), np.zeros(3), np.zeros(3)
         else:
             seg = self.segments[index]
-            u = (t - seg.start_s) / seg.rotate_s
-            s, ds, dds = smoothstep5(u)
-            q, w, dw = seg.rotation(seg.angle_rad * s, seg.angle_rad * ds / seg.rotate_s,
-                                    seg.angle_rad * dds / seg.rotate_s**2)
+            q, w, dw = seg.rotation(*seg.angle_profile(t))
         return Reference(float(t), self.position.copy(), np.zeros(3), np.zeros(3), q, w, dw)
 
 

@@ -1,7 +1,8 @@
 """Closed-loop scenarios flown by omni_sim.runner (the cores the nodes run), against issue 3's figures.
 
-Each test flies at most ~20 simulated seconds; the full-length runs (hover-attitudes with 100
-attitudes, the benchmark) are measured with `omni sim` / `omni bench sim` instead.
+Each test flies at most ~20 simulated seconds, except issue 3's must-show: two whole 100-attitude
+hover-attitudes runs (~800 simulated s, ~6 s CPU each on the compiled onboard tick).  The benchmark
+is measured with `omni bench sim` instead.
 """
 
 import json
@@ -81,12 +82,23 @@ def test_flip_x_no_rotor_reverses_again_within_tau_hyst(flip_x):
     assert flip_x.metrics["max_position_error_m"] < 0.05
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_hover_attitudes_whole_run_stays_within_5_cm(seed):
+    # Issue 3: worst position error over the whole run, rotations included, below 5 cm (profile paper).
+    # Measured 2.2 and 2.5 cm (0.4 rad/s cruise between attitudes); the minimum-jerk profile peaking at
+    # 0.8 rad/s made 4.7 and 5.0 cm, and 11 cm or divergence on seeds 3, 6, 8 and 9 (see
+    # omni_position_ctrl.trajectory.HoverAttitudes for the mechanism and the other seeds).
+    m = run(SimConfig(scenario="hover-attitudes", profile="paper", seed=seed)).metrics
+    assert not m["diverged"]
+    assert m["attitudes"] == 100
+    assert m["max_position_error_m"] < 0.05
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_hover_attitudes_subset_stays_within_5_cm(seed):
-    # The first three attitudes of each seed (the full 100-attitude runs are measured with `omni sim`,
-    # see tests/test_reversal.py for the mechanism).  With the paper's allocator alone (open-loop
-    # rotors reversed back, tau_hyst shrunk) seeds 0 and 1 reached 4.1 and 7.8 cm here; now 3.6,
-    # 2.9 and 1.8 cm.
+    # The first three attitudes of each seed (see tests/test_reversal.py for the mechanism).  With the
+    # paper's allocator alone (open-loop rotors reversed back, tau_hyst shrunk) seeds 0 and 1 reached
+    # 4.1 and 7.8 cm here on the 0.8 rad/s minimum-jerk profile; now 1.0, 1.4 and 0.5 cm.
     m = run(SimConfig(scenario="hover-attitudes", profile="paper", seed=seed,
                       trajectory_options={"count": 3})).metrics
     assert not m["diverged"]

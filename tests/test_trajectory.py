@@ -102,6 +102,55 @@ def test_hover_attitudes_are_seedable_shortest_and_held():
         assert np.array_equal(mid.position_m, a.position) and np.all(mid.velocity_m_s == 0.0)
 
 
+def test_hover_attitudes_turn_at_a_capped_rate_with_smooth_angular_acceleration():
+    # The default angle profile: quintic ramps (1 s) to a 0.4 rad/s cruise rate and back, so the body
+    # rate never exceeds 0.4 rad/s and omega_dot (the nominal torque) is continuous with continuous slope.
+    traj = make_scenario("hover-attitudes", seed=1, count=3)
+    assert traj.profile == "cruise"
+    times, s = _samples(traj)
+    rate = np.linalg.norm(s["angular_velocity_rad_s"], axis=1)
+    acc = np.linalg.norm(s["angular_acceleration_rad_s2"], axis=1)
+    assert rate.max() == pytest.approx(0.4, abs=1e-9)
+    assert acc.max() == pytest.approx(1.875 * 0.4, rel=1e-3)   # S'(1/2) peak / ramp_s
+    assert np.max(np.abs(np.diff(s["angular_acceleration_rad_s2"], axis=0))) < 1e-2  # no torque steps
+    for seg in traj.segments:
+        assert seg.rotate_s == pytest.approx(max(seg.angle_rad / 0.4 + 1.0, 2.0))
+        mid = (times > seg.start_s + 1.0) & (times < seg.start_s + seg.rotate_s - 1.0)
+        if seg.angle_rad > 0.4:
+            assert rate[mid] == pytest.approx(np.full(mid.sum(), 0.4))  # cruising
+    # Angles the two ramps cover at a lower rate: two ramps at angle / ramp_s, no cruise.
+    short = make_scenario("hover-attitudes", seed=1, count=2, peak_rate_rad_s=5.0)
+    for seg in short.segments:
+        assert seg.rotate_s == pytest.approx(2.0)
+        mid = short.sample(seg.start_s + 1.0)
+        assert np.linalg.norm(mid.angular_velocity_rad_s) == pytest.approx(seg.angle_rad / 1.0)
+        end = short.sample(seg.start_s + 2.0)
+        assert np.all(end.angular_velocity_rad_s == 0.0)
+    # About 20 % longer than the minimum-jerk profile at a 0.8 rad/s peak (the scenario before the cap).
+    jerk = make_scenario("hover-attitudes", seed=1, profile="minimum-jerk", peak_rate_rad_s=0.8)
+    cruise = make_scenario("hover-attitudes", seed=1)
+    assert 1.1 < cruise.duration_s / jerk.duration_s < 1.3
+    assert all(np.array_equal(x, y) for x, y in zip(cruise.attitudes, jerk.attitudes))
+
+
+def test_hover_attitudes_minimum_jerk_profile_peaks_at_mid_rotation():
+    traj = make_scenario("hover-attitudes", seed=2, count=3, profile="minimum-jerk", peak_rate_rad_s=0.8)
+    times, s = _samples(traj)
+    rate = np.linalg.norm(s["angular_velocity_rad_s"], axis=1)
+    for seg in traj.segments:
+        assert seg.rotate_s == pytest.approx(max(1.0, 1.875 * seg.angle_rad / 0.8))
+        mid = traj.sample(seg.start_s + 0.5 * seg.rotate_s)
+        assert np.linalg.norm(mid.angular_velocity_rad_s) == pytest.approx(1.875 * seg.angle_rad / seg.rotate_s)
+    assert rate.max() <= 0.8 + 1e-9
+
+
+def test_hover_attitudes_bad_options_name_the_value():
+    with pytest.raises(ValueError, match="profile = 'bang-bang'; valid: cruise, minimum-jerk"):
+        make_scenario("hover-attitudes", profile="bang-bang")
+    with pytest.raises(ValueError, match="ramp_s = 0"):
+        make_scenario("hover-attitudes", ramp_s=0)
+
+
 def test_lee_circle_is_seed_003_section_v():
     traj = make_scenario("lee-circle")
     assert traj.vehicle_file == "hexarotor_lee.yaml" and traj.default_law == "geometric"
