@@ -248,6 +248,31 @@ def _solve_group(a, fr, active, held, n_held, lsign, lrev, phi_t, lo, hi, base_l
     return True, (left if j_left <= j_right else right), tau_used
 
 
+def _keep_directions(a, last, phi, phi_t, base_lo, base_hi, f_min):  # pragma: no cover (compiled)
+    """As omni_allocator.allocation._keep_directions."""
+    m = a.shape[0]
+    count = 0
+    for j in range(m):
+        if last[j] != 0.0 and (a[j] + phi) * last[j] < 0.0:
+            count += 1
+    if count < 2:
+        return phi
+    lo = base_lo
+    hi = base_hi
+    for j in range(m):
+        if last[j] > 0.0:
+            v = f_min - a[j]
+            if v > lo:
+                lo = v
+        elif last[j] < 0.0:
+            v = -f_min - a[j]
+            if v < hi:
+                hi = v
+    if lo > hi:
+        return phi
+    return min(max(phi_t, lo), hi)
+
+
 def _phi_nonempty(a, f_min, f_max):  # pragma: no cover (compiled)
     a_min = a[0]
     a_max = a[0]
@@ -395,6 +420,8 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
         if feasible:
             phi = phi_t
             found = True
+            if margin > 0.0:
+                phi = _keep_directions(values, last, phi_t, phi_t, base_lo, base_hi, f_min)
         else:
             n_held = 0
             for j in range(m):
@@ -408,6 +435,8 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
                 tau_used = used
             if not found and n_held > 0:
                 return GIVE_UP
+            if found and margin > 0.0:
+                phi = _keep_directions(values, last, phi, phi_t, base_lo, base_hi, f_min)
         for j in range(m):
             if active[j]:
                 locked[groups[g, j]] = True
@@ -510,7 +539,7 @@ def rate_prelude(omega_cmd, omega, speeds, last_speed_cmd, last_thrust, rc, mome
     return True
 
 
-_JITTED = ("_root", "_nearest_right", "_nearest_left", "_power", "_power_cost", "_solve_group", "_phi_nonempty",
+_JITTED = ("_root", "_nearest_right", "_nearest_left", "_power", "_power_cost", "_solve_group", "_keep_directions", "_phi_nonempty",
            "allocate_groups", "rate_prelude")
 
 

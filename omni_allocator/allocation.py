@@ -556,6 +556,12 @@ class ControlAllocator:
                         break
             if feasible:
                 phi = phi_t
+                if self._drag_margin > 0.0:
+                    last_sign = self._last_sign
+                    last = [last_sign[i] for i in self._groups[k]]
+                    phi = _keep_directions(values, last, phi_t, phi_t, base_lo, base_hi, f_min)
+                    if phi != phi_t:
+                        ys = [x + phi for x in values]
                 thrust.extend(ys)
                 bias.append(phi)
                 if locks:
@@ -576,6 +582,8 @@ class ControlAllocator:
                     last = [last_sign[i] for i in self._groups[k]]
                 phi, used, locks = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t, held,
                                                      wg, last)
+                if phi is not None and last is not None:
+                    phi = _keep_directions(values, last, phi, phi_t, base_lo, base_hi, f_min)
                 if used < tau_used:
                     tau_used = used
                 if phi is None and held:
@@ -1031,6 +1039,35 @@ def _root(a: Sequence[float], f_rot: Sequence[float], c_pow: float, c_quad: floa
             if c_pow * h * h * h * step * step <= _ROOT_ERR_TOL_N * dd and abs(step) < 1e-3:
                 return x
     return x
+
+
+def _keep_directions(a: Sequence[float], last: Sequence[float], phi: float, phi_t: float, base_lo: float,
+                     base_hi: float, f_min: float) -> float:
+    """The group's bias ``phi``, unless it reverses two of the group's rotors at once (relative to their
+    directions ``last``): then the bias nearest phi~* that keeps every direction, if one exists (with the
+    drag margin on, see AllocatorParams.reversal_drag_margin_N).
+
+    Two rotors of one group in the open-loop band together leave the group's bias no freedom to carry
+    their thrust (§VII).  The drag margin stops a jump that drags a second rotor over a tick later; this
+    stops the jump (or the move of phi~* itself) that takes both over in the same tick.  The nearest-
+    candidate choice of eq. 76-78 cannot see the bias that keeps them: it lies beyond their holes.
+    Nothing is kept when no bias keeps every direction.
+    """
+    count = 0
+    for s, x in zip(last, a):
+        if s != 0.0 and (x + phi) * s < 0.0:
+            count += 1
+    if count < 2:
+        return phi
+    lo, hi = base_lo, base_hi
+    for s, x in zip(last, a):
+        if s > 0.0:
+            lo = max(lo, f_min - x)
+        elif s < 0.0:
+            hi = min(hi, -f_min - x)
+    if lo > hi:
+        return phi
+    return min(max(phi_t, lo), hi)
 
 
 def _weights_or_none(weights: Sequence[float]) -> Sequence[float] | None:

@@ -114,9 +114,11 @@ def test_weighted_tracking_keeps_an_uncontrolled_rotor_near_its_measured_thrust(
 
 
 def _segment(seed, index, **kwargs):
-    """One attitude of the seeded hover-attitudes sequence, from the previous one (profile paper)."""
+    """One attitude of the seeded hover-attitudes sequence, from the previous one (profile paper), on the
+    minimum-jerk angle profile at a 0.8 rad/s peak the figures below were measured on."""
     return run(SimConfig(scenario="hover-attitudes", profile="paper", seed=seed,
-                         trajectory_options={"count": index + 1, "skip": index}, **kwargs)).metrics
+                         trajectory_options={"count": index + 1, "skip": index, "profile": "minimum-jerk",
+                                             "peak_rate_rad_s": 0.8}, **kwargs)).metrics
 
 
 def test_hover_attitude_with_reversal_bursts_stays_within_5_cm_on_the_plant():
