@@ -28,6 +28,8 @@ WALL_CLOCK_FIELDS = ("compute_time_s",)
 IGNORED_TOPICS = ("/rosout", "/parameter_events")
 # History of each republishing writer (the recorder's readers keep 1000 too).
 REPUBLISH_DEPTH = 1000
+# Longest wait for the subscribers' acknowledgements of the last samples before exiting.
+ACK_WAIT_S = 5.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -74,6 +76,12 @@ def republish(bag: Path, rate: float | None, topics: list[str] | None, wait_s: f
 
     if rate is not None and not (rate > 0 and math.isfinite(rate)):
         raise ValueError(f"--rate {rate}: must be a positive number")
+    import os
+
+    from omni_bringup.graph import FASTDDS_PROFILES
+
+    # The graph's 100 ms writer heartbeats: the acknowledgements waited for below come within one.
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILES))
     rclpy.init()
     node = rclpy.create_node("omni_replay")
     published = defaultdict(int)
@@ -105,6 +113,14 @@ def republish(bag: Path, rate: float | None, topics: list[str] | None, wait_s: f
                 pubs[conn.id].publish(bytes(data))
                 published[conn.topic] += 1
             wall = time.monotonic() - start_wall
+            # Exit only once every subscriber has the last samples: a writer that goes away at once
+            # takes the ones not yet delivered with it (a recording of the replay lacked its last one).
+            from rclpy.duration import Duration
+
+            deadline = time.monotonic() + ACK_WAIT_S
+            for pub in pubs.values():
+                remaining = max(0.0, deadline - time.monotonic())
+                pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
             span = reader.duration * 1e-9
     finally:
         node.destroy_node()
