@@ -31,8 +31,10 @@ ROOT_ERR_TOL_N = 1e-10
 POWER_REL_TOL = 1e-12
 
 # indices into the constants vector
-C_F_MIN, C_F_MAX, C_C_POW, C_C_QUAD, C_TAU, C_EPS, C_SPREAD_OK, C_SPREAD_PAPER, C_POWER, C_MARGIN, C_INV_CF = range(11)
-C_SIZE = 11
+C_F_MIN, C_F_MAX, C_C_POW, C_C_QUAD, C_TAU, C_EPS, C_SPREAD_OK, C_SPREAD_PAPER, C_POWER, C_MARGIN, C_INV_CF, \
+    C_SPARE = range(12)
+C_SIZE = 12
+# A constants vector of the older size 11 (C_SPARE missing) reads as no_reversal_against_held off.
 
 # status codes of the kernel
 OK, GIVE_UP, NOT_FINITE = 0, 1, 2
@@ -273,6 +275,57 @@ def _keep_directions(a, last, phi, phi_t, base_lo, base_hi, f_min):  # pragma: n
     return min(max(phi_t, lo), hi)
 
 
+def _spare_held(a, last, held_sign, phi, phi_t, lo, hi, f_min, f_rot, eps, weighted, w):  # pragma: no cover
+    """As omni_allocator.allocation._spare_held (compiled)."""
+    m = a.shape[0]
+    c_lo = lo
+    c_hi = hi
+    constrained = False
+    for j in range(m):
+        s = last[j]
+        x = a[j]
+        if s != 0.0 and (x + phi) * s < 0.0:
+            against = False
+            for i in range(m):
+                if i != j and held_sign[i] == s:
+                    against = True
+                    break
+            if not against:
+                continue
+            constrained = True
+            if s > 0.0:
+                if f_min - x > c_lo:
+                    c_lo = f_min - x
+            elif -f_min - x < c_hi:
+                c_hi = -f_min - x
+    if not constrained or c_lo > c_hi:
+        return phi
+    ok_r, right = _nearest_right(a, phi_t if phi_t > c_lo else c_lo, c_hi, f_min)
+    ok_l, left = _nearest_left(a, phi_t if phi_t < c_hi else c_hi, c_lo, f_min)
+    if not ok_l:
+        return right if ok_r else phi
+    if not ok_r:
+        return left
+    _, j_left = _power_cost(a, f_rot, left, eps, weighted, w)
+    _, j_right = _power_cost(a, f_rot, right, eps, weighted, w)
+    return left if j_left <= j_right else right
+
+
+def _spare_group(values, frg, last, lock_sign_g, active, group, hard, phi, phi_t, lo, hi, f_min, eps, weighted, w,
+                 held_sign):  # pragma: no cover (compiled)
+    """As ControlAllocator._spare_held_rotors: the held locks' signs into ``held_sign``, then _spare_held."""
+    m = values.shape[0]
+    any_held = False
+    for j in range(m):
+        held_sign[j] = 0.0
+        if active[j] and hard[group[j]]:
+            held_sign[j] = lock_sign_g[j]
+            any_held = True
+    if not any_held:
+        return phi
+    return _spare_held(values, last, held_sign, phi, phi_t, lo, hi, f_min, frg, eps, weighted, w)
+
+
 def _phi_nonempty(a, f_min, f_max):  # pragma: no cover (compiled)
     a_min = a[0]
     a_max = a[0]
@@ -312,6 +365,7 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     power_on = c[C_POWER] != 0.0
     margin = c[C_MARGIN]
     inv_cf = c[C_INV_CF]
+    spare = use_hard and c.shape[0] > C_SPARE and c[C_SPARE] != 0.0
     k = groups.shape[0]
     m = groups.shape[1]
     n = a_all.shape[0]
@@ -364,6 +418,7 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     held = np.zeros(m, dtype=np.bool_)
     last = np.empty(m)
     wg = np.empty(m)
+    held_sign = np.zeros(m)
     for g in range(k):
         values = ga[g]
         frg = gf[g]
@@ -422,6 +477,9 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
             found = True
             if margin > 0.0:
                 phi = _keep_directions(values, last, phi_t, phi_t, base_lo, base_hi, f_min)
+            if spare and n_locks > 0:
+                phi = _spare_group(values, frg, last, lock_sign[g], active, groups[g], hard, phi, phi_t, lo, hi,
+                                   f_min, eps, weighted, wg, held_sign)
         else:
             n_held = 0
             for j in range(m):
@@ -437,6 +495,19 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
                 return GIVE_UP
             if found and margin > 0.0:
                 phi = _keep_directions(values, last, phi, phi_t, base_lo, base_hi, f_min)
+            if found and spare and n_held > 0:
+                h_lo = base_lo
+                h_hi = base_hi
+                for j in range(m):
+                    if active[j]:
+                        x = values[j]
+                        if lock_sign[g, j] > 0.0:
+                            if f_min - x > h_lo:
+                                h_lo = f_min - x
+                        elif -f_min - x < h_hi:
+                            h_hi = -f_min - x
+                phi = _spare_group(values, frg, last, lock_sign[g], active, groups[g], hard, phi, phi_t, h_lo, h_hi,
+                                   f_min, eps, weighted, wg, held_sign)
         for j in range(m):
             if active[j]:
                 locked[groups[g, j]] = True
@@ -539,8 +610,8 @@ def rate_prelude(omega_cmd, omega, speeds, last_speed_cmd, last_thrust, rc, mome
     return True
 
 
-_JITTED = ("_root", "_nearest_right", "_nearest_left", "_power", "_power_cost", "_solve_group", "_keep_directions", "_phi_nonempty",
-           "allocate_groups", "rate_prelude")
+_JITTED = ("_root", "_nearest_right", "_nearest_left", "_power", "_power_cost", "_solve_group", "_keep_directions", "_spare_held",
+           "_spare_group", "_phi_nonempty", "allocate_groups", "rate_prelude")
 
 
 def warm_up() -> None:
@@ -551,7 +622,7 @@ def warm_up() -> None:
     locked = np.empty(n, dtype=np.bool_)
     globals()["allocate_groups"](np.ones(n), np.ones(n), groups, np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(2),
                                  np.ones(n), np.zeros(n, dtype=np.bool_), False, np.ones(n), False, 0.0,
-                                 np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0]), out, locked)
+                                 np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0, 0.0]), out, locked)
     ones = np.ones(n)
     globals()["rate_prelude"](np.zeros(3), np.zeros(3), ones, ones, ones, np.ones(R_SIZE), np.ones((3, n)),
                               np.ones((3, n)), np.empty(3), np.empty(2 * n, dtype=np.bool_))

@@ -166,7 +166,9 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
             else:
                 lock_sign[g, j] = 0.0
                 lock_rev[g, j] = 0.0
-    last_sign = s[o_sign:o_sign + n] if p[P_MARGIN] > 0.0 else zeros_n
+    # The directions of rotation, for the drag margin and no_reversal_against_held (the allocator's constants).
+    last_sign = s[o_sign:o_sign + n] if p[P_MARGIN] > 0.0 or (ac.shape[0] > ak.C_SPARE and ac[ak.C_SPARE] != 0.0) \
+        else zeros_n
     status = ak.allocate_groups(a, f_all, groups, lock_sign, lock_rev, s[o_off:o_off + k], last_sign,
                                 flags[n:] if hard else no_hard, hard, weights, use_weights, t, ac, out, locked)
     if status != ak.OK:
@@ -471,7 +473,7 @@ def _warm_up() -> None:
     o = layout(n, k)
     s = np.zeros(o["size"])
     groups = np.array([[0, 1, 2, 3], [4, 5, 6, 7]], dtype=np.int64)
-    ac = np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0])
+    ac = np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0, 0.0])
     globals()["onboard_tick"](0.0, np.zeros(3), np.ones(n), s, np.zeros(P_SIZE), np.ones(ak.R_SIZE),
                               np.ones((3, n)), np.ones((3, n)), ac, groups, np.ones((n, 6)), np.ones((6, n)),
                               np.ones((6, n)), np.zeros((1 << n, n, 6)), np.zeros(1 << n, dtype=np.int8),

@@ -58,7 +58,8 @@ that is still in (or just out of) the band when tau_hyst would have to shrink --
 force of the command is scaled instead (§V-G style); ``tracking_weight`` weights eq. 70 per rotor (the
 rate loop passes an uncontrolled rotor's measured thrust with a large weight, so its group's bias
 carries what it cannot deliver); ``reversal_drag_margin_N`` skips an eq. 78 jump that would drag a
-second rotor of the group into the band a tick later.
+second rotor of the group into the band a tick later; ``no_reversal_against_held`` keeps a rotor from
+reversing away from the locked direction of a held rotor of its group (two opposite locks pin the bias).
 
 Hot path: plain Python floats for the 4-element loops (cheaper than numpy
 calls on tiny arrays in CPython); numpy only for the 8 x 6 product.
@@ -114,6 +115,14 @@ class AllocatorParams:
         "group, on the side being left, stays within this margin of its own hole (it would be dragged over a "
         "tick later: two rotors of one group crossing the open-loop band together), take the other bias; "
         "0 is the paper's eq. 78 choice (the rate loop sets f_min, §VII)", "N", 0.0, 10.0, default=0.0)
+    no_reversal_against_held: bool = spec(
+        "with open-loop rotors reported (allocate(open_loop=...)): a bias that reverses a rotor of a group away "
+        "from the direction a held rotor of the same group is locked in is replaced by the nearest feasible "
+        "bias that keeps it, when one exists (two opposite locks pin the bias between f_min - a_i and "
+        "-f_min - a_j, eq. 74-75 with the hysteresis, and the held lock is never released: the torque is "
+        "scaled until a lock expires, §VII); off is the paper's eq. 76-78 choice "
+        "(RateLoopParams.no_reversal_against_held turns it on)",
+        default=False)
 
     def __post_init__(self) -> None:
         validate(self, "allocator.")
@@ -163,6 +172,7 @@ class ControlAllocator:
         power_constraint: bool = True,
         saturation: str = "paper",
         reversal_drag_margin_N: float = 0.0,
+        no_reversal_against_held: bool = False,
         use_kernel: bool = True,
     ) -> None:
         self.vehicle = vehicle
@@ -184,7 +194,8 @@ class ControlAllocator:
         self._f_max = float(vehicle.rotor.f_max_N)
         self._inv_cf = 1.0 / float(vehicle.rotor.thrust_coefficient)
         self.params = AllocatorParams(epsilon, hysteresis_s, efficacy_thrust, efficacy_torque,
-                                      power_constraint, saturation, reversal_drag_margin_N)
+                                      power_constraint, saturation, reversal_drag_margin_N,
+                                      no_reversal_against_held)
         # Compiled eq. 72-78 (omni_allocator._kernels) for equal-size rotor groups; the Python code below stays
         # the reference (and runs when numba is missing or OMNI_ALLOC_NO_NUMBA=1, or use_kernel=False).
         self._kernel_groups = None
@@ -218,6 +229,7 @@ class ControlAllocator:
         self._b_eff = self._b * efficacy[:, None]
         self._power = bool(p.power_constraint)
         self._drag_margin = float(p.reversal_drag_margin_N)
+        self._spare_held = bool(p.no_reversal_against_held)
         f_min, f_max = self._f_min, self._f_max
         self._paper_rule = p.saturation == "paper" and f_max >= 7.0 * f_min
         # Spread below which a group is feasible without checking (§II-E): all one
@@ -238,6 +250,7 @@ class ControlAllocator:
         constants[_kernels.C_POWER] = 1.0 if self._power else 0.0
         constants[_kernels.C_MARGIN] = self._drag_margin
         constants[_kernels.C_INV_CF] = self._inv_cf
+        constants[_kernels.C_SPARE] = 1.0 if self._spare_held else 0.0
         self._kernel_constants = constants
 
     def reset(self) -> None:
@@ -410,7 +423,7 @@ class ControlAllocator:
         locked = np.empty(n, dtype=bool)
         status = self._kernel(
             a_arr, f_arr, self._kernel_groups, self._lock_sign_arr, self._lock_rev_arr, np.array(self._offsets),
-            np.array(self._last_sign) if self._drag_margin > 0.0 else self._no_signs,
+            np.array(self._last_sign) if self._drag_margin > 0.0 or self._spare_held else self._no_signs,
             np.array(open_loop, dtype=bool) if hard else self._no_hard, hard,
             weights, tracking_weight is not None, t, self._kernel_constants, out, locked)
         if status != _kernels.OK:
@@ -560,8 +573,10 @@ class ControlAllocator:
                     last_sign = self._last_sign
                     last = [last_sign[i] for i in self._groups[k]]
                     phi = _keep_directions(values, last, phi_t, phi_t, base_lo, base_hi, f_min)
-                    if phi != phi_t:
-                        ys = [x + phi for x in values]
+                if self._spare_held and hard is not None and locks:
+                    phi = self._spare_held_rotors(k, values, frg, wg, locks, hard, phi, phi_t, lo, hi)
+                if phi != phi_t:
+                    ys = [x + phi for x in values]
                 thrust.extend(ys)
                 bias.append(phi)
                 if locks:
@@ -584,6 +599,16 @@ class ControlAllocator:
                                                      wg, last)
                 if phi is not None and last is not None:
                     phi = _keep_directions(values, last, phi, phi_t, base_lo, base_hi, f_min)
+                if phi is not None and held and self._spare_held:
+                    h_lo, h_hi = base_lo, base_hi
+                    for pos, sign, _ in locks:
+                        x = values[pos]
+                        if sign > 0.0:
+                            if f_min - x > h_lo:
+                                h_lo = f_min - x
+                        elif -f_min - x < h_hi:
+                            h_hi = -f_min - x
+                    phi = self._spare_held_rotors(k, values, frg, wg, locks, hard, phi, phi_t, h_lo, h_hi)
                 if used < tau_used:
                     tau_used = used
                 if phi is None and held:
@@ -636,6 +661,23 @@ class ControlAllocator:
                 ordered[i] = f
             thrust = ordered
         return thrust, bias, saturated, scale, locked_out, tau_used
+
+    def _spare_held_rotors(self, k: int, values, frg, wg, locks, hard, phi: float, phi_t: float, lo: float,
+                           hi: float) -> float:
+        """Group ``k``'s bias ``phi`` after :func:`_spare_held` with the signs of its held locks (those of
+        rotors in ``hard``); ``lo``/``hi``: the bounds of eq. 74-75 and of the locks kept."""
+        group = self._groups[k]
+        held_sign = [0.0] * len(values)
+        any_held = False
+        for pos, sign, _ in locks:
+            if hard[group[pos]]:
+                held_sign[pos] = sign
+                any_held = True
+        if not any_held:
+            return phi
+        last_sign = self._last_sign
+        last = [last_sign[i] for i in group]
+        return _spare_held(values, last, held_sign, phi, phi_t, lo, hi, self._f_min, frg, self._eps, wg)
 
     def _allocate_held(self, w: np.ndarray, f_rot: list[float], t: float, hard, weights):
         """Open-loop rotors left some group without a bias: the largest torque scale s (then force scale)
@@ -1068,6 +1110,54 @@ def _keep_directions(a: Sequence[float], last: Sequence[float], phi: float, phi_
     if lo > hi:
         return phi
     return min(max(phi_t, lo), hi)
+
+
+def _spare_held(a: Sequence[float], last: Sequence[float], held_sign: Sequence[float], phi: float, phi_t: float,
+                lo: float, hi: float, f_min: float, f_rot: Sequence[float], eps: float,
+                weights: Sequence[float] | None) -> float:
+    """The group's bias ``phi``, unless it reverses a rotor (relative to its direction ``last``) away from the
+    direction ``held_sign`` of a held rotor of the group (the lock of a rotor in the open-loop band, never
+    released): then the feasible bias in [lo, hi] nearest phi~* on either side (the cheaper by eq. 76) that
+    keeps the direction of every such rotor, if one exists (AllocatorParams.no_reversal_against_held).
+
+    Why: after such a reversal the group holds two opposite locks, a_i + phi >= f_min and a_j + phi <= -f_min
+    (eq. 74-75 with the hysteresis): Phi_hyst is empty as soon as a_i - a_j < 2 f_min, and since the held lock
+    is never released the command's torque is scaled down until one of the locks expires -- up to tau_hyst
+    with little torque, the attitude error grows, and the expiry releases the bias in one large jump that
+    reverses fast rotors (seed 7 of hover-attitudes, §VII).  Locks of one sign only bound phi on one side and
+    never conflict.
+    """
+    c_lo, c_hi = lo, hi
+    constrained = False
+    m = len(a)
+    for j in range(m):
+        s = last[j]
+        x = a[j]
+        if s != 0.0 and (x + phi) * s < 0.0:
+            against = False
+            for i in range(m):
+                if i != j and held_sign[i] == s:
+                    against = True
+                    break
+            if not against:
+                continue
+            constrained = True
+            if s > 0.0:
+                if f_min - x > c_lo:
+                    c_lo = f_min - x
+            elif -f_min - x < c_hi:
+                c_hi = -f_min - x
+    if not constrained or c_lo > c_hi:
+        return phi
+    right = _nearest_right(a, phi_t if phi_t > c_lo else c_lo, c_hi, f_min)
+    left = _nearest_left(a, phi_t if phi_t < c_hi else c_hi, c_lo, f_min)
+    if left is None:
+        return phi if right is None else right
+    if right is None:
+        return left
+    _, j_left = _power_cost(a, f_rot, left, eps, weights)
+    _, j_right = _power_cost(a, f_rot, right, eps, weights)
+    return left if j_left <= j_right else right
 
 
 def _weights_or_none(weights: Sequence[float]) -> Sequence[float] | None:

@@ -150,6 +150,14 @@ class RateLoopParams:
         "drag a second rotor of the same group over a tick later is not taken (one rotor per group in the "
         "open-loop band at a time, §VII); None-equivalent 0 keeps the allocator's own setting. Measured on "
         "hover-attitudes profile paper: worst position error seed 0 6.6 -> 4.7 cm", "N", 0.0, 10.0, default=0.15)
+    no_reversal_against_held: bool = spec(
+        "configures the allocator's no_reversal_against_held (AllocatorParams): with hold_open_loop_reversals, "
+        "a bias that reverses a rotor away from the direction a held rotor of its group is locked in is not "
+        "taken when another feasible bias keeps it (two opposite locks in one group leave no bias once "
+        "a_i - a_j < 2 f_min, the held lock is never released and the torque is scaled until a lock expires, "
+        "§V-E/§VII); off keeps the allocator's own setting. Off by default: measured on profile paper, "
+        "hover-attitudes seed 7 diverged (113 s) -> 3.3 cm, but seeds 0-6, 8, 9 worst error +0.0-1.2 cm "
+        "and figure8 rmse 4.75 -> 5.13 mm (the delayed reversals cost elsewhere)", "", default=False)
 
     def __post_init__(self) -> None:
         validate(self, "rate_loop.")
@@ -229,6 +237,10 @@ class OnboardRateLoop:
         if margin > 0.0 and params is not None and hasattr(params, "reversal_drag_margin_N") \
                 and params.reversal_drag_margin_N != margin:
             allocator.set_params(dataclasses.replace(params, reversal_drag_margin_N=margin))
+        params = getattr(allocator, "params", None)
+        if self.params.no_reversal_against_held and params is not None \
+                and hasattr(params, "no_reversal_against_held") and not params.no_reversal_against_held:
+            allocator.set_params(dataclasses.replace(params, no_reversal_against_held=True))
         self.reset()
         # The whole common tick compiled (omni_allocator._tick.onboard_tick, the same floats as the Python
         # code below, which runs every tick it hands back): step() tries it first; omni_sim's runner runs

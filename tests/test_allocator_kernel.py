@@ -139,6 +139,33 @@ def test_open_loop_hold_identical(cube, options):
     assert stats["shrunk"] > 5
 
 
+@pytest.mark.parametrize("options", [{"no_reversal_against_held": True},
+                                     {"no_reversal_against_held": True, "reversal_drag_margin_N": 0.15}])
+@pytest.mark.parametrize("weight_below_N", [0.0, 1.0])
+def test_no_reversal_against_held_identical(cube, monkeypatch, options, weight_below_N):
+    # The rule that keeps a rotor from reversing against a held lock of its group (both branches: phi~*
+    # feasible and eq. 76-78's candidates), with and without tracking weights; it must act often.
+    acted = []
+    reference = allocation._spare_held
+
+    def counting(a, last, held_sign, phi, *args):
+        out = reference(a, last, held_sign, phi, *args)
+        acted.append(out != phi)
+        return out
+
+    monkeypatch.setattr(allocation, "_spare_held", counting)
+    rng = np.random.default_rng(21)
+    points = _random_wrenches(cube, rng, 30, scale_max=1.3)
+    commands = []
+    for a, b in zip(points, points[1:]):
+        for s in np.linspace(0.0, 1.0, 60, endpoint=False):
+            commands.append((1.0 - s) * a + s * b)
+    commands += _random_wrenches(cube, rng, 1500)
+    stats = _run_pair(cube, commands, DT_S, open_loop_below_N=2.0, weight_below_N=weight_below_N, **options)
+    assert stats["locked"] > 100
+    assert sum(acted) > 200
+
+
 @pytest.mark.parametrize("open_loop_below_N", [0.0, 2.0])
 def test_tracking_weights_identical(cube, open_loop_below_N):
     rng = np.random.default_rng(8)
