@@ -11,6 +11,8 @@ jumps, reverses rotor 5 to -800 rad/s and rotor 6 spinning at 1000 rad/s, and th
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -69,3 +71,35 @@ def test_paper_allocator_is_the_default():
     assert AllocatorParams().no_reversal_against_held is False
     assert RateLoopParams().no_reversal_against_held is False
     assert np.isclose(cube.rotor.f_min_N, F_MIN_N, rtol=0.05)
+
+
+def test_compiled_segment_flies_the_rule_like_the_python_loop(monkeypatch):
+    # The compiled tick passes the directions of rotation to the allocator kernel when the rule is on (not
+    # only with the drag margin): the segment and the Python rate loop agree bit for bit on the seed-7 stretch.
+    from omni_allocator import _tick
+    from omni_allocator import rate as rate_mod
+    from omni_sim import _segment
+
+    if _segment.load() is None:
+        pytest.skip(f"segment not compiled: {_segment.LOAD_ERROR}")
+    config = SimConfig(scenario="hover-attitudes", profile="paper", seed=7, duration_s=7.0,
+                       trajectory_options={"count": 14, "skip": 13},
+                       rate_loop_params=RateLoopParams(no_reversal_against_held=True))
+    compiled = run(config).record
+    python_ticks = [0]
+    step = rate_mod.OnboardRateLoop.step
+
+    def counted(self, *args, **kwargs):
+        python_ticks[0] += 1
+        return step(self, *args, **kwargs)
+
+    with monkeypatch.context() as m:
+        m.setattr(rate_mod.OnboardRateLoop, "step", counted)
+        m.setattr(_segment.OnboardSegment, "usable", staticmethod(lambda plant, onboard: False))
+        m.setattr(_tick.CompiledTick, "usable", staticmethod(lambda onboard: False))
+        python = run(config).record
+    assert python_ticks[0] > 1000
+    off = run(dataclasses.replace(config, rate_loop_params=RateLoopParams())).record
+    assert not np.array_equal(off["rate_rotor_thrust_cmd"], compiled["rate_rotor_thrust_cmd"])   # it acted
+    for key in ("rate_rotor_thrust_cmd", "rate_bias", "rate_reversal_locked", "p", "q"):
+        assert np.array_equal(compiled[key], python[key]), key
