@@ -155,9 +155,10 @@ class RateLoopParams:
         "a bias that reverses a rotor away from the direction a held rotor of its group is locked in is not "
         "taken when another feasible bias keeps it (two opposite locks in one group leave no bias once "
         "a_i - a_j < 2 f_min, the held lock is never released and the torque is scaled until a lock expires, "
-        "§V-E/§VII); off keeps the allocator's own setting. Off by default: measured on profile paper, "
-        "hover-attitudes seed 7 diverged (113 s) -> 3.3 cm, but seeds 0-6, 8, 9 worst error +0.0-1.2 cm "
-        "and figure8 rmse 4.75 -> 5.13 mm (the delayed reversals cost elsewhere)", "", default=False)
+        "§V-E/§VII); off keeps the allocator's own setting. Measured on profile paper: hover-attitudes "
+        "seed 7 diverged (113 s) -> 3.3 cm worst error, the other seeds 0-9 stay below 4 cm (+0.0-1.2 cm), "
+        "figure8 rmse 4.75 -> 5.13 mm: on by default, a divergence costs more than a few mm", "",
+        default=True)
 
     def __post_init__(self) -> None:
         validate(self, "rate_loop.")

@@ -202,8 +202,11 @@ class HoverAttitudes(Trajectory):
     near zero, and the allocator then flips those rotors at every expiry of tau_hyst (each flip a
     burst of uncontrolled thrust; runs diverged).  Worst errors of the ten seeds: minimum-jerk at
     0.8 rad/s 4.4-5.5 cm typical, 11 cm twice, 2 divergences; cruise 0.5 rad/s 2.9-3.7 cm, 18 cm
-    once, 2 divergences; 0.4 rad/s 2.1-3.2 cm, 4.8 cm once, 1 divergence (seed 7: rotors flipped
-    back at the expiry of tau_hyst after torque scaling, the allocator's); 0.3 rad/s 4 divergences.
+    once, 2 divergences; 0.4 rad/s 2.1-3.2 cm, 4.8 cm once, 1 divergence (seed 7); 0.3 rad/s 4
+    divergences.  Seed 7's divergence was the allocator's: a second reversal in a group against a
+    held rotor's lock left no bias, the torque was scaled until the lock expired, and the flips that
+    followed cascaded; RateLoopParams.no_reversal_against_held (on) prevents it: with it seeds 0-9
+    stay at 2.3-3.9 cm.
     0.4 rad/s is figure8's rate; a run takes ~20 % longer than with the 0.8 rad/s minimum-jerk
     peak (2.5 s/rad + 1 s per turn).
     """

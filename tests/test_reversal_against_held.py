@@ -65,11 +65,12 @@ def test_a_reversal_against_a_held_lock_is_replaced_by_the_nearest_bias_that_kee
     assert _spare_held(a, last, [0.0] * 4, phi, -0.45, lo, hi, F_MIN_N, [0.0] * 4, 0.95, None) == phi
 
 
-def test_paper_allocator_is_the_default():
+def test_paper_allocator_is_the_core_default_and_the_rate_loop_turns_the_rule_on():
     cube = load_vehicle(params_file("vehicle.yaml"))
     assert ControlAllocator(cube).params.no_reversal_against_held is False
     assert AllocatorParams().no_reversal_against_held is False
-    assert RateLoopParams().no_reversal_against_held is False
+    # The rate loop turns it on (like its other §VII measures); the allocator core alone is the paper's.
+    assert RateLoopParams().no_reversal_against_held is True
     assert np.isclose(cube.rotor.f_min_N, F_MIN_N, rtol=0.05)
 
 
@@ -99,7 +100,7 @@ def test_compiled_segment_flies_the_rule_like_the_python_loop(monkeypatch):
         m.setattr(_tick.CompiledTick, "usable", staticmethod(lambda onboard: False))
         python = run(config).record
     assert python_ticks[0] > 1000
-    off = run(dataclasses.replace(config, rate_loop_params=RateLoopParams())).record
+    off = run(dataclasses.replace(config, rate_loop_params=RateLoopParams(no_reversal_against_held=False))).record
     assert not np.array_equal(off["rate_rotor_thrust_cmd"], compiled["rate_rotor_thrust_cmd"])   # it acted
     for key in ("rate_rotor_thrust_cmd", "rate_bias", "rate_reversal_locked", "p", "q"):
         assert np.array_equal(compiled[key], python[key]), key
