@@ -60,6 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from omni_model.rotation import matrix_to_quat, quat_normalize
+from omni_mocap_bridge.server_process import ChildServer
 
 NAT_CONNECT, NAT_SERVERINFO, NAT_REQUEST, NAT_RESPONSE = 0, 1, 2, 3
 NAT_REQUEST_MODELDEF, NAT_MODELDEF, NAT_REQUEST_FRAMEOFDATA, NAT_FRAMEOFDATA = 4, 5, 6, 7
@@ -503,7 +504,7 @@ def _serve_in_child(config: NatNetConfig, host: str, command_port: int, conn) ->
             return
 
 
-class ServerProcess:
+class ServerProcess(ChildServer):
     """A :class:`NatNetTestServer` in a child process (tests, tools).
 
     Why a process and not a thread: ``motioncapture.connect("optitrack", ...)`` (PyPI wheel 1.1) keeps
@@ -511,53 +512,16 @@ class ServerProcess:
     server thread in the client's process could never answer and both would hang.
     """
 
+    fields = {"sent": list, "frames_sent": int, "connects": int, "errors": list}
+
     def __init__(self, config: NatNetConfig | None = None, host: str = "127.0.0.1", command_port: int = 0) -> None:
-        import multiprocessing
-
         self.config = config or NatNetConfig()
-        ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold ROS / C++ threads
-        self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_serve_in_child, args=(self.config, host, command_port, child),
-                                    daemon=True, name="natnet-test-server")
-        self._process.start()
-        if not self._conn.poll(20.0):
-            self._process.kill()
-            raise RuntimeError("NatNet test server process did not start within 20 s")
-        reply = self._conn.recv()
-        if reply[0] == "error":
-            self._process.join(5.0)
-            raise OSError(reply[1])
-        _, self.command_port, self.t0 = reply
-        self.sent: list[SentFrame] = []
-        self.frames_sent = 0
-        self.connects = 0
-        self.errors: list[str] = []
+        super().__init__(_serve_in_child, (self.config, host, command_port), "natnet-test-server")
 
-    def _collect(self, request: str) -> None:
-        self._conn.send(request)
-        self.sent, self.frames_sent, self.connects, self.errors = self._conn.recv()
-
-    def snapshot(self) -> list[SentFrame]:
-        """The frames sent so far (the last 2000)."""
-        self._collect("sent")
-        return self.sent
-
-    def stop(self) -> None:
-        if not self._process.is_alive():
-            return
-        try:
-            self._collect("stop")
-        except (EOFError, OSError):
-            pass
-        self._process.join(5.0)
-        if self._process.is_alive():
-            self._process.kill()
-
-    def __enter__(self) -> "ServerProcess":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+    @property
+    def command_port(self) -> int:
+        """The UDP command port the server listens on (1510 for Motive; 0 asked: a free one)."""
+        return self.port
 
 
 if __name__ == "__main__":

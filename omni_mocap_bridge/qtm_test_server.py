@@ -51,6 +51,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from omni_mocap_bridge.server_process import ChildServer
+
 PACKET_ERROR, PACKET_COMMAND, PACKET_XML, PACKET_DATA, PACKET_NO_MORE_DATA, PACKET_EVENT = 0, 1, 2, 3, 4, 6
 COMPONENT_3D_NO_LABELS, COMPONENT_6D, COMPONENT_6D_EULER, COMPONENT_6D_RES, COMPONENT_6D_EULER_RES = 2, 5, 6, 11, 12
 COMPONENTS = {"3dnolabels": COMPONENT_3D_NO_LABELS, "6d": COMPONENT_6D, "6dres": COMPONENT_6D_RES,
@@ -459,7 +461,7 @@ def _serve_in_child(config: ServerConfig, host: str, port: int, conn) -> None:
         loop.close()
 
 
-class ServerProcess:
+class ServerProcess(ChildServer):
     """A :class:`QtmTestServer` in a child process (tests, tools).
 
     Why a process and not a thread: ``motioncapture.connect("qualisys", ...)`` (PyPI wheel 1.1) keeps
@@ -468,54 +470,11 @@ class ServerProcess:
     ``commands`` and ``errors`` from the child; ``stop()`` ends it (and drops its clients).
     """
 
+    fields = {"sent": list, "frames_sent": int, "clients": int, "commands": list, "errors": list}
+
     def __init__(self, config: ServerConfig | None = None, host: str = "127.0.0.1", port: int = 0) -> None:
-        import multiprocessing
-
         self.config = config or ServerConfig()
-        ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold ROS / C++ threads
-        self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_serve_in_child, args=(self.config, host, port, child), daemon=True,
-                                    name="qtm-test-server")
-        self._process.start()
-        if not self._conn.poll(20.0):
-            self._process.kill()
-            raise RuntimeError("QTM test server process did not start within 20 s")
-        reply = self._conn.recv()
-        if reply[0] == "error":
-            self._process.join(5.0)
-            raise OSError(reply[1])
-        _, self.port, self.t0 = reply
-        self.sent: list[SentFrame] = []
-        self.frames_sent = 0
-        self.clients = 0
-        self.commands: list[tuple[float, int, str]] = []
-        self.errors: list[str] = []
-
-    def _collect(self, request: str) -> None:
-        self._conn.send(request)
-        self.sent, self.frames_sent, self.clients, self.commands, self.errors = self._conn.recv()
-
-    def snapshot(self) -> list[SentFrame]:
-        """The frames sent so far (the last 2000); refreshes the other fields too."""
-        self._collect("sent")
-        return self.sent
-
-    def stop(self) -> None:
-        if not self._process.is_alive():
-            return
-        try:
-            self._collect("stop")
-        except (EOFError, OSError):
-            pass
-        self._process.join(5.0)
-        if self._process.is_alive():
-            self._process.kill()
-
-    def __enter__(self) -> "ServerProcess":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+        super().__init__(_serve_in_child, (self.config, host, port), "qtm-test-server")
 
 
 if __name__ == "__main__":
