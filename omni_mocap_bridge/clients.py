@@ -509,6 +509,88 @@ class MotionCaptureLibSource(MocapSource):
                                  f"NAT_SERVERINFO within {o.timeout_s:g} s: {error or 'timeout'}); is Motive "
                                  "streaming with this command port?") from None
 
+    # --- vrpn (motioncapture 1.1 wheel, VRPN 07.38 inside; measured against vrpn_test_server) ---
+    def _probe_vrpn(self) -> None:
+        """Do the VRPN client's handshake ourselves first and read the server's tracker (sender) names.
+
+        The wheel's client does not dial TCP: it listens on an ephemeral TCP port and sends
+        "<address> <port>\\0" by UDP to the server's port (3883), and the server connects back.  With
+        no server answering, ``connect`` holds the GIL for ~1 s and then returns a client that reports no
+        bodies; this probe says "no server" instead, within ``timeout_s``, and checks the body name.
+        """
+        o = self.options
+        port = o.port or 3883
+        try:
+            server = (socket.gethostbyname(o.host), port)
+        except OSError as error:
+            raise MocapError(f"{self.where}: cannot resolve host {o.host!r}: {error}") from None
+        names: list[str] = []
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp, socket.socket() as listener:
+                udp.connect(server)  # the local address of the route to the server: where it can reach us
+                listener.bind((udp.getsockname()[0], 0))
+                listener.listen(1)
+                request = f"{udp.getsockname()[0]} {listener.getsockname()[1]}".encode() + b"\0"
+                deadline = time.monotonic() + o.timeout_s
+                listener.settimeout(0.2)
+                while True:  # UDP may be lost: ask again every 0.2 s, as the VRPN client does
+                    try:
+                        udp.send(request)
+                    except OSError:
+                        pass  # ICMP port unreachable from an earlier request: keep asking until the deadline
+                    try:
+                        tcp, _ = listener.accept()
+                        break
+                    except socket.timeout:
+                        if time.monotonic() > deadline:
+                            raise
+                with tcp:
+                    tcp.settimeout(max(0.05, deadline - time.monotonic()))
+                    tcp.sendall(b"vrpn: ver. 07.38  0".ljust(24, b"\0"))
+                    data = b""
+                    while len(data) < 24:
+                        chunk = tcp.recv(4096)
+                        if not chunk:
+                            raise OSError("connection closed during the cookie exchange")
+                        data += chunk
+                    if not data.startswith(b"vrpn: ver. 07."):
+                        raise OSError(f"not a VRPN 07 server (cookie {data[:16]!r})")
+                    data = data[24:]
+                    # Sender descriptions (type -1) come right after the cookie; stop at the first
+                    # application message or after 0.2 s of silence.
+                    tcp.settimeout(0.2)
+                    done = False
+                    while not done:
+                        while len(data) >= 24:
+                            length, kind = struct.unpack_from("!i12xi", data)
+                            total = length + (-length % 8)
+                            if length < 24 or len(data) < total:
+                                break
+                            if kind == -1:
+                                size = struct.unpack_from("!i", data, 24)[0]
+                                names.append(data[28:28 + size].rstrip(b"\0").decode(errors="replace"))
+                            elif kind >= 0:
+                                done = True
+                            data = data[total:]
+                        if done:
+                            break
+                        try:
+                            chunk = tcp.recv(65536)
+                        except socket.timeout:
+                            break
+                        if not chunk:
+                            break
+                        data += chunk
+        except (socket.timeout, OSError) as error:
+            raise MocapError(f"no VRPN server answers at {server[0]}:{port} (connection request by UDP, no "
+                             f"connection back within {o.timeout_s:g} s: {error or 'timeout'}); is the VRPN "
+                             "server running on this port?") from None
+        trackers = [n for n in names if n != "VRPN Control"]
+        if o.body not in trackers:
+            raise MocapError(f"rigid body {o.body!r} is not a tracker of the VRPN server at {server[0]}:{port}; "
+                             f"trackers: {', '.join(trackers) or '(none)'}")
+    # --- end vrpn ---
+
     def _probe_qtm(self) -> None:
         """Check QTM ourselves first: RT port, protocol 1.19 (the wheel's), the body in the 6D settings.
 
@@ -584,6 +666,8 @@ class MotionCaptureLibSource(MocapSource):
         try:
             if self.kind == "optitrack":
                 self._probe_natnet()
+            if self.kind == "vrpn":
+                self._probe_vrpn()
             if self.kind == "qualisys":
                 mc, watch = self._connect_qualisys(motioncapture)
             else:
@@ -660,6 +744,8 @@ class MotionCaptureLibSource(MocapSource):
                 self.bodies_seen.update(bodies.keys())
                 body = bodies.get(o.body)
                 if body is None:
+                    if self.kind == "vrpn" and self._opened.is_set():
+                        continue  # vrpn: a body is in rigidBodies only in the waits a new pose came in
                     if not self._opened.is_set() and receive - started > o.timeout_s:
                         self._fail_open(MocapError(
                             f"rigid body {o.body!r} is not in the stream of {self.where}; bodies: "
