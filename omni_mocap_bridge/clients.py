@@ -57,6 +57,16 @@ Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` cl
   never-readable, non-blocking UDP socket on its descriptor (dup2), wakes the reader, drops the
   wheel's client and connects again every 0.5 s (``reconnects``, ``last_error``).
 
+* ``vrpn`` as the 1.1 wheel behaves (VRPN 07.38; measured against vrpn_test_server, tests/test_mocap_vrpn.py):
+  config ``hostname`` "host[:port]" (port default 3883).  The client does not dial TCP: it sends
+  "<address> <tcp port>\\0" by UDP to the server's port and the server connects back; cookies
+  "vrpn: ver. 07.xx  0" (24 bytes) are exchanged; every tracker (sender) name the server describes,
+  but "VRPN Control", becomes a body.  Poses pass through (VRPN: metres, z up).  With no server
+  ``connect`` holds the GIL ~1 s and then reports no bodies, so this source does the handshake first
+  (``timeout_s``) and checks the body among the server's trackers.  ``waitForNextFrame`` returns every
+  ~5 ms with only the bodies updated since the last call: other waits are skipped, not invalid
+  frames; at most ~100 poses/s per body come through (a faster server loses poses).
+
 Axes: ``up_axis='y'`` (OptiTrack Motive's default) converts a right-handed y-up frame to z-up by the
 rotation of +90 deg about x, applied to the world and to the body frame (bodies defined level in the
 y-up system are level here): p_z = (x, -z, y), R_z = C R_y C^T.
