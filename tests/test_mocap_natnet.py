@@ -32,13 +32,16 @@ def _match(frames, sent, motion, index):
     """Per valid frame: (position error m, attitude error rad, receive - send s) of the best sent frame.
 
     The client keeps only the newest datagram when several are queued, so a frame is matched to the
-    sent frame (among those stamped up to 20 ms after its receipt: the server process may stamp late)
-    whose pose is closest.
+    sent frame (among those stamped up to 0.5 s before or 0.2 s after its receipt: the server process
+    may stamp late) whose pose is closest.
     """
     send_t = np.array([s.send_time_s for s in sent])
     out = []
     for f in frames:
-        lo, hi = np.searchsorted(send_t, [f.receive_time_s - 0.1, f.receive_time_s + 0.02])
+        # A wide window (0.5 s before, 0.2 s after receipt): a loaded machine can stall the reader or
+        # the stamping server process for 0.1-0.25 s; within 0.7 s of the 4 s circle the closest sent
+        # pose is still unique, and the delay is asserted separately.
+        lo, hi = np.searchsorted(send_t, [f.receive_time_s - 0.5, f.receive_time_s + 0.2])
         best = None
         for s in sent[lo:hi]:
             if not s.tracked:

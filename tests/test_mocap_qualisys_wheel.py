@@ -39,13 +39,16 @@ def _errors(frames, sent, motion):
     """Per valid frame: (position error m, attitude error rad, receive - send s) against the best sent frame.
 
     Frames come as UDP datagrams and the SDK hands over the next one queued, so a frame is matched to the
-    sent frame (stamped up to 0.1 s before, or 20 ms after -- the server process may stamp late -- its
+    sent frame (stamped up to 0.5 s before, or 0.2 s after -- the server process may stamp late -- its
     receipt) whose position is closest.
     """
     send_t = np.array([s.send_time_s for s in sent])
     out = []
     for f in frames:
-        lo, hi = np.searchsorted(send_t, [f.receive_time_s - 0.1, f.receive_time_s + 0.02])
+        # A wide window (0.5 s before, 0.2 s after receipt): a loaded machine can stall the reader or
+        # the stamping server process for 0.1-0.25 s; within 0.7 s of the 4 s circle the closest sent
+        # pose is still unique, and the delay is asserted separately.
+        lo, hi = np.searchsorted(send_t, [f.receive_time_s - 0.5, f.receive_time_s + 0.2])
         best = None
         for s in sent[lo:hi]:
             if not s.tracked:

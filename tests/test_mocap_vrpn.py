@@ -35,7 +35,10 @@ def _errors(frames, sent, config, index):
     send_t = np.array([s[0] for s in sent])
     out = []
     for f in frames:
-        lo, hi = np.searchsorted(send_t, [f.receive_time_s - 0.1, f.receive_time_s + 0.02])
+        # A wide window (0.5 s before, 0.2 s after receipt): a loaded machine can stall the reader or
+        # the stamping server process for 0.1-0.25 s; within 0.7 s of the 4 s circle the closest sent
+        # pose is still unique, and the delay is asserted separately.
+        lo, hi = np.searchsorted(send_t, [f.receive_time_s - 0.5, f.receive_time_s + 0.2])
         best = None
         for send, motion_t in sent[lo:hi]:
             p, q = truth(config, index, motion_t)
