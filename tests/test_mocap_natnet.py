@@ -28,20 +28,20 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _match(frames, sent, motion, index):
+def _match(frames, sent, motion, index, window_s=(0.5, 0.2)):
     """Per valid frame: (position error m, attitude error rad, receive - send s) of the best sent frame.
 
     The client keeps only the newest datagram when several are queued, so a frame is matched to the
-    sent frame (among those stamped up to 0.5 s before or 0.2 s after its receipt: the server process
+    sent frame (among those stamped up to ``window_s`` = (before, after) its receipt: the server process
     may stamp late) whose pose is closest.
     """
     send_t = np.array([s.send_time_s for s in sent])
     out = []
     for f in frames:
-        # A wide window (0.5 s before, 0.2 s after receipt): a loaded machine can stall the reader or
-        # the stamping server process for 0.1-0.25 s; within 0.7 s of the 4 s circle the closest sent
-        # pose is still unique, and the delay is asserted separately.
-        lo, hi = np.searchsorted(send_t, [f.receive_time_s - 0.5, f.receive_time_s + 0.2])
+        # A wide window by default (0.5 s before, 0.2 s after receipt): a loaded machine can stall the
+        # reader or the stamping server process for 0.1-0.25 s; within 0.7 s of the 4 s circle the
+        # closest sent pose is still unique, and the delay is asserted separately.
+        lo, hi = np.searchsorted(send_t, [f.receive_time_s - window_s[0], f.receive_time_s + window_s[1]])
         best = None
         for s in sent[lo:hi]:
             if not s.tracked:
@@ -91,8 +91,9 @@ def test_optitrack_y_up_at_200hz_survives_a_half_second_dropout():
     errors = _match(valid, sent, motion, BODIES.index("omni"))
     assert errors[:, 0].max() < 1e-5 and errors[:, 1].max() < 1e-5
     assert np.median(errors[:, 2]) < 0.003
-    # Not the other body: its pose (0.37 s further along the path) is ~0.5 m away.
-    other = _match(valid[:50], sent, motion, BODIES.index("other"))
+    # Not the other body: its pose (0.37 s further along the path) is ~0.5 m away (a narrow window:
+    # over a wide one the other body's path passes near ours).
+    other = _match(valid[:50], sent, motion, BODIES.index("other"), window_s=(0.1, 0.02))
     assert other[:, 0].min() > 0.3
 
 
