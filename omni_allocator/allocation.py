@@ -371,20 +371,7 @@ class ControlAllocator:
             thrust, bias, saturated, scale, locked, tau_used = self._allocate_square(a, t)
         else:
             thrust, bias, saturated, scale, locked, tau_used = self._allocate_general(a, f_rot, t)
-        # Remember directions of rotation; a sign change of the command is a reversal at t.
-        signs = [1.0 if f > 0.0 else -1.0 for f in thrust]
-        last_sign = self._last_sign
-        if signs != last_sign:
-            for i, (s, f) in enumerate(zip(signs, thrust)):
-                if f == 0.0:
-                    continue          # no thrust (f_min = 0): direction unchanged
-                if s != last_sign[i]:
-                    if last_sign[i] != 0.0:
-                        self._last_reversal[i] = t
-                        self._latest_reversal = t
-                        self._lock_stale = True
-                    last_sign[i] = s
-        self._last_t = t
+        self._remember_directions(thrust, t)
         inv_cf = self._inv_cf
         sqrt = math.sqrt
         copysign = math.copysign
@@ -433,7 +420,21 @@ class ControlAllocator:
         self._offsets = tail[:k]
         thrust_array = out[:n]
         thrust = values[:n]
-        # Remember directions of rotation: as allocate().
+        self._remember_directions(thrust, t)
+        return AllocationResult(
+            thrust_array,
+            out[n:2 * n],
+            self._b_eff @ thrust_array,
+            out[2 * n:2 * n + k],
+            tail[k] != 0.0,
+            tail[k + 1],
+            locked if tail[k + 3] != 0.0 else self._no_locks,
+            tail[k + 2],
+        )
+
+    def _remember_directions(self, thrust: list[float], t: float) -> None:
+        """Record the directions of rotation of the chosen ``thrust``; a sign change is a reversal at ``t``
+        (the start of its tau_hyst lock).  A rotor at exactly zero thrust (f_min = 0) keeps its direction."""
         signs = [1.0 if f > 0.0 else -1.0 for f in thrust]
         last_sign = self._last_sign
         if signs != last_sign:
@@ -447,16 +448,6 @@ class ControlAllocator:
                         self._lock_stale = True
                     last_sign[i] = s
         self._last_t = t
-        return AllocationResult(
-            thrust_array,
-            out[n:2 * n],
-            self._b_eff @ thrust_array,
-            out[2 * n:2 * n + k],
-            tail[k] != 0.0,
-            tail[k + 1],
-            locked if tail[k + 3] != 0.0 else self._no_locks,
-            tail[k + 2],
-        )
 
     def _build_lock_arrays(self) -> None:
         """The lock cache as (k, m) arrays for the kernel: sign (0: no lock) and reversal time."""
