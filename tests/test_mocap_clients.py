@@ -157,45 +157,18 @@ def test_y_up_and_millimetre_conversion():
 @pytest.mark.graph
 def test_mocap_bridge_node_with_the_qtm_source_publishes_odometry():
     """mocap_bridge (source qtm) -> clients.make_source(kind, node, callback) -> state/odometry."""
-    import os
     import socket
-    import subprocess
-    import sys
-    from pathlib import Path
 
-    rclpy = pytest.importorskip("rclpy")
-    from nav_msgs.msg import Odometry
+    pytest.importorskip("rclpy")
+    from mocap_node_probe import odometry_from_mocap_node
 
     with socket.socket() as s:  # the node takes the default QTM port (mocap.* not yet in its layout)
         if s.connect_ex(("127.0.0.1", 22223)) == 0:
             pytest.skip("port 22223 in use")
     server = ServerThread(ServerConfig(), port=22223)
-    domain = str(100 + os.getpid() % 19)
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]), ROS_DOMAIN_ID=domain,
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    node_proc = subprocess.Popen([sys.executable, "-m", "omni_mocap_bridge.node", "--ros-args", "-r", "__ns:=/omni",
-                                  "-p", "source:=qtm", "-p", "time_mode:=realtime"], env=env,
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    old = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = domain
-    rclpy.init()
-    probe = rclpy.create_node("probe", namespace="/omni")
-    got = []
-    probe.create_subscription(Odometry, "state/odometry", got.append, 10)
     try:
-        end = time.monotonic() + 20.0
-        while time.monotonic() < end and len(got) < 100:
-            rclpy.spin_once(probe, timeout_sec=0.05)
-        assert len(got) >= 100, node_proc.stdout.read() if node_proc.poll() is not None else "too few"
-        p = got[-1].pose.pose.position
-        assert math.hypot(p.x, p.y) == pytest.approx(1.0, abs=0.05) and p.z == pytest.approx(1.0, abs=0.01)
+        got, _ = odometry_from_mocap_node(["source:=qtm", "time_mode:=realtime"])
     finally:
-        probe.destroy_node()
-        rclpy.try_shutdown()
-        if old is None:
-            os.environ.pop("ROS_DOMAIN_ID", None)
-        else:
-            os.environ["ROS_DOMAIN_ID"] = old
-        node_proc.terminate()
-        node_proc.wait(10)
         server.stop()
+    p = got[-1].pose.pose.position
+    assert math.hypot(p.x, p.y) == pytest.approx(1.0, abs=0.05) and p.z == pytest.approx(1.0, abs=0.01)

@@ -234,50 +234,16 @@ def test_close_returns_at_once_when_the_server_is_gone():
 @pytest.mark.graph
 def test_mocap_bridge_node_with_the_optitrack_source_publishes_odometry():
     """mocap_bridge (source optitrack, mocap.up_axis y) -> the wheel's NatNet client -> state/odometry."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    rclpy = pytest.importorskip("rclpy")
-    from nav_msgs.msg import Odometry
+    pytest.importorskip("rclpy")
+    from mocap_node_probe import odometry_from_mocap_node
 
     motion = Motion(radius_m=1.0, period_s=4.0, height_m=1.0, tilt_rad=0.2)
-    server = ServerProcess(NatNetConfig(BODIES, 200.0, motion, data_port=_free_udp_port()))
-    domain = str(120 + os.getpid() % 19)
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]), ROS_DOMAIN_ID=domain,
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    node_proc = subprocess.Popen([sys.executable, "-m", "omni_mocap_bridge.node", "--ros-args", "-r", "__ns:=/omni",
-                                  "-p", "source:=optitrack", "-p", "time_mode:=realtime",
-                                  # quoted: YAML (ROS parameter values) reads a bare y as true
-                                  "-p", f"mocap.port:={server.command_port}", "-p", "mocap.up_axis:='y'",
-                                  "-p", "mocap.body:=omni"], env=env,
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    old = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = domain
-    rclpy.init()
-    probe = rclpy.create_node("probe", namespace="/omni")
-    got = []
-    probe.create_subscription(Odometry, "state/odometry", got.append, 10)
-    try:
-        end = time.monotonic() + 20.0
-        while time.monotonic() < end and len(got) < 100:
-            rclpy.spin_once(probe, timeout_sec=0.05)
-        assert len(got) >= 100, node_proc.stdout.read() if node_proc.poll() is not None else "too few"
-        # On the circle at 1 m height (z up after the y-up conversion), within the observer's lag.
-        for msg in got[-20:]:
-            p = msg.pose.pose.position
-            assert math.hypot(p.x, p.y) == pytest.approx(1.0, abs=0.05) and p.z == pytest.approx(1.0, abs=0.02)
-    finally:
-        probe.destroy_node()
-        rclpy.try_shutdown()
-        if old is None:
-            os.environ.pop("ROS_DOMAIN_ID", None)
-        else:
-            os.environ["ROS_DOMAIN_ID"] = old
-        node_proc.terminate()
-        try:
-            out, _ = node_proc.communicate(timeout=10)
-        finally:
-            server.stop()
-    assert node_proc.returncode in (0, -15), out[-2000:]
+    with ServerProcess(NatNetConfig(BODIES, 200.0, motion, data_port=_free_udp_port())) as server:
+        got, _ = odometry_from_mocap_node(["source:=optitrack", "time_mode:=realtime",
+                                           f"mocap.port:={server.command_port}",
+                                           "mocap.up_axis:='y'",  # quoted: YAML reads a bare y as true
+                                           "mocap.body:=omni"])
+    # On the circle at 1 m height (z up after the y-up conversion), within the observer's lag.
+    for msg in got[-20:]:
+        p = msg.pose.pose.position
+        assert math.hypot(p.x, p.y) == pytest.approx(1.0, abs=0.05) and p.z == pytest.approx(1.0, abs=0.02)
