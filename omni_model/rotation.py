@@ -140,9 +140,14 @@ def attitude_error(q_des: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
-    """Angle in [0, pi] of the shortest rotation between two attitudes."""
-    dot = abs(float(np.dot(q_a, q_b)))
-    return 2.0 * float(np.arccos(min(1.0, dot)))
+    """Angle in [0, pi] of the shortest rotation between two attitudes.
+
+    ``2 atan2(|vec(q_a^-1 (x) q_b)|, |scalar|)``: accurate to rounding at every angle.  The
+    textbook ``2 arccos(|q_a . q_b|)`` cannot resolve angles below about 4e-8 rad (arccos
+    of 1 - eps), so two attitudes one ulp apart would read as 4e-8 rad apart.
+    """
+    q_err = quat_multiply(quat_conjugate(q_a), q_b)
+    return 2.0 * float(np.arctan2(np.linalg.norm(q_err[1:]), abs(q_err[0])))
 
 
 def random_quaternion(rng: np.random.Generator) -> np.ndarray:

@@ -95,7 +95,8 @@ def test_hover_attitudes_are_seedable_shortest_and_held():
     for seg, target in zip(a.segments, a.attitudes):
         assert seg.angle_rad <= math.pi + 1e-12  # the shortest rotation
         held = a.sample(seg.start_s + seg.rotate_s + 0.5 * seg.hold_s)
-        assert rotation_angle(held.quaternion, target) < 1e-9
+        # Equal to the target up to the rounding of one log/exp pair per segment (~1e-15 rad).
+        assert rotation_angle(held.quaternion, target) < 1e-12
         assert np.all(held.angular_velocity_rad_s == 0.0)
         # In place: the position reference never moves.
         mid = a.sample(seg.start_s + 0.5 * seg.rotate_s)
