@@ -7,6 +7,7 @@ ament_index_python, the library ros2cli itself uses.
 
 from __future__ import annotations
 
+import ast
 import importlib.util
 import os
 import shutil
@@ -16,12 +17,14 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from xml.etree import ElementTree
 
 REPO = Path(__file__).resolve().parents[1]
 VENV = REPO / ".venv"
 INDEX = VENV / "share" / "ament_index" / "resource_index" / "packages"
 
 PROJECT_PACKAGES = (
+    "omni_model",
     "omni_position_ctrl",
     "omni_attitude_ctrl",
     "omni_allocator",
@@ -87,6 +90,30 @@ def test_omni_msgs_share_tree_has_definitions_and_type_hashes() -> None:
         assert "RIHS01_" in (share / f"{name}.json").read_text()
 
 
+@pytest.mark.parametrize("pkg", PROJECT_PACKAGES)
+def test_each_package_has_a_format3_manifest_naming_the_project_packages_it_imports(pkg: str) -> None:
+    """`ros2 pkg xml PKG` prints share/PKG/package.xml; its dependencies are the real ones."""
+    installed = VENV / "share" / pkg / "package.xml"
+    assert installed.read_text() == (REPO / pkg / "package.xml").read_text()
+    root = ElementTree.parse(installed).getroot()
+    assert root.tag == "package" and root.get("format") == "3"
+    assert root.findtext("name") == pkg
+    for field in ("version", "description", "license"):
+        assert (root.findtext(field) or "").strip(), f"{pkg}/package.xml has no {field}"
+    declared = {e.text for tag in ("depend", "exec_depend", "build_depend") for e in root.iter(tag)}
+    imported = set()  # top-level modules the package's code imports
+    for source in (REPO / pkg).rglob("*.py"):
+        for node in ast.walk(ast.parse(source.read_text(), str(source))):
+            if isinstance(node, ast.Import):
+                imported.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                imported.add(node.module.split(".")[0])
+    imported = {m for m in imported if m.startswith("omni_") or m == "rclpy"} - {pkg}
+    assert imported - declared == set(), f"{pkg} imports {sorted(imported - declared)} without declaring them"
+    stale = (declared & set(PROJECT_PACKAGES)) - imported
+    assert stale == set(), f"{pkg}/package.xml declares {sorted(stale)}, which it does not import"
+
+
 def test_second_make_install_has_nothing_to_do() -> None:
     """Stamps keyed on content: with nothing changed, `make install` must be a no-op."""
     make = shutil.which("make")
@@ -118,12 +145,12 @@ def test_register_maps_scripts_to_their_top_level_package_and_skips_others(tmp_p
     pyproject = _pyproject(
         tmp_path,
         '[project.scripts]\nplant = "omni_sim.node:main"\nomni = "omni_bringup.cli:main"\n'
-        'tool = "omni_model.design:main"\n',
+        'tool = "numpy.linalg:main"\n',
     )
     log = ament_register.register(prefix, pyproject, pyproject.parent)
     assert (prefix / "lib" / "omni_sim" / "plant").is_file()
     assert (prefix / "lib" / "omni_bringup" / "omni").is_file()
-    assert not (prefix / "lib" / "omni_model").exists()
+    assert not (prefix / "lib" / "numpy").exists()
     assert any("'tool'" in line and "skipped" in line for line in log)
     for pkg in PROJECT_PACKAGES:
         assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / pkg).is_file()

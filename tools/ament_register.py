@@ -39,6 +39,7 @@ import tomllib
 from pathlib import Path
 
 DEFAULT_PACKAGES = (
+    "omni_model",
     "omni_position_ctrl",
     "omni_attitude_ctrl",
     "omni_allocator",

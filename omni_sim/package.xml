@@ -1,0 +1,33 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>omni_sim</name>
+  <version>0.1.0</version>
+  <description>Plant of the omnidirectional multirotor: rigid body (Brescianini &amp; D'Andrea 2018, eq. 50-55), rotors and motors (eq. 42-49), motor control (eq. 80-83), mocap and IMU outputs; the ROS-free closed-loop runner; node plant.</description>
+  <maintainer email="maintainers@omni-stack.example.org">omni-stack maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>omni_model</exec_depend>
+  <exec_depend>omni_allocator</exec_depend>
+  <exec_depend>omni_position_ctrl</exec_depend>
+  <exec_depend>omni_attitude_ctrl</exec_depend>
+  <exec_depend>omni_mocap_bridge</exec_depend>
+  <exec_depend>omni_bringup</exec_depend>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>omni_msgs</exec_depend>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
