@@ -3,7 +3,7 @@
     omni design inradius   --geometry <name|file> [--json]
     omni design attainable [--vehicle <file>] [--json] [--plot file.png]
     omni design optimize   --positions octahedron|cube|icosahedron|dodecahedron|two-tetrahedra
-                           [--starts K] [--hops H] [--seed S] [--output geometry.yaml] [--json]
+                           [--starts K | --patience K] [--hops H] [--seed S] [--output geometry.yaml] [--json]
 
 The mathematics lives in :mod:`omni_model.design`; this module parses
 arguments and prints.  ``--json`` prints exactly one JSON object on stdout.
@@ -42,7 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("optimize", help="solve eq. 9 for rotor positions on a regular solid (Fig. 3)")
     p.add_argument("--positions", required=True, choices=list(SOLIDS), help="rotor position set")
     p.add_argument("--starts", type=int, default=None,
-                   help=f"random starts (default per set: {design.DEFAULT_STARTS})")
+                   help="exactly K random starts (default: until --patience starts in a row bring no improvement)")
+    p.add_argument("--patience", type=int, default=None,
+                   help=f"stop the random starts after K in a row without improvement "
+                        f"(default per set: {design.DEFAULT_PATIENCE}; at most {design.MAX_STARTS} starts)")
     p.add_argument("--hops", type=int, default=None,
                    help=f"basin hops from the best design after the starts (default per set: {design.DEFAULT_HOPS})")
     p.add_argument("--seed", type=int, default=0, help="random seed of the starts")
@@ -124,7 +127,8 @@ def _optimize(args: argparse.Namespace) -> dict[str, Any]:
               f"{elapsed:.1f} s", file=sys.stderr, flush=True)
 
     result = design.optimize_configuration(
-        args.positions, starts=args.starts, seed=args.seed, progress=progress, hops=args.hops
+        args.positions, starts=args.starts, seed=args.seed, progress=progress, hops=args.hops,
+        patience=args.patience,
     )
     if args.output:
         _write_geometry(args.output, result)

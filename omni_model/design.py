@@ -326,6 +326,14 @@ def tangent_bases(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, e2
 
 
+def _cross_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3, N) columns a_i x b_i of (N, 3) rows: the moment arms of eq. 4, written out because
+    np.cross's axis handling dominated the optimiser's time (it builds B~ thousands of times)."""
+    ax, ay, az = a.T
+    bx, by, bz = b.T
+    return np.array((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx))
+
+
 class TangentNormals:
     """Design variables of eq. 9 with ``n_i ⊥ p_i``: one angle theta_i per rotor.
 
@@ -361,7 +369,7 @@ class TangentNormals:
     def wrench_map(self, x: np.ndarray) -> np.ndarray:
         """B~ (eq. 4) of the design x, unit arms."""
         positions, normals = self.positions_normals(x)
-        return np.vstack((normals.T, np.cross(positions, normals).T))
+        return np.vstack((normals.T, _cross_columns(positions, normals)))
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """d B~ / d x_p as (size, 6, N); angles exactly, the rotation vector by central differences."""
@@ -371,7 +379,7 @@ class TangentNormals:
         rotations = self._rotations(x)
         d_normals = -np.sin(theta)[:, None] * self.e1 + np.cos(theta)[:, None] * self.e2
         d_normals = np.einsum("nij,nj->ni", rotations, d_normals)
-        columns = np.vstack((d_normals.T, np.cross(positions, d_normals).T))
+        columns = np.vstack((d_normals.T, _cross_columns(positions, d_normals)))
         index = np.arange(self.rotor_count)
         jac[index, :, index] = columns.T
         for k in range(self.rotor_count, self.size):
@@ -571,8 +579,17 @@ class DesignResult:
         return float(np.max(np.abs(self.singular_values - np.sqrt(self.positions.shape[0] / 3.0))))
 
 
-# Default multi-start counts, chosen so that each case reproduces Fig. 3 from seed 0.
-DEFAULT_STARTS = {"octahedron": 4, "cube": 12, "two-tetrahedra": 40, "icosahedron": 250, "dodecahedron": 15}
+# Stopping rule of the random starts.  Eq. 9 has many local optima and which start lands in the
+# best basin depends on the last bits of the arithmetic, so a start count tuned until one CPU
+# reached Fig. 3 is luck on another.  Instead the starts go on until PATIENCE consecutive starts
+# have not improved the best value by more than IMPROVEMENT: with a chance p per start of
+# reaching the best basin, the chance of stopping short of it is at most (1 - p)^patience.
+# Measured hit rates (share of starts reaching the best value, seeds 0-6): octahedron and cube
+# ~0.9, two tetrahedra ~0.25, icosahedron ~0.09; the patience below keeps that chance < 1e-3
+# (two tetrahedra 0.75^30 = 2e-4, icosahedron 0.91^100 = 8e-5).
+DEFAULT_PATIENCE = {"octahedron": 4, "cube": 6, "two-tetrahedra": 30, "icosahedron": 100, "dodecahedron": 15}
+IMPROVEMENT = 1e-6  # r_max units (f_max = 1); Fig. 3 gives three decimals
+MAX_STARTS = 2000  # cap of the patience rule, so that a run always ends
 # Basin hops after the random starts (see optimize_configuration).
 DEFAULT_HOPS = {"dodecahedron": 20}
 
@@ -591,30 +608,49 @@ def optimize_configuration(
     seed: int = 0,
     progress: Callable[[int, int, float, float], None] | None = None,
     hops: int | None = None,
+    patience: int | None = None,
 ) -> DesignResult:
     """Eq. 9 for rotors on a regular solid (or two tetrahedra): the best of many local solutions.
 
-    ``starts`` local solutions from random designs, then ``hops`` basin hops:
-    a few angles of the best design so far are drawn afresh and the local
-    solution from there replaces the best one if it is better.
-    ``progress(run, runs, best_so_far, elapsed_s)`` is called after every run.
+    Local solutions from random designs -- exactly ``starts`` of them if given, otherwise until
+    ``patience`` starts in a row bring no improvement (default per set: DEFAULT_PATIENCE, at most
+    MAX_STARTS) -- then ``hops`` basin hops: a few angles of the best design so far are drawn
+    afresh and the local solution from there replaces the best one if it is better.
+    ``progress(run, runs, best_so_far, elapsed_s)`` is called after every run; ``runs`` is the
+    number of runs if nothing improves any more.
     """
     started = time.perf_counter()
     design = design_space(positions_name)
-    starts = DEFAULT_STARTS.get(positions_name, 20) if starts is None else int(starts)
+    patience = DEFAULT_PATIENCE.get(positions_name, 20) if patience is None else int(patience)
     hops = DEFAULT_HOPS.get(positions_name, 0) if hops is None else int(hops)
-    if starts < 1:
+    if starts is not None and int(starts) < 1:
         raise ValueError(f"starts = {starts} must be >= 1")
+    if patience < 1:
+        raise ValueError(f"patience = {patience} must be >= 1")
     if hops < 0:
         raise ValueError(f"hops = {hops} must be >= 0")
     rng = np.random.default_rng(seed)
     subsets = facet_subsets(design.rotor_count)
     basis = _equality_basis(design, rng)
     best_x, best_value, best_start = None, -np.inf, 0
-    values = []
-    runs = starts + hops
-    for run in range(runs):
-        if run < starts or best_x is None:
+    values: list[float] = []
+    last_gain = -1  # the last start that improved the best value by more than IMPROVEMENT
+
+    def starts_done(count: int) -> bool:
+        if starts is not None:
+            return count >= int(starts)
+        return count >= MAX_STARTS or count - 1 - last_gain >= patience
+
+    def start_budget(count: int) -> int:
+        """Random starts made if nothing improves from here on."""
+        if starts is not None:
+            return int(starts)
+        return max(count, min(MAX_STARTS, last_gain + 1 + patience))
+
+    start_count = 0
+    while not starts_done(start_count) or len(values) < start_count + hops:
+        random_start = not starts_done(start_count)
+        if random_start or best_x is None:
             x0 = design.random(rng)
         else:
             x0 = best_x.copy()
@@ -624,11 +660,20 @@ def optimize_configuration(
         x, value = _slp_maximin(design, basis, x0, subsets)
         if np.max(np.abs(_gram_residual(design, x)[0])) > 1e-9:
             value = -np.inf  # the run did not reach eq. 9's feasible set
+        run = len(values)
         values.append(float(value))
+        if random_start:
+            if value > best_value + IMPROVEMENT:
+                last_gain = run
+            start_count = run + 1
         if value > best_value + 1e-12:
             best_x, best_value, best_start = x, value, run
         if progress is not None:
-            progress(run + 1, runs, best_value, time.perf_counter() - started)
+            progress(run + 1, start_budget(start_count) + hops, best_value, time.perf_counter() - started)
+    runs = len(values)
+    if best_x is None:
+        raise ValueError(f"{positions_name}: none of the {runs} runs reached eq. 9's feasible set "
+                         f"(sigma_max = sigma_min); give more --starts or another --seed")
     positions, normals = design.positions_normals(best_x)
     b = design.wrench_map(best_x)
     return DesignResult(

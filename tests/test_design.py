@@ -172,9 +172,11 @@ def test_facet_gradients_match_finite_differences():
     assert np.max(np.abs(numeric - grad)) < 1e-6
 
 
+@pytest.mark.parametrize("seed", range(5))
 @pytest.mark.parametrize("name, r_max", [("octahedron", R_MAX_OCTAHEDRON), ("cube", R_MAX_CUBE)])
-def test_optimize_reproduces_fig3(name, r_max):
-    result = design.optimize_configuration(name, seed=0)
+def test_optimize_reproduces_fig3(name, r_max, seed):
+    # On its defaults (the patience rule), from any seed: not one start count that happened to work.
+    result = design.optimize_configuration(name, seed=seed)
     count = result.positions.shape[0]
     assert abs(result.r_max - r_max) < 0.005
     assert result.singular_value_residual < 1e-8  # eq. 9's constraint sigma_max = sigma_min
@@ -209,10 +211,12 @@ def test_convex_set_claim_holds_for_the_prototype(summary):
     assert summary.rotor_thrust_bound_N == pytest.approx(6.25 - 2 * 0.15)
 
 
-def test_two_tetrahedra_optimum_coincides_pairwise_with_perpendicular_disks():
+@pytest.mark.parametrize("seed", [0, 1])
+def test_two_tetrahedra_optimum_coincides_pairwise_with_perpendicular_disks(seed):
     # Fig. 3e: r_max 2.66, rotors pairwise on one tetrahedron, disks of a pair perpendicular,
-    # inradius about 15.1 % above the cube's.  Seed 1 reaches it at its second start.
-    result = design.optimize_configuration("two-tetrahedra", starts=2, seed=1)
+    # inradius about 15.1 % above the cube's.  On the defaults (about a quarter of the starts reach
+    # this basin; the patience rule stops short with a chance below 1e-3), from two seeds.
+    result = design.optimize_configuration("two-tetrahedra", seed=seed)
     assert abs(result.r_max - 2.66) < 0.005
     assert result.r_max / (4.0 / math.sqrt(3.0)) - 1.0 == pytest.approx(0.151, abs=0.005)
     assert result.singular_value_residual < 1e-8
@@ -222,3 +226,16 @@ def test_two_tetrahedra_optimum_coincides_pairwise_with_perpendicular_disks():
     assert np.max(distances[np.arange(4), partner]) < 1e-6
     dots = np.abs(np.sum(result.normals[:4] * result.normals[4:][partner], axis=1))
     assert np.max(dots) < 1e-6
+
+
+def test_random_starts_stop_after_patience_starts_without_improvement():
+    patience = 3
+    result = design.optimize_configuration("cube", seed=2, patience=patience)
+    values = np.array(result.run_values)
+    gains = [k for k in range(len(values)) if values[k] > max(values[:k], default=-np.inf) + design.IMPROVEMENT]
+    assert result.runs == gains[-1] + 1 + patience  # stopped exactly `patience` starts after the last gain
+    assert result.r_max == values[result.best_run] >= values.max() - 1e-12  # the best run is reported
+    exact = design.optimize_configuration("cube", seed=2, starts=4)
+    assert exact.runs == 4 and exact.run_values == result.run_values[:4]  # an explicit count is obeyed
+    with pytest.raises(ValueError, match="patience = 0 must be >= 1"):
+        design.optimize_configuration("cube", patience=0)
