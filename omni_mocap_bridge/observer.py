@@ -75,19 +75,13 @@ class ObserverParams:
 
 
 def load_observer_params(path: str | Path, node: str = "mocap_bridge") -> ObserverParams:
-    """The ``observer:`` section of a params file (``params/sim.yaml`` layout)."""
-    import yaml
+    """The ``observer:`` section of the node's section of a params file (``params/sim.yaml`` layout)."""
+    from omni_model.params_file import load_document, node_section
 
-    path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"params file {path} does not exist") from None
-    try:
-        section = document[node]["ros__parameters"]["observer"]
-    except (KeyError, TypeError):
-        raise ParameterError(f"{path}: no {node}.ros__parameters.observer section") from None
-    return from_mapping(ObserverParams, section or {}, f"{path}: observer: ")
+    params = node_section(load_document(path), node, path)
+    if "observer" not in params:
+        raise ParameterError(f"{path}: no {node}.ros__parameters.observer section")
+    return from_mapping(ObserverParams, params["observer"] or {}, f"{path}: observer: ")
 
 
 # -- float quaternion helpers (w, x, y, z), Hamilton product; numpy is slower at this size

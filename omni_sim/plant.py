@@ -171,17 +171,9 @@ def load_plant_params(path: str | Path, node: str = "plant") -> PlantParams:
 
 
 def _ros_parameters(path: str | Path, node: str) -> dict:
-    path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"params file {path} does not exist") from None
-    if not isinstance(document, dict) or node not in document:
-        raise ParameterError(f"{path}: no '{node}' node section")
-    params = (document[node] or {}).get("ros__parameters")
-    if not isinstance(params, dict):
-        raise ParameterError(f"{path}: '{node}' has no ros__parameters")
-    return params
+    from omni_model.params_file import load_document, node_section
+
+    return node_section(load_document(path), node, path)
 
 
 def _empty() -> np.ndarray:

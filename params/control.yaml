@@ -1,7 +1,8 @@
 # Controller parameters (seed 000 Table IV; seed 003 §V for the geometric law), --params-file layout.
-# One section per node; the keys are the fields of the core dataclasses (omni_position_ctrl.position,
+# One section per node, keyed /**/<node> so that it applies in any namespace (ros2 run -r __ns:=/omni);
+# the keys are the fields of the core dataclasses (omni_position_ctrl.position,
 # omni_attitude_ctrl.attitude, omni_allocator.rate/allocation/geometric), declared by the nodes.
-position_controller:
+/**/position_controller:
   ros__parameters:
     law: cascaded                      # -, cascaded (seed 000 eq. 56-60) | geometric (seed 003 eq. 8-9)
     tau_pos_s: 0.325                   # s, position control time constant tau_pos (Table IV)
@@ -18,13 +19,13 @@ position_controller:
       derivative_filter_s: 0.01        # s, low-pass on the finite-difference derivatives
       c1: 0.1                          # -, design constant of eq. 12
       c2: 0.05                         # -, design constant of eq. 21
-attitude_controller:
+/**/attitude_controller:
   ros__parameters:
     law: cascaded                      # -, cascaded (eq. 61-67) | geometric (the rate loop runs seed 003 eq. 10-11)
     tau_att_s: 0.39                    # s, attitude control time constant tau_att (Table IV)
     tau_att_i_s: 1.5                   # s, attitude control integral time constant tau_att,i (Table IV)
     integral_limit_rad_s: 0.5          # rad/s, largest rate the integral may contribute (anti-windup clamp)
-rate_loop:
+/**/rate_loop:
   ros__parameters:
     law: cascaded                      # -, cascaded (eq. 68) | geometric (seed 003 eq. 10-11)
     tau_omega_s: 0.044                 # s, angular velocity control time constant tau_omega (Table IV)
@@ -49,7 +50,7 @@ rate_loop:
       derivative_filter_s: 0.01        # s, low-pass on the finite-difference derivatives
       c1: 0.1                          # -, design constant of eq. 12
       c2: 0.05                         # -, design constant of eq. 21
-trajectory:
+/**/trajectory:
   ros__parameters:
     scenario: hover                    # -, hover | hover-attitudes | figure8 | flip-x | lee-circle
     seed: 0                            # -, seed of the random attitudes (hover-attitudes)

@@ -1,6 +1,7 @@
 # Simulated plant and sensors (omni_sim) and the pose observer (omni_mocap_bridge), --params-file layout.
 # Values are profile "paper" (seed 000 §VI); profile "ideal" is the same with efficacy 1 and no sensor noise.
-plant:
+# Sections are keyed /**/<node>: they apply to the node in any namespace (ros2 run ... -r __ns:=/omni).
+/**/plant:
   ros__parameters:
     plant:
       rotor_model: motor                 # -, motor (eq. 45-49 + eq. 80-83) | dcmd | td (seed 003 first-order models)
@@ -27,7 +28,7 @@ plant:
       noise_rad_s: 0.005                 # rad/s, white noise standard deviation per axis (assumed)
       bias_rad_s: [0.0, 0.0, 0.0]        # rad/s, constant bias per axis
       resolution_rad_s: 1.06e-3          # rad/s, quantisation (§III-C)
-mocap_bridge:
+/**/mocap_bridge:
   ros__parameters:
     observer:
       position_bandwidth_rad_s: 20.0     # rad/s, double pole of the position/velocity error dynamics
@@ -35,7 +36,7 @@ mocap_bridge:
       prediction_horizon_s: 0.039        # s, command send to effect (§VI-A: 39 ms closed-loop latency)
       stale_after_s: 0.1                 # s, no pose for longer than this: estimate stale
       propagation_step_s: 0.005          # s, largest model integration step
-rate_loop:
+/**/rate_loop:
   ros__parameters:
     command_delay_s: 0.039               # s, simulated link: a command acts this long after it was sent, the
                                          #    observer's horizon above (§VI-A: 39 ms); 0 on a real vehicle
