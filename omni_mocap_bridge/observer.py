@@ -76,7 +76,7 @@ class ObserverParams:
 
 def load_observer_params(path: str | Path, node: str = "mocap_bridge") -> ObserverParams:
     """The ``observer:`` section of the node's section of a params file (``params/sim.yaml`` layout)."""
-    from omni_model.params_file import load_document, node_section
+    from omni_model.params_yaml import load_document, node_section
 
     params = node_section(load_document(path), node, path)
     if "observer" not in params:

@@ -171,7 +171,7 @@ def load_plant_params(path: str | Path, node: str = "plant") -> PlantParams:
 
 
 def _ros_parameters(path: str | Path, node: str) -> dict:
-    from omni_model.params_file import load_document, node_section
+    from omni_model.params_yaml import load_document, node_section
 
     return node_section(load_document(path), node, path)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from omni_model.params_file import load_document, node_key_matches, node_section
+from omni_model.params_yaml import load_document, node_key_matches, node_section
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "params"
