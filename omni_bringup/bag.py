@@ -684,6 +684,36 @@ def iter_raw(bag: str | os.PathLike, topics: Iterable[str] | None = None) -> Ite
                 yield m
 
 
+def check_readable(bag: str | os.PathLike) -> Path:
+    """``bag`` if rosbags can open it as a rosbag2 bag, else ValueError naming the path and the reason.
+
+    What ``omni plot`` and ``omni replay`` call first, so that an empty directory, a garbage
+    file or a bag left unindexed by a killed recorder gets one line, not a reader traceback.
+    """
+    from rosbags.rosbag2 import Reader
+
+    path = Path(bag)
+    if not path.exists():
+        raise ValueError(f"bag {str(path)!r} does not exist")
+    if path.is_dir() and not (path / "metadata.yaml").is_file() and not any(path.glob("*.mcap")):
+        raise ValueError(f"{path} is not a bag: it has no metadata.yaml and no .mcap file")
+    for f in mcap_files(path) if path.is_dir() else [path]:
+        with open(f, "rb") as fh:
+            magic = fh.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            raise ValueError(f"{f} is not an MCAP file (it starts with {magic!r}, not {MCAP_MAGIC!r})")
+    try:
+        with Reader(path):
+            pass
+    except Exception as error:  # noqa: BLE001 -- whatever the reader says becomes the one line
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        hint = ""
+        if "end magic" in reason or "summary" in reason.lower() or "index" in reason.lower():
+            hint = f"; a bag left by a killed recorder is made readable with `omni record {path} --recover`"
+        raise ValueError(f"{path} is not a readable rosbag2 bag: {reason}{hint}") from None
+    return path
+
+
 def _is_reader_error(error: Exception) -> bool:
     try:
         from rosbags.rosbag2 import ReaderError

@@ -28,7 +28,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="omni", description="Control stack for omnidirectional multirotors.")
+    from omni_bringup.cli_args import OneLineParser
+
+    parser = OneLineParser(prog="omni", description="Control stack for omnidirectional multirotors.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         subparser = sub.add_parser(name, help=help_text, description=help_text)
@@ -63,8 +65,18 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except ValueError as error:
         # Cores raise ValueError with the bad value and its allowed range: show it plainly.
-        print(f"omni {args.command}: error: {error}", file=sys.stderr)
+        print(f"omni {args.command}: error: {_one_line(error)}", file=sys.stderr)
         return 2
+    except OSError as error:
+        # A file the user named that cannot be read or written: its name and the system's reason.
+        where = f": {error.filename}" if error.filename else ""
+        print(f"omni {args.command}: error: {error.strerror or error}{where}", file=sys.stderr)
+        return 2
+
+
+def _one_line(error: Exception) -> str:
+    text = " ".join(line.strip() for line in str(error).splitlines() if line.strip())
+    return text or type(error).__name__
 
 
 if __name__ == "__main__":

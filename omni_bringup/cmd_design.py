@@ -24,6 +24,8 @@ from omni_model import design
 from omni_model.geometry import simplified_wrench_map
 from omni_model.solids import SOLIDS
 
+from omni_bringup.cli_args import output_file
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="design_command", metavar="ANALYSIS", required=True)
@@ -36,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", default=None, help="vehicle params file, or the name of a shipped one (default: params/vehicle.yaml)")
     p.add_argument("--samples", type=int, default=1000,
                    help="thrust directions sampled before local refinement of the worst hover direction")
-    p.add_argument("--plot", default=None, metavar="FILE.png", help="write a Fig. 6 style plot of both sets")
+    p.add_argument("--plot", type=output_file, default=None, metavar="FILE.png", help="write a Fig. 6 style plot of both sets")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("optimize", help="solve eq. 9 for rotor positions on a regular solid (Fig. 3)")
@@ -49,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--hops", type=int, default=None,
                    help=f"basin hops from the best design after the starts (default per set: {design.DEFAULT_HOPS})")
     p.add_argument("--seed", type=int, default=0, help="random seed of the starts")
-    p.add_argument("--output", default=None, metavar="FILE.yaml",
+    p.add_argument("--output", type=output_file, default=None, metavar="FILE.yaml",
                    help="write the optimum as a geometry YAML (usable by --geometry and a vehicle's geometry:)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -74,6 +76,11 @@ def _rounded(array: np.ndarray, digits: int = 12) -> list:
 def _inradius(args: argparse.Namespace) -> dict[str, Any]:
     geometry = resolve_geometry(args.geometry, 1.0)
     b = simplified_wrench_map(geometry)
+    rank = int(np.linalg.matrix_rank(b))
+    if rank < 6:
+        # Eq. 5's inradius is 0 for every such design: say why instead of printing it.
+        raise ValueError(f"geometry {geometry.name}: its wrench map (eq. 4) has rank {rank} < 6, so the vehicle "
+                         f"cannot produce every force and torque (not fully actuated); the inradius is 0")
     normals, _ = design.zonotope_facets(b)
     count = geometry.rotor_count
     return {

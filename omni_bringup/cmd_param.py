@@ -14,6 +14,8 @@ import sys
 
 import yaml
 
+from omni_bringup.cli_args import parse_value
+
 ACTIONS = ("list", "get", "set", "dump")
 
 
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
             value = client.get(args.node, [args.name])[args.name]
             print(f"{args.name} = {value!r}")
         elif args.action == "set":
-            value = yaml.safe_load(args.value)
+            value = parse_value(args.value)
             ok, reason = client.set(args.node, args.name, value)
             if not ok:
                 print(f"refused: {args.name} = {value!r}: {reason or 'no reason given'}", file=sys.stderr)

@@ -16,10 +16,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from omni_bringup.report import report
 
-    bag = Path(args.bag)
-    if not bag.exists():
-        raise ValueError(f"bag {str(bag)!r} does not exist")
-    out = Path(args.out) if args.out else (bag.parent / "report.png")
+    from omni_bringup.bag import check_readable
+    from omni_bringup.cli_args import check_output_file
+
+    bag = check_readable(args.bag)
+    out = Path(check_output_file(args.out, "--out")) if args.out else (bag.parent / "report.png")
     metrics = report(bag, out)
     if args.json:
         print(json.dumps(metrics))

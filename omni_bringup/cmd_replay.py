@@ -378,9 +378,9 @@ def _guess_namespace(bag_topics: dict[str, str]) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    bag = Path(args.bag)
-    if not bag.exists():
-        raise ValueError(f"bag {str(bag)!r} does not exist")
+    from omni_bringup.bag import check_readable
+
+    bag = check_readable(args.bag)
     if args.rerun:
         result = rerun_node(bag, args.rerun, args.profile, args.params, args.set)
         if args.json:

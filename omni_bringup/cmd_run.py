@@ -11,6 +11,8 @@ import argparse
 import importlib
 import sys
 
+from omni_bringup.cli_args import check_ros_args
+
 
 def executables() -> dict[str, dict[str, str]]:
     """package -> {executable: "module:function"} of the installed console scripts (or the graph's table)."""
@@ -45,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     if args.executable not in exes:
         raise ValueError(f"package {args.package} has no executable {args.executable!r}; "
                          f"valid: {', '.join(sorted(exes))}")
+    check_ros_args(args.args)
     module_name, _, function = exes[args.executable].partition(":")
     module = importlib.import_module(module_name)
     sys.argv = [args.executable, *args.args]

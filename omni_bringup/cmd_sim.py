@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 
+from omni_bringup.cli_args import output_file, positive_seconds
 from omni_position_ctrl.trajectory import SCENARIOS
 
 LAW_CHOICES = ("cascaded", "geometric")
@@ -29,10 +30,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", default=None, help="ideal or paper (default: the scenario's; paper for "
                                                         "the octorotor scenarios, ideal for lee-circle)")
     parser.add_argument("--seed", type=int, default=0, help="noise and random-attitude seed")
-    parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--duration", type=positive_seconds, default=None,
+                        help="simulated seconds (default: the scenario's)")
     parser.add_argument("--count", type=int, default=None, help="hover-attitudes: number of attitudes (default 100)")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
-    parser.add_argument("--plot", default=None, metavar="OUT.png", help="write Fig. 15-17 style plots of the run")
+    parser.add_argument("--plot", type=output_file, default=None, metavar="OUT.png",
+                        help="write Fig. 15-17 style plots of the run")
 
 
 def _choice(value: str | None, valid: tuple[str, ...], what: str) -> str | None:
@@ -53,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
     if args.count is not None:
         if args.scenario != "hover-attitudes":
             raise ValueError("--count applies to hover-attitudes only")
+        if args.count < 1:
+            raise ValueError(f"--count {args.count}: at least one attitude")
         options["count"] = args.count
     config = SimConfig(scenario=args.scenario, law=law, rotor_compensation=compensation == "on", profile=profile,
                        seed=args.seed, duration_s=args.duration, trajectory_options=options)

@@ -460,7 +460,8 @@ def add_graph_arguments(parser: Any) -> None:
 
 def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
     """``NODE.PARAM=VALUE`` items -> {node: {param: value}} (values parsed as YAML)."""
-    import yaml
+    from omni_bringup.cli_args import parse_value
+    from omni_bringup.param_check import check_override
 
     out: dict[str, dict[str, Any]] = {}
     for item in items:
@@ -470,5 +471,9 @@ def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
             raise ValueError(f"-p {item!r}: expected NODE.PARAM=VALUE")
         if node not in topics.NODES:
             raise ValueError(f"-p {item!r}: unknown node {node!r}; valid: {', '.join(topics.NODES)}")
-        out.setdefault(node, {})[param] = yaml.safe_load(value)
+        try:
+            parsed = parse_value(value)
+        except ValueError as error:
+            raise ValueError(f"-p {item!r}: {error}") from None
+        out.setdefault(node, {})[param] = check_override(node, module_of(node), param, parsed)
     return out

@@ -240,6 +240,11 @@ def plot_report(data: dict[str, Any], metrics: dict[str, Any], out: str | Path, 
 def report(bag_path: str | Path, out: str | Path | None = None, title: str = "") -> dict[str, Any]:
     """Load a bag, compute the metrics and (if ``out``) write the figure; returns the metrics."""
     data = load_flight(bag_path)
+    if not any(key in data for key in ("t", "ref_t", "cmd_t", "wrench_t")):
+        # Nothing the report draws: refuse rather than write an empty figure.
+        raise ValueError(f"bag {bag_path} holds no flight: the report needs sim/ground_truth or state/odometry, "
+                         f"reference/setpoint, rotor/command or wrench/command; it has "
+                         f"{', '.join(sorted(data['topics'])) or 'no messages'}")
     metrics = flight_metrics(data)
     if out is not None:
         plot_report(data, metrics, out, title=title or Path(bag_path).name)

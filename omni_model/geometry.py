@@ -167,6 +167,9 @@ def geometry_from_yaml(path: str | Path, arm_length_m: float | None = None) -> R
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise ParameterError(f"geometry file {path} does not exist") from None
+    except yaml.YAMLError as error:
+        first = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ParameterError(f"geometry file {path} is not valid YAML: {first}") from None
     if not isinstance(data, dict) or "rotors" not in data:
         raise ParameterError(f"geometry file {path}: expected a mapping with a 'rotors' list")
     rotors = data["rotors"]
@@ -179,7 +182,16 @@ def geometry_from_yaml(path: str | Path, arm_length_m: float | None = None) -> R
             f"geometry file {path}: each rotor needs position_m [x, y, z], normal [x, y, z] and handedness +1/-1 ({error})"
         ) from None
     geometry = RotorGeometry(str(data.get("name", path.stem)), positions, normals, handedness)
-    return geometry.scaled(arm_length_m) if arm_length_m is not None else geometry
+    if arm_length_m is None:
+        return geometry
+    radii = np.linalg.norm(geometry.positions_m, axis=1)
+    if np.max(radii) - np.min(radii) > 1e-3 * np.max(radii):  # 0.2 mm on a 0.2 m arm
+        # The vehicle model has one arm length (Table II); scaling would move rotors silently.
+        raise ParameterError(
+            f"geometry file {path}: rotor arms differ ({np.min(radii):.6g} to {np.max(radii):.6g} m from the "
+            f"centre); the model scales every arm to one length (rotor.arm_length_m), so give positions at "
+            f"one distance from the centre")
+    return geometry.scaled(arm_length_m)
 
 
 def resolve_geometry(name_or_path: str, arm_length_m: float) -> RotorGeometry:

@@ -127,13 +127,44 @@ def from_mapping(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
     ]
     if missing:
         raise ParameterError(f"{where}missing parameter(s) {', '.join(missing)}")
-    kwargs = {}
-    for key, value in values.items():
-        kwargs[key] = tuple(value) if isinstance(value, list) else value
+    types = {f.name: str(f.type) for f in dataclasses.fields(cls)}
+    kwargs = {key: of_declared_kind(f"{where}{key}", value, types[key]) for key, value in values.items()}
     try:
         return cls(**kwargs)
     except ParameterError as error:
         raise ParameterError(f"{where}{error}") from None
+
+
+def of_declared_kind(name: str, value: Any, type_text: str) -> Any:
+    """``value`` as the field's declared kind (float, int, bool, str, tuple of floats), or ParameterError.
+
+    A YAML file can hold anything: ``mass_kg: heavy`` or ``f_max_N: [6.25, 7]`` must be refused here,
+    naming the key, not fail later inside a law with a TypeError.
+    """
+    def is_number(v: Any) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if type_text == "float":
+        if not is_number(value):
+            raise ParameterError(f"{name} = {value!r} is not a number")
+        return float(value)
+    if type_text == "int":
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r} is not an integer")
+        return value
+    if type_text == "bool":
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r} is not true or false")
+        return value
+    if type_text == "str":
+        if not isinstance(value, str):
+            raise ParameterError(f"{name} = {value!r} is not a string")
+        return value
+    if type_text.startswith("tuple[float"):
+        if not isinstance(value, (list, tuple)) or not all(is_number(v) for v in value):
+            raise ParameterError(f"{name} = {value!r} is not a list of numbers")
+        return tuple(float(v) for v in value)
+    return tuple(value) if isinstance(value, list) else value
 
 
 def as_flat_dict(instance: Any) -> dict[str, Any]:

@@ -56,6 +56,7 @@ from omni_sim.plant import PAPER_THRUST_EFFICACY, PAPER_TORQUE_EFFICACY, Plant, 
 from omni_sim.sensors import BufferedNormals
 
 LAWS = ("cascaded", "geometric")
+MAX_RECORD_BYTES = 4 * 2**30  # memory a run may take for its records (rate ticks, metric samples)
 
 
 @dataclass(frozen=True)
@@ -338,12 +339,21 @@ def run(config: SimConfig) -> SimResult:
     rotor_cmd = init.rotor_speed.copy()
 
     duration = float(config.duration_s if config.duration_s is not None else trajectory.duration_s)
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError(f"duration {duration} s: must be a finite number of seconds > 0")
     n_ticks = int(round(duration * base_hz))
     n_rate = n_ticks // div_rate + 1
     n_rec = n_ticks // div_rec + 1
     n = vehicle.rotor_count
     n_groups = len(init.bias)
     rate_cols = _segment.record_layout(n, n_groups)
+    # The run keeps its records in memory (every rate tick, the metric samples): refuse a run whose
+    # records would not fit before allocating them, naming the numbers.
+    record_bytes = 8 * (n_rate * rate_cols["width"][0] + n_rec * 24)
+    if record_bytes > MAX_RECORD_BYTES:
+        longest_s = duration * MAX_RECORD_BYTES / record_bytes
+        raise ValueError(f"duration {duration:g} s needs {record_bytes / 2**30:.1f} GiB of records; at most "
+                         f"{MAX_RECORD_BYTES / 2**30:.0f} GiB, i.e. about {longest_s:.0f} s of flight")
     rec = {"t": np.zeros(n_rec), "p": np.zeros((n_rec, 3)), "q": np.zeros((n_rec, 4)), "p_ref": np.zeros((n_rec, 3)),
            "q_ref": np.zeros((n_rec, 4)), "omega": np.zeros((n_rec, 3)), "q_err": np.zeros((n_rec, 4))}
     i_rate = i_rec = 0
