@@ -1,6 +1,6 @@
 """`omni sim <scenario>`: fly a scenario in the ROS-free cores and print its metrics.
 
-    omni sim figure8 [--law cascaded|geometric] [--rotor-compensation on|off]
+    omni sim figure8 [--law cascaded|geometric] [--rotor-compensation on|off] [--vehicle FILE]
                      [--profile ideal|paper] [--json] [--plot out.png] [--seed S]
 
 The loop is omni_sim.runner: the same controller, rate-loop and allocator classes the nodes
@@ -32,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="noise and random-attitude seed")
     parser.add_argument("--duration", type=positive_seconds, default=None,
                         help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--vehicle", default=None, metavar="FILE.yaml",
+                        help="vehicle params file (params/vehicle.yaml layout; default: the scenario's vehicle)")
     parser.add_argument("--count", type=int, default=None, help="hover-attitudes: number of attitudes (default 100)")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     parser.add_argument("--plot", type=output_file, default=None, metavar="OUT.png",
@@ -60,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--count {args.count}: at least one attitude")
         options["count"] = args.count
     config = SimConfig(scenario=args.scenario, law=law, rotor_compensation=compensation == "on", profile=profile,
-                       seed=args.seed, duration_s=args.duration, trajectory_options=options)
+                       seed=args.seed, duration_s=args.duration, trajectory_options=options,
+                       vehicle_file=args.vehicle)
     result = run_sim(config)
     for warning in result.warnings:
         print(f"omni sim: warning: {warning}", file=sys.stderr)

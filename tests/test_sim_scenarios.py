@@ -7,6 +7,7 @@ is measured with `omni bench sim` instead.
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -151,3 +152,22 @@ def test_omni_sim_command_refuses_an_unknown_scenario(capsys):
     assert cli.main(["sim", "figure9"]) == 2
     err = capsys.readouterr().err
     assert "figure9" in err and "figure8" in err and "lee-circle" in err
+
+
+def test_omni_sim_flies_a_vehicle_file_of_the_user(tmp_path, capsys):
+    # A heavier vehicle of the user's own (mass +20 %, renamed): the run flies it (the metrics name it)
+    # and the cascade still tracks the figure of eight.
+    import yaml
+
+    from omni_bringup import cli
+
+    document = yaml.safe_load((Path(__file__).resolve().parents[1] / "params" / "vehicle.yaml").read_text())
+    vehicle = document["/**"]["ros__parameters"]["vehicle"]
+    vehicle["name"] = "my_heavier_octorotor"
+    vehicle["body"]["mass_kg"] = 1.07
+    path = tmp_path / "my_vehicle.yaml"
+    path.write_text(yaml.safe_dump(document))
+    assert cli.main(["sim", "figure8", "--vehicle", str(path), "--profile", "ideal", "--duration", "6", "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["vehicle"] == "my_heavier_octorotor"
+    assert metrics["rmse_position_m"] < 0.02 and not metrics["diverged"]
