@@ -160,18 +160,19 @@ def flight_metrics(data: dict[str, Any]) -> dict[str, Any]:
     return result
 
 
-def _attitude_error_vectors(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Vector part of q^-1 (x) q_ref per row (eq. 61), sign chosen so that its scalar part is >= 0."""
-    from omni_model.rotation import quat_conjugate, quat_multiply
+def attitude_error_rotation_vectors(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotation vector (rad, body axes) of q^-1 (x) q_ref per row: the rotation from the flown to
+    the reference attitude (eq. 61's q_err as an angle times an axis, shortest way round)."""
+    from omni_model.rotation import quat_conjugate, quat_log, quat_multiply
 
-    out = np.array([quat_multiply(quat_conjugate(b), a) for a, b in zip(q_ref, q)]) if len(q) else np.zeros((0, 4))
-    if not len(out):
+    if not len(q):
         return np.zeros((0, 3))
-    return out[:, 1:] * np.where(out[:, :1] >= 0, 1.0, -1.0)
+    return np.array([quat_log(quat_multiply(quat_conjugate(b), a)) for a, b in zip(q_ref, q)])
 
 
 def plot_report(data: dict[str, Any], metrics: dict[str, Any], out: str | Path, title: str = "") -> Path:
-    """Five panels: position error, attitude error, rotor thrusts 1-4 / 5-8, wrench, biases."""
+    """Panels: position error, attitude error (rad), rotor thrusts 1-4 and 5-8 with the reversals
+    marked, force and torque commands, and one panel per null-space bias phi_k."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -179,7 +180,9 @@ def plot_report(data: dict[str, Any], metrics: dict[str, Any], out: str | Path, 
 
     from omni_sim.metrics import reversal_events
 
-    fig, axes = plt.subplots(6, 1, figsize=(10, 15), sharex=True)
+    groups = data["bias"].shape[1] if "bias" in data and data["bias"].size else 1
+    panels = 6 + groups
+    fig, axes = plt.subplots(panels, 1, figsize=(10, 2.1 * panels + 1), sharex=True)
     head = title or "recorded flight"
     if "rmse_position_m" in metrics:
         head += (f": RMSE {metrics['rmse_position_m']:.4f} m, {metrics['rmse_attitude_rad']:.4f} rad"
@@ -192,11 +195,11 @@ def plot_report(data: dict[str, Any], metrics: dict[str, Any], out: str | Path, 
         err = p_ref - data["p"][inside]
         for k, name in enumerate("xyz"):
             axes[0].plot(t, err[:, k], label=f"e_{name}")
-        q_err = _attitude_error_vectors(q_ref, data["q"][inside])
-        for k in range(3):
-            axes[1].plot(t, q_err[:, k], label=f"q_err,{k + 1}")
+        rotation = attitude_error_rotation_vectors(q_ref, data["q"][inside])
+        for k, name in enumerate("xyz"):
+            axes[1].plot(t, rotation[:, k], label=f"about body {name}")
     axes[0].set_ylabel("position error (m)")
-    axes[1].set_ylabel("attitude error (-)")
+    axes[1].set_ylabel("attitude error (rad)")
 
     if "thrust_cmd" in data:
         ct, thrust = data["cmd_t"], data["thrust_cmd"]
@@ -204,31 +207,34 @@ def plot_report(data: dict[str, Any], metrics: dict[str, Any], out: str | Path, 
         events = reversal_events(ct, data["speed_cmd"])
         halves = ((0, min(4, n)), (min(4, n), n))
         for ax, (lo, hi) in zip(axes[2:4], halves):
-            for i in range(lo, hi):
-                ax.plot(ct, thrust[:, i], lw=0.8, label=f"{i + 1}")
+            lines = [ax.plot(ct, thrust[:, i], lw=0.8, label=f"rotor {i + 1}")[0] for i in range(lo, hi)]
+            marked = False
             for time_s, rotor in events:
                 if lo <= rotor < hi:
-                    ax.axvline(time_s, color="0.6", ls=":", lw=0.8)
+                    colour = lines[rotor - lo].get_color()
+                    ax.axvline(time_s, color=colour, ls=":", lw=0.9,
+                               label=None if marked else "reversal (dotted, rotor's colour)")
+                    ax.annotate(f"{rotor + 1}", (time_s, 1.0), xycoords=("data", "axes fraction"), fontsize=6,
+                                color=colour, ha="center", va="bottom", annotation_clip=False)
+                    marked = True
             ax.set_ylabel(f"thrust cmd {lo + 1}-{hi} (N)")
     if "wrench" in data:
         wt, w = data["wrench_t"], data["wrench"]
         for k, name in enumerate("xyz"):
-            axes[4].plot(wt, w[:, k], label=f"f_{name} (N)")
-        ax2 = axes[4].twinx()
-        for k, name in enumerate("xyz"):
-            ax2.plot(wt, w[:, 3 + k], ls="--", label=f"t_{name} (N m)")
-        ax2.set_ylabel("torque cmd (N m)")
-        ax2.legend(loc="upper right", ncol=3, fontsize=7)
+            axes[4].plot(wt, w[:, k], label=f"f_{name}")
+            axes[5].plot(wt, w[:, 3 + k], label=f"tau_{name}")
     axes[4].set_ylabel("force cmd (N)")
-    if "bias" in data and data["bias"].size:
-        for k in range(data["bias"].shape[1]):
-            axes[5].plot(data["cmd_t"], data["bias"][:, k], label=f"phi_{k + 1}")
-    axes[5].set_ylabel("bias (N)")
-    axes[5].set_xlabel("time (s, header stamps)")
+    axes[5].set_ylabel("torque cmd (N m)")
+    for k in range(groups):
+        ax = axes[6 + k]
+        if "bias" in data and data["bias"].size:
+            ax.plot(data["cmd_t"], data["bias"][:, k], color=f"C{k}", label=f"phi_{k + 1}")
+        ax.set_ylabel(f"bias phi_{k + 1} (N)")
+    axes[-1].set_xlabel("time (s, header stamps)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="upper left", ncol=4, fontsize=7)
+            ax.legend(loc="upper left", ncol=5, fontsize=7)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

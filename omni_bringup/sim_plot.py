@@ -15,18 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
-
-def _attitude_error_vectors(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Vector part of q^-1 (x) q_ref per row, sign-normalised (q_err,0 >= 0)."""
-    w0, x0, y0, z0 = q[:, 0], -q[:, 1], -q[:, 2], -q[:, 3]
-    w1, x1, y1, z1 = q_ref[:, 0], q_ref[:, 1], q_ref[:, 2], q_ref[:, 3]
-    w = w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1
-    v = np.stack([w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
-                  w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
-                  w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1], axis=1)
-    return v * np.where(w >= 0.0, 1.0, -1.0)[:, None]
+from omni_bringup.report import attitude_error_rotation_vectors
 
 
 def plot_run(result, path: str | Path) -> Path:
@@ -53,10 +42,10 @@ def plot_run(result, path: str | Path) -> Path:
     axes[0].set_ylabel("position error (m)")
     axes[0].legend(loc="upper right", ncol=3)
 
-    q_err = _attitude_error_vectors(r["q_ref"], r["q"])
-    for k, name in enumerate(("q1", "q2", "q3")):
-        axes[1].plot(t, q_err[:, k], label=f"q_err,{name[-1]}")
-    axes[1].set_ylabel("attitude error (-)")
+    rotation = attitude_error_rotation_vectors(r["q_ref"], r["q"])
+    for k, name in enumerate("xyz"):
+        axes[1].plot(t, rotation[:, k], label=f"about body {name}")
+    axes[1].set_ylabel("attitude error (rad)")
     axes[1].legend(loc="upper right", ncol=3)
 
     thrust = r["rate_rotor_thrust_cmd"]
