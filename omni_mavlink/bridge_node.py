@@ -7,10 +7,14 @@ A thin wrapper of :class:`omni_mavlink.bridge.OffboardBridge` driven over a
   SET_ATTITUDE_TARGET with ``thrust_body``), ``mocap/pose`` or ``state/odometry`` (forwarded as ODOMETRY,
   decimated to ``mavlink.odometry_rate_hz``), ``reference/setpoint`` (attitude, px4 profile only);
 * out: ``fc/status`` (omni_msgs/FlightComputerStatus, 10 Hz), ``fc/imu``, ``fc/battery``, ``fc/esc``,
-  ``fc/status_text`` (omni_mavlink.topics_link).
+  ``fc/status_text`` (omni_mavlink.topics_link);
+* services (std_srvs/Trigger): ``~/offboard``, ``~/arm``, ``~/disarm``, ``~/land`` -- the operator's
+  requests (``omni fc ACTION``), answered with the flight computer's COMMAND_ACK or why it was not sent.
 
 Parameters: ``mavlink.*`` (BridgeParams; ``thrust_scale_N`` defaults to the vehicle's
-frames.default_thrust_scale), ``link.*`` (url, signing key file, pose source, connect timeout).  A bad
+frames.default_thrust_scale), ``link.*`` (url, signing key file, pose source, connect timeout, UDP
+radio bandwidth, address lock, ODOMETRY time).  A stream plan that cannot fit the link stops the node
+at start naming the numbers (omni_mavlink.budget).  A bad
 URL, port or key file stops the node at start with one line naming it (exit 2); a flight computer
 that does not answer is reported every ``link.connect_timeout_s`` (the node keeps trying, it never
 takes the graph down).  Wall time: the link is real time whatever the graph's clock; with
@@ -21,8 +25,11 @@ and every command pair is sent (what a lockstep ``fc_endpoint`` needs, docs/mavl
 from __future__ import annotations
 
 import math
+import queue
+import threading
 import time
 from collections import deque
+from typing import Any
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,13 +39,18 @@ from omni_bringup import convert
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
 from omni_mavlink import topics_link as T
-from omni_mavlink.bridge import PROFILES, BridgeParams
+from std_srvs.srv import Trigger
+
+from omni_mavlink import budget
+from omni_mavlink import protocol as P
+from omni_mavlink.bridge import ACTIONS, PROFILES, BridgeParams
 from omni_mavlink.bridge_io import BridgeIO
 from omni_mavlink.frames import default_thrust_scale
 from omni_mavlink.link import load_signing_key
 from omni_model.params import ParameterError, spec, validate
 
 POSE_SOURCES = ("mocap/pose", "state/odometry", "none")
+ODOMETRY_TIMES = ("timesync", "stamp")
 
 
 @dataclass(frozen=True)
@@ -51,10 +63,19 @@ class LinkNodeParams:
                                     0.1, 600.0, default=5.0)
     pair_window_s: float = spec("cmd/thrust and cmd/angular_velocity stamps closer than this form one command",
                                 "s", 0.0, 1.0, default=0.005)
+    bandwidth_Bps: float = spec("capacity of a UDP radio per direction (a serial link's is its baud / 10); 0 = not "
+                                "limited", "B/s", 0.0, 1e9, default=0.0)
+    lock_address: bool = spec("udpin: once the FC's HEARTBEAT is taken, drop frames from any other address", "",
+                              default=True)
+    odometry_time: str = spec("ODOMETRY.time_usec: timesync (the capture on the bridge's clock, which its TIMESYNC "
+                              "answers carry: the FC can align it) | stamp (the pose's stamp, e.g. sim time)", "",
+                              default="timesync")
 
     def __post_init__(self) -> None:
         if self.pose_source not in POSE_SOURCES:
             raise ParameterError(f"link.pose_source = {self.pose_source!r}; valid: {', '.join(POSE_SOURCES)}")
+        if self.odometry_time not in ODOMETRY_TIMES:
+            raise ParameterError(f"link.odometry_time = {self.odometry_time!r}; valid: {', '.join(ODOMETRY_TIMES)}")
         validate(self, "link.")
 
 
@@ -73,8 +94,11 @@ class MavlinkBridgeNode(Node):
         self.link_params = self.parameters.declare("link", LinkNodeParams, "link.", read_only=True)
         lp = self.link_params
         key = load_signing_key(lp.signing_key_file) if lp.signing_key_file else None
-        self.io = BridgeIO(lp.url, bridge_params, signing_key=key)
+        self.io = BridgeIO(lp.url, bridge_params, signing_key=key, bandwidth_Bps=lp.bandwidth_Bps,
+                           lock_address=lp.lock_address)
         self.bridge = self.io.bridge
+        self._rate_window: deque = deque()  # (t, bytes_sent) over the last second
+        self._operator = _OperatorServices(self.get_namespace(), self.get_name())
         self._thrusts: dict[float, np.ndarray] = {}  # stamp -> command, until its pair arrives
         self._omegas: dict[float, np.ndarray] = {}
         self._last_paired = -math.inf
@@ -105,9 +129,15 @@ class MavlinkBridgeNode(Node):
         self.pub_esc = self._pub("fc/esc")
         self.create_timer(0.005, self._on_timer)
         self.create_timer(0.1, self._on_status_timer)
+        target = (f"{bridge_params.target_system or 'first autopilot'}/{bridge_params.target_component or 'any'}")
         self.get_logger().info(f"mavlink bridge up: {self.io.link.url} ({bridge_params.profile}"
                                f"{', signed' if key else ''}), thrust scale {bridge_params.thrust_scale_N:.2f} N, "
-                               f"target {bridge_params.target_system}/{bridge_params.target_component}")
+                               f"target {target}, auto_offboard {bridge_params.auto_offboard}")
+        self.get_logger().info(budget.describe(self.bridge.plan))
+        for note in self.bridge.plan.notes:
+            self.get_logger().warning(note)
+
+
 
     def _pub(self, name: str):
         return self.create_publisher(_msg(T.topic(name).msg_type), name, T.qos(name))
@@ -146,18 +176,31 @@ class MavlinkBridgeNode(Node):
         self.bridge.set_rates_thrust(now, thrust, omega, stamp_s=t_stamp)
         self._poll(now)  # send at once: no sampling delay added to the loop's latency
 
+    def _capture_time(self, now: float, stamp: float) -> float:
+        """ODOMETRY.time_usec source: the capture on the bridge's clock (its TIMESYNC clock), or the stamp.
+
+        On the bridge's clock the capture is ``now - age``, the age read on the node's own clock; an age
+        outside [0, 1] s (a stamp on another clock: sim time with a wall-clock node) counts as 0.
+        """
+        if self.link_params.odometry_time == "stamp":
+            return stamp
+        age = self.get_clock().now().nanoseconds * 1e-9 - stamp
+        return now - (age if 0.0 <= age <= 1.0 else 0.0)
+
     def _on_pose(self, msg) -> None:
         decoded = convert.pose_from_msg(msg)
         if decoded is not None:
             stamp, p, q = decoded
-            self.bridge.set_pose(time.monotonic(), stamp, p, q)
+            now = time.monotonic()
+            self.bridge.set_pose(now, self._capture_time(now, stamp), p, q)
 
     def _on_odom(self, msg) -> None:
         decoded = convert.state_from_odometry(msg)
         if decoded is not None:
             stamp, state = decoded
-            self.bridge.set_pose(time.monotonic(), stamp, state.position_m, state.quaternion, state.velocity_m_s,
-                                 state.angular_velocity_rad_s)
+            now = time.monotonic()
+            self.bridge.set_pose(now, self._capture_time(now, stamp), state.position_m, state.quaternion,
+                                 state.velocity_m_s, state.angular_velocity_rad_s)
 
     def _on_reference(self, msg) -> None:
         # References arrive up to lookahead_s ahead of the clock: keep them by stamp and use the one
@@ -196,6 +239,7 @@ class MavlinkBridgeNode(Node):
             out = _msg(T.topic("fc/status_text").msg_type)()
             out.data = text
             self.pub_text.publish(out)
+        self._operator.serve(self.bridge)
 
     def _on_timer(self) -> None:
         now = time.monotonic()
@@ -209,7 +253,8 @@ class MavlinkBridgeNode(Node):
             if link.frames_rejected_signature:
                 cause = f"{link.frames_rejected_signature} frames rejected for their signature"
             p = self.bridge.params
-            self.get_logger().error(f"no HEARTBEAT from flight computer {p.target_system}/{p.target_component} at "
+            self.get_logger().error(f"no HEARTBEAT from flight computer {p.target_system or '?'}/"
+                                    f"{p.target_component or '?'} at "
                                     f"{link.url} for {now - max(self._started, fc.last_heartbeat_s):.0f} s ({cause})")
 
     def _on_status_timer(self) -> None:
@@ -226,6 +271,26 @@ class MavlinkBridgeNode(Node):
         status.frames_received = int(link.frames_received)
         status.frames_bad = int(link.frames_bad + link.frames_rejected_signature)
         status.last_status_text = fc.last_status_text
+        status.autopilot = P.autopilot_name(fc.autopilot) if fc.autopilot >= 0 else ""
+        status.bridge_state = self.bridge.state
+        status.bridge_reason = self.bridge.reason
+        status.engaged = bool(self.bridge.engaged)
+        status.setpoints_sent = int(self.bridge.counters["setpoints_sent"])
+        status.timesync_offset_s = float(fc.timesync_offset_s) if math.isfinite(fc.timesync_offset_s) else 0.0
+        status.timesync_rtt_s = float(fc.timesync_rtt_s) if math.isfinite(fc.timesync_rtt_s) else 0.0
+        plan = self.bridge.plan
+        status.link_capacity_bytes_per_s = float(plan.capacity_Bps)
+        status.link_planned_bytes_per_s = float(plan.uplink_Bps)
+        now = time.monotonic()
+        self._rate_window.append((now, link.bytes_sent))
+        while len(self._rate_window) > 2 and now - self._rate_window[0][0] > 1.0:
+            self._rate_window.popleft()
+        t_old, b_old = self._rate_window[0]
+        status.link_bytes_per_s = float((link.bytes_sent - b_old) / (now - t_old)) if now > t_old else 0.0
+        status.odometry_rate_hz = float(plan.odometry_rate_hz)
+        rejected = self.io.rejected()
+        status.rejected_reasons = list(rejected)
+        status.rejected_counts = [int(n) for n in rejected.values()]
         self.pub_status.publish(status)
         if fc.attitude is not None and fc.imu_gyro_rad_s is not None:
             key = (fc.imu_time_s, tuple(fc.attitude))
@@ -251,7 +316,80 @@ class MavlinkBridgeNode(Node):
             self.pub_esc.publish(esc)
 
     def close(self) -> None:
+        self._operator.close()
         self.io.close()
+
+
+class _OperatorServices:
+    """``<node>/offboard|arm|disarm|land`` (std_srvs/Trigger) on a node and executor of their own, in a thread.
+
+    A call blocks until the flight computer answered (or the request failed), seconds; served in the
+    bridge node's own single-threaded executor it would stop the command subscriptions meanwhile (and
+    with them the setpoint stream).  The bridge core is touched only by the node's thread: a call puts
+    its action in a queue, :meth:`serve` (the node's timer) hands it to the bridge and signals the call
+    when its answer is in.
+    """
+
+    def __init__(self, namespace: str, bridge_name: str) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._open: list[tuple[Any, threading.Event, dict]] = []
+        self.node = rclpy.create_node(f"{bridge_name}_operator", namespace=namespace)
+        prefix = f"{namespace.rstrip('/')}/{bridge_name}"
+        for action in ACTIONS:
+            self.node.create_service(Trigger, f"{prefix}/{action}", self._handler(action))
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name="operator-services", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except Exception:  # noqa: BLE001 -- context shut down under us: stop serving
+                return
+
+    def _handler(self, action: str):
+        def serve(_request, response):
+            done, answer = threading.Event(), {}
+            self._queue.put((action, done, answer))
+            # The bridge answers within request_timeout_s + the ACK retries; never hang a caller forever.
+            if not done.wait(120.0):
+                response.success, response.message = False, "the bridge did not answer within 120 s"
+            else:
+                response.success, response.message = answer["ok"], answer["message"]
+            return response
+
+        return serve
+
+    def serve(self, bridge) -> None:
+        """Node thread: new calls become bridge requests; finished ones are answered."""
+        while True:
+            try:
+                action, done, answer = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            self._open.append((bridge.request(time.monotonic(), action), done, answer))
+        still = []
+        for req, done, answer in self._open:
+            if req.done:
+                answer.update(ok=bool(req.ok), message=req.message)
+                done.set()
+            else:
+                still.append((req, done, answer))
+        self._open = still
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        try:
+            self.node.destroy_node()
+        except Exception:  # noqa: BLE001
+            pass
 
 
 def _msg(type_name: str):

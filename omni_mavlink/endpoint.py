@@ -128,6 +128,7 @@ class FlightComputer:
         self._last_cmd_t: float | None = None
         self._outbox: list[Any] = []
         self._next = {"hb": self.t0, "att": self.t0, "imu": self.t0, "bat": self.t0, "esc": self.t0}
+        self._rates: dict[str, float] = {}  # set by MAV_CMD_SET_MESSAGE_INTERVAL over the parameters' rates
         self.counters = {"setpoints": 0, "setpoints_ignored": 0, "commands": 0, "commands_refused": 0,
                          "failsafes": 0}
         self.events: list[tuple[float, str]] = []
@@ -190,6 +191,8 @@ class FlightComputer:
             result, text = self._set_mode_request(msg, t)
         elif cmd == P.MAV_CMD_COMPONENT_ARM_DISARM:
             result, text = self._arm_request(msg, t)
+        elif cmd == P.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result, text = self._interval_request(msg)
         else:
             result, text = P.MAV_RESULT_UNSUPPORTED, ""
         if result != P.MAV_RESULT_ACCEPTED:
@@ -220,6 +223,23 @@ class FlightComputer:
             self._start_failsafe(t, None, DESCEND, "AUTO.LAND requested")
             return P.MAV_RESULT_ACCEPTED, "mode AUTO.LAND"
         return P.MAV_RESULT_DENIED, f"mode {P.px4_mode_name(P.px4_custom_mode(main, int(msg.param3)))} refused"
+
+    def _interval_request(self, msg: Any) -> tuple[int, str]:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: param1 message id, param2 interval us (-1 stop, 0 default)."""
+        key = _INTERVAL_KEYS.get(int(round(msg.param1)))
+        interval = float(msg.param2)
+        if key is None or not math.isfinite(interval):
+            return P.MAV_RESULT_UNSUPPORTED, ""
+        if interval < 0:
+            self._rates[key] = 0.0
+        elif interval == 0:
+            self._rates.pop(key, None)
+        else:
+            self._rates[key] = 1e6 / interval
+        return P.MAV_RESULT_ACCEPTED, ""
+
+    def _rate(self, key: str, default_hz: float) -> float:
+        return self._rates.get(key, default_hz)
 
     def _arm_request(self, msg: Any, t: float) -> tuple[int, str]:
         if msg.param1 >= 0.5:
@@ -334,22 +354,22 @@ class FlightComputer:
         boot_ms = int(max(0.0, t - self.t0) * 1000.0) & 0xFFFFFFFF
         if due("hb", t, p.heartbeat_rate_hz):
             out.append(self.heartbeat())
-        if state is not None and due("att", t, p.attitude_rate_hz):
+        if state is not None and due("att", t, self._rate("att", p.attitude_rate_hz)):
             q = frames.quat_enu_flu_to_ned_frd(state.quaternion)
             w = frames.flu_to_frd(state.angular_velocity_rad_s)
             out.append(self.mod.MAVLink_attitude_quaternion_message(
                 boot_ms, *[float(x) for x in q], *[float(x) for x in w], [0.0, 0.0, 0.0, 0.0]))
-        if accel_body_m_s2 is not None and due("imu", t, p.imu_rate_hz):
+        if accel_body_m_s2 is not None and due("imu", t, self._rate("imu", p.imu_rate_hz)):
             a = frames.flu_to_frd(accel_body_m_s2)
             g = frames.flu_to_frd(gyro_body_rad_s if gyro_body_rad_s is not None else np.zeros(3))
             out.append(self.mod.MAVLink_highres_imu_message(
                 int(max(0.0, t - self.t0) * 1e6), *[float(x) for x in a], *[float(x) for x in g],
                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0b111111 | (1 << 12), 0))
-        if math.isfinite(battery_voltage_V) and due("bat", t, p.battery_rate_hz):
+        if math.isfinite(battery_voltage_V) and due("bat", t, self._rate("bat", p.battery_rate_hz)):
             mv = int(min(max(battery_voltage_V * 1000.0, 0), 65534))
             out.append(self.mod.MAVLink_battery_status_message(
                 0, 0, 0, 32767, [mv] + [0xFFFF] * 9, -1, -1, -1, -1, 0, 0, [0, 0, 0, 0], 0, 0))
-        if rotor_speed_rad_s is not None and due("esc", t, p.esc_rate_hz):
+        if rotor_speed_rad_s is not None and due("esc", t, self._rate("esc", p.esc_rate_hz)):
             rpm = [int(round(w * 60.0 / (2.0 * math.pi))) for w in rotor_speed_rad_s]
             us = int(max(0.0, t - self.t0) * 1e6)
             for start in range(0, len(rpm), 4):
@@ -364,6 +384,11 @@ class FlightComputer:
         nxt = self._next[key] + 1.0 / rate_hz
         self._next[key] = nxt if nxt > t else t + 1.0 / rate_hz
         return True
+
+
+# MAV_CMD_SET_MESSAGE_INTERVAL message ids -> telemetry stream.
+_INTERVAL_KEYS = {P.MSG_ID_ATTITUDE_QUATERNION: "att", P.MSG_ID_HIGHRES_IMU: "imu", P.MSG_ID_BATTERY_STATUS: "bat",
+                  P.MSG_ID_ESC_STATUS: "esc"}
 
 
 def specific_force_body(state_prev: RigidBodyState | None, state: RigidBodyState, dt: float,

@@ -70,6 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="lockstep: comma-separated nodes that must read sim/ground_truth before the start")
     parser.add_argument("--start-settle", type=float, default=0.5,
                         help="lockstep: wall s to wait after everything is connected (discovery settles)")
+    parser.add_argument("--max-rtf", type=float, default=0.0,
+                        help="lockstep: simulation time runs at most this many times the wall clock once armed "
+                             "(a radio's bytes are per wall second); 0 = as fast as the graph answers")
     parser.add_argument("--rate-factor", type=float, default=1.0,
                         help="vehicle (sim) seconds per wall second; < 1 slows the whole flight down on a busy "
                              "machine (scale the link emulator's latency by 1/factor to keep it in sim time)")
@@ -416,8 +419,9 @@ def _run_lockstep(args, link, fc, sim, ros, vehicle, stop, lock_params: Lockstep
         if args.duration and time.monotonic() - wall0 > args.duration:
             break
         dispatch(t)
-        if not fc.armed:
-            ahead = t - (time.monotonic() - wall0)
+        rtf_cap = 1.0 if not fc.armed else args.max_rtf
+        if rtf_cap > 0:
+            ahead = t / rtf_cap - (time.monotonic() - wall0)
             if ahead > 0:
                 link.wait(ahead)
                 dispatch(t)

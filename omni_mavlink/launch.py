@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 OFFBOARD_NODES = ("mocap_bridge", "trajectory", "position_controller", "attitude_controller")
+BRIDGE_NODE = "mavlink_bridge"
 MONITOR_NODE = "link_flight_monitor"  # scores sim/ground_truth; a lockstep fc_endpoint waits for it
 RECORDER_NODE = "omni_recorder"  # omni_bringup.recorder's node name (--record DIR)
 # What a link-mode flight records (--record): the offboard graph's topics, the FC's telemetry, the truth.
@@ -144,7 +145,7 @@ def graph_options(args: Any) -> dict[str, Any]:
             "overrides": overrides}
 
 
-def overrides_params_file(overrides: dict[str, dict[str, Any]], scenario: str) -> str:
+def overrides_params_file(overrides: dict[str, dict[str, Any]], scenario: str | None) -> str:
     """The link-mode values as a params file with ``/**/<node>`` sections (kept for callers; :func:`run`
     passes the overrides to :class:`omni_bringup.graph.Graph`, whose per-node file is loaded last).
 
@@ -165,7 +166,8 @@ def overrides_params_file(overrides: dict[str, dict[str, Any]], scenario: str) -
         return out
 
     values = {node: dict(v) for node, v in overrides.items()}
-    values.setdefault("trajectory", {})["scenario"] = scenario
+    if scenario is not None:
+        values.setdefault("trajectory", {})["scenario"] = scenario
     doc = {f"/**/{node}": {"ros__parameters": nest(v)} for node, v in values.items()}
     path = Path(tempfile.mkdtemp(prefix="omni-link-")) / "link_overrides.yaml"
     path.write_text("# omni_mavlink.launch: link-mode parameters\n" + yaml.safe_dump(doc, sort_keys=False))
@@ -198,6 +200,10 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
             # observer's horizon is the same value); the monitor must read the ground truth from t = 0.
             readers = [MONITOR_NODE] + ([RECORDER_NODE] if getattr(args, "record", None) else [])
             fc += ["--lockstep", "--command-delay", repr(_latency(args)), "--wait-for-nodes", ",".join(readers)]
+            if args.link_baud:
+                # A radio carries its bytes per wall second: a lockstep flight faster than real time
+                # would stream more per second than the vehicle ever asks of it.
+                fc += ["--max-rtf", "1.0"]
         out.append(LinkProcess("fc_endpoint", fc))
         emu_latency = 0.0 if lock else _latency(args) / factor
         emu = [py, "-m", "omni_mavlink.link_emulator", "--b", f"udpout:127.0.0.1:{fc_port}",
@@ -232,14 +238,34 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
             # counts its 0.5 s of streaming in sim time) is asked again after 1 s instead of 5.
             bridge_params += ["-p", "mavlink.setpoint_time:=stamp", "-p", "mavlink.heartbeat_timeout_s:=30.0",
                               "-p", "mavlink.input_timeout_s:=5.0", "-p", "mavlink.refusal_retry_s:=1.0"]
-        if args.link_baud and args.link_baud < 200_000:
-            # A radio: keep the uplink inside its budget (setpoints only; our FC needs no odometry).
-            bridge_params += ["-p", "mavlink.odometry_rate_hz:=0.0"]
+        if args.link_baud and args.link_transport != "serial":
+            # A radio behind UDP: the bridge plans its streams for the emulator's baud rate (a serial
+            # URL carries its own).
+            bridge_params += ["-p", f"link.bandwidth_Bps:={float(args.link_baud) / 10.0!r}"]
+        # Simulation: the operator's intent (OFFBOARD + ARM once) is given at start; the sim FC ignores
+        # ODOMETRY's time, the pose stamps are its sim time.
+        bridge_params += ["-p", "mavlink.auto_offboard:=true", "-p", "link.odometry_time:=stamp"]
     argv = [py, "-m", "omni_mavlink.bridge_node", "--ros-args", "-r", f"__ns:={ns}", "-p", f"link.url:={url}",
             *bridge_params]
     if not args.fc_url:
         argv += ["-p", "use_sim_time:=false"]
+    argv += _bridge_params_files(args)
     out.append(LinkProcess("mavlink_bridge", argv))
+    return out
+
+
+def _bridge_params_files(args: Any) -> list[str]:
+    """``--params-file`` arguments of the bridge: the graph's files (``--params``, else the shipped ones),
+    then the ``-p mavlink_bridge.X=V`` values in a ``/**/mavlink_bridge`` section (a later file's node
+    section wins over the files' and over the bare ``-p`` above)."""
+    from omni_bringup.graph import default_params_files, parse_sets
+
+    out: list[str] = []
+    for f in list(getattr(args, "params", None) or default_params_files()):
+        out += ["--params-file", str(f)]
+    values = parse_sets(list(getattr(args, "set", None) or [])).get(BRIDGE_NODE)
+    if values:
+        out += ["--params-file", overrides_params_file({BRIDGE_NODE: values}, None)]
     return out
 
 
@@ -312,9 +338,11 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
         parse_url(args.fc_url)  # a LinkError (ValueError) naming the URL and the valid forms
     opts = graph_options(args)
     for node, values in parse_sets(list(getattr(args, "set", None) or [])).items():  # omni launch -p NODE.K=V
+        if node == BRIDGE_NODE:
+            continue  # a LinkProcess: processes() gives it its own params file
         if node not in OFFBOARD_NODES:
             raise ValueError(f"-p {node}.{next(iter(values))}: node {node!r} does not run in link mode; "
-                             f"offboard nodes: {', '.join(OFFBOARD_NODES)}")
+                             f"nodes: {', '.join(OFFBOARD_NODES + (BRIDGE_NODE,))}")
         opts["overrides"].setdefault(node, {}).update(values)
     lock = lockstep(args)
     link_procs = processes(args)
@@ -382,6 +410,7 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
                 summary["fc_status"] = json.loads(last)["status"] if last else None
             except (ValueError, KeyError):
                 summary["fc_status"] = None
+            summary.update(_link_summary(args, sup.lines.get("link_emulator", []), summary["fc_status"]))
             if output is not None:
                 for h in monitor.history[:-1]:
                     print(f"[omni] link flight so far: t {h.get('t_max_s', 0):.1f} s, error "
@@ -390,6 +419,40 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
                 print(f"[omni] link flight: {summary}", file=output)
             run.last_summary = summary  # type: ignore[attr-defined]
     return code
+
+
+def _link_summary(args: Any, emulator_lines: list[str], fc_status: dict | None) -> dict:
+    """What the radio carried (link_emulator's windows) against its capacity, and the setpoints lost.
+
+    ``link_bytes_per_s``: the busier direction's peak over the emulator's 2 s windows (the radio's
+    load at its worst); ``setpoints_lost``: lockstep -- offboard ticks whose SET_ATTITUDE_TARGET never
+    reached the FC; wall clock -- uplink frames the radio dropped (lost or queue overflow, any message:
+    an upper bound).
+    """
+    import json
+
+    last = None
+    for line in reversed(emulator_lines):
+        if line.startswith("{") and '"a_to_b"' in line:
+            try:
+                last = json.loads(line)
+                break
+            except ValueError:
+                continue
+    out: dict[str, Any] = {"link_capacity_bytes_per_s": float(args.link_baud) / 10.0 if args.link_baud else None}
+    if last is not None:
+        up, down = last["a_to_b"], last["b_to_a"]
+        out.update(link_bytes_per_s=max(up["peak_bytes_per_s"], down["peak_bytes_per_s"]),
+                   link_uplink_peak_bytes_per_s=up["peak_bytes_per_s"],
+                   link_downlink_peak_bytes_per_s=down["peak_bytes_per_s"],
+                   link_uplink_mean_bytes_per_s=up["mean_bytes_per_s"],
+                   link_downlink_mean_bytes_per_s=down["mean_bytes_per_s"],
+                   link_frames_dropped={"uplink": up["lost"] + up["overflow"], "downlink": down["lost"] + down["overflow"]})
+    if fc_status and "lost_setpoints" in fc_status:
+        out["setpoints_lost"] = fc_status["lost_setpoints"]
+    elif last is not None:
+        out["setpoints_lost"] = last["a_to_b"]["lost"] + last["a_to_b"]["overflow"]
+    return out
 
 
 def _start_recorder(bag: str, graph: Any, scenario: str, lock: bool, real_vehicle: bool) -> subprocess.Popen:

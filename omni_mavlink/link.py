@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import hmac
 import os
 import select
 import socket
@@ -111,8 +112,14 @@ def load_signing_key(path: str | os.PathLike) -> bytes:
     return hashlib.sha256(text).digest()
 
 
-def setup_signing(mav: Any, key: bytes, link_id: int = 0, sign_outgoing: bool = True) -> None:
-    """Enable MAVLink 2 signing on a protocol object: sign what we send, reject every unsigned frame."""
+def setup_signing(mav: Any, key: bytes, link_id: int = 0, sign_outgoing: bool = True,
+                  rejects: dict[str, int] | None = None) -> None:
+    """Enable MAVLink 2 signing on a protocol object: sign what we send, reject every unsigned frame.
+
+    The incoming check is :func:`verify_signature` (the signature first, then the timestamp), not
+    pymavlink's own, which stores a frame's timestamp before it knows the frame is genuine.
+    ``rejects`` (reason -> count) receives why each frame was refused.
+    """
     if len(key) != 32:
         raise LinkError(f"signing key must be 32 bytes, got {len(key)}")
     mav.signing.secret_key = bytes(key)
@@ -121,6 +128,42 @@ def setup_signing(mav: Any, key: bytes, link_id: int = 0, sign_outgoing: bool = 
     # The timestamp must only grow; start from wall time as the spec asks.
     mav.signing.timestamp = max(mav.signing.timestamp, int((time.time() - _SIGNING_EPOCH_S) * 1e5))
     mav.signing.allow_unsigned_callback = None  # no unsigned frame is accepted, not even HEARTBEAT
+    counts = rejects if rejects is not None else {}
+    # decode() calls self.check_signature(msgbuf, srcSystem, srcComponent): the instance attribute wins.
+    mav.check_signature = lambda msgbuf, src_sys, src_comp: verify_signature(
+        mav.signing, msgbuf, src_sys, src_comp, counts)
+
+
+def verify_signature(signing: Any, msgbuf: bytes, src_system: int, src_component: int,
+                     rejects: dict[str, int] | None = None) -> bool:
+    """MAVLink 2 signature check in the order the MAVLink C library uses: nothing is stored unless genuine.
+
+    Frame tail: link_id (1 byte), timestamp (6 bytes, 10 us units since 2015-01-01), signature (6
+    bytes) = the first 6 bytes of SHA-256(key + the frame up to and including the timestamp).  Then,
+    per stream (link_id, system, component): the timestamp must grow; a new stream may be at most one
+    minute behind our own timestamp.  Only a frame passing both moves the stream's timestamp and ours
+    (``signing.timestamp`` = max of the two, what we sign with next).
+    """
+    counts = rejects if rejects is not None else {}
+    data = bytes(msgbuf)
+    digest = hashlib.sha256(signing.secret_key + data[:-6]).digest()[:6]
+    if not hmac.compare_digest(digest, data[-6:]):
+        counts["bad_signature"] = counts.get("bad_signature", 0) + 1
+        return False
+    link_id = data[-13]
+    timestamp = int.from_bytes(data[-12:-6], "little")
+    stream = (link_id, src_system, src_component)
+    last = signing.stream_timestamps.get(stream)
+    if last is not None:
+        if timestamp <= last:
+            counts["replayed_timestamp"] = counts.get("replayed_timestamp", 0) + 1
+            return False
+    elif timestamp + 60 * 100_000 < signing.timestamp:
+        counts["stale_new_stream"] = counts.get("stale_new_stream", 0) + 1
+        return False
+    signing.stream_timestamps[stream] = timestamp
+    signing.timestamp = max(signing.timestamp, timestamp)
+    return True
 
 
 class Link:
@@ -142,13 +185,19 @@ class Link:
         self.url = self.address.url
         self.mav = dialect.new_mavlink(int(system_id), int(component_id))
         self.module = dialect.load()
+        self.signature_rejects: dict[str, int] = {}  # bad_signature | replayed_timestamp | stale_new_stream
+        self.signed = signing_key is not None
         if signing_key is not None:
-            setup_signing(self.mav, signing_key, link_id)
+            setup_signing(self.mav, signing_key, link_id, rejects=self.signature_rejects)
         self.frames_received = 0
         self.frames_bad = 0
         self.frames_unknown = 0
         self.frames_rejected_signature = 0
+        self.frames_foreign_address = 0  # udpin: frames from an address other than the locked peer
         self.frames_sent = 0
+        self.bytes_sent = 0
+        self.bytes_received = 0
+        self.locked_peer: tuple | None = None
         self.last_error = ""
         self._sock: socket.socket | None = None
         self._serial: Any = None
@@ -235,7 +284,21 @@ class Link:
             self.last_error = self._describe(error)
             return False
         self.frames_sent += 1
+        self.bytes_sent += len(data)
         return True
+
+    @property
+    def capacity_Bps(self) -> float:
+        """What a serial link carries per direction (8N1: baud / 10 bytes/s); 0 for UDP (unknown here)."""
+        return self.address.baud / 10.0 if self.address.kind == "serial" else 0.0
+
+    def lock_peer(self, source: tuple | None) -> None:
+        """udpin: answer only ``source`` and drop frames from any other address (None: unlock)."""
+        if self.address.kind != "udpin":
+            return
+        self.locked_peer = source
+        if source is not None:
+            self._peer = source
 
     def _describe(self, error: OSError) -> str:
         if error.errno == errno.ECONNREFUSED:
@@ -285,13 +348,31 @@ class Link:
         self.wait(timeout_s)
         out = []
         for chunk, source in self._read_chunks():
+            self.bytes_received += len(chunk)
+            if self.locked_peer is not None and source is not None and source != self.locked_peer:
+                # Locked to the flight computer's address: another sender cannot reach the bridge or
+                # move the reply address, signed or not.
+                self.frames_foreign_address += 1
+                continue
             good = self.decode(chunk)
             # On udpin only a sender of valid (and, when signing, correctly signed) frames becomes the
             # reply address: garbage or unsigned injections cannot hijack the link.
             if good and self.address.kind == "udpin":
                 self._peer = source
+            for msg in good:
+                msg._omni_source = source
             out.extend(good)
         return out
+
+    def rejected_by_reason(self) -> dict[str, int]:
+        """Frames the link dropped, by reason (the bridge adds its own)."""
+        out = {"bad_frame": self.frames_bad, "unknown_message": self.frames_unknown,
+               "foreign_address": self.frames_foreign_address}
+        out.update(self.signature_rejects)
+        unsigned = self.frames_rejected_signature - sum(self.signature_rejects.values())
+        if unsigned > 0:
+            out["unsigned"] = unsigned
+        return {k: v for k, v in out.items() if v}
 
     def decode(self, data: bytes) -> list[Any]:
         """Feed raw bytes to the parser; return good messages, count bad and unknown frames."""

@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("now", True))
     signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("now", True))
     t0 = time.monotonic()
-    next_report = t0 + 5.0
+    next_report = t0 + REPORT_S
+    windows = _Windows(a_to_b, b_to_a, t0)
     print(json.dumps({"event": f"relaying {a.url} <-> {b.url}", "a_port": a.local_port, "b_port": b.local_port}),
           flush=True)
     try:
@@ -75,12 +76,41 @@ def run(args: argparse.Namespace) -> int:
             for chunk in b_to_a.pop(now):
                 a.send_bytes(chunk)
             if now >= next_report:
-                next_report = now + 5.0
-                print(json.dumps({"a_to_b": _counters(a_to_b), "b_to_a": _counters(b_to_a)}), flush=True)
+                next_report = now + REPORT_S
+                windows.report(now)
     finally:
+        windows.report(time.monotonic(), final=True)
         a.close()
         b.close()
     return 0
+
+
+REPORT_S = 2.0  # status line period; bytes_per_s is measured over each such window
+
+
+class _Windows:
+    """Status lines: counters per direction and the bytes/s of the last window (and the peak so far)."""
+
+    def __init__(self, a_to_b: LinkModel, b_to_a: LinkModel, t0: float) -> None:
+        self.models = {"a_to_b": a_to_b, "b_to_a": b_to_a}
+        self.last = {k: (t0, 0) for k in self.models}
+        self.peak = {k: 0.0 for k in self.models}
+        self.t0 = t0
+
+    def report(self, now: float, final: bool = False) -> None:
+        line: dict = {}
+        for key, m in self.models.items():
+            t_prev, b_prev = self.last[key]
+            rate = (m.bytes_in - b_prev) / (now - t_prev) if now - t_prev >= 0.5 * REPORT_S else None
+            if rate is not None:
+                self.peak[key] = max(self.peak[key], rate)
+                self.last[key] = (now, m.bytes_in)
+            line[key] = dict(_counters(m), bytes_per_s=None if rate is None else round(rate, 1),
+                             peak_bytes_per_s=round(self.peak[key], 1),
+                             mean_bytes_per_s=round(m.bytes_in / max(1e-9, now - self.t0), 1))
+        if final:
+            line["final"] = True
+        print(json.dumps(line), flush=True)
 
 
 def _counters(m: LinkModel) -> dict:

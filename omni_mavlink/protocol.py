@@ -9,8 +9,14 @@ MAV_TYPE_HEXAROTOR = 13
 MAV_TYPE_OCTOROTOR = 14
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_GENERIC = 0
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_INVALID = 8
 MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_NAMES = {0: "MAV_AUTOPILOT_GENERIC", 3: "MAV_AUTOPILOT_ARDUPILOTMEGA", 8: "MAV_AUTOPILOT_INVALID",
+                       12: "MAV_AUTOPILOT_PX4"}
+# HEARTBEAT.type values ArduPilot runs ArduCopter on (MAV_TYPE: quad, coaxial, heli, hexa, octo, tri, dodeca,
+# decarotor).
+ARDUCOPTER_TYPES = frozenset({2, 3, 4, 13, 14, 15, 29, 35})
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_STATE_STANDBY = 3
@@ -23,6 +29,12 @@ MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+# Message ids the bridge asks the FC to stream (MAV_CMD_SET_MESSAGE_INTERVAL param1).
+MSG_ID_HEARTBEAT = 0
+MSG_ID_ATTITUDE_QUATERNION = 31
+MSG_ID_HIGHRES_IMU = 105
+MSG_ID_BATTERY_STATUS = 147
+MSG_ID_ESC_STATUS = 291
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_DENIED = 2
@@ -51,6 +63,7 @@ TYPEMASK_ATTITUDE_IGNORE = 128
 # ODOMETRY
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_FRD = 12
+MAV_FRAME_LOCAL_FRD = 20
 MAV_ESTIMATOR_TYPE_VISION = 2
 
 # PX4 custom_mode: main mode in bits 16-23, sub mode in bits 24-31 (px4_custom_mode.h).
@@ -80,3 +93,21 @@ def px4_mode_name(custom_mode: int) -> str:
 
 def px4_main_mode(custom_mode: int) -> int:
     return (int(custom_mode) >> 16) & 0xFF
+
+
+# ArduCopter custom_mode numbers (ArduCopter mode.h): not PX4's -- 4 is GUIDED here, 6 is RTL.
+ARDUCOPTER_GUIDED = 4
+ARDUCOPTER_LAND = 9
+ARDUCOPTER_MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+                         7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
+                         16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
+                         21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
+                         26: "AUTOROTATE", 27: "AUTO_RTL"}
+
+
+def arducopter_mode_name(custom_mode: int) -> str:
+    return ARDUCOPTER_MODE_NAMES.get(int(custom_mode), f"MODE{int(custom_mode)}")
+
+
+def autopilot_name(autopilot: int) -> str:
+    return MAV_AUTOPILOT_NAMES.get(int(autopilot), f"MAV_AUTOPILOT {int(autopilot)}")

@@ -75,7 +75,7 @@ def run_link_flight(config: Any = None, link: LinkModelParams | None = None, dow
     rng = np.random.default_rng(config.seed)
     mod = dialect.load()
     scale = default_thrust_scale(vehicle)
-    bp = BridgeParams(thrust_scale_N=scale, **(bridge or {}))
+    bp = BridgeParams(thrust_scale_N=scale, **{"auto_offboard": True, **(bridge or {})})  # simulation: start-up intent
     ep = EndpointParams(thrust_scale_N=scale, **(endpoint or {}))
     link_latency = profile.latency_s - profile.mocap_delay_s
     up = LinkModel(link or LinkModelParams(latency_s=link_latency, seed=config.seed))

@@ -7,7 +7,7 @@ import pytest
 
 from omni_mavlink import dialect, frames
 from omni_mavlink import protocol as P
-from omni_mavlink.bridge import ACTIVE, LINK_LOST, REFUSED, STREAMING, BridgeParams, OffboardBridge
+from omni_mavlink.bridge import ACTIVE, RELEASED, LINK_LOST, REFUSED, STREAMING, BridgeParams, OffboardBridge
 from omni_mavlink.endpoint import DESCEND, HOLD, OFFBOARD, EndpointParams, FlightComputer
 from omni_mavlink.link import LinkError, load_signing_key, parse_url, setup_signing
 from omni_model.rotation import quat_to_matrix, random_quaternion
@@ -72,7 +72,8 @@ def test_default_thrust_scale_is_the_largest_single_axis_force():
 
 
 def _pair(bp=None, ep=None):
-    br = OffboardBridge(bp or BridgeParams(), MOD)
+    # auto_offboard: the simulation's start-up intent (OFFBOARD + ARM once), as the sim launcher sets it.
+    br = OffboardBridge(bp or BridgeParams(auto_offboard=True), MOD)
     fc = FlightComputer(ep or EndpointParams(), MOD, 0.892)
     return br, fc, dialect.new_mavlink(1, 191), dialect.new_mavlink(1, 1)
 
@@ -84,6 +85,9 @@ def _xfer(msgs, src, dst):
     return out
 
 
+COMMANDS_SEEN: list[tuple[float, int]] = []  # (t, MAV_CMD) of every COMMAND_LONG the FC received in _fly
+
+
 def _fly(br, fc, mb, mf, t0, t1, cmd=True, fc_link=True, state=None, dt=0.01):
     state = state or RigidBodyState(position_m=np.array([0.0, 0.0, 1.0]))
     t = t0
@@ -91,6 +95,8 @@ def _fly(br, fc, mb, mf, t0, t1, cmd=True, fc_link=True, state=None, dt=0.01):
         if cmd:
             br.set_rates_thrust(t, [0.0, 0.0, 8.75], [0.1, -0.2, 0.3])
         for m in _xfer(br.tick(t), mb, mf):
+            if m.get_type() == "COMMAND_LONG":
+                COMMANDS_SEEN.append((t, int(m.command)))
             fc.handle(m, t)
         fc.command(t, state)
         out = fc.outgoing(t, state)
@@ -121,14 +127,14 @@ def test_refused_arm_is_reported_with_the_reason():
 
 
 def test_unacknowledged_command_is_retransmitted_then_reported():
-    br, fc, mb, mf = _pair(bp=BridgeParams(ack_timeout_s=0.1, command_retries=2))
+    br, fc, mb, mf = _pair(bp=BridgeParams(ack_timeout_s=0.1, command_retries=2, auto_offboard=True))
     # Only heartbeats come back: the FC's ACKs are lost.
     t = 0.0
     sent = []
     while t < 2.0:
         br.set_rates_thrust(t, [0, 0, 8.75], [0, 0, 0])
         for m in br.tick(t):
-            if m.get_type() == "COMMAND_LONG":
+            if m.get_type() == "COMMAND_LONG" and m.command == 176:  # DO_SET_MODE (not the telemetry requests)
                 sent.append((t, m.confirmation))
         if t == 0.0 or int(t * 100) % 50 == 0:
             br.handle(_xfer([fc.heartbeat()], mf, mb)[0], t)
@@ -150,14 +156,22 @@ def test_fc_heartbeat_loss_stops_streaming_and_reconnection_resumes():
     t = _fly(br, fc, mb, mf, t, t + 1.0, fc_link=False)
     assert br.counters["setpoints_sent"] == sp_lost  # nothing streamed while lost
     assert sp_lost - sp_before <= int(2.5 * 50) + 2  # streamed only until the heartbeat timeout
-    # The FC failed safe meanwhile (no setpoints) and the link returns: the bridge re-requests OFFBOARD.
+    # The FC failed safe meanwhile (no setpoints) and the link returns: the bridge reports that the FC
+    # left OFFBOARD and requests nothing until the operator asks.
     assert fc.mode in (HOLD, DESCEND)
+    t_back = t
     t = _fly(br, fc, mb, mf, t, t + 3.0)
+    assert br.state == RELEASED and "left OFFBOARD" in br.reason
+    # Only the telemetry rates are asked again (SET_MESSAGE_INTERVAL, 511): no mode, no arming.
+    assert {c for tc, c in COMMANDS_SEEN if tc >= t_back} <= {511}
+    req = br.request(t, "offboard")
+    t = _fly(br, fc, mb, mf, t, t + 1.0)
+    assert req.done and req.ok, req.message
     assert br.state == ACTIVE and fc.mode == OFFBOARD and br.counters["link_losses"] == 1
 
 
 def test_commands_cut_put_the_fc_in_hold_then_descend_within_the_timeouts():
-    bp, ep = BridgeParams(), EndpointParams()
+    bp, ep = BridgeParams(auto_offboard=True), EndpointParams()
     br, fc, mb, mf = _pair(bp, ep)
     t = _fly(br, fc, mb, mf, 0.0, 2.0)
     cut = t
@@ -234,7 +248,7 @@ def test_malformed_and_unknown_frames_are_counted_and_ignored():
 def test_px4_attitude_profile_sends_the_attitude_and_the_fc_closes_the_attitude_loop():
     from omni_model.rotation import quat_from_axis_angle
 
-    br, fc, mb, mf = _pair(bp=BridgeParams(profile="px4_attitude_thrust_body"))
+    br, fc, mb, mf = _pair(bp=BridgeParams(profile="px4_attitude_thrust_body", auto_offboard=True))
     q_ref = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), 0.5)  # yaw 0.5 rad, ENU/FLU
     br.set_attitude_setpoint(q_ref)
     sent = []

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from omni_mavlink import dialect
-from omni_mavlink.bridge import ACTIVE, LINK_LOST, REFUSED, BridgeParams
+from omni_mavlink.bridge import ACTIVE, LINK_LOST, REFUSED, RELEASED, BridgeParams
 from omni_mavlink.bridge_io import BridgeIO, connect
 from omni_mavlink.link import LinkError, load_signing_key
 
@@ -87,13 +87,23 @@ def feed(io):
     return lambda now: io.bridge.set_rates_thrust(now, THRUST, [0.0, 0.0, 0.2])
 
 
+def operator(io, action: str, timeout_s: float = 5.0):
+    """An operator's request (what the node's service does), polled until answered."""
+    req = io.bridge.request(time.monotonic(), action)
+    end = time.monotonic() + timeout_s
+    while not req.done and time.monotonic() < end:
+        io.run_for(0.05, each=feed(io))
+    assert req.done, f"{action}: no answer within {timeout_s} s"
+    return req
+
+
 def test_offboard_through_the_link_emulator_with_the_papers_latency():
     fc_port, em_port = free_udp_port(), free_udp_port()
     fc = endpoint(fc_port)
     em = Proc("omni_mavlink.link_emulator", "--a", f"udpin:127.0.0.1:{em_port}", "--b",
               f"udpout:127.0.0.1:{fc_port}", "--latency", "0.039")
     em.wait_line("event")
-    io = BridgeIO(f"udpout:127.0.0.1:{em_port}", BridgeParams())
+    io = BridgeIO(f"udpout:127.0.0.1:{em_port}", BridgeParams(auto_offboard=True))
     try:
         io.wait_connected(5.0, each=feed(io))
         io.run_for(3.0, each=feed(io))
@@ -115,7 +125,7 @@ def test_offboard_through_the_link_emulator_with_the_papers_latency():
 def test_commands_cut_safe_state_then_fc_loss_reported_then_reconnection_resumes():
     port = free_udp_port()
     fc = endpoint(port, "--heartbeat-rate", "4")
-    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(heartbeat_timeout_s=1.0))
+    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(heartbeat_timeout_s=1.0, auto_offboard=True))
     try:
         io.wait_connected(5.0, each=feed(io))
         io.run_for(2.0, each=feed(io))
@@ -130,8 +140,12 @@ def test_commands_cut_safe_state_then_fc_loss_reported_then_reconnection_resumes
         # input_timeout 0.2 s + FC setpoint timeout 0.5 s + up to one FC heartbeat period (0.25 s).
         assert t_hold is not None and t_hold - t_cut <= 0.2 + 0.5 + 0.25 + 0.3  # + scheduling on a busy machine
         assert any("failsafe" in e for e in fc.events())
-        # 2. Commands resume: the bridge re-requests OFFBOARD.
-        io.run_for(2.5, each=feed(io))
+        # 2. Commands resume: the FC left OFFBOARD (its failsafe), so the bridge asks nothing by itself
+        #    (auto_offboard is a start-up intent only) until the operator does.
+        io.run_for(1.5, each=feed(io))
+        assert io.bridge.state == RELEASED and io.bridge.fc.mode != "OFFBOARD"
+        assert operator(io, "offboard").ok
+        io.run_for(0.5, each=feed(io))
         assert io.bridge.state == ACTIVE and io.bridge.fc.mode == "OFFBOARD"
         # 3. The FC dies: link loss reported, streaming stops.
         fc.stop()
@@ -140,9 +154,13 @@ def test_commands_cut_safe_state_then_fc_loss_reported_then_reconnection_resumes
         n = io.bridge.counters["setpoints_sent"]
         io.run_for(0.5, each=feed(io))
         assert io.bridge.counters["setpoints_sent"] == n
-        # 4. A new FC on the same port: reconnection, OFFBOARD and armed again.
+        # 4. A new FC on the same port (disarmed, MANUAL): reconnection, reported as a release; the
+        #    operator's OFFBOARD and ARM fly again.
         fc = endpoint(port, "--heartbeat-rate", "4")
-        io.run_for(3.5, each=feed(io))
+        io.run_for(1.5, each=feed(io))
+        assert io.bridge.fc.connected and io.bridge.state == RELEASED and not io.bridge.fc.armed
+        assert operator(io, "offboard").ok and operator(io, "arm").ok
+        io.run_for(0.5, each=feed(io))
         assert io.bridge.state == ACTIVE and io.bridge.fc.armed
         assert io.bridge.counters["link_losses"] == 1
     finally:
@@ -155,7 +173,7 @@ def test_with_signing_an_unsigned_set_attitude_target_has_no_effect(tmp_path):
     key_file.write_bytes(os.urandom(32))
     port = free_udp_port()
     fc = endpoint(port, "--signing-key", str(key_file))
-    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(), signing_key=load_signing_key(key_file))
+    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(auto_offboard=True), signing_key=load_signing_key(key_file))
     mod = dialect.load()
     intruder_mav = dialect.new_mavlink(1, 191)  # same ids as the bridge, but no key
     evil = mod.MAVLink_set_attitude_target_message(0, 1, 1, 32 | 128, [1, 0, 0, 0], 5.0, 5.0, 5.0, 1.0,
@@ -175,7 +193,7 @@ def test_with_signing_an_unsigned_set_attitude_target_has_no_effect(tmp_path):
         assert st["mode"] == "OFFBOARD" and st["armed"]
         assert io.bridge.state == ACTIVE  # the FC still answers the bridge, not the intruder
         # An unsigned bridge cannot even connect to the signed FC: clear error naming the URL.
-        with pytest.raises(LinkError, match=f"no HEARTBEAT from flight computer 1/1 at udpout:127.0.0.1:{port}"):
+        with pytest.raises(LinkError, match=f"no HEARTBEAT from flight computer .* at udpout:127.0.0.1:{port}"):
             connect(f"udpout:127.0.0.1:{port}", BridgeParams(), timeout_s=1.5)
     finally:
         sock.close()
@@ -186,7 +204,7 @@ def test_with_signing_an_unsigned_set_attitude_target_has_no_effect(tmp_path):
 def test_refused_arm_is_reported_naming_the_reason():
     port = free_udp_port()
     fc = endpoint(port, "--refuse-arm", "battery below 20 %")
-    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams())
+    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(auto_offboard=True))
     try:
         io.wait_connected(5.0, each=feed(io))
         io.run_for(2.5, each=feed(io))
@@ -243,7 +261,7 @@ def test_serial_radio_over_a_socat_pty_pair_with_baud_limit(tmp_path):
                   "--baud", "57600", "--latency", "0.005")
         em.wait_line("event")
         # Keep the uplink within 57600 baud: no odometry, setpoints at 50 Hz (~3.2 kB/s).
-        io = BridgeIO(f"serial:{a}:57600", BridgeParams(odometry_rate_hz=0.0))
+        io = BridgeIO(f"serial:{a}:57600", BridgeParams(odometry_rate_hz=0.0, auto_offboard=True))
         io.wait_connected(5.0, each=feed(io))
         io.run_for(3.0, each=feed(io))
         assert io.bridge.state == ACTIVE and io.bridge.fc.armed

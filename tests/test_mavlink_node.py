@@ -70,14 +70,33 @@ def test_bridge_node_arms_the_fc_from_topics_and_reports_the_failsafe(tmp_path):
                 next_send += 0.02
             rclpy.spin_once(node, timeout_sec=0.005)
 
+    def operator(action: str) -> str:
+        """``omni fc ACTION`` (the std_srvs/Trigger service of the bridge) while the commands keep coming."""
+        cli = subprocess.Popen([sys.executable, "-m", "omni_bringup.cli", "fc", action, "--timeout", "20"],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        end = time.monotonic() + 40.0
+        while cli.poll() is None and time.monotonic() < end:
+            spin_for(0.1, True)
+        out = cli.communicate(timeout=5)[0]
+        assert cli.returncode == 0, out
+        return out
+
     try:
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and not (statuses and statuses[-1].armed):
+        while time.monotonic() < deadline and not (statuses and statuses[-1].connected):
             spin_for(0.2, True)
         assert statuses, "no fc/status from the bridge node"
+        spin_for(1.5, True)
+        # Nothing is requested until the operator asks (no auto_offboard with a flight computer URL).
+        assert not statuses[-1].armed and statuses[-1].mode != "OFFBOARD" and not statuses[-1].engaged
+        assert "accepted" in operator("offboard")
+        assert "accepted" in operator("arm")
+        spin_for(0.5, True)
         st = statuses[-1]
         assert st.connected and st.armed and st.mode == "OFFBOARD", st
+        assert st.bridge_state == "active" and st.engaged and st.autopilot == "MAV_AUTOPILOT_PX4"
         assert st.battery_voltage_v > 0 and st.frames_received > 0 and st.frames_bad == 0
+        assert 0.0 < st.timesync_rtt_s < 0.5 and st.setpoints_sent > 50 and st.link_bytes_per_s > 0
         spin_for(0.6, True)
         fc_status = next(d["status"] for d in reversed(fc_lines) if "status" in d)
         assert np.allclose(fc_status["setpoint_thrust_N"], [0.5, -0.25, 8.75], atol=1e-3)
@@ -88,6 +107,19 @@ def test_bridge_node_arms_the_fc_from_topics_and_reports_the_failsafe(tmp_path):
         assert statuses[-1].mode == "AUTO.LOITER"
         assert time.monotonic() - t_cut < 0.2 + 0.5 + 1.0 + 0.3  # + one 1 Hz heartbeat period
         assert "failsafe" in statuses[-1].last_status_text
+        # The bridge reports the release and, with commands flowing again, asks nothing for 3 s (the
+        # full 10 s window is tests/test_fc_peer.py's).
+        spin_for(0.3, False)
+        st = statuses[-1]
+        assert st.bridge_state == "released" and "operator" in st.bridge_reason and not st.engaged, st
+        n_events = len(fc_lines)
+        spin_for(3.0, True)
+        assert statuses[-1].mode != "OFFBOARD" and statuses[-1].bridge_state == "released"
+        assert not any("OFFBOARD requested" in str(d.get("event", "")) for d in fc_lines[n_events:])
+        # The operator takes control back.
+        assert "accepted" in operator("offboard")
+        spin_for(0.5, True)
+        assert statuses[-1].mode == "OFFBOARD" and statuses[-1].bridge_state == "active"
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

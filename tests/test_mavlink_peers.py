@@ -110,7 +110,8 @@ def test_mavsdk_action_server_takes_our_offboard_and_arm_or_refuses_it(armable):
     server.subscribe_flight_mode_change(lambda *a: modes.append(a))
     server.set_armable(armable, armable)
     server.set_allowable_flight_modes(AllowableFlightModes(True, True, True, True, True, True, True))
-    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams())
+    # MAVSDK's server heartbeat says MAV_AUTOPILOT_GENERIC but it takes PX4's custom modes: configured.
+    io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(auto_offboard=True, autopilot="px4"))
     try:
         io.wait_connected(5.0, each=lambda now: io.bridge.set_rates_thrust(now, [0, 0, 8.75], [0, 0, 0]))
         io.run_for(4.0, each=lambda now: io.bridge.set_rates_thrust(now, [0, 0, 8.75], [0, 0, 0]))

@@ -26,3 +26,37 @@ uint64 frames_bad
 
 # Text of the most recent STATUSTEXT message from the flight computer; empty if none.
 string last_status_text
+
+# Autopilot named by the flight computer's HEARTBEAT (e.g. "MAV_AUTOPILOT_PX4"); empty before it.
+string autopilot
+
+# The bridge's state (waiting_heartbeat, streaming, set_mode, arming, active, refused, released,
+# link_lost) and why: "released" = the flight computer left offboard or disarmed (pilot, RC,
+# failsafe); the bridge then sends no mode or arming command until the operator asks.
+string bridge_state
+string bridge_reason
+
+# True while an OFFBOARD (GUIDED) of the operator's was accepted and not left since.
+bool engaged
+
+# Setpoints (SET_ATTITUDE_TARGET) sent since start, count.
+uint64 setpoints_sent
+
+# Flight computer clock minus the bridge's clock from TIMESYNC (least round trip of the last 8), s;
+# and that round trip, s.  0 until the first reply.
+float64 timesync_offset_s
+float64 timesync_rtt_s
+
+# Link budget: capacity per direction, B/s (0 = not limited); what the bridge plans to send, B/s;
+# what it sent over the last second, B/s; the ODOMETRY rate the budget allows, Hz.
+float64 link_capacity_bytes_per_s
+float64 link_planned_bytes_per_s
+float64 link_bytes_per_s
+float64 odometry_rate_hz
+
+# Frames dropped, by reason (same length): bad_frame, unknown_message, bad_signature,
+# replayed_timestamp, stale_new_stream, unsigned, foreign_address, not_from_flight_computer,
+# ack_for_another_system, ack_unexpected, esc_index_out_of_range, non_finite_telemetry,
+# timesync_reply_unknown, timesync_request_rate_limited.
+string[] rejected_reasons
+uint64[] rejected_counts
