@@ -384,7 +384,8 @@ class OffboardBridge:
             self._event(t, "info", f"flight computer is system {src_sys} component {src_comp} "
                                    f"({P.autopilot_name(msg.autopilot)}, MAV_TYPE {msg.type})")
         if not self._is_fc(src_sys, src_comp):
-            self._reject("not_from_flight_computer")
+            # Before the FC's first HEARTBEAT nobody is known to be it: its early telemetry waits too.
+            self._reject("not_from_flight_computer" if self.fc.system_id else "before_flight_computer_heartbeat")
             return False
         if kind == "HEARTBEAT":
             if msg.autopilot == P.MAV_AUTOPILOT_INVALID:

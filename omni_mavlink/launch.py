@@ -254,16 +254,31 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
     return out
 
 
+def bridge_sets(items: list[str]) -> tuple[dict[str, Any], list[str]]:
+    """Split ``-p`` items: ``mavlink_bridge.X=V`` (parsed as YAML, as graph.parse_sets does) and the rest."""
+    import yaml
+
+    mine: dict[str, Any] = {}
+    rest: list[str] = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if key.startswith(BRIDGE_NODE + ".") and sep:
+            mine[key[len(BRIDGE_NODE) + 1:]] = yaml.safe_load(value)
+        else:
+            rest.append(item)
+    return mine, rest
+
+
 def _bridge_params_files(args: Any) -> list[str]:
     """``--params-file`` arguments of the bridge: the graph's files (``--params``, else the shipped ones),
     then the ``-p mavlink_bridge.X=V`` values in a ``/**/mavlink_bridge`` section (a later file's node
     section wins over the files' and over the bare ``-p`` above)."""
-    from omni_bringup.graph import default_params_files, parse_sets
+    from omni_bringup.graph import default_params_files
 
     out: list[str] = []
     for f in list(getattr(args, "params", None) or default_params_files()):
         out += ["--params-file", str(f)]
-    values = parse_sets(list(getattr(args, "set", None) or [])).get(BRIDGE_NODE)
+    values = bridge_sets(list(getattr(args, "set", None) or []))[0]
     if values:
         out += ["--params-file", overrides_params_file({BRIDGE_NODE: values}, None)]
     return out
@@ -337,9 +352,8 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
 
         parse_url(args.fc_url)  # a LinkError (ValueError) naming the URL and the valid forms
     opts = graph_options(args)
-    for node, values in parse_sets(list(getattr(args, "set", None) or [])).items():  # omni launch -p NODE.K=V
-        if node == BRIDGE_NODE:
-            continue  # a LinkProcess: processes() gives it its own params file
+    # omni launch -p NODE.K=V; the bridge's own go to processes() (a LinkProcess, its own params file).
+    for node, values in parse_sets(bridge_sets(list(getattr(args, "set", None) or []))[1]).items():
         if node not in OFFBOARD_NODES:
             raise ValueError(f"-p {node}.{next(iter(values))}: node {node!r} does not run in link mode; "
                              f"nodes: {', '.join(OFFBOARD_NODES + (BRIDGE_NODE,))}")

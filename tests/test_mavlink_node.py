@@ -91,7 +91,9 @@ def test_bridge_node_arms_the_fc_from_topics_and_reports_the_failsafe(tmp_path):
         assert not statuses[-1].armed and statuses[-1].mode != "OFFBOARD" and not statuses[-1].engaged
         assert "accepted" in operator("offboard")
         assert "accepted" in operator("arm")
-        spin_for(0.5, True)
+        deadline = time.monotonic() + 3.0  # armed shows with the FC's next 1 Hz heartbeat
+        while time.monotonic() < deadline and not statuses[-1].armed:
+            spin_for(0.1, True)
         st = statuses[-1]
         assert st.connected and st.armed and st.mode == "OFFBOARD", st
         assert st.bridge_state == "active" and st.engaged and st.autopilot == "MAV_AUTOPILOT_PX4"
@@ -118,7 +120,9 @@ def test_bridge_node_arms_the_fc_from_topics_and_reports_the_failsafe(tmp_path):
         assert not any("OFFBOARD requested" in str(d.get("event", "")) for d in fc_lines[n_events:])
         # The operator takes control back.
         assert "accepted" in operator("offboard")
-        spin_for(0.5, True)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and statuses[-1].bridge_state != "active":
+            spin_for(0.1, True)
         assert statuses[-1].mode == "OFFBOARD" and statuses[-1].bridge_state == "active"
     finally:
         node.destroy_node()

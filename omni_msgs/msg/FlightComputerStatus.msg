@@ -56,6 +56,7 @@ float64 odometry_rate_hz
 
 # Frames dropped, by reason (same length): bad_frame, unknown_message, bad_signature,
 # replayed_timestamp, stale_new_stream, unsigned, foreign_address, not_from_flight_computer,
+# before_flight_computer_heartbeat,
 # ack_for_another_system, ack_unexpected, esc_index_out_of_range, non_finite_telemetry,
 # timesync_reply_unknown, timesync_request_rate_limited.
 string[] rejected_reasons
