@@ -70,6 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="lockstep: comma-separated nodes that must read sim/ground_truth before the start")
     parser.add_argument("--start-settle", type=float, default=0.5,
                         help="lockstep: wall s to wait after everything is connected (discovery settles)")
+    parser.add_argument("--data-rate", type=float, default=0.0,
+                        help="B/s the telemetry may use by default (PX4's MAV_x_RATE: a radio's share); the "
+                             "default rates are scaled down to fit; 0 = not limited.  The companion's "
+                             "MAV_CMD_SET_MESSAGE_INTERVAL still sets any rate")
     parser.add_argument("--max-rtf", type=float, default=0.0,
                         help="lockstep: simulation time runs at most this many times the wall clock once armed "
                              "(a radio's bytes are per wall second); 0 = as fast as the graph answers")
@@ -234,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
                                 companion_system=args.companion_system, setpoint_timeout_s=args.setpoint_timeout,
                                 hold_s=args.hold, heartbeat_rate_hz=args.heartbeat_rate,
                                 refuse_arm_reason=args.refuse_arm,
+                                **_telemetry_rates(args.data_rate),
                                 # Lockstep: the companion's 1 Hz heartbeat is wall time, ours sim time.
                                 **({"companion_timeout_s": 60.0} if args.lockstep else {}))
         lock_params = None
@@ -346,6 +351,23 @@ def _run_wall(args, link, fc, sim, ros, vehicle, stop, t0: float, r: float) -> i
             _emit_status(fc, link, sim.state if sim is not None else rest, now - t0,
                          {"late_ticks": late_ticks, "skipped_s": round(skipped_s, 3)})
     return 0
+
+
+def _telemetry_rates(data_rate_Bps: float) -> dict:
+    """Default telemetry rates scaled to ``data_rate_Bps`` as PX4 scales its streams to MAV_x_RATE."""
+    if data_rate_Bps <= 0:
+        return {}
+    from omni_mavlink import budget
+    from omni_mavlink import dialect
+
+    mod = dialect.load()
+    d = EndpointParams()
+    fast = {"attitude_rate_hz": (d.attitude_rate_hz, "MAVLink_attitude_quaternion_message", 1),
+            "imu_rate_hz": (d.imu_rate_hz, "MAVLink_highres_imu_message", 1),
+            "esc_rate_hz": (d.esc_rate_hz, "MAVLink_esc_status_message", 2)}  # 8 ESCs: two frames
+    need = sum(rate * budget.frame_bytes(mod, cls, False) * n for rate, cls, n in fast.values())
+    factor = min(1.0, data_rate_Bps / need)
+    return {key: rate * factor for key, (rate, _cls, _n) in fast.items()}
 
 
 def _emit_events(fc: FlightComputer, n_events: int, t0: float) -> int:

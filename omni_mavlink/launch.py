@@ -204,6 +204,10 @@ def processes(args: Any, namespace: str | None = None) -> list[LinkProcess]:
                 # A radio carries its bytes per wall second: a lockstep flight faster than real time
                 # would stream more per second than the vehicle ever asks of it.
                 fc += ["--max-rtf", "1.0"]
+        if args.link_baud:
+            # A flight computer on a radio streams within its share of it (PX4: MAV_x_RATE), until the
+            # bridge asks for its own rates.
+            fc += ["--data-rate", repr(0.5 * float(args.link_baud) / 10.0)]
         out.append(LinkProcess("fc_endpoint", fc))
         emu_latency = 0.0 if lock else _latency(args) / factor
         emu = [py, "-m", "omni_mavlink.link_emulator", "--b", f"udpout:127.0.0.1:{fc_port}",

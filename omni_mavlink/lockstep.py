@@ -78,6 +78,11 @@ class SetpointSchedule:
         if j < self.next_tick:
             # A keep-alive resend of an applied command, or one that came after it was given up.
             self.counters["duplicates" if j >= self.next_tick - 1 else "late"] += 1
+            if self.first_placed is None:
+                # The stream has begun but the graph runs behind the vehicle's clock (before arming it
+                # follows the wall clock; a loaded machine): wait for the ticks from here on, so the
+                # graph catches up instead of every frame arriving late.
+                self.first_placed = self.next_tick
             return False
         if j in self._pending:
             self.counters["duplicates"] += 1

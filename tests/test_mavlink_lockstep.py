@@ -126,3 +126,19 @@ def test_stamp_mode_bridge_sends_every_command_with_its_stamp():
     assert [m.time_boot_ms for m in got["stamp"]] == [i * 20 + 29 for i in range(10)]
     assert np.allclose([-m.body_yaw_rate for m in got["stamp"]], [0.1 * i for i in range(10)])  # FRD
     assert len(got["wall"]) < 3  # on wall time the stream is rate-limited to 100 Hz
+
+
+def test_a_stream_that_starts_late_is_waited_for_from_then_on():
+    """A graph behind the vehicle's clock (loaded machine, before arming): its first frames are late;
+    from then on the FC waits for each tick instead of letting every later frame arrive late too."""
+    s = SetpointSchedule(LockstepParams(command_delay_s=0.029))
+    out, awaited = s.release(0.2, 0.0, strict=True)  # ticks 0..8 due, nothing streamed yet: not waited for
+    assert out == [] and awaited is None and s.counters["before_stream"] == 9
+    assert not s.offer(_Frame(_stamp_ms(3)))  # tick 3's frame, 6 ticks late
+    assert s.counters["late"] == 1
+    out, awaited = s.release(0.22, 0.1, strict=True)  # tick 9 is due: now awaited
+    assert out == [] and awaited == 9
+    f9 = _Frame(_stamp_ms(9))
+    assert s.offer(f9)
+    out, awaited = s.release(0.22, 0.15, strict=True)
+    assert out == [f9] and awaited is None and s.lost == 0
