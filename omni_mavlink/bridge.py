@@ -118,8 +118,9 @@ class BridgeParams:
     esc_telemetry_hz: float = spec("ESC_STATUS rate asked of the FC (fc/esc); scaled to fit", "Hz", 0.0, 100.0,
                                    default=10.0)
     request_telemetry: bool = spec("ask the FC for these rates with MAV_CMD_SET_MESSAGE_INTERVAL", "", default=True)
-    max_utilisation: float = spec("share of the link capacity the bridge's streams may plan for", "", 0.05, 1.0,
-                                  default=0.7)
+    max_utilisation: float = spec("share of the link capacity the bridge's streams may plan for (0.65: 30 % spare "
+                                  "measured over any 2 s, with room for bursts and the FC's STATUSTEXT)", "",
+                                  0.05, 1.0, default=0.65)
     max_body_rate_rad_s: float = spec("body rates sent are clipped to +- this", "rad/s", 0.0, 100.0,
                                       exclusive_minimum=True, default=10.0)
     max_thrust_body: float = spec("|thrust_body| components sent are clipped to this (1 = thrust_scale_N)", "",
@@ -267,8 +268,8 @@ class OffboardBridge:
         self._new_command = False
         self._last_sp_t = -math.inf
         self._cmd_stamp_s: float | None = None
-        limit = self.plan.limit_Bps
-        self._bucket_rate = limit if math.isfinite(limit) else 0.0
+        # Low-priority frames may use what the plan gives the whole uplink, never more on average.
+        self._bucket_rate = self.plan.uplink_Bps if self.plan.capacity_Bps > 0 else 0.0
         self._bucket = self._bucket_rate * 0.25
         self._bucket_t = self.t0
 

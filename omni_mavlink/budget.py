@@ -70,7 +70,7 @@ class LinkPlan:
 
 
 def plan(params: Any, module: Any, capacity_Bps: float, signed: bool, esc_count: int = 8,
-         max_utilisation: float = 0.7) -> LinkPlan:
+         max_utilisation: float = 0.65) -> LinkPlan:
     """The rates the bridge uses on a link of ``capacity_Bps`` (0 = unlimited).
 
     ``params``: :class:`omni_mavlink.bridge.BridgeParams` (the rates asked for).  Raises ParameterError

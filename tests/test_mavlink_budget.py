@@ -35,8 +35,11 @@ def test_default_plan_on_57600_leaves_30_percent_spare_and_decimates_odometry():
     assert 1.0 <= plan.odometry_rate_hz < 30.0 and any("ODOMETRY decimated" in n for n in plan.notes)
     assert plan.telemetry_rates_hz[147] == 1.0  # battery kept; the fast streams scaled down together
     assert plan.telemetry_rates_hz[31] < 50.0
-    # Signed, the setpoints alone take 66 %: ODOMETRY is switched off rather than trickled.
-    signed = budget.plan(BridgeParams(), MOD, RADIO_BPS, signed=True)
+    # Signed, the setpoints alone take 66 %: beyond the 65 % plan -- refused by number.
+    with pytest.raises(ParameterError, match="3800 B/s"):
+        budget.plan(BridgeParams(), MOD, RADIO_BPS, signed=True)
+    # ... at 46 Hz they fit, and ODOMETRY (0.3 Hz would be left) is switched off rather than trickled.
+    signed = budget.plan(BridgeParams(setpoint_rate_hz=46.0), MOD, RADIO_BPS, signed=True)
     assert signed.odometry_rate_hz == 0.0 and signed.uplink_Bps <= 0.7 * RADIO_BPS
     # Not limited (UDP on a LAN): everything as asked.
     free = budget.plan(BridgeParams(), MOD, 0.0, signed=False)
@@ -47,7 +50,7 @@ def test_a_configuration_that_cannot_fit_is_refused_naming_the_numbers():
     with pytest.raises(ParameterError) as err:
         OffboardBridge(BridgeParams(setpoint_rate_hz=100.0), MOD, capacity_Bps=RADIO_BPS)
     text = str(err.value)
-    for number in ("100 Hz x 63 B", "6300 B/s", "70 %", "5760 B/s", "4032 B/s", "at most 62.0 Hz"):
+    for number in ("100 Hz x 63 B", "6300 B/s", "65 %", "5760 B/s", "3744 B/s", "at most 57.4 Hz"):
         assert number in text, text
 
 
@@ -91,4 +94,4 @@ def test_the_node_refuses_to_start_with_streams_that_cannot_fit():
     r = subprocess.run([sys.executable, "-m", "omni_mavlink.bridge_node", "--ros-args",
                         "-p", "link.url:=udpout:127.0.0.1:14999", "-p", "link.bandwidth_Bps:=5760.0",
                         "-p", "mavlink.setpoint_rate_hz:=100.0"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "exceed 70 % of the link's 5760 B/s" in r.stderr, r.stderr
+    assert r.returncode == 2 and "exceed 65 % of the link's 5760 B/s" in r.stderr, r.stderr
