@@ -56,8 +56,10 @@ class RateNodeParams:
 
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
+    from omni_allocator.deadline import DeadlineParams, RealtimeParams
+
     return ([("", RateGains), ("", RateLoopParams), ("allocator.", AllocatorParams), ("geometric.", GeometricGains),
-             ("", RateNodeParams)], ["law", "time_mode"])
+             ("", RateNodeParams), ("deadline.", DeadlineParams), ("realtime.", RealtimeParams)], ["law", "time_mode"])
 
 
 class RateLoopNode(Node):
@@ -79,6 +81,10 @@ class RateLoopNode(Node):
                                             on_change=lambda v: self._defer("geometric", v))
         self.settings = self.parameters.declare("node", RateNodeParams,
                                                 on_change=lambda v: setattr(self, "settings", v))
+        # Deadline monitor (realtime): DEGRADED on status + /diagnostics, safe hold (deadline_hook).
+        from omni_allocator.deadline_hook import DeadlineHook
+
+        self.deadline = DeadlineHook(self, loop_params.rate_hz, enabled=self.time_mode != "lockstep")
         self.parameters.check_unknown_overrides()
         self.lockstep = self.time_mode == "lockstep"
 
@@ -145,6 +151,7 @@ class RateLoopNode(Node):
             self._thread = threading.Thread(target=self._realtime_loop, name="rate-loop", daemon=True)
             self._thread.start()
             self.create_timer(1.0 / topics.STATUS_RATE_HZ, self._publish_status_now, clock=steady)
+            self.deadline.on_transition = self._publish_status_now
         self.get_logger().info(f"rate loop up: law {self.law}, {self.time_mode}, {loop_params.rate_hz:g} Hz, "
                                f"command delay {self.settings.command_delay_s * 1e3:.0f} ms")
 
@@ -323,6 +330,7 @@ class RateLoopNode(Node):
             if self._last_wall is not None:
                 self._periods.append(now - self._last_wall)
             self._last_wall = now
+            self.deadline.tick(now)
             with self._lock:
                 try:
                     self._on_timer()
@@ -343,6 +351,9 @@ class RateLoopNode(Node):
         if self._last_tick_ns is not None and now <= self._last_tick_ns:
             self.skipped_ticks += 1
             return
+        if self.deadline.hold:  # DEGRADED: the safe command, not the offboard ones (deadline_hook)
+            self._realtime_queue.clear()
+            self.onboard.set_command(now * 1e-9, np.array([0.0, 0.0, self.vehicle.hover_thrust_N]), np.zeros(3))
         if self._realtime_queue:
             due = [c for c in self._realtime_queue if c[0] <= now * 1e-9 + 1e-9]
             self._realtime_queue = [c for c in self._realtime_queue if c[0] > now * 1e-9 + 1e-9]
@@ -421,9 +432,14 @@ class RateLoopNode(Node):
         msg.safe_hold = bool(s.safe_hold)
         msg.reason = str(s.reason)
         msg.compute_time_s = float(self._last_compute)
+        self.deadline.fill(msg)
         self.pub_status.publish(msg)
 
+    def after_start_up(self) -> None:
+        self.deadline.after_start_up()
+
     def _publish_status_now(self) -> None:
+        self.deadline.check()
         if self._last_tick_ns is not None:
             self._publish_status(self._last_tick_ns)
 

@@ -7,11 +7,13 @@ Two flights of the hover scenario, each in fresh processes on an isolated ROS do
   the p99 of its compute time per tick (OnboardRateLoop.step: eq. 68 + allocation), its missed
   deadlines; and per topic the p99 of the transport latency of one hop (publisher's source
   timestamp to the monitor's receive timestamp, the middleware's MessageInfo);
-* lockstep (``--lockstep-s`` of simulated time): simulated seconds per wall second
-  (``lockstep_rtf``).
+* lockstep (``--lockstep-s`` of simulated time): simulated seconds per wall second, one node per
+  process (``lockstep_rtf``) and composed -- onboard (plant + rate_loop) and offboard nodes each in
+  one process on one executor (``lockstep_rtf_composed``).
 
-Targets (issue 4): rate >= 495 Hz, jitter p99 <= 1 ms, compute p99 <= 0.5 ms, hop latency p99
-<= 2 ms, lockstep >= 2x real time.  The machine is shared: run it more than once.
+Targets: rate >= 495 Hz, jitter p99 <= 1 ms, compute p99 <= 0.5 ms, every hop latency p99 <= 2 ms,
+lockstep >= 2x real time (composed: goal 10x).  The machine is shared: run it more than once and
+read the load average it reports.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import numpy as np
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime-s", type=float, default=10.0, help="wall seconds of the realtime flight")
     parser.add_argument("--lockstep-s", type=float, default=4.0, help="simulated seconds of the lockstep flight")
+    parser.add_argument("--executor", default=None, help="rclpy executor of the node processes: events | single")
 
 
 def _p99_ms(values: list[float] | np.ndarray, scale: float = 1e3) -> float | None:
@@ -36,13 +39,17 @@ def _p99_ms(values: list[float] | np.ndarray, scale: float = 1e3) -> float | Non
     return round(float(np.percentile(arr, 99)) * scale, 4) if arr.size else None
 
 
-def measure(realtime_s: float = 10.0, lockstep_s: float = 4.0) -> dict[str, Any]:
+def measure(realtime_s: float = 10.0, lockstep_s: float = 4.0, executor: str | None = None) -> dict[str, Any]:
     from omni_bringup import topics
     from omni_bringup.cmd_fly import fly
 
     stats_file = os.path.join(tempfile.mkdtemp(prefix="omni-bench-"), "rate_loop.json")
     # Realtime: the plant free-runs for realtime_s of sim time (= wall time at factor 1).
-    rt = _realtime(realtime_s, stats_file)
+    try:
+        load_before = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load_before = None
+    rt = _realtime(realtime_s, stats_file, executor)
     with open(stats_file) as f:
         stats = json.load(f)
     periods = np.asarray(stats["periods_s"][50:], dtype=float)  # skip the start-up ticks
@@ -55,16 +62,24 @@ def measure(realtime_s: float = 10.0, lockstep_s: float = 4.0) -> dict[str, Any]
         "compute_p99_ms": _p99_ms(computes),
         "compute_p50_ms": round(float(np.median(computes)) * 1e3, 4) if computes.size else None,
         "missed_deadlines": stats["missed_deadlines"],
+        "degraded": rt.get("degraded"),
         "rate_loop_ticks": stats["ticks"],
         "hop_latency_p99_ms": {name: _p99_ms(v, 1e-6) for name, v in sorted(rt["latencies_ns"].items()) if v},
+        "hop_latency_worst_p99_ms": max((_p99_ms(v, 1e-6) for v in rt["latencies_ns"].values() if v), default=None),
         "hop_latency_p50_ms": {name: round(float(np.median(v)) * 1e-6, 4)
                                for name, v in sorted(rt["latencies_ns"].items()) if v},
         "realtime_flight": {"sim_s": realtime_s, "rmse_position_m": rt.get("rmse_position_m"),
                             "rtf": rt.get("rtf")},
     }
-    ls = fly("hover", duration_s=lockstep_s, keep=(), watch=(), timeout_s=lockstep_s * 20 + 120)
+    ls = fly("hover", duration_s=lockstep_s, keep=(), watch=(), timeout_s=lockstep_s * 20 + 120, executor=executor)
     report["lockstep_rtf"] = ls["rtf"]
     report["lockstep"] = {"sim_s": lockstep_s, "wall_s": ls["flight_wall_s"], "cpu_s": ls.get("cpu_s")}
+    lc = fly("hover", duration_s=lockstep_s, keep=(), watch=(), timeout_s=lockstep_s * 20 + 120, executor=executor,
+             compose=("onboard", "offboard"))
+    report["lockstep_rtf_composed"] = lc["rtf"]
+    report["lockstep_composed"] = {"sim_s": lockstep_s, "wall_s": lc["flight_wall_s"], "cpu_s": lc.get("cpu_s")}
+    report["executor"] = ls.get("executor")
+    report["load_average_before"] = load_before
     try:
         report["load_average"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
@@ -72,7 +87,7 @@ def measure(realtime_s: float = 10.0, lockstep_s: float = 4.0) -> dict[str, Any]
     return report
 
 
-def _realtime(duration_s: float, stats_file: str) -> dict[str, Any]:
+def _realtime(duration_s: float, stats_file: str, executor: str | None = None) -> dict[str, Any]:
     """Realtime hover flight with a monitor that records transport latencies."""
     from omni_bringup import topics
     from omni_bringup.cmd_fly import flight_metrics
@@ -81,8 +96,8 @@ def _realtime(duration_s: float, stats_file: str) -> dict[str, Any]:
 
     domain = free_domain_id()
     graph = Graph(time_mode="realtime", scenario="hover", domain_id=domain, output=None, end_time_s=duration_s,
-                  overrides={"rate_loop": {"stats_file": stats_file}})
-    monitor = Monitor(graph.namespace, keep=("sim/ground_truth",), lockstep=False, domain_id=domain)
+                  overrides={"rate_loop": {"stats_file": stats_file}}, executor=executor)
+    monitor = Monitor(graph.namespace, keep=("sim/ground_truth", "rate_loop/status"), lockstep=False, domain_id=domain)
     out: dict[str, Any] = {}
     try:
         graph.start()
@@ -102,11 +117,12 @@ def _realtime(duration_s: float, stats_file: str) -> dict[str, Any]:
             out["latencies_ns"] = {k: list(v) for k, v in monitor.latencies_ns.items()}
         monitor.close()
     out.update(flight_metrics(messages.get("sim/ground_truth", []), "hover", t0_s=1.0))
+    out["degraded"] = any(bool(getattr(m, "degraded", False)) for m in messages.get("rate_loop/status", []))
     return out
 
 
 def run(args: argparse.Namespace) -> int:
-    report = measure(getattr(args, "realtime_s", 10.0), getattr(args, "lockstep_s", 4.0))
+    report = measure(getattr(args, "realtime_s", 10.0), getattr(args, "lockstep_s", 4.0), getattr(args, "executor", None))
     if getattr(args, "json", False):
         print(json.dumps(report, indent=2))
         return 0
@@ -114,5 +130,7 @@ def run(args: argparse.Namespace) -> int:
           f"compute p99 {report['compute_p99_ms']} ms, {report['missed_deadlines']} missed deadlines")
     for name, p99 in report["hop_latency_p99_ms"].items():
         print(f"  hop {name:45s} p50 {report['hop_latency_p50_ms'][name]:7.3f} ms  p99 {p99:7.3f} ms")
-    print(f"lockstep: {report['lockstep_rtf']}x real time")
+    print(f"lockstep: {report['lockstep_rtf']}x real time (one process per node), "
+          f"{report['lockstep_rtf_composed']}x composed (onboard + offboard); executor {report['executor']}; "
+          f"load average {report.get('load_average_before')} -> {report.get('load_average')}")
     return 0

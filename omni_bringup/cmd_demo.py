@@ -28,6 +28,9 @@ from pathlib import Path
 # The seed's real vehicle on the figure of eight (field notes): what the sim must beat by 3x.
 REAL_VEHICLE_RMSE_POSITION_M = 0.064
 REAL_VEHICLE_RMSE_ATTITUDE_RAD = 0.069
+# The demo flies composed (the onboard and the offboard nodes each in one process, one executor):
+# the same node classes and messages as separate processes, at several times the lockstep speed.
+DEFAULT_COMPOSE = "onboard,offboard"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", default="paper", help="runner profile (default paper)")
     parser.add_argument("--timeout", type=float, default=240.0, help="give up on the graph flight after S s")
     parser.add_argument("--ros-free", action="store_true", help="skip the node graph (cores only)")
+    parser.add_argument("--compose", default=DEFAULT_COMPOSE, metavar="GROUPS",
+                        help=f"node groups composed into one process each (default {DEFAULT_COMPOSE}; '' for one "
+                             "process per node, as omni launch)")
+    parser.add_argument("--executor", default=None, help="rclpy executor of the node processes: events | single")
 
 
 def _log(msg: str) -> None:
@@ -144,7 +151,7 @@ class _RecorderProcess:
 
 
 def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, duration_s: float | None = None,
-                 quiet: bool = False) -> dict:
+                 quiet: bool = False, compose: str = "", executor: str | None = None) -> dict:
     """Fly ``scenario`` through the graph in lockstep while recording ``out/bag``; returns timing facts.
 
     ``duration_s`` cuts the scenario short (tests); ``quiet`` drops the progress lines.
@@ -170,7 +177,7 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, durat
     node_errors: list[str] = []
 
     def on_line(node: str, line: str) -> None:
-        if node == "plant" and "end_time_s reached" in line:
+        if "end_time_s reached" in line:  # the plant's line (its own process or the composed onboard one)
             finished.set()
         if "Traceback" in line or "[ERROR]" in line:
             node_errors.append(f"[{node}] {line}")
@@ -182,9 +189,12 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, durat
         raise RuntimeError("recorder did not start: " + " | ".join(recorder.lines[-5:]))
     g = graphmod.Graph(namespace=ns, time_mode="lockstep", scenario=scenario, profile=profile,
                        domain_id=domain, output=None, on_line=on_line, end_time_s=duration_s,
-                       overrides={"plant": {"wait_for_nodes": "omni_recorder"}})
+                       overrides={"plant": {"wait_for_nodes": "omni_recorder"}}, compose=compose,
+                       executor=executor)
     start = time.monotonic()
-    facts: dict = {"scenario_duration_s": duration_s, "domain_id": domain}
+    facts: dict = {"scenario_duration_s": duration_s, "domain_id": domain, "compose": list(g.compose),
+                   "executor": g.env.get("OMNI_EXECUTOR") or "events",
+                   "processes": {name: list(p.members) for name, p in g.processes.items()}}
     try:
         g.start()
         if not g.wait_up(timeout_s=90.0, report=False):
@@ -260,7 +270,9 @@ def run(args: argparse.Namespace) -> int:
     graph_ok = False
     if not args.ros_free:
         try:
-            summary["graph"] = graph_flight(out, args.scenario, args.profile, args.timeout)
+            summary["graph"] = graph_flight(out, args.scenario, args.profile, args.timeout,
+                                            compose=args.compose, executor=args.executor)
+            summary["real_time_factor"] = summary["graph"].get("lockstep_rtf")
             graph_ok = True
         except Exception as error:  # noqa: BLE001 -- report and fall back to the ROS-free demo
             summary["graph_error"] = str(error)
@@ -319,6 +331,11 @@ def run(args: argparse.Namespace) -> int:
 
         plot_run(sim_result, out / "report.png")
 
+    if summary.get("real_time_factor"):
+        rtf = summary["real_time_factor"]
+        _log(f"the graph flew {args.scenario} at x{rtf:.2f} real time "
+             f"({'faster' if rtf > 1 else 'SLOWER'} than real time; lockstep, "
+             f"{'composed ' + args.compose if args.compose else 'one process per node'})")
     summary["demo_wall_s"] = time.monotonic() - t0
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     _log(f"wrote {out}/summary.json and {out}/report.png in {summary['demo_wall_s']:.0f} s")

@@ -33,6 +33,12 @@ from omni_bringup import topics
 
 RECORDER_NODE = "omni_recorder"
 MONITOR_NODE = "omni_monitor"
+# Exit code of `omni fly` when the flight lost control (position error beyond --max-error) or the rate
+# loop was DEGRADED: a flight that did not fly as commanded must not look like a success to a script.
+EXIT_FLIGHT_FAILED = 3
+# Beyond this the vehicle is not following the scenario any more (its RMSE is millimetres to
+# centimetres in every scenario, lockstep or realtime, on a machine that keeps up).
+DEFAULT_MAX_ERROR_M = 0.5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,6 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--quiet", action="store_true", help="do not forward the nodes' output")
+    parser.add_argument("--rates", action="store_true",
+                        help="also watch every graph topic and report its rate (the monitor then costs about "
+                             "as much CPU as a node; by default it reads only /clock, sim/ground_truth and "
+                             "rate_loop/status)")
+    parser.add_argument("--max-error", type=float, default=DEFAULT_MAX_ERROR_M, metavar="M",
+                        help="the flight lost control if the true position is ever farther than this from the "
+                             f"reference (m, default {DEFAULT_MAX_ERROR_M:g}); exit code {EXIT_FLIGHT_FAILED} then")
     add_graph_arguments(parser)
     from omni_bringup.cmd_launch import add_link_arguments
 
@@ -124,6 +137,10 @@ def fly(
     progress: Callable[[float, float], None] | None = None,
     private_clock: bool = False,
     watch: tuple[str, ...] | None = None,
+    compose: tuple[str, ...] | str = (),
+    executor: str | None = None,
+    max_error_m: float = DEFAULT_MAX_ERROR_M,
+    on_up: Callable[[Any], None] | None = None,
 ) -> dict[str, Any]:
     """Fly ``scenario`` through the graph; returns the summary (and the kept messages under ``_messages``).
 
@@ -131,7 +148,10 @@ def fly(
     change in flight.  The plant pauses there (its ``end_time_s``) while the action runs and
     resumes afterwards, so the change takes effect at exactly that time, however long the
     parameter services take.  ``watch``: the topics the monitor subscribes to besides
-    ``/clock`` and ``keep`` (default: all of them).
+    ``/clock`` and ``keep`` (default: all of them).  ``compose``/``executor``: as
+    :class:`omni_bringup.graph.Graph`.  ``on_up(graph)``: called once every node is up (a test's
+    hook to load or stop a process).  ``summary["flight_ok"]`` is False when the position error
+    exceeded ``max_error_m`` (``lost_control``) or the rate loop was DEGRADED.
     """
     from omni_bringup.graph import Graph, free_domain_id
     from omni_bringup.monitor import Monitor
@@ -147,7 +167,9 @@ def fly(
     pauses = [t for t, _ in pending if 0.0 < t < duration]
     graph = Graph(namespace=namespace, params_files=params_files, time_mode=time_mode, scenario=scenario,
                   profile=profile, law=law, overrides=all_overrides, domain_id=domain, output=output,
-                  end_time_s=pauses[0] if pauses else duration, private_clock=private_clock)
+                  end_time_s=pauses[0] if pauses else duration, private_clock=private_clock, compose=compose,
+                  executor=executor)
+    keep = tuple(dict.fromkeys((*keep, "rate_loop/status")))  # the DEGRADED verdict is always read
     lockstep = time_mode == "lockstep"
     # The monitor competes with the graph for CPU: ``watch`` limits it (rates are given for those only).
     watched = tuple(topics.RECORDED) if watch is None else tuple(dict.fromkeys(("/clock", *watch, *keep)))
@@ -156,13 +178,16 @@ def fly(
     recorder = _start_recorder(record_dir, graph, scenario) if record_dir else None
     client = None
     summary: dict[str, Any] = {"scenario": scenario, "time_mode": time_mode, "profile": profile,
-                               "namespace": graph.namespace, "domain_id": domain, "duration_s": duration}
+                               "namespace": graph.namespace, "domain_id": domain, "duration_s": duration,
+                               "compose": list(graph.compose), "executor": graph.env.get("OMNI_EXECUTOR") or "events"}
     try:
         graph.start()
         start = time.monotonic()
         if not graph.wait_up(timeout_s=min(120.0, timeout_s), report=output is not None):
             raise RuntimeError(f"graph did not come up: {graph.describe_exit() or 'up: ' + ', '.join(graph.up())}")
         summary["graph_up_s"] = round(time.monotonic() - start, 2)
+        if on_up is not None:
+            on_up(graph)
         fly_start = None
         last_progress = 0.0
         while True:
@@ -213,15 +238,47 @@ def fly(
     summary["rates"] = {k: v for k, v in topic_rates(stamps, 0.2, max(0.4, duration - 0.2)).items() if k in watched}
     status = messages.get("rate_loop/status", [])
     if status:
-        last = status[-1]
-        summary["rate_loop"] = {"ticks": int(last.ticks), "missed_deadlines": int(last.missed_deadlines),
-                                "rejected_inputs": int(last.rejected_inputs), "safe_hold": bool(last.safe_hold),
-                                "reason": last.reason}
+        summary["rate_loop"] = rate_loop_summary(status, time_mode)
+    summary["missed_deadlines"] = summary.get("rate_loop", {}).get("missed_deadlines")
+    summary["degraded_s"] = summary.get("rate_loop", {}).get("degraded_s")
+    summary["safe_hold"] = summary.get("rate_loop", {}).get("safe_hold")
+    summary["lost_control"] = bool(summary.get("samples", 0) == 0
+                                   or summary.get("max_position_error_m", 0.0) > max_error_m)
+    summary["max_error_bound_m"] = max_error_m
+    summary["flight_ok"] = not summary["lost_control"] and not summary.get("rate_loop", {}).get("degraded", False)
     if record_dir:
         summary["bag"] = str(record_dir)
     summary["_messages"] = messages
     summary["_stamps"] = stamps
     return summary
+
+
+def rate_loop_summary(status: list[Any], time_mode: str) -> dict[str, Any]:
+    """The rate loop's figures over a flight from its status messages (10 Hz, and one at each DEGRADED change).
+
+    ``rate_hz_p50`` / ``rate_hz_p1``: median and 1st percentile of the loop's rate over its
+    deadline window (wall time) -- the p1 says how slow it got at its worst; ``degraded``: ever
+    DEGRADED; ``first_degraded_t_s``: simulation time of the first DEGRADED status;
+    ``safe_hold``: ever in safe hold.
+    """
+    from omni_bringup import convert
+
+    last = status[-1]
+    rates = np.array([float(getattr(m, "rate_hz", 0.0)) for m in status if int(m.ticks) > 0], dtype=float)
+    degraded = [m for m in status if bool(getattr(m, "degraded", False))]
+    holds = [m for m in status if bool(m.safe_hold)]
+    out: dict[str, Any] = {
+        "ticks": int(last.ticks), "missed_deadlines": int(last.missed_deadlines),
+        "rejected_inputs": int(last.rejected_inputs), "safe_hold": bool(holds), "safe_hold_at_end": bool(last.safe_hold),
+        "reason": (holds[0].reason if holds else last.reason),
+        "degraded": bool(degraded), "degraded_s": round(float(max(float(getattr(m, "degraded_s", 0.0)) for m in status)), 3),
+        "first_degraded_t_s": round(convert.time_s(degraded[0].header.stamp), 3) if degraded else None,
+        "first_safe_hold_t_s": round(convert.time_s(holds[0].header.stamp), 3) if holds else None,
+    }
+    if rates.size:
+        out["rate_hz_p50"] = round(float(np.percentile(rates, 50)), 1)
+        out["rate_hz_p1"] = round(float(np.percentile(rates, 1)), 1)
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -247,36 +304,53 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
+    if not (args.max_error > 0):
+        raise ValueError(f"--max-error {args.max_error!r}; allowed: > 0 m")
+    from omni_bringup.graph import parse_compose
+
     try:
         summary = fly(args.scenario, record_dir=args.record, duration_s=args.duration, namespace=args.namespace,
                       params_files=args.params, time_mode=args.time_mode, profile=args.profile or None,
                       law=args.law, overrides=parse_sets(args.set), domain_id=args.domain_id,
                       timeout_s=args.timeout, output=None if args.quiet or args.json else sys.stdout,
                       private_clock=args.private_clock,
-                      progress=None if args.json else progress)
+                      progress=None if args.json else progress,
+                      watch=None if args.rates else (), compose=parse_compose(args.compose),
+                      executor=args.executor, max_error_m=args.max_error)
     except RuntimeError as error:
         print(f"omni fly: {error}", file=sys.stderr)
         return 1
     public = {k: v for k, v in summary.items() if not k.startswith("_")}
+    code = 0 if public["flight_ok"] else EXIT_FLIGHT_FAILED
     if args.json:
         print(json.dumps(public, indent=2, default=str))
-        return 0
+        return code
     print(f"[omni] {args.scenario}: {public['duration_s']:.2f} s simulated in {public.get('flight_wall_s')} s "
           f"({public.get('rtf')}x real time, {args.time_mode})")
     if "rmse_position_m" in public:
         print(f"[omni] RMSE position {public['rmse_position_m'] * 1e3:.1f} mm (max "
               f"{public['max_position_error_m'] * 1e3:.1f} mm), attitude {np.degrees(public['rmse_attitude_rad']):.2f}"
               f" deg (max {np.degrees(public['max_attitude_error_rad']):.2f} deg)")
-    off = [f"{name} {r['rate_hz']:g}/{r['nominal_hz']:g} Hz" for name, r in public["rates"].items()
-           if not r["within_5_percent"]]
-    print("[omni] every topic at its nominal rate (+-5 %)" if not off else f"[omni] off-rate topics: {'; '.join(off)}")
+    if args.rates:
+        off = [f"{name} {r['rate_hz']:g}/{r['nominal_hz']:g} Hz" for name, r in public["rates"].items()
+               if not r["within_5_percent"]]
+        print("[omni] every topic at its nominal rate (+-5 %)" if not off else f"[omni] off-rate topics: {'; '.join(off)}")
     if "rate_loop" in public:
         r = public["rate_loop"]
-        print(f"[omni] rate loop: {r['ticks']} ticks, {r['missed_deadlines']} missed deadlines, "
+        rates = f", {r['rate_hz_p50']:g} Hz median (p1 {r['rate_hz_p1']:g} Hz)" if "rate_hz_p50" in r else ""
+        print(f"[omni] rate loop: {r['ticks']} ticks{rates}, {r['missed_deadlines']} missed deadlines, "
               f"{r['rejected_inputs']} rejected inputs{', SAFE HOLD: ' + r['reason'] if r['safe_hold'] else ''}")
+        if r.get("degraded"):
+            print(f"[omni] rate loop DEGRADED from t = {r['first_degraded_t_s']} s, {r['degraded_s']} s in all",
+                  file=sys.stderr)
+    if public["lost_control"]:
+        print(f"[omni] LOST CONTROL: position error up to {public.get('max_position_error_m', float('nan')):.3f} m, "
+              f"beyond --max-error {args.max_error:g} m", file=sys.stderr)
     if args.record:
         print(f"[omni] bag: {args.record}")
-    return 0
+    if code:
+        print(f"[omni] flight failed (exit code {code})", file=sys.stderr)
+    return code
 
 
 def _fly_link(args: argparse.Namespace) -> int:

@@ -66,12 +66,18 @@ def check_link_arguments(args: argparse.Namespace) -> None:
     link_launch.lockstep(args)  # --lockstep with --fc-url or --rate-factor: a ValueError naming both
 
 
+def _say_degraded(process: str, line: str) -> None:
+    """The rate loop's DEGRADED verdict (deadline monitor), repeated as the launcher's own line."""
+    if process in ("rate_loop", "onboard") and "DEGRADED" in line:  # onboard: the composed group
+        print(f"[omni] rate loop {line[line.index('DEGRADED'):]}", file=sys.stderr, flush=True)
+
+
 def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean stop as Ctrl-C
     raise KeyboardInterrupt
 
 
 def run(args: argparse.Namespace) -> int:
-    from omni_bringup.graph import Graph, parse_sets
+    from omni_bringup.graph import Graph, parse_compose, parse_sets
 
     if not hasattr(args, "link"):  # called with another parser's namespace
         args.link, args.fc_url = "topics", None
@@ -82,15 +88,20 @@ def run(args: argparse.Namespace) -> int:
     graph = Graph(namespace=args.namespace, params_files=args.params, time_mode=args.time_mode,
                   scenario=args.scenario, profile=args.profile or None, law=args.law,
                   overrides=parse_sets(args.set), domain_id=args.domain_id, end_time_s=args.end_time,
-                  private_clock=args.private_clock)
-    print(f"[omni] launching {len(graph.processes)} nodes in {graph.namespace} ({args.time_mode}, "
-          f"scenario {args.scenario}, profile {args.profile}); params: {', '.join(graph.source_params_files)}", flush=True)
+                  private_clock=args.private_clock, compose=parse_compose(getattr(args, "compose", "")),
+                  executor=getattr(args, "executor", None), on_line=_say_degraded)
+    nodes = sum(len(p.members) for p in graph.processes.values())
+    composed = "".join(f"; {name}: {'+'.join(p.members)} in one process" for name, p in graph.processes.items()
+                       if len(p.members) > 1)
+    print(f"[omni] launching {nodes} nodes in {len(graph.processes)} processes in {graph.namespace} ({args.time_mode}, "
+          f"scenario {args.scenario}, profile {args.profile}{composed}); params: "
+          f"{', '.join(graph.source_params_files)}", flush=True)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     code = 0
     try:
         graph.start()
         if graph.wait_up(timeout_s=90.0):
-            print(f"[omni] all {len(graph.processes)} nodes up; Ctrl-C stops them", flush=True)
+            print(f"[omni] all {nodes} nodes up; Ctrl-C stops them", flush=True)
         start = time.monotonic()
         while True:
             if graph.poll():

@@ -31,6 +31,22 @@ from typing import Any, Callable, TextIO
 from omni_bringup import topics
 
 GRAPH_NODES = tuple(topics.NODES)
+# Composed mode (``--compose onboard,offboard``): the nodes of a group share one process and one
+# executor.  Onboard: what the flight computer runs (the rate loop; the plant stands in for the
+# vehicle); offboard: the ground computer's observer, trajectory and position/attitude control.
+COMPOSE_GROUPS: dict[str, tuple[str, ...]] = {
+    "onboard": ("plant", "rate_loop"),
+    "offboard": ("mocap_bridge", "trajectory", "position_controller", "attitude_controller"),
+}
+
+
+def parse_compose(text: str | None) -> tuple[str, ...]:
+    """``"onboard,offboard"`` -> ("onboard", "offboard"); a clear error naming the value otherwise."""
+    groups = tuple(g.strip() for g in (text or "").split(",") if g.strip())
+    for g in groups:
+        if g not in COMPOSE_GROUPS:
+            raise ValueError(f"--compose {text!r}: unknown group {g!r}; valid: {', '.join(COMPOSE_GROUPS)}")
+    return tuple(dict.fromkeys(groups))
 # Fast DDS defaults of the node processes (writer heartbeat period; the file says why).
 FASTDDS_PROFILES = Path(__file__).resolve().parent / "fastdds_graph.xml"
 
@@ -83,8 +99,10 @@ def _yaml_value(value: Any) -> str:
 class NodeProcess:
     name: str
     argv: list[str]
+    members: tuple[str, ...] = ()
     process: subprocess.Popen | None = None
     up: bool = False
+    ups: int = 0
     tail: deque = field(default_factory=lambda: deque(maxlen=20))
     reader: threading.Thread | None = None
 
@@ -107,6 +125,8 @@ class Graph:
         on_line: Callable[[str, str], None] | None = None,
         end_time_s: float | None = None,
         private_clock: bool = False,
+        compose: tuple[str, ...] | str = (),
+        executor: str | None = None,
     ) -> None:
         from omni_position_ctrl.trajectory import SCENARIOS
 
@@ -174,7 +194,25 @@ class Graph:
         if domain_id is not None:
             self.env["ROS_DOMAIN_ID"] = str(domain_id)
         self.domain_id = self.env.get("ROS_DOMAIN_ID")
-        self.processes = {name: NodeProcess(name, self.argv(name)) for name in nodes}
+        if executor is not None:
+            from omni_bringup.node_main import EXECUTORS
+
+            if executor not in EXECUTORS:
+                raise ValueError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
+            self.env["OMNI_EXECUTOR"] = executor
+        self.compose = parse_compose(compose) if isinstance(compose, str) else tuple(compose)
+        parse_compose(",".join(self.compose))
+        # Process name -> the nodes it runs: a composed group's nodes (those of ``nodes``) in one
+        # process named after the group, every other node in a process of its own.
+        groups: dict[str, tuple[str, ...]] = {}
+        grouped = {n: g for g in self.compose for n in COMPOSE_GROUPS[g]}
+        for name in nodes:
+            if name in grouped:
+                groups.setdefault(grouped[name], ())
+                groups[grouped[name]] += (name,)
+            else:
+                groups[name] = (name,)
+        self.processes = {name: NodeProcess(name, self.argv_of(members), members) for name, members in groups.items()}
         self._lock = threading.Lock()
         self.exited: list[tuple[str, int, str]] = []
 
@@ -184,13 +222,29 @@ class Graph:
         Overrides go in a params file of their own, loaded last, not in ``-p``: rcl ranks a
         ``-p`` value like a ``/**`` section, below a ``/**/node`` section of a params file.
         """
-        args = [sys.executable, "-m", module_of(node), "--ros-args", "-r", f"__ns:={self.namespace}"]
+        return self.argv_of((node,))
+
+    def argv_of(self, members: tuple[str, ...]) -> list[str]:
+        """The command line of a process running ``members`` (one node: its module; several: composed)."""
+        if len(members) == 1:
+            args = [sys.executable, "-m", module_of(members[0])]
+        else:
+            args = [sys.executable, "-m", "omni_bringup.node_main", *members]
+        args += ["--ros-args", "-r", f"__ns:={self.namespace}"]
         if self.clock_topic != "/clock":
             args += ["-r", f"/clock:={self.clock_topic}"]
         for f in self.params_files:
             args += ["--params-file", f]
-        args += ["--params-file", self._overrides_file(node)]
+        for node in members:  # keyed /**/<node>: each file reaches only its own node
+            args += ["--params-file", self._overrides_file(node)]
         return args
+
+    def pid_of(self, node: str) -> int | None:
+        """PID of the process running ``node`` (its own, or its composed group's)."""
+        for p in self.processes.values():
+            if node in p.members and p.process is not None:
+                return p.process.pid
+        return None
 
     def _overrides_file(self, node: str) -> str:
         import tempfile
@@ -219,7 +273,8 @@ class Graph:
             line = raw.rstrip("\n")
             proc.tail.append(line)
             if not proc.up and " up:" in line:
-                proc.up = True
+                proc.ups += 1  # each node of the process says it once, at the end of its constructor
+                proc.up = proc.ups >= len(proc.members)
             self._emit(proc.name, line)
 
     def start(self) -> None:
@@ -456,6 +511,15 @@ def add_graph_arguments(parser: Any) -> None:
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the graph")
     parser.add_argument("--private-clock", action="store_true",
                         help="remap /clock to NAMESPACE/clock (a second simulated vehicle in the same domain)")
+    parser.add_argument("--compose", default="", metavar="GROUPS",
+                        help="run these node groups each in one process on one executor: "
+                             f"{', '.join(f'{g} ({chr(43).join(m)})' for g, m in COMPOSE_GROUPS.items())}; "
+                             "e.g. --compose onboard,offboard (default: one process per node)")
+    from omni_bringup.node_main import DEFAULT_EXECUTOR, EXECUTORS
+
+    parser.add_argument("--executor", choices=EXECUTORS, default=None,
+                        help=f"rclpy executor of the node processes (default: $OMNI_EXECUTOR or {DEFAULT_EXECUTOR}): "
+                             "events = rclpy.experimental.EventsExecutor, single = SingleThreadedExecutor")
 
 
 def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:

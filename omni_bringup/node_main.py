@@ -59,10 +59,75 @@ def params_files(argv: Sequence[str] | None = None) -> list[str]:
     return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
 
 
+# The executor every node process spins (OMNI_EXECUTOR): "events" is rclpy's EventsExecutor
+# (rclpy.experimental, C++: no wait set rebuilt in Python on every wake-up, which profiled at
+# 19-29 % of a 500 Hz node's time); "single" the SingleThreadedExecutor.  Both fly identical
+# lockstep data (tests/test_compose.py runs the determinism check with each).
+EXECUTORS = ("events", "single")
+DEFAULT_EXECUTOR = "events"
+
+# Node name -> "module:Class": what a composed process (several nodes, one executor) builds.
+NODE_CLASSES: dict[str, str] = {
+    "plant": "omni_sim.node:PlantNode",
+    "mocap_bridge": "omni_mocap_bridge.node:MocapBridgeNode",
+    "trajectory": "omni_position_ctrl.trajectory_node:TrajectoryNode",
+    "position_controller": "omni_position_ctrl.node:PositionControllerNode",
+    "attitude_controller": "omni_attitude_ctrl.node:AttitudeControllerNode",
+    "rate_loop": "omni_allocator.node:RateLoopNode",
+}
+
+
+def executor_name() -> str:
+    """The executor OMNI_EXECUTOR asks for; a clear error naming the value otherwise."""
+    name = os.environ.get("OMNI_EXECUTOR", "") or DEFAULT_EXECUTOR
+    if name not in EXECUTORS:
+        raise ValueError(f"OMNI_EXECUTOR = {name!r}; allowed: {', '.join(EXECUTORS)}")
+    return name
+
+
+def make_executor(name: str | None = None, context=None):
+    name = name or executor_name()
+    kwargs = {} if context is None else {"context": context}
+    if name == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(**kwargs)
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor(**kwargs)
+
+
+def quiet_garbage_collector() -> None:
+    """After start-up: collect once and freeze what survived (gc.freeze).
+
+    The objects made while building the nodes (modules, numba dispatchers, parameter
+    descriptors) are never garbage; frozen, a collection no longer walks them, so the
+    collections that still run in a loop take microseconds, not the milliseconds a full
+    traversal of a ROS node process takes.  The young-generation threshold is raised so they
+    also run rarely: the hot paths allocate few container objects.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 100)
+
+
 def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | None = None) -> int:
     """Create the node with ``factory`` and spin it until shutdown; returns the exit code."""
+    return run_nodes([(name, factory)], name, argv)
+
+
+def run_nodes(factories: Sequence[tuple[str, Callable[[], object]]], name: str,
+              argv: Sequence[str] | None = None) -> int:
+    """Create the nodes, spin them all on one executor until shutdown; returns the exit code.
+
+    One node: the usual node process.  Several: a composed process (the way ROS 2 component
+    containers are used), the same node classes sharing one process and one executor, so a
+    message between them never leaves the process's DDS participant.
+    """
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     from omni_model.params import ParameterError
 
@@ -71,6 +136,11 @@ def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | Non
         if not os.path.isfile(path):
             print(f"{name}: error: params file {path} does not exist", file=sys.stderr)
             return EXIT_BAD_PARAMETER
+    try:
+        which = executor_name()
+    except ValueError as error:
+        print(f"{name}: error: {error}", file=sys.stderr)
+        return EXIT_BAD_PARAMETER
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
@@ -86,19 +156,22 @@ def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | Non
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_POLL_S)
 
-    node = None
+    nodes: list = []
     code = EXIT_OK
+    current = name
     try:
-        node = factory()
-        # OMNI_EXECUTOR=events: rclpy's experimental EventsExecutor.  Not the default: on these
-        # wheels a lockstep graph with it did not make progress (sim-time timers, transient local).
-        if os.environ.get("OMNI_EXECUTOR", "") == "events":
-            from rclpy.experimental import EventsExecutor
-
-            executor = EventsExecutor()
-        else:
-            executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        for node_name, factory in factories:
+            current = node_name
+            nodes.append(factory())
+        current = name
+        executor = make_executor(which)
+        for node in nodes:
+            executor.add_node(node)
+        quiet_garbage_collector()
+        for node in nodes:  # start hooks that must run after the GC is quiet (realtime loop threads)
+            started = getattr(node, "after_start_up", None)
+            if callable(started):
+                started()
         profile_dir = os.environ.get("OMNI_PROFILE_DIR")
         if profile_dir:  # developer aid: cProfile of the spin, written at shutdown
             import cProfile
@@ -115,24 +188,55 @@ def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | Non
     except (ParameterError, ValueError) as error:
         files = params_files(argv)
         where = f" (params files: {', '.join(files)})" if files else ""
-        print(f"{name}: error: {error}{where}", file=sys.stderr)
+        print(f"{current}: error: {error}{where}", file=sys.stderr)
         code = EXIT_BAD_PARAMETER
     except Exception as error:  # noqa: BLE001 -- report any crash in one line, then exit non-zero
         import traceback
 
         traceback.print_exc()
-        print(f"{name}: crashed: {type(error).__name__}: {error}", file=sys.stderr)
+        print(f"{current}: crashed: {type(error).__name__}: {error}", file=sys.stderr)
         code = EXIT_CRASH
     finally:
-        if node is not None:
+        for node in nodes:
             close = getattr(node, "close", None)
             if callable(close):
                 try:
                     close()
                 except Exception:  # noqa: BLE001 -- shutting down anyway
                     pass
+        for node in nodes:
             if rclpy.ok():
                 wait_for_acknowledgements(node)
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def node_class(node: str):
+    """The class of graph node ``node`` (NODE_CLASSES)."""
+    import importlib
+
+    if node not in NODE_CLASSES:
+        raise ValueError(f"unknown node {node!r}; valid: {', '.join(NODE_CLASSES)}")
+    module, _, cls = NODE_CLASSES[node].partition(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def main(args: list[str] | None = None) -> int:
+    """``python -m omni_bringup.node_main NODE [NODE ...] --ros-args ...``: the nodes in one process."""
+    argv = list(sys.argv if args is None else args)
+    ros = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    names = argv[1:ros]
+    if not names:
+        print("node_main: error: name the nodes to compose, e.g. plant rate_loop", file=sys.stderr)
+        return EXIT_BAD_PARAMETER
+    try:
+        factories = [(n, node_class(n)) for n in names]
+    except ValueError as error:
+        print(f"node_main: error: {error}", file=sys.stderr)
+        return EXIT_BAD_PARAMETER
+    return run_nodes(factories, "+".join(names), [argv[0], *argv[ros:]])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -104,6 +104,10 @@ TOPICS: dict[str, Topic] = {
 # The topics every flight records (what `omni fly --record` and `make demo` write).
 RECORDED = tuple(TOPICS)
 
+# ROS diagnostics (diagnostic_msgs/DiagnosticArray, the ROS convention): the rate loop's deadline
+# monitor reports OK / ERROR (DEGRADED) here at 1 Hz and at once on a change.  Absolute name.
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
 # Link mode (``omni launch --link mavlink``): what the ``mavlink_bridge`` node publishes from the
 # flight computer's telemetry.  Kept apart from :data:`TOPICS` (the simulated graph, whose every
 # topic a flight records and checks at its nominal rate) but in this one table: :func:`topic`,

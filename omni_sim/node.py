@@ -40,6 +40,7 @@ from omni_bringup import convert, topics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
 from omni_model.params import spec, validate
+from omni_allocator.deadline import RealtimeParams, apply_realtime
 from omni_model.rotation import quat_to_matrix
 from omni_sim.plant import Plant, PlantParams
 from omni_sim.sensors import Gyro, GyroParams, MocapParams, MocapSensor
@@ -70,8 +71,8 @@ class PlantNodeParams:
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
     """(prefix, dataclass) groups and choice parameters this node declares (for the typo check)."""
-    return ([("plant.", PlantParams), ("mocap.", MocapParams), ("gyro.", GyroParams), ("", PlantNodeParams)],
-            ["time_mode", "scenario"])
+    return ([("plant.", PlantParams), ("mocap.", MocapParams), ("gyro.", GyroParams), ("", PlantNodeParams),
+             ("realtime.", RealtimeParams)], ["time_mode", "scenario"])
 
 
 def hover_rotor_speeds(vehicle, quaternion: np.ndarray, thrust_efficacy: float = 1.0) -> np.ndarray:
@@ -108,8 +109,13 @@ class PlantNode(Node):
         scenario = self.parameters.declare_choice(
             "scenario", "hover", tuple(SCENARIOS), "scenario whose start state the plant starts in",
             read_only=True)
+        # SCHED_FIFO below the rate loop's (omni_allocator.deadline_hook): the plant catches up after a late
+        # wake-up (it integrates the elapsed time), a late rate-loop tick stays late.
+        self.realtime = self.parameters.declare("realtime", RealtimeParams, "realtime.", read_only=True,
+                                                defaults={"priority": 55})
         self.parameters.check_unknown_overrides()
         self.lockstep = self.time_mode == "lockstep"
+        self.realtime_substeps = 0  # realtime: plant steps integrated while catching up with the wall clock
 
         self.plant = Plant(self.vehicle, plant_params)
         rng = np.random.default_rng(self.node_params.seed)
@@ -212,7 +218,18 @@ class PlantNode(Node):
     def _publish_step(self) -> None:
         self._step_msgs = self._outputs()
         for publisher, msg in self._step_msgs:
+            if publisher is self.pub_truth and not self._truth_read():
+                continue
             publisher.publish(msg)
+
+    def _truth_read(self) -> bool:
+        """Whether anybody reads sim/ground_truth (only outside readers do: monitors, the recorder).
+
+        No graph node reads it; unread, its 200 Hz odometry messages are work for nothing.  A
+        lockstep run starts only after the readers it waits for (wait_for_nodes) are there, so
+        both runs of a pair publish the same samples.
+        """
+        return self.pub_truth.get_subscription_count() > 0
 
     def _advance_one(self) -> None:
         self.state = self.plant.step(self.state, self.command, topics.PLANT_STEP_S)
@@ -313,29 +330,45 @@ class PlantNode(Node):
 
     # -- realtime -------------------------------------------------------------------------------
     def _realtime_loop(self) -> None:
+        """Simulated time = wall time x realtime_factor, always: the plant integrates the true elapsed
+        time in 1 ms steps.  After a late wake-up (a loaded machine) it integrates every step it owes
+        (sim time never slows down: a late rate loop is a late controller, as on a vehicle), publishing
+        each mocap sample and ground-truth state on the way but the sampled streams (``/clock``,
+        ``imu``, ``rotor/state``) once, at the newest step: an older gyro sample is worth nothing to a
+        loop that ticks on the newest."""
         dt = topics.PLANT_STEP_S
         self._wall_start = time.monotonic()
-        start = self._wall_start
+        base_wall, base_step, factor = time.perf_counter(), self.step_index, self.node_params.realtime_factor
         self._publish_step()
+        sampled = (self.pub_clock, self.pub_imu, self.pub_rotor)
         while not self._stop.is_set() and self.context.ok():
-            factor = self.node_params.realtime_factor
-            due = int((time.monotonic() - start) * factor / dt)
+            if self.node_params.realtime_factor != factor:  # a new factor applies from now on
+                base_wall, base_step, factor = time.perf_counter(), self.step_index, self.node_params.realtime_factor
+            due = base_step + int((time.perf_counter() - base_wall) * factor / dt)
             behind = due - self.step_index
-            if behind > 200:  # more than 0.2 s behind (a machine stall): drop the backlog
-                start += (behind - 1) * dt / factor
-                behind = 1
             try:
+                newest: dict = {}
                 for _ in range(max(0, behind)):
                     if self._at_end():
                         break
                     self._advance_one()
-                    self._publish_step()
+                    self._step_msgs = self._outputs()
+                    for publisher, msg in self._step_msgs:
+                        if publisher in sampled:
+                            newest[publisher] = msg
+                        elif publisher is not self.pub_truth or self._truth_read():
+                            publisher.publish(msg)
+                if behind > 1:
+                    self.realtime_substeps += behind - 1
+                for publisher in sampled:
+                    if publisher in newest:
+                        publisher.publish(newest[publisher])
             except Exception:  # noqa: BLE001 -- a publish after the context shut down (SIGINT) ends the loop
                 if not self.context.ok() or self._stop.is_set():
                     return
                 raise
-            next_wall = start + (self.step_index + 1) * dt / factor
-            delay = next_wall - time.monotonic()
+            next_wall = base_wall + (self.step_index - base_step + 1) * dt / factor
+            delay = next_wall - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
 
@@ -343,6 +376,13 @@ class PlantNode(Node):
         wall = time.monotonic() - self._wall_start
         if wall > 0 and not self._finished:
             self.get_logger().info(f"t = {self.t_s:.2f} s, {self.t_s / wall:.2f}x real time")
+
+    def after_start_up(self) -> None:
+        """Once the process is up: real-time scheduling of its threads (realtime mode, where permitted)."""
+        if not self.lockstep:
+            note = apply_realtime(self.realtime, "plant")
+            if note:
+                self.get_logger().info(note)
 
     def close(self) -> None:
         self._stop.set()

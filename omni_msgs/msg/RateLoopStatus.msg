@@ -20,3 +20,13 @@ string reason
 
 # Wall-clock compute time of this tick, s.
 float64 compute_time_s
+
+# True while the loop runs below deadline.min_rate_fraction of its nominal rate over
+# deadline.window_s of wall time (realtime only; always false in lockstep).
+bool degraded
+
+# Tick rate over the last deadline window (wall time), Hz; the nominal rate in lockstep.
+float64 rate_hz
+
+# Total wall time spent DEGRADED since start, s.
+float64 degraded_s

@@ -1,0 +1,126 @@
+"""The rate_loop node's deadline monitor, OS scheduling and safe hold when DEGRADED (realtime mode).
+
+Kept apart from omni_allocator.node so the node gains only a few calls:
+
+* ``DeadlineHook(node, nominal_rate_hz)`` in the constructor (before the unknown-parameter check):
+  declares ``deadline.*`` (omni_allocator.deadline.DeadlineParams) and ``realtime.*``
+  (RealtimeParams) and the ``/diagnostics`` publisher;
+* ``hook.after_start_up()`` once the process is up: SCHED_FIFO / CPU affinity for the process's
+  threads (where the OS permits; a one-line note either way);
+* ``hook.tick(now_s)`` after each realtime tick (wall time); ``hook.check()`` from the 10 Hz
+  status timer, which also runs while the loop thread is held up;
+* ``hook.hold`` -- True while the loop must hold its safe command instead of the offboard ones;
+* ``hook.fill(msg)`` fills the DEGRADED fields of a RateLoopStatus.
+
+On a DEGRADED transition it publishes ``rate_loop/status`` and ``/diagnostics`` (ERROR) at
+once and logs one line; ``/diagnostics`` is published at 1 Hz otherwise (OK / ERROR).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from omni_allocator.deadline import DeadlineMonitor, DeadlineParams, RealtimeParams, apply_realtime
+from omni_bringup import topics
+
+DIAGNOSTICS_PERIOD_S = 1.0
+# SCHED_FIFO priority of the rate loop by default (realtime mode): above the plant's (omni_sim.node), whose
+# integration catches up after a late wake-up while a late tick of this loop is simply late.
+RATE_LOOP_PRIORITY = 60
+
+
+class DeadlineHook:
+    def __init__(self, node, nominal_rate_hz: float, enabled: bool) -> None:
+        self.node = node
+        self.enabled = enabled  # realtime only: in lockstep the loop's rate is the plant's, by construction
+        params = node.parameters.declare("deadline", DeadlineParams, "deadline.", on_change=self._on_params)
+        self.realtime = node.parameters.declare("realtime", RealtimeParams, "realtime.", read_only=True,
+                                                defaults={"priority": RATE_LOOP_PRIORITY})
+        self.monitor = DeadlineMonitor(nominal_rate_hz, params)
+        self.hold = False
+        self.on_transition = None  # callable(): publish the status at once
+        self._last_diag = 0.0
+        self._reported = False
+        self._lock = threading.RLock()  # tick() from the loop thread, check() from the executor's; re-entered by on_transition
+        self.pub_diag = None
+        if enabled:
+            from diagnostic_msgs.msg import DiagnosticArray
+
+            self.pub_diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS_TOPIC, 10)
+
+    def _on_params(self, params: DeadlineParams) -> None:
+        self.monitor.set_params(params)
+
+    def after_start_up(self) -> None:
+        if not self.enabled:
+            return
+        note = apply_realtime(self.realtime, "rate_loop")
+        if note:
+            self.node.get_logger().info(note)
+
+    def tick(self, now_s: float) -> None:
+        if self.enabled:
+            with self._lock:
+                self.monitor.tick(now_s)
+                self._update(now_s)
+
+    def check(self) -> None:
+        if self.enabled:
+            with self._lock:
+                now = time.perf_counter()
+                self.monitor.check(now)
+                self._update(now)
+
+    def _update(self, now_s: float) -> None:
+        m = self.monitor
+        self.hold = m.degraded and m.params.safe_hold_when_degraded
+        if m.degraded != self._reported:
+            self._reported = m.degraded
+            if m.degraded:
+                what = " -- SAFE HOLD (hover thrust, zero body rate)" if self.hold else ""
+                self.node.get_logger().error(f"{m.describe()}{what}")
+            else:
+                self.node.get_logger().warning(f"DEGRADED cleared: {m.rate_hz:.0f} Hz for {m.params.recover_s:g} s")
+            self._publish_diagnostics(now_s)
+            if self.on_transition is not None:
+                self.on_transition()
+        elif now_s - self._last_diag >= DIAGNOSTICS_PERIOD_S:
+            self._publish_diagnostics(now_s)
+
+    @property
+    def reason(self) -> str:
+        return self.monitor.describe() if self.monitor.degraded else ""
+
+    def fill(self, msg) -> None:
+        m = self.monitor
+        msg.degraded = bool(self.enabled and m.degraded)
+        msg.rate_hz = float(m.rate_hz if self.enabled else m.nominal_rate_hz)
+        msg.degraded_s = float(m.degraded_s(time.perf_counter()) if self.enabled else 0.0)
+        if self.hold:
+            msg.safe_hold = True
+            msg.reason = self.reason
+
+    def _publish_diagnostics(self, now_s: float) -> None:
+        if self.pub_diag is None:
+            return
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        self._last_diag = now_s
+        m = self.monitor
+        status = DiagnosticStatus()
+        status.name = f"{self.node.get_fully_qualified_name()}: rate loop deadline"
+        status.hardware_id = self.node.get_namespace()
+        status.level = DiagnosticStatus.ERROR if m.degraded else DiagnosticStatus.OK
+        status.message = m.describe() if m.degraded else f"{m.rate_hz:.0f} Hz"
+        status.values = [KeyValue(key=k, value=v) for k, v in (
+            ("rate_hz", f"{m.rate_hz:.1f}"), ("nominal_rate_hz", f"{m.nominal_rate_hz:g}"),
+            ("min_rate_fraction", f"{m.params.min_rate_fraction:g}"), ("window_s", f"{m.params.window_s:g}"),
+            ("degraded_s", f"{m.degraded_s(now_s):.3f}"), ("safe_hold", str(self.hold).lower()))]
+        array = DiagnosticArray()
+        array.header.stamp = self.node.get_clock().now().to_msg()
+        array.status = [status]
+        try:
+            self.pub_diag.publish(array)
+        except Exception:  # noqa: BLE001 -- shutting down
+            pass
