@@ -1,6 +1,8 @@
 """Deadline and rate monitor of a periodic onboard loop, and the OS real-time settings of a loop thread.
 
-ROS-free.  :class:`DeadlineMonitor` is fed the wall time of every tick a loop runs.  It keeps
+ROS-free.  :class:`DeadlineMonitor` is fed the wall time of every tick a loop runs on time (the
+rate loop: started within half a period of its deadline; the ticks a loop runs back to back to
+catch up after a stall are late, not a rate regained).  It keeps
 the ticks of the last ``window_s`` and calls the loop DEGRADED once the rate over a full
 window falls below ``min_rate_fraction`` of the nominal rate -- a rate loop that ticks at
 350 of its 500 Hz is a controller whose phase margin the tuning no longer holds (the gains

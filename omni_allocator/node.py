@@ -330,7 +330,8 @@ class RateLoopNode(Node):
             if self._last_wall is not None:
                 self._periods.append(now - self._last_wall)
             self._last_wall = now
-            self.deadline.tick(now)
+            if self._last_tick_ns is not None and late <= 0.5 * period:  # on-time ticks, from the first with inputs
+                self.deadline.tick(now)
             with self._lock:
                 try:
                     self._on_timer()

@@ -1,0 +1,118 @@
+"""Realtime that holds or says so: a rate loop kept from running is DEGRADED, holds, and `omni fly` fails.
+
+The rate loop's process is stopped and continued (SIGSTOP 15 ms / SIGCONT 5 ms, a loop that gets
+a quarter of the time it needs, as under a CPU hog of higher priority) from a known moment of a
+realtime hover.  Required: DEGRADED on rate_loop/status within 0.5 s of the start of the
+starvation (the default deadline window is 1 s at 0.8 of 500 Hz: a loop at 1/4 of its rate
+falls below 400 Hz within 0.27 s), the safe hold reported, the flight not counted as a success
+(``flight_ok`` False; `omni fly` exits with EXIT_FLIGHT_FAILED) -- and, once the loop runs
+again, DEGRADED clears.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from omni_bringup.cmd_fly import EXIT_FLIGHT_FAILED, fly
+
+pytestmark = pytest.mark.graph
+
+STOP_S, RUN_S = 0.015, 0.005
+STARVE_AFTER_S = 2.0   # wall time after the graph is up (the plant starts ~0.5-1 s after that)
+STARVE_FOR_S = 2.5
+FLIGHT_S = 8.0
+# Detection budget: the required 0.5 s, plus the 10 Hz status period the verdict may wait for and
+# the time the supervisor's line takes to arrive (both measured against the plant's start line).
+DETECTION_S = 0.5 + 0.1 + 0.1
+
+
+def _starve(pid: int, marks: dict) -> None:
+    time.sleep(STARVE_AFTER_S)
+    marks["starve_wall"] = time.monotonic()
+    try:
+        while time.monotonic() - marks["starve_wall"] < STARVE_FOR_S:
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(STOP_S)
+            os.kill(pid, signal.SIGCONT)
+            time.sleep(RUN_S)
+    finally:
+        try:
+            os.kill(pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+
+
+class _Lines:
+    """The graph's output: when the plant's realtime loop started (wall time), what the rate loop said."""
+
+    def __init__(self, marks: dict) -> None:
+        self.marks = marks
+        self.lines: list[str] = []
+
+    def write(self, text: str) -> None:
+        if "realtime started" in text:
+            self.marks.setdefault("plant_start_wall", time.monotonic())
+        self.lines.append(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_a_starved_rate_loop_reports_degraded_in_time_holds_and_the_flight_fails():
+    marks: dict = {}
+
+    def on_up(graph) -> None:
+        threading.Thread(target=_starve, args=(graph.pid_of("rate_loop"), marks), daemon=True).start()
+
+    out = _Lines(marks)
+    s = fly("hover", duration_s=FLIGHT_S, time_mode="realtime", timeout_s=180, on_up=on_up, output=out)
+    assert s["node_exits"] is None, s["node_exits"]
+    r = s["rate_loop"]
+    starve_sim_s = marks["starve_wall"] - marks["plant_start_wall"]  # realtime: sim time = wall time
+    assert r["degraded"], r
+    assert r["first_degraded_t_s"] is not None
+    # Not before the starvation (a false alarm at start-up would pass the next checks for nothing).
+    assert r["first_degraded_t_s"] >= starve_sim_s - 0.1, (r, starve_sim_s)
+    assert r["first_degraded_t_s"] - starve_sim_s <= DETECTION_S, (r, starve_sim_s)
+    assert r["safe_hold"] and r["first_safe_hold_t_s"] == r["first_degraded_t_s"], r
+    assert "DEGRADED" in r["reason"]
+    assert r["rate_hz_p1"] < 0.8 * 500.0 <= r["rate_hz_p50"], r
+    assert 0.5 < r["degraded_s"] < FLIGHT_S, r
+    # The loop ran again after the starvation: DEGRADED cleared (recover_s = 2 s) before the end.
+    assert any("DEGRADED cleared" in line for line in out.lines), [l for l in out.lines if "DEGRADED" in l]
+    assert s["flight_ok"] is False
+    assert s["degraded_s"] == r["degraded_s"] and s["safe_hold"] is True
+
+
+def test_omni_fly_prints_degraded_and_exits_non_zero():
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "omni_bringup.cli", "fly", "hover", "--time", "realtime",
+                             "--duration", str(FLIGHT_S)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env=env)
+    marks: dict = {}
+    lines: list[str] = []
+    try:
+        for line in proc.stdout:
+            lines.append(line.rstrip("\n"))
+            up = re.search(r"up: rate_loop \(pid (\d+)\)", line)
+            if up and "starver" not in marks:
+                pid = int(up.group(1))
+                marks["starver"] = threading.Thread(target=_starve, args=(pid, marks), daemon=True)
+                marks["starver"].start()
+        code = proc.wait(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = "\n".join(lines)
+    assert code == EXIT_FLIGHT_FAILED, text[-3000:]
+    assert re.search(r"\[omni\] rate loop DEGRADED from t = [0-9.]+ s", text), text[-3000:]
+    assert "SAFE HOLD: DEGRADED" in text, text[-3000:]
+    assert "flight failed (exit code 3)" in text
