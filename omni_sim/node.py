@@ -218,18 +218,7 @@ class PlantNode(Node):
     def _publish_step(self) -> None:
         self._step_msgs = self._outputs()
         for publisher, msg in self._step_msgs:
-            if publisher is self.pub_truth and not self._truth_read():
-                continue
             publisher.publish(msg)
-
-    def _truth_read(self) -> bool:
-        """Whether anybody reads sim/ground_truth (only outside readers do: monitors, the recorder).
-
-        No graph node reads it; unread, its 200 Hz odometry messages are work for nothing.  A
-        lockstep run starts only after the readers it waits for (wait_for_nodes) are there, so
-        both runs of a pair publish the same samples.
-        """
-        return self.pub_truth.get_subscription_count() > 0
 
     def _advance_one(self) -> None:
         self.state = self.plant.step(self.state, self.command, topics.PLANT_STEP_S)
@@ -356,7 +345,7 @@ class PlantNode(Node):
                     for publisher, msg in self._step_msgs:
                         if publisher in sampled:
                             newest[publisher] = msg
-                        elif publisher is not self.pub_truth or self._truth_read():
+                        else:
                             publisher.publish(msg)
                 if behind > 1:
                     self.realtime_substeps += behind - 1
