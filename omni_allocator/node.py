@@ -264,7 +264,10 @@ class RateLoopNode(Node):
         if value is not None:
             now = getattr(self, "_latest_imu_ns", self.get_clock().now().nanoseconds) * 1e-9
             with self._lock:
-                self._realtime_queue.append((now + self.settings.command_delay_s, kind, value, stamp))
+                # Acts command_delay_s after the state it answers (its stamp), as in lockstep; one that
+                # arrives later than that (a slow offboard chain) acts at once.
+                t_apply = max(now, stamp * 1e-9 + self.settings.command_delay_s)
+                self._realtime_queue.append((t_apply, kind, value, stamp))
 
     # -- lockstep ------------------------------------------------------------------------------------
     def _commands_due(self, t_ns: int) -> int:
@@ -390,6 +393,8 @@ class RateLoopNode(Node):
             omega = np.zeros(3) if omega is None else omega  # the gyro sample was dropped: assume no rate
             speeds = np.zeros(self._n) if speeds is None else speeds
         dt = 1.0 / self.onboard.params.rate_hz
+        if not self.lockstep and self._last_tick_ns is not None:  # realtime: the elapsed time, bounded
+            dt = min(max((t_ns - self._last_tick_ns) * 1e-9, 0.5 * dt), 5.0 * dt)
         start = time.perf_counter()
         try:
             result = self.onboard.step(t, omega, speeds, dt)
