@@ -39,6 +39,11 @@ class DeadlineParams:
                            default=1.0)
     recover_s: float = spec("the rate must be back above the threshold for this long before DEGRADED clears",
                             "s", 0.0, 60.0, default=2.0)
+    max_command_age_s: float = spec("an offboard command (cmd/thrust) counts as on time if it arrives at most this "
+                                    "long after the state it answers (its stamp, onboard clock); the loop is also "
+                                    "DEGRADED while fewer than min_rate_fraction of the 50 Hz commands are on time "
+                                    "over the window -- a late controller flies the vehicle as badly as a late loop",
+                                    "s", 0.0, 10.0, exclusive_minimum=True, default=0.05)
     safe_hold_when_degraded: bool = spec("a DEGRADED loop holds its safe command (hover thrust, zero body rate) "
                                          "instead of flying the offboard commands on", "", default=True)
 
@@ -137,8 +142,8 @@ class DeadlineMonitor:
         current = now_s - self.degraded_since if self.degraded and self.degraded_since is not None else 0.0
         return self.degraded_total_s + current
 
-    def describe(self) -> str:
-        return (f"DEGRADED: {self.rate_hz:.0f} Hz over {self.params.window_s * 1e3:.0f} ms, below "
+    def describe(self, what: str = "") -> str:
+        return (f"DEGRADED: {what}{self.rate_hz:.0f} Hz over {self.params.window_s * 1e3:.0f} ms, below "
                 f"{self.params.min_rate_fraction:g} x {self.nominal_rate_hz:g} Hz")
 
 

@@ -7,8 +7,9 @@ Kept apart from omni_allocator.node so the node gains only a few calls:
   (RealtimeParams) and the ``/diagnostics`` publisher;
 * ``hook.after_start_up()`` once the process is up: SCHED_FIFO / CPU affinity for the process's
   threads (where the OS permits; a one-line note either way);
-* ``hook.tick(now_s)`` after each realtime tick (wall time); ``hook.check()`` from the 10 Hz
-  status timer, which also runs while the loop thread is held up;
+* ``hook.tick(now_s)`` after each realtime tick that started on time (wall time);
+  ``hook.command(age_s)`` for each offboard command (cmd/thrust) with its age at arrival;
+  ``hook.check()`` from the 10 Hz status timer, which also runs while the loop thread is held up;
 * ``hook.hold`` -- True while the loop must hold its safe command instead of the offboard ones;
 * ``hook.fill(msg)`` fills the DEGRADED fields of a RateLoopStatus.
 
@@ -38,6 +39,8 @@ class DeadlineHook:
         self.realtime = node.parameters.declare("realtime", RealtimeParams, "realtime.", read_only=True,
                                                 defaults={"priority": RATE_LOOP_PRIORITY})
         self.monitor = DeadlineMonitor(nominal_rate_hz, params)
+        # The offboard commands that arrive on time (max_command_age_s), against their 50 Hz.
+        self.commands = DeadlineMonitor(topics.OFFBOARD_RATE_HZ, params)
         self.hold = False
         self.on_transition = None  # callable(): publish the status at once
         self._last_diag = 0.0
@@ -51,6 +54,7 @@ class DeadlineHook:
 
     def _on_params(self, params: DeadlineParams) -> None:
         self.monitor.set_params(params)
+        self.commands.set_params(params)
 
     def after_start_up(self) -> None:
         if not self.enabled:
@@ -65,23 +69,42 @@ class DeadlineHook:
                 self.monitor.tick(now_s)
                 self._update(now_s)
 
+    def command(self, age_s: float) -> None:
+        if self.enabled:
+            with self._lock:
+                now = time.perf_counter()
+                if age_s <= self.monitor.params.max_command_age_s:
+                    self.commands.tick(now)
+                else:
+                    self.commands.check(now)
+                    if self.commands._start is None:
+                        self.commands._start = now  # late from the first one: the window starts here
+                self._update(now)
+
+    @property
+    def degraded(self) -> bool:
+        return self.monitor.degraded or self.commands.degraded
+
     def check(self) -> None:
         if self.enabled:
             with self._lock:
                 now = time.perf_counter()
                 self.monitor.check(now)
+                self.commands.check(now)
                 self._update(now)
 
     def _update(self, now_s: float) -> None:
         m = self.monitor
-        self.hold = m.degraded and m.params.safe_hold_when_degraded
-        if m.degraded != self._reported:
-            self._reported = m.degraded
-            if m.degraded:
+        degraded = self.degraded
+        self.hold = degraded and m.params.safe_hold_when_degraded
+        if degraded != self._reported:
+            self._reported = degraded
+            if degraded:
                 what = " -- SAFE HOLD (hover thrust, zero body rate)" if self.hold else ""
-                self.node.get_logger().error(f"{m.describe()}{what}")
+                self.node.get_logger().error(f"{self.reason}{what}")
             else:
-                self.node.get_logger().warning(f"DEGRADED cleared: {m.rate_hz:.0f} Hz for {m.params.recover_s:g} s")
+                self.node.get_logger().warning(f"DEGRADED cleared: loop {m.rate_hz:.0f} Hz, on-time commands "
+                                               f"{self.commands.rate_hz:.0f} Hz for {m.params.recover_s:g} s")
             self._publish_diagnostics(now_s)
             if self.on_transition is not None:
                 self.on_transition()
@@ -90,13 +113,18 @@ class DeadlineHook:
 
     @property
     def reason(self) -> str:
-        return self.monitor.describe() if self.monitor.degraded else ""
+        if self.monitor.degraded:
+            return self.monitor.describe("rate loop ")
+        if self.commands.degraded:
+            return self.commands.describe(f"offboard commands on time (<= {self.monitor.params.max_command_age_s * 1e3:.0f} ms) ")
+        return ""
 
     def fill(self, msg) -> None:
         m = self.monitor
-        msg.degraded = bool(self.enabled and m.degraded)
+        now = time.perf_counter()
+        msg.degraded = bool(self.enabled and self.degraded)
         msg.rate_hz = float(m.rate_hz if self.enabled else m.nominal_rate_hz)
-        msg.degraded_s = float(m.degraded_s(time.perf_counter()) if self.enabled else 0.0)
+        msg.degraded_s = float(max(m.degraded_s(now), self.commands.degraded_s(now)) if self.enabled else 0.0)
         if self.hold:
             msg.safe_hold = True
             msg.reason = self.reason
@@ -111,10 +139,11 @@ class DeadlineHook:
         status = DiagnosticStatus()
         status.name = f"{self.node.get_fully_qualified_name()}: rate loop deadline"
         status.hardware_id = self.node.get_namespace()
-        status.level = DiagnosticStatus.ERROR if m.degraded else DiagnosticStatus.OK
-        status.message = m.describe() if m.degraded else f"{m.rate_hz:.0f} Hz"
+        status.level = DiagnosticStatus.ERROR if self.degraded else DiagnosticStatus.OK
+        status.message = self.reason or f"{m.rate_hz:.0f} Hz"
         status.values = [KeyValue(key=k, value=v) for k, v in (
             ("rate_hz", f"{m.rate_hz:.1f}"), ("nominal_rate_hz", f"{m.nominal_rate_hz:g}"),
+            ("commands_on_time_hz", f"{self.commands.rate_hz:.1f}"),
             ("min_rate_fraction", f"{m.params.min_rate_fraction:g}"), ("window_s", f"{m.params.window_s:g}"),
             ("degraded_s", f"{m.degraded_s(now_s):.3f}"), ("safe_hold", str(self.hold).lower()))]
         array = DiagnosticArray()

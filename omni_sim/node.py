@@ -356,6 +356,16 @@ class PlantNode(Node):
                 if not self.context.ok() or self._stop.is_set():
                     return
                 raise
+            if self._finished:
+                # At end_time_s: idle (never spin), and repeat the last clock -- in realtime /clock is
+                # best effort, and a watcher waiting for the end time must not miss it.
+                self._stop.wait(0.2)
+                if not self._stop.is_set() and self._finished:
+                    clock = Clock()
+                    clock.clock = convert.to_time(self.t_ns, is_ns=True)
+                    self.pub_clock.publish(clock)
+                    base_wall, base_step = time.perf_counter(), self.step_index  # resumes from now if raised
+                continue
             next_wall = base_wall + (self.step_index - base_step + 1) * dt / factor
             delay = next_wall - time.perf_counter()
             if delay > 0:
