@@ -69,17 +69,22 @@ class DeadlineHook:
                 self.monitor.tick(now_s)
                 self._update(now_s)
 
-    def command(self, age_s: float) -> None:
+    def command(self, age_s: float, onboard_s: float) -> None:
+        """An offboard command arrived ``age_s`` after the state it answers, at onboard time ``onboard_s``.
+
+        The command watch runs on the onboard clock (the gyro samples' stamps; in the sim's realtime
+        mode the wall clock, as the plant never slows down): when the vehicle's clock stops (the end
+        of a simulated flight) the offboard nodes stop too, and that is not a late controller.
+        """
         if self.enabled:
             with self._lock:
-                now = time.perf_counter()
                 if age_s <= self.monitor.params.max_command_age_s:
-                    self.commands.tick(now)
+                    self.commands.tick(onboard_s)
                 else:
-                    self.commands.check(now)
+                    self.commands.check(onboard_s)
                     if self.commands._start is None:
-                        self.commands._start = now  # late from the first one: the window starts here
-                self._update(now)
+                        self.commands._start = onboard_s  # late from the first one: the window starts here
+                self._update(time.perf_counter())
 
     @property
     def degraded(self) -> bool:
@@ -90,7 +95,9 @@ class DeadlineHook:
             with self._lock:
                 now = time.perf_counter()
                 self.monitor.check(now)
-                self.commands.check(now)
+                onboard_ns = getattr(self.node, "_latest_imu_ns", None)
+                if onboard_ns is not None:
+                    self.commands.check(onboard_ns * 1e-9)
                 self._update(now)
 
     def _update(self, now_s: float) -> None:
@@ -124,7 +131,9 @@ class DeadlineHook:
         now = time.perf_counter()
         msg.degraded = bool(self.enabled and self.degraded)
         msg.rate_hz = float(m.rate_hz if self.enabled else m.nominal_rate_hz)
-        msg.degraded_s = float(max(m.degraded_s(now), self.commands.degraded_s(now)) if self.enabled else 0.0)
+        onboard_ns = getattr(self.node, "_latest_imu_ns", None)
+        commands_s = self.commands.degraded_s(onboard_ns * 1e-9) if onboard_ns is not None else 0.0
+        msg.degraded_s = float(max(m.degraded_s(now), commands_s) if self.enabled else 0.0)
         if self.hold:
             msg.safe_hold = True
             msg.reason = self.reason

@@ -268,7 +268,7 @@ class RateLoopNode(Node):
                 # arrives later than that (a slow offboard chain) acts at once.
                 t_apply = max(now, stamp * 1e-9 + self.settings.command_delay_s)
                 if kind == "thrust":
-                    self.deadline.command(now - stamp * 1e-9)  # its age: on time or late (deadline_hook)
+                    self.deadline.command(now - stamp * 1e-9, now)  # its age: on time or late (deadline_hook)
                 self._realtime_queue.append((t_apply, kind, value, stamp))
 
     # -- lockstep ------------------------------------------------------------------------------------

@@ -140,6 +140,7 @@ def fly(
     compose: tuple[str, ...] | str = (),
     executor: str | None = None,
     max_error_m: float = DEFAULT_MAX_ERROR_M,
+    offboard_priority: int | None = None,
     on_up: Callable[[Any], None] | None = None,
 ) -> dict[str, Any]:
     """Fly ``scenario`` through the graph; returns the summary (and the kept messages under ``_messages``).
@@ -168,7 +169,7 @@ def fly(
     graph = Graph(namespace=namespace, params_files=params_files, time_mode=time_mode, scenario=scenario,
                   profile=profile, law=law, overrides=all_overrides, domain_id=domain, output=output,
                   end_time_s=pauses[0] if pauses else duration, private_clock=private_clock, compose=compose,
-                  executor=executor)
+                  executor=executor, offboard_priority=offboard_priority)
     keep = tuple(dict.fromkeys((*keep, "rate_loop/status")))  # the DEGRADED verdict is always read
     lockstep = time_mode == "lockstep"
     # The monitor competes with the graph for CPU: ``watch`` limits it (rates are given for those only).
@@ -316,7 +317,8 @@ def run(args: argparse.Namespace) -> int:
                       private_clock=args.private_clock,
                       progress=None if args.json else progress,
                       watch=None if args.rates else (), compose=parse_compose(args.compose),
-                      executor=args.executor, max_error_m=args.max_error)
+                      executor=args.executor, max_error_m=args.max_error,
+                      offboard_priority=args.offboard_priority)
     except RuntimeError as error:
         print(f"omni fly: {error}", file=sys.stderr)
         return 1

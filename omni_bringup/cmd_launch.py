@@ -89,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
                   scenario=args.scenario, profile=args.profile or None, law=args.law,
                   overrides=parse_sets(args.set), domain_id=args.domain_id, end_time_s=args.end_time,
                   private_clock=args.private_clock, compose=parse_compose(getattr(args, "compose", "")),
-                  executor=getattr(args, "executor", None), on_line=_say_degraded)
+                  executor=getattr(args, "executor", None), on_line=_say_degraded,
+                  offboard_priority=getattr(args, "offboard_priority", None))
     nodes = sum(len(p.members) for p in graph.processes.values())
     composed = "".join(f"; {name}: {'+'.join(p.members)} in one process" for name, p in graph.processes.items()
                        if len(p.members) > 1)

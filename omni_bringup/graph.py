@@ -40,6 +40,13 @@ COMPOSE_GROUPS: dict[str, tuple[str, ...]] = {
 }
 
 
+# Realtime: SCHED_FIFO priority of the processes that declare none themselves (the offboard nodes;
+# the plant and the rate loop have their ``realtime.priority`` parameters, 55 and 60).  In the sim the
+# offboard computer shares this machine: a controller starved by other processes is a late
+# controller, whatever the rate loop does.  0: normal scheduling.
+OFFBOARD_PRIORITY = 40
+
+
 def parse_compose(text: str | None) -> tuple[str, ...]:
     """``"onboard,offboard"`` -> ("onboard", "offboard"); a clear error naming the value otherwise."""
     groups = tuple(g.strip() for g in (text or "").split(",") if g.strip())
@@ -127,6 +134,7 @@ class Graph:
         private_clock: bool = False,
         compose: tuple[str, ...] | str = (),
         executor: str | None = None,
+        offboard_priority: int | None = None,
     ) -> None:
         from omni_position_ctrl.trajectory import SCENARIOS
 
@@ -200,6 +208,10 @@ class Graph:
             if executor not in EXECUTORS:
                 raise ValueError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
             self.env["OMNI_EXECUTOR"] = executor
+        priority = OFFBOARD_PRIORITY if offboard_priority is None else int(offboard_priority)
+        if not 0 <= priority <= 99:
+            raise ValueError(f"offboard priority {priority}; allowed: 0 (normal scheduling) to 99")
+        self.offboard_priority = priority if time_mode == "realtime" else 0
         self.compose = parse_compose(compose) if isinstance(compose, str) else tuple(compose)
         parse_compose(",".join(self.compose))
         # Process name -> the nodes it runs: a composed group's nodes (those of ``nodes``) in one
@@ -279,7 +291,10 @@ class Graph:
 
     def start(self) -> None:
         for proc in self.processes.values():
-            proc.process = subprocess.Popen(proc.argv, env=self.env, stdout=subprocess.PIPE,
+            env = self.env
+            if self.offboard_priority and not set(proc.members) & {"plant", "rate_loop"}:
+                env = dict(self.env, OMNI_REALTIME_PRIORITY=str(self.offboard_priority))  # omni_bringup.node_main
+            proc.process = subprocess.Popen(proc.argv, env=env, stdout=subprocess.PIPE,
                                             stderr=subprocess.STDOUT, text=True, bufsize=1,
                                             start_new_session=True, preexec_fn=die_with_parent)
             proc.reader = threading.Thread(target=self._read, args=(proc,), daemon=True)
@@ -515,6 +530,10 @@ def add_graph_arguments(parser: Any) -> None:
                         help="run these node groups each in one process on one executor: "
                              f"{', '.join(f'{g} ({chr(43).join(m)})' for g, m in COMPOSE_GROUPS.items())}; "
                              "e.g. --compose onboard,offboard (default: one process per node)")
+    parser.add_argument("--offboard-priority", type=int, default=None, metavar="N",
+                        help=f"realtime: SCHED_FIFO priority of the offboard node processes (default "
+                             f"{OFFBOARD_PRIORITY}; 0: normal scheduling; the plant and the rate loop have their "
+                             "realtime.priority parameters)")
     from omni_bringup.node_main import DEFAULT_EXECUTOR, EXECUTORS
 
     parser.add_argument("--executor", choices=EXECUTORS, default=None,

@@ -113,6 +113,26 @@ def quiet_garbage_collector() -> None:
     gc.set_threshold(50_000, 20, 100)
 
 
+def realtime_from_environment(name: str) -> None:
+    """OMNI_REALTIME_PRIORITY / OMNI_REALTIME_CPUS (set by the launcher in realtime mode for the nodes
+    without scheduling parameters of their own): SCHED_FIFO / CPU affinity for this process, or a
+    one-line note why not."""
+    priority = os.environ.get("OMNI_REALTIME_PRIORITY", "")
+    cpus = os.environ.get("OMNI_REALTIME_CPUS", "")
+    if not (priority or cpus):
+        return
+    from omni_allocator.deadline import RealtimeParams, apply_realtime
+
+    try:
+        params = RealtimeParams(priority=int(priority or 0), cpus=cpus)
+    except ValueError as error:
+        print(f"{name}: OMNI_REALTIME_PRIORITY / OMNI_REALTIME_CPUS ignored: {error}", file=sys.stderr)
+        return
+    note = apply_realtime(params, name)
+    if note:
+        print(note, flush=True)
+
+
 def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | None = None) -> int:
     """Create the node with ``factory`` and spin it until shutdown; returns the exit code."""
     return run_nodes([(name, factory)], name, argv)
@@ -168,6 +188,7 @@ def run_nodes(factories: Sequence[tuple[str, Callable[[], object]]], name: str,
         for node in nodes:
             executor.add_node(node)
         quiet_garbage_collector()
+        realtime_from_environment(name)
         for node in nodes:  # start hooks that must run after the GC is quiet (realtime loop threads)
             started = getattr(node, "after_start_up", None)
             if callable(started):
