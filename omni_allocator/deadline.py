@@ -1,8 +1,10 @@
 """Deadline and rate monitor of a periodic onboard loop, and the OS real-time settings of a loop thread.
 
 ROS-free.  :class:`DeadlineMonitor` is fed the wall time of every tick a loop runs on time (the
-rate loop: started within half a period of its deadline; the ticks a loop runs back to back to
-catch up after a stall are late, not a rate regained).  It keeps
+rate loop: a tick that started within half a period of its deadline and controlled on a fresh
+gyro sample; the ticks a loop runs back to back to catch up after a stall are late, not a rate
+regained, and a tick without a new sample -- a vehicle or simulator that fell behind -- controls
+nothing new).  It keeps
 the ticks of the last ``window_s`` and calls the loop DEGRADED once the rate over a full
 window falls below ``min_rate_fraction`` of the nominal rate -- a rate loop that ticks at
 350 of its 500 Hz is a controller whose phase margin the tuning no longer holds (the gains
@@ -174,6 +176,16 @@ def apply_realtime(params: RealtimeParams, what: str) -> str:
         except (OSError, AttributeError) as error:
             notes.append(f"SCHED_FIFO priority {params.priority} refused ({error}); normal scheduling")
     return f"{what}: {'; '.join(notes)}" if notes else ""
+
+
+def normal_scheduling() -> None:
+    """Every thread of this process back on SCHED_OTHER (undoes :func:`apply_realtime`'s priority)."""
+    for tid in _threads():
+        try:
+            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, AttributeError):
+            pass
 
 
 def _threads() -> list[int]:

@@ -335,8 +335,7 @@ class RateLoopNode(Node):
             if self._last_wall is not None:
                 self._periods.append(now - self._last_wall)
             self._last_wall = now
-            if self._last_tick_ns is not None and late <= 0.5 * period:  # on-time ticks, from the first with inputs
-                self.deadline.tick(now)
+            previous_tick_ns = self._last_tick_ns
             with self._lock:
                 try:
                     self._on_timer()
@@ -344,6 +343,8 @@ class RateLoopNode(Node):
                     if not self.context.ok() or self._stop.is_set():
                         return  # shutting down (SIGINT): publishing fails from here on
                     self.get_logger().error(f"rate loop tick failed: {error}", throttle_duration_sec=1.0)
+            if previous_tick_ns is not None and self._last_tick_ns != previous_tick_ns and late <= 0.5 * period:
+                self.deadline.tick(now)  # deadline_hook: a control tick on a fresh gyro sample, on time
             next_t += period
 
     def _on_timer(self) -> None:

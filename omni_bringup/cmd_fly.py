@@ -39,6 +39,11 @@ EXIT_FLIGHT_FAILED = 3
 # Beyond this the vehicle is not following the scenario any more (its RMSE is millimetres to
 # centimetres in every scenario, lockstep or realtime, on a machine that keeps up).
 DEFAULT_MAX_ERROR_M = 0.5
+# The rate loop's statuses of the flight's last 10 ms are not read: after the end the plant sends no
+# fresh gyro samples, and the loop (rightly) calls that DEGRADED.
+END_MARGIN_S = 0.01
+# Realtime: SCHED_FIFO priority of the monitor's threads (below the nodes': offboard 40, plant 55, rate loop 60).
+MONITOR_PRIORITY = 30
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -176,6 +181,15 @@ def fly(
     watched = tuple(topics.RECORDED) if watch is None else tuple(dict.fromkeys(("/clock", *watch, *keep)))
     monitor = Monitor(graph.namespace, topic_names=watched, keep=keep, lockstep=lockstep, node_name=MONITOR_NODE,
                       domain_id=domain, clock_topic=graph.clock_topic)
+    if not lockstep:
+        # Realtime: the monitor must keep up with the graph it judges (the rate loop's statuses are not
+        # kept for a late reader): its threads -- the middleware's and the spin -- on SCHED_FIFO where
+        # the OS permits, below every node's.  The node processes start on normal scheduling.
+        from omni_allocator.deadline import RealtimeParams, apply_realtime
+
+        note = apply_realtime(RealtimeParams(priority=MONITOR_PRIORITY), "omni fly monitor")
+        if note and output is not None:
+            output.write(f"[omni] {note}\n")
     recorder = _start_recorder(record_dir, graph, scenario) if record_dir else None
     client = None
     summary: dict[str, Any] = {"scenario": scenario, "time_mode": time_mode, "profile": profile,
@@ -234,12 +248,16 @@ def fly(
         graph.stop()
         stamps, _, messages = monitor.snapshot()
         monitor.close()
+        if not lockstep:
+            from omni_allocator.deadline import normal_scheduling
+
+            normal_scheduling()  # the caller (a test, a script) goes on at normal priority
     summary["node_exits"] = graph.describe_exit() or None
     summary.update(flight_metrics(messages.get("sim/ground_truth", []), scenario))
     summary["rates"] = {k: v for k, v in topic_rates(stamps, 0.2, max(0.4, duration - 0.2)).items() if k in watched}
     status = messages.get("rate_loop/status", [])
     if status:
-        summary["rate_loop"] = rate_loop_summary(status, time_mode)
+        summary["rate_loop"] = rate_loop_summary(status, time_mode, duration)
     summary["missed_deadlines"] = summary.get("rate_loop", {}).get("missed_deadlines")
     summary["degraded_s"] = summary.get("rate_loop", {}).get("degraded_s")
     summary["safe_hold"] = summary.get("rate_loop", {}).get("safe_hold")
@@ -254,17 +272,22 @@ def fly(
     return summary
 
 
-def rate_loop_summary(status: list[Any], time_mode: str) -> dict[str, Any]:
+def rate_loop_summary(status: list[Any], time_mode: str, end_s: float | None = None) -> dict[str, Any]:
     """The rate loop's figures over a flight from its status messages (10 Hz, and one at each DEGRADED change).
 
     ``rate_hz_p50`` / ``rate_hz_p1``: median and 1st percentile of the loop's rate over its
     deadline window (wall time) -- the p1 says how slow it got at its worst; ``degraded``: ever
     DEGRADED; ``first_degraded_t_s``: simulation time of the first DEGRADED status;
-    ``safe_hold``: ever in safe hold.
+    ``safe_hold``: ever in safe hold.  ``end_s``: the flight's end: the statuses sent after the plant
+    stopped there (stamped with the last tick, while no fresh gyro sample comes any more) do not
+    describe the flight.
     """
     from omni_bringup import convert
 
     last = status[-1]
+    if end_s is not None:
+        during = [m for m in status if convert.time_s(m.header.stamp) < end_s - END_MARGIN_S]
+        status = during or status[:1]
     rates = np.array([float(getattr(m, "rate_hz", 0.0)) for m in status if int(m.ticks) > 0], dtype=float)
     degraded = [m for m in status if bool(getattr(m, "degraded", False))]
     holds = [m for m in status if bool(m.safe_hold)]

@@ -413,7 +413,16 @@ def namespaced_params_file(path: str) -> str:
 
 
 def die_with_parent() -> None:
-    """In a child before exec: get SIGTERM when the supervisor dies (Linux), so no node outlives it."""
+    """In a child before exec: get SIGTERM when the supervisor dies (Linux), so no node outlives it.
+
+    Also back to normal scheduling: a supervisor whose threads run on SCHED_FIFO (`omni fly`'s
+    monitor in realtime) must not hand its priority to every node; each node sets its own.
+    """
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
     try:
         import ctypes
 

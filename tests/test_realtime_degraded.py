@@ -29,7 +29,7 @@ from omni_bringup.cmd_fly import EXIT_FLIGHT_FAILED, fly
 pytestmark = pytest.mark.graph
 
 STOP_S, RUN_S = 0.040, 0.005
-STARVE_AFTER_S = 2.0   # wall time after the graph is up (the plant starts ~0.5-1 s after that)
+STARVE_AFTER_S = 2.0   # after the flight's start: the deadline window (1 s) is full by then
 STARVE_FOR_S = 2.5
 FLIGHT_S = 8.0
 # Detection budget: the required 0.5 s, plus the 10 Hz status period the verdict may wait for and
@@ -44,7 +44,9 @@ def _starve(pid: int, marks: dict) -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
     except (OSError, AttributeError):
         pass
-    time.sleep(STARVE_AFTER_S)
+    while "plant_start_wall" not in marks:  # the flight's start (the plant's realtime loop)
+        time.sleep(0.01)
+    time.sleep(max(0.0, marks["plant_start_wall"] + STARVE_AFTER_S - time.monotonic()))
     marks["starve_wall"] = time.monotonic()
     try:
         while time.monotonic() - marks["starve_wall"] < STARVE_FOR_S:
@@ -120,6 +122,8 @@ def test_omni_fly_prints_degraded_and_exits_non_zero():
     try:
         for line in proc.stdout:
             lines.append(line.rstrip("\n"))
+            if "realtime started" in line:
+                marks.setdefault("plant_start_wall", time.monotonic())
             up = re.search(r"up: rate_loop \(pid (\d+)\)", line)
             if up and "starver" not in marks:
                 pid = int(up.group(1))
