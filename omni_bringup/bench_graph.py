@@ -98,6 +98,11 @@ def _realtime(duration_s: float, stats_file: str, executor: str | None = None) -
     graph = Graph(time_mode="realtime", scenario="hover", domain_id=domain, output=None, end_time_s=duration_s,
                   overrides={"rate_loop": {"stats_file": stats_file}}, executor=executor)
     monitor = Monitor(graph.namespace, keep=("sim/ground_truth", "rate_loop/status"), lockstep=False, domain_id=domain)
+    # As omni fly's: the monitor that measures the hops must keep up (SCHED_FIFO below the nodes').
+    from omni_allocator.deadline import RealtimeParams, apply_realtime, normal_scheduling
+    from omni_bringup.cmd_fly import MONITOR_PRIORITY
+
+    apply_realtime(RealtimeParams(priority=MONITOR_PRIORITY), "bench monitor")
     out: dict[str, Any] = {}
     try:
         graph.start()
@@ -116,6 +121,7 @@ def _realtime(duration_s: float, stats_file: str, executor: str | None = None) -
         with monitor._lock:
             out["latencies_ns"] = {k: list(v) for k, v in monitor.latencies_ns.items()}
         monitor.close()
+        normal_scheduling()
     out.update(flight_metrics(messages.get("sim/ground_truth", []), "hover", t0_s=1.0))
     out["degraded"] = any(bool(getattr(m, "degraded", False)) for m in messages.get("rate_loop/status", []))
     return out
