@@ -46,7 +46,7 @@ class DeadlineParams:
                                     "DEGRADED while fewer than min_rate_fraction of the 50 Hz commands are on time "
                                     "over the window -- a late controller flies the vehicle as badly as a late loop",
                                     "s", 0.0, 10.0, exclusive_minimum=True, default=0.05)
-    safe_hold_when_degraded: bool = spec("a DEGRADED loop holds its safe command (hover thrust, zero body rate) "
+    safe_hold_when_degraded: bool = spec("a DEGRADED loop holds its safe command (the last offboard thrust, zero body rate) "
                                          "instead of flying the offboard commands on", "", default=True)
 
     def __post_init__(self) -> None:

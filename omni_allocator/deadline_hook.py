@@ -107,7 +107,7 @@ class DeadlineHook:
         if degraded != self._reported:
             self._reported = degraded
             if degraded:
-                what = " -- SAFE HOLD (hover thrust, zero body rate)" if self.hold else ""
+                what = " -- SAFE HOLD (last thrust, zero body rate)" if self.hold else ""
                 self.node.get_logger().error(f"{self.reason}{what}")
             else:
                 self.node.get_logger().warning(f"DEGRADED cleared: loop {m.rate_hz:.0f} Hz, on-time commands "

@@ -360,7 +360,9 @@ class RateLoopNode(Node):
             return
         if self.deadline.hold:  # DEGRADED: the safe command, not the offboard ones (deadline_hook)
             self._realtime_queue.clear()
-            self.onboard.set_command(now * 1e-9, np.array([0.0, 0.0, self.vehicle.hover_thrust_N]), np.zeros(3))
+            hold = getattr(self, "_rt_thrust", None)  # as OnboardRateLoop's safe hold: last thrust, zero body rate
+            self.onboard.set_command(now * 1e-9, hold if hold is not None else
+                                     np.array([0.0, 0.0, self.vehicle.hover_thrust_N]), np.zeros(3))
         if self._realtime_queue:
             due = [c for c in self._realtime_queue if c[0] <= now * 1e-9 + 1e-9]
             self._realtime_queue = [c for c in self._realtime_queue if c[0] > now * 1e-9 + 1e-9]
