@@ -1,10 +1,10 @@
 """Deadline and rate monitor of a periodic onboard loop, and the OS real-time settings of a loop thread.
 
 ROS-free.  :class:`DeadlineMonitor` is fed the wall time of every tick a loop runs on time (the
-rate loop: a tick that started within half a period of its deadline and controlled on a fresh
-gyro sample; the ticks a loop runs back to back to catch up after a stall are late, not a rate
-regained, and a tick without a new sample -- a vehicle or simulator that fell behind -- controls
-nothing new).  It keeps
+rate loop: a tick that started within half a period of its deadline; the ticks a loop runs
+back to back to catch up after a stall are late, not a rate regained.  Whether each tick found
+a new gyro sample is not counted: the gyro stream and the loop are two 500 Hz clocks, and where
+their phases meet, jitter alone makes every other tick find none).  It keeps
 the ticks of the last ``window_s`` and calls the loop DEGRADED once the rate over a full
 window falls below ``min_rate_fraction`` of the nominal rate -- a rate loop that ticks at
 350 of its 500 Hz is a controller whose phase margin the tuning no longer holds (the gains

@@ -343,8 +343,8 @@ class RateLoopNode(Node):
                     if not self.context.ok() or self._stop.is_set():
                         return  # shutting down (SIGINT): publishing fails from here on
                     self.get_logger().error(f"rate loop tick failed: {error}", throttle_duration_sec=1.0)
-            if previous_tick_ns is not None and self._last_tick_ns != previous_tick_ns and late <= 0.5 * period:
-                self.deadline.tick(now)  # deadline_hook: a control tick on a fresh gyro sample, on time
+            if previous_tick_ns is not None and late <= 0.5 * period:
+                self.deadline.tick(now)  # deadline_hook: a tick on time, from the first with inputs
             next_t += period
 
     def _on_timer(self) -> None:

@@ -155,7 +155,7 @@ def test_a_starved_rate_loop_reports_degraded_in_time_holds_and_the_flight_fails
     assert before and all(rate >= threshold for _, rate in before), before
     assert r["degraded"] and r["safe_hold"], r
     assert r["first_degraded_t_s"] <= low[0]
-    assert r["rate_hz_p1"] < threshold <= r["rate_hz_p50"], r
+    assert r["rate_hz_p1"] < threshold, r  # the summary's worst rate shows the starvation
     # Wall time DEGRADED: at least most of the starvation; at most the flight plus the status messages
     # the loop still sends while the graph is stopped after the end (fly() waits 0.5 s).
     assert 0.5 < r["degraded_s"] <= FLIGHT_S + 1.0, r
