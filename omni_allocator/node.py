@@ -56,8 +56,10 @@ class RateNodeParams:
 
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
+    from omni_allocator.deadline import DeadlineParams, RealtimeParams
+
     return ([("", RateGains), ("", RateLoopParams), ("allocator.", AllocatorParams), ("geometric.", GeometricGains),
-             ("", RateNodeParams)], ["law", "time_mode"])
+             ("", RateNodeParams), ("deadline.", DeadlineParams), ("realtime.", RealtimeParams)], ["law", "time_mode"])
 
 
 class RateLoopNode(Node):
@@ -79,6 +81,10 @@ class RateLoopNode(Node):
                                             on_change=lambda v: self._defer("geometric", v))
         self.settings = self.parameters.declare("node", RateNodeParams,
                                                 on_change=lambda v: setattr(self, "settings", v))
+        # Deadline monitor (realtime): DEGRADED on status + /diagnostics, safe hold (deadline_hook).
+        from omni_allocator.deadline_hook import DeadlineHook
+
+        self.deadline = DeadlineHook(self, loop_params.rate_hz, enabled=self.time_mode != "lockstep")
         self.parameters.check_unknown_overrides()
         self.lockstep = self.time_mode == "lockstep"
 
@@ -145,6 +151,7 @@ class RateLoopNode(Node):
             self._thread = threading.Thread(target=self._realtime_loop, name="rate-loop", daemon=True)
             self._thread.start()
             self.create_timer(1.0 / topics.STATUS_RATE_HZ, self._publish_status_now, clock=steady)
+            self.deadline.on_transition = self._publish_status_now
         self.get_logger().info(f"rate loop up: law {self.law}, {self.time_mode}, {loop_params.rate_hz:g} Hz, "
                                f"command delay {self.settings.command_delay_s * 1e3:.0f} ms")
 
@@ -257,7 +264,12 @@ class RateLoopNode(Node):
         if value is not None:
             now = getattr(self, "_latest_imu_ns", self.get_clock().now().nanoseconds) * 1e-9
             with self._lock:
-                self._realtime_queue.append((now + self.settings.command_delay_s, kind, value, stamp))
+                # Acts command_delay_s after the state it answers (its stamp), as in lockstep; one that
+                # arrives later than that (a slow offboard chain) acts at once.
+                t_apply = max(now, stamp * 1e-9 + self.settings.command_delay_s)
+                if kind == "thrust":
+                    self.deadline.command(now - stamp * 1e-9, now)  # its age: on time or late (deadline_hook)
+                self._realtime_queue.append((t_apply, kind, value, stamp))
 
     # -- lockstep ------------------------------------------------------------------------------------
     def _commands_due(self, t_ns: int) -> int:
@@ -323,6 +335,7 @@ class RateLoopNode(Node):
             if self._last_wall is not None:
                 self._periods.append(now - self._last_wall)
             self._last_wall = now
+            previous_tick_ns = self._last_tick_ns
             with self._lock:
                 try:
                     self._on_timer()
@@ -330,6 +343,8 @@ class RateLoopNode(Node):
                     if not self.context.ok() or self._stop.is_set():
                         return  # shutting down (SIGINT): publishing fails from here on
                     self.get_logger().error(f"rate loop tick failed: {error}", throttle_duration_sec=1.0)
+            if previous_tick_ns is not None and late <= 0.5 * period:
+                self.deadline.tick(now)  # deadline_hook: a tick on time, from the first with inputs
             next_t += period
 
     def _on_timer(self) -> None:
@@ -343,6 +358,11 @@ class RateLoopNode(Node):
         if self._last_tick_ns is not None and now <= self._last_tick_ns:
             self.skipped_ticks += 1
             return
+        if self.deadline.hold:  # DEGRADED: the safe command, not the offboard ones (deadline_hook)
+            self._realtime_queue.clear()
+            hold = getattr(self, "_rt_thrust", None)  # as OnboardRateLoop's safe hold: last thrust, zero body rate
+            self.onboard.set_command(now * 1e-9, hold if hold is not None else
+                                     np.array([0.0, 0.0, self.vehicle.hover_thrust_N]), np.zeros(3))
         if self._realtime_queue:
             due = [c for c in self._realtime_queue if c[0] <= now * 1e-9 + 1e-9]
             self._realtime_queue = [c for c in self._realtime_queue if c[0] > now * 1e-9 + 1e-9]
@@ -378,6 +398,8 @@ class RateLoopNode(Node):
             omega = np.zeros(3) if omega is None else omega  # the gyro sample was dropped: assume no rate
             speeds = np.zeros(self._n) if speeds is None else speeds
         dt = 1.0 / self.onboard.params.rate_hz
+        if not self.lockstep and self._last_tick_ns is not None:  # realtime: the elapsed time, bounded
+            dt = min(max((t_ns - self._last_tick_ns) * 1e-9, 0.5 * dt), 5.0 * dt)
         start = time.perf_counter()
         try:
             result = self.onboard.step(t, omega, speeds, dt)
@@ -421,9 +443,14 @@ class RateLoopNode(Node):
         msg.safe_hold = bool(s.safe_hold)
         msg.reason = str(s.reason)
         msg.compute_time_s = float(self._last_compute)
+        self.deadline.fill(msg)
         self.pub_status.publish(msg)
 
+    def after_start_up(self) -> None:
+        self.deadline.after_start_up()
+
     def _publish_status_now(self) -> None:
+        self.deadline.check()
         if self._last_tick_ns is not None:
             self._publish_status(self._last_tick_ns)
 
