@@ -21,6 +21,17 @@ Safety (STYLE item 4): non-finite inputs are dropped and counted (``rejected_inp
 passed to a rotor; a command older than ``command_timeout_s`` makes OnboardRateLoop hold the
 safe command (last thrust, zero body rate), which this node reports (log + status).
 Parameter changes reach the allocator and the rate controller at the next tick.
+
+Input hygiene (omni_model.input_guard, parameters ``input.*``): every input's stamp is checked
+against the node's clock (too far ahead or too old: dropped and counted with the reason) and its
+frame_id against omni_bringup.topics.  In lockstep the commands are paired by stamp
+(:class:`~omni_model.input_guard.CommandPairer`): the k-th pair answers offboard tick k; an
+unpaired, duplicate or late command is dropped and counted.  In realtime ``cmd/thrust`` and
+``cmd/angular_velocity`` each keep their own staleness clock (the older one starts the command
+timeout, so either going quiet holds safe), a stream whose newest stamp was an outlier is
+followed again after ``input.resync_count`` messages, and ``imu`` / ``rotor/state`` each have
+a watchdog on the steady clock.  A dropped gyro sample is replaced by the last good one for at
+most ``input.gyro_hold_ticks`` ticks, then the loop holds safe.
 """
 
 from __future__ import annotations
@@ -41,6 +52,7 @@ from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, Rate
 from omni_bringup import convert, topics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
+from omni_model.input_guard import CommandPairer, GyroHold, InputGuardParams, InputWatchdog, RejectionCounter, StampGate
 from omni_model.params import spec, validate
 
 
@@ -57,7 +69,7 @@ class RateNodeParams:
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
     return ([("", RateGains), ("", RateLoopParams), ("allocator.", AllocatorParams), ("geometric.", GeometricGains),
-             ("", RateNodeParams)], ["law", "time_mode"])
+             ("", RateNodeParams), ("input.", InputGuardParams)], ["law", "time_mode"])
 
 
 class RateLoopNode(Node):
@@ -79,6 +91,7 @@ class RateLoopNode(Node):
                                             on_change=lambda v: self._defer("geometric", v))
         self.settings = self.parameters.declare("node", RateNodeParams,
                                                 on_change=lambda v: setattr(self, "settings", v))
+        self.guard = self.parameters.declare("input", InputGuardParams, "input.", on_change=self._on_guard)
         self.parameters.check_unknown_overrides()
         self.lockstep = self.time_mode == "lockstep"
 
@@ -91,9 +104,20 @@ class RateLoopNode(Node):
         self._rotor: dict[int, np.ndarray | None] = {}
         self._latest_imu: np.ndarray | None = None
         self._latest_rotor: np.ndarray | None = None
-        self._thrusts: list[np.ndarray | None] = []
-        self._omegas: list[np.ndarray | None] = []
-        self._command_stamps: list[int] = []  # stamp of each cmd/thrust = the odometry stamp it answers
+        # Lockstep: the commands paired by stamp; the k-th answers offboard tick k (its stamp = the
+        # odometry stamp it answers).
+        self._pairer = CommandPairer()
+        # Realtime: each input's stamps in order, and a staleness clock per input.
+        self._gates = {name: StampGate(0.0) for name in ("imu", "rotor/state", "cmd/thrust", "cmd/angular_velocity",
+                                                          "state/odometry", "reference/setpoint")}
+        self._configure_gates(self.guard, loop_params)
+        self._imu_seq = 0
+        self._ticked_seq = -1
+        self._rt_times: dict[str, float] = {}
+        self._steady_watchdog = InputWatchdog({"imu": loop_params.command_timeout_s,
+                                               "rotor/state": loop_params.command_timeout_s})
+        self._gyro = GyroHold(self.guard.gyro_hold_ticks)
+        self.rejections = RejectionCounter()
         # Geometric law: the attitude setpoint of each command (reference + the offboard attitude).
         self._odometry_q: dict[int, np.ndarray] = {}
         self._references = None
@@ -156,6 +180,17 @@ class RateLoopNode(Node):
     def _defer(self, key: str, value: object) -> None:
         self._pending[key] = value
 
+    def _on_guard(self, guard: InputGuardParams) -> None:
+        self.guard = guard
+        self._configure_gates(guard, self.onboard.params)
+        self._gyro.max_ticks = guard.gyro_hold_ticks
+
+    def _configure_gates(self, guard: InputGuardParams, loop: RateLoopParams) -> None:
+        for name, gate in self._gates.items():
+            future = guard.max_reference_lead_s if name == "reference/setpoint" else guard.max_future_s
+            age = min(guard.max_age_s, loop.command_timeout_s) if name.startswith("cmd/") else guard.max_age_s
+            gate.configure(future, age, guard.resync_count)
+
     def _apply_pending(self) -> None:
         if not self._pending:
             return
@@ -165,61 +200,125 @@ class RateLoopNode(Node):
                 self.onboard.rate_controller.set_gains(value)
             elif key == "loop":
                 self.onboard.params = value
+                self._configure_gates(self.guard, value)
+                self._steady_watchdog.timeouts_s = {k: value.command_timeout_s for k in self._steady_watchdog.timeouts_s}
             elif key == "allocator":
                 self.onboard.allocator.set_params(value)
             elif key == "geometric" and self.onboard.geometric is not None:
                 self.onboard.geometric.set_gains(value)
 
     # -- inputs ------------------------------------------------------------------------------------
-    def _reject(self, what: str) -> None:
+    def _reject(self, what: str, reason: str = "dropped") -> None:
+        key = self.rejections.add(what, reason)
         self.rejected += 1
         self.onboard.status.rejected_inputs += 1
-        self.onboard.status.reason = f"{what} dropped"
-        self.get_logger().warning(f"{what} dropped ({self.rejected} so far)", throttle_duration_sec=1.0)
+        if not self.onboard.status.safe_hold:  # while holding, the status keeps saying why
+            self.onboard.status.reason = key
+        self.get_logger().warning(f"{key} ({self.rejected} rejected so far)", throttle_duration_sec=1.0)
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _frame_ok(self, msg, topic_name: str) -> bool:
+        if not self.guard.check_frames:
+            return True
+        why = convert.frame_mismatch(msg, topic_name)
+        if why is not None:
+            self._reject(topic_name, why)
+            return False
+        return True
+
+    def _clock_ok(self, topic_name: str, stamp: int) -> bool:
+        """Lockstep: only the clock bounds apply (everything else is keyed by stamp)."""
+        why = self._gates[topic_name].clock_reason(stamp, self._now_ns())
+        if why is not None:
+            self._reject(topic_name, why)
+            return False
+        return True
+
+    def _in_order(self, topic_name: str, stamp: int, item) -> list:
+        """Realtime: the gate's verdict -- the items accepted now (a resync hands back the run held)."""
+        gate = self._gates[topic_name]
+        accepted = gate.offer(stamp, item, self._now_ns())
+        if not accepted:
+            self._reject(topic_name, gate.last_reason)
+        elif gate.resynced:
+            self.get_logger().warning(f"{topic_name}: the newest stamp was an outlier; following the stream again "
+                                      f"from {stamp * 1e-9:.3f} s", throttle_duration_sec=1.0)
+        return accepted
 
     def _on_imu(self, msg) -> None:
+        if not self._frame_ok(msg, "imu"):
+            return
         stamp = convert.time_ns(msg.header.stamp)
         decoded = convert.omega_from_imu(msg)
         if decoded is None:
-            self._reject("non-finite imu")
+            self._reject("imu", "non-finite angular velocity")
         value = None if decoded is None else decoded[1]
         if not self.lockstep:
-            if value is not None:
-                self._latest_imu = value
-                self._latest_imu_ns = stamp  # the onboard time: the gyro sample's stamp
+            if value is not None and self._in_order("imu", stamp, value):
+                with self._lock:
+                    self._latest_imu = value
+                    self._latest_imu_ns = stamp  # the onboard time: the gyro sample's stamp
+                    self._imu_seq += 1
+                self._steady_watchdog.feed("imu", time.monotonic())
+            return
+        if not self._clock_ok("imu", stamp):
             return
         self._imu[stamp] = value
         self._try_lockstep(stamp)
 
     def _on_rotor_state(self, msg) -> None:
+        if not self._frame_ok(msg, "rotor/state"):
+            return
         stamp = convert.time_ns(msg.header.stamp)
         decoded = convert.rotor_speeds_from_state(msg, self._n)
         if decoded is None:
-            self._reject("non-finite or malformed rotor/state")
+            self._reject("rotor/state", "non-finite or malformed speeds")
         value = None if decoded is None else decoded[1]
         if not self.lockstep:
-            if value is not None:
+            if value is not None and self._in_order("rotor/state", stamp, value):
                 self._latest_rotor = value
+                self._steady_watchdog.feed("rotor/state", time.monotonic())
+            return
+        if not self._clock_ok("rotor/state", stamp):
             return
         self._rotor[stamp] = value
         self._try_lockstep(stamp)
 
     def _on_odometry(self, msg) -> None:
+        if not self._frame_ok(msg, "state/odometry"):
+            return
         decoded = convert.state_from_odometry(msg)
         if decoded is None:
-            self._reject("non-finite state/odometry")
+            self._reject("state/odometry", "non-finite")
             return
-        self._odometry_q[convert.time_ns(msg.header.stamp)] = decoded[1].quaternion
+        stamp = convert.time_ns(msg.header.stamp)
+        if not self._clock_ok("state/odometry", stamp):
+            return
+        self._odometry_q[stamp] = decoded[1].quaternion
         if len(self._odometry_q) > 512:
             self._odometry_q.pop(next(iter(self._odometry_q)))
         self._retry()
 
     def _on_reference(self, msg) -> None:
+        if not self._frame_ok(msg, "reference/setpoint"):
+            return
         ref = convert.reference_from_msg(msg)
         if ref is None:
-            self._reject("non-finite reference/setpoint")
+            self._reject("reference/setpoint", "non-finite")
             return
-        self._references.add(convert.time_ns(msg.header.stamp), ref)
+        stamp = convert.time_ns(msg.header.stamp)
+        gate = self._gates["reference/setpoint"]
+        accepted = gate.offer(stamp, ref, self._now_ns())
+        if not accepted:
+            if gate.last_reason != "duplicate stamp":  # the trajectory republishes a held end
+                self._reject("reference/setpoint", gate.last_reason)
+            return
+        if gate.resynced:
+            self._references.discard_after(accepted[0][0])
+        for s, r in accepted:
+            self._references.add(s, r)
         self._retry()
 
     def _retry(self) -> None:
@@ -241,23 +340,30 @@ class RateLoopNode(Node):
                                                             ref.angular_acceleration_rad_s2, q_est))
 
     def _on_command(self, msg, kind: str) -> None:
+        name = "cmd/thrust" if kind == "thrust" else "cmd/angular_velocity"
+        if not self._frame_ok(msg, name):
+            return
         decoded = convert.vector3_from_msg(msg)
         if decoded is None:
-            self._reject(f"non-finite cmd/{'thrust' if kind == 'thrust' else 'angular_velocity'}")
+            self._reject(name, "non-finite")
         value = None if decoded is None else decoded[1]
         stamp = convert.time_ns(msg.header.stamp)
         if self.lockstep:
-            if kind == "thrust":
-                self._thrusts.append(value)
-                self._command_stamps.append(stamp)
-            else:
-                self._omegas.append(value)
+            if not self._clock_ok(name, stamp):
+                return
+            why = self._pairer.add("thrust" if kind == "thrust" else "omega", stamp, value)
+            if why is not None:
+                self._reject(name, why)
+            for dropped in self._pairer.take_dropped():
+                stream, _, reason = dropped.partition(": ")
+                self._reject(stream, reason)
             self._retry()
             return
-        if value is not None:
-            now = getattr(self, "_latest_imu_ns", self.get_clock().now().nanoseconds) * 1e-9
-            with self._lock:
-                self._realtime_queue.append((now + self.settings.command_delay_s, kind, value, stamp))
+        if value is None or not self._in_order(name, stamp, value):
+            return
+        now = getattr(self, "_latest_imu_ns", self._now_ns()) * 1e-9
+        with self._lock:
+            self._realtime_queue.append((now + self.settings.command_delay_s, kind, value, stamp))
 
     # -- lockstep ------------------------------------------------------------------------------------
     def _commands_due(self, t_ns: int) -> int:
@@ -269,6 +375,7 @@ class RateLoopNode(Node):
         return (t_ns - delay_ns) // period_ns + 1
 
     def _try_lockstep(self, stamp: int) -> None:
+        paired = self._pairer.paired
         while True:
             if self._last_tick_ns is not None and stamp <= self._last_tick_ns:
                 self._imu.pop(stamp, None)
@@ -280,20 +387,20 @@ class RateLoopNode(Node):
             if stamp not in self._imu or stamp not in self._rotor:
                 return
             due = self._commands_due(stamp)
-            if len(self._thrusts) < due or len(self._omegas) < due:
+            if len(paired) < due:
                 return
             if self._references is not None and any(
-                    not self._setpoint_ready(self._command_stamps[i]) for i in range(self._applied, due)):
+                    not self._setpoint_ready(paired[i][0]) for i in range(self._applied, due)):
                 return
             period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
             delay_ns = int(round(self.settings.command_delay_s * 1e9))
             while self._applied < due:
                 i = self._applied
-                f, w = self._thrusts[i], self._omegas[i]
+                command_stamp, f, w = paired[i]
                 if f is not None:
                     self.onboard.set_command((i * period_ns + delay_ns) * 1e-9, f, w)
                     if self._references is not None:
-                        self._apply_setpoint(self._command_stamps[i])
+                        self._apply_setpoint(command_stamp)
                 self._applied += 1
             omega, speeds = self._imu.pop(stamp), self._rotor.pop(stamp)
             self._tick(stamp, omega, speeds)
@@ -338,22 +445,32 @@ class RateLoopNode(Node):
             return
         # Onboard time: the stamp of the newest gyro sample (the 100 Hz /clock is too coarse to stamp
         # 500 Hz outputs).  No new sample since the last tick (the simulation runs slower than
-        # real time): nothing new to answer, the tick is skipped.
+        # real time): nothing new to answer, the tick is skipped.  New is by arrival, not by stamp:
+        # a stream that was followed again after an outlier stamp ticks at once.
         now = self._latest_imu_ns
-        if self._last_tick_ns is not None and now <= self._last_tick_ns:
+        if self._imu_seq == self._ticked_seq:
             self.skipped_ticks += 1
             return
+        self._ticked_seq = self._imu_seq
         if self._realtime_queue:
             due = [c for c in self._realtime_queue if c[0] <= now * 1e-9 + 1e-9]
             self._realtime_queue = [c for c in self._realtime_queue if c[0] > now * 1e-9 + 1e-9]
             for t_apply, kind, value, stamp in due:
+                self._rt_times[kind] = t_apply
                 if kind == "thrust":
                     self._rt_thrust = value
                 else:
                     self._rt_omega = value
                 thrust = getattr(self, "_rt_thrust", None)
                 if thrust is not None:
-                    self.onboard.set_command(t_apply, thrust, getattr(self, "_rt_omega", None))
+                    # Each input keeps its own staleness clock: the command is as old as its older
+                    # part, so a controller that stops holds safe even while the other one talks.
+                    t_thrust = self._rt_times["thrust"]
+                    t_omega = self._rt_times.get("omega", t_thrust)
+                    older = "cmd/thrust" if t_thrust <= t_omega else "cmd/angular_velocity"
+                    self.onboard.set_command(min(t_thrust, t_omega), thrust, getattr(self, "_rt_omega", None),
+                                             stale_reason=f"{older} stale: none for longer than command_timeout_s "
+                                                          f"({self.onboard.params.command_timeout_s:g} s)")
                     if kind == "thrust" and self._references is not None:
                         self._apply_setpoint(stamp)
         self._tick(now, self._latest_imu, self._latest_rotor)
@@ -374,9 +491,14 @@ class RateLoopNode(Node):
                 # prime() with its initial allocation, not from zero.
                 w = np.asarray(speeds, dtype=float)
                 self.onboard.prime(self.vehicle.rotor.thrust_coefficient * w * np.abs(w))
-        if omega is None or speeds is None:
-            omega = np.zeros(3) if omega is None else omega  # the gyro sample was dropped: assume no rate
-            speeds = np.zeros(self._n) if speeds is None else speeds
+        # A dropped gyro sample: the last good rate for a few ticks, then safe hold (no rate feedback).
+        omega, gyro_lost = self._gyro.sample(omega)
+        if gyro_lost != self.onboard._hold_reason:
+            self.onboard.hold(gyro_lost)
+        if omega is None:
+            omega = np.zeros(3)
+        if speeds is None:
+            speeds = np.zeros(self._n)
         dt = 1.0 / self.onboard.params.rate_hz
         start = time.perf_counter()
         try:
@@ -394,6 +516,7 @@ class RateLoopNode(Node):
                 self.get_logger().warning(f"SAFE HOLD at t = {t:.3f} s: {self.onboard.status.reason}")
             else:
                 self.get_logger().info(f"safe hold left at t = {t:.3f} s: offboard commands are back")
+            self._publish_status(t_ns)  # the transition itself, stamped with its tick
         if result is None or not np.all(np.isfinite(result.rotor_speed)):
             self._reject(f"non-finite allocation at {t:.3f} s; holding the last rotor command")
             result = self._last_good_result
@@ -409,7 +532,7 @@ class RateLoopNode(Node):
         self._publish_times.append(time.perf_counter() - start)
         self._last_msgs = msgs
 
-    def _publish_status(self, t_ns: int) -> None:
+    def _publish_status(self, t_ns: int, stale_sensors: str = "") -> None:
         from omni_msgs.msg import RateLoopStatus
 
         s = self.onboard.status
@@ -418,14 +541,17 @@ class RateLoopNode(Node):
         msg.ticks = int(s.ticks)
         msg.missed_deadlines = int(self.missed_deadlines)
         msg.rejected_inputs = int(s.rejected_inputs)
-        msg.safe_hold = bool(s.safe_hold)
-        msg.reason = str(s.reason)
+        msg.safe_hold = bool(s.safe_hold) or bool(stale_sensors)
+        msg.reason = str(stale_sensors or s.reason)
         msg.compute_time_s = float(self._last_compute)
         self.pub_status.publish(msg)
 
     def _publish_status_now(self) -> None:
-        if self._last_tick_ns is not None:
-            self._publish_status(self._last_tick_ns)
+        if self._last_tick_ns is None:
+            return
+        # Realtime: a sensor stream that stopped stops the ticks too; the status says which.
+        stale = self._steady_watchdog.reason(time.monotonic())
+        self._publish_status(self._last_tick_ns, stale)
 
     def close(self) -> None:
         stop = getattr(self, "_stop", None)
@@ -438,7 +564,8 @@ class RateLoopNode(Node):
                 json.dump({"periods_s": self._periods, "compute_s": self._computes, "publish_s": self._publish_times,
                            "missed_deadlines": self.missed_deadlines, "ticks": self.onboard.status.ticks,
                        "skipped_ticks": self.skipped_ticks,
-                           "rejected_inputs": self.onboard.status.rejected_inputs}, f)
+                           "rejected_inputs": self.onboard.status.rejected_inputs,
+                           "rejected_by_reason": dict(self.rejections.by_reason)}, f)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -100,6 +100,7 @@ class AngularVelocityController:
 # drive this class, so the simulation flies exactly the code the node runs.
 
 RATE_LOOP_LAWS = ("cascaded", "geometric")
+STALE_COMMAND_REASON = "no offboard command for longer than command_timeout_s"
 
 
 @dataclass(frozen=True)
@@ -257,6 +258,8 @@ class OnboardRateLoop:
         self._thrust_cmd = self._hover.copy()
         self._omega_cmd = np.zeros(3)
         self._command_time = -math.inf
+        self._stale_reason = STALE_COMMAND_REASON
+        self._hold_reason = ""
         self._setpoint: AttitudeSetpoint | None = None
         self._q_est: np.ndarray | None = None
         self._q_des: np.ndarray | None = None
@@ -295,8 +298,21 @@ class OnboardRateLoop:
         self.status.reason = reason
         return False
 
-    def set_command(self, t: float, thrust_body_N, omega_cmd_rad_s=None) -> bool:
-        """The offboard command (cmd/thrust + cmd/angular_velocity); False if rejected."""
+    def hold(self, reason: str) -> None:
+        """Hold safe from the next tick on, whatever the commands, because of ``reason`` ('' releases it).
+
+        For inputs whose loss the loop cannot see itself (a gyro that keeps dropping samples); the
+        tick runs the Python path then (the compiled tick knows only the command timeout).
+        """
+        self._hold_reason = str(reason)
+
+    def set_command(self, t: float, thrust_body_N, omega_cmd_rad_s=None, stale_reason: str | None = None) -> bool:
+        """The offboard command (cmd/thrust + cmd/angular_velocity); False if rejected.
+
+        ``t`` starts the staleness clock of the command: the time of its older part when the two
+        parts arrive apart (a node watching each input), so either one going quiet holds safe;
+        ``stale_reason`` is what the status says then (default: no command for command_timeout_s).
+        """
         # Float checks on the 3-vectors (numpy's per-call overhead dominated this 50 Hz call); same values.
         thrust = np.asarray(thrust_body_N, dtype=float)
         if thrust.shape != (3,) or not all(map(math.isfinite, thrust.tolist())):
@@ -317,6 +333,7 @@ class OnboardRateLoop:
                 thrust = thrust * (limit / norm)
         self._thrust_cmd = thrust
         self._command_time = float(t)
+        self._stale_reason = STALE_COMMAND_REASON if stale_reason is None else stale_reason
         return True
 
     def set_attitude_setpoint(self, setpoint: AttitudeSetpoint) -> bool:
@@ -339,7 +356,7 @@ class OnboardRateLoop:
         the loop's own estimate, propagated with ``omega_meas``.
         """
         compiled = self._compiled_tick
-        if compiled is not None and type(t) is float and type(omega_meas) is np.ndarray \
+        if compiled is not None and not self._hold_reason and type(t) is float and type(omega_meas) is np.ndarray \
                 and type(rotor_speed_meas) is np.ndarray and omega_meas.dtype == np.float64 \
                 and rotor_speed_meas.dtype == np.float64 and omega_meas.shape == (3,) \
                 and rotor_speed_meas.shape == self._last_thrust_array.shape and omega_meas.flags.c_contiguous \
@@ -349,9 +366,11 @@ class OnboardRateLoop:
                 return result
         self.status.ticks += 1
         stale = (t - self._command_time) > self.params.command_timeout_s
-        if stale != self.status.safe_hold:
+        reason = self._hold_reason or (self._stale_reason if stale else "")
+        stale = stale or bool(self._hold_reason)
+        if stale != self.status.safe_hold or (stale and self._hold_reason and reason != self.status.reason):
             self.status.safe_hold = stale
-            self.status.reason = "no offboard command for longer than command_timeout_s" if stale else ""
+            self.status.reason = reason
         omega_cmd = self._omega_cmd if not stale else np.zeros(3)
         speeds = None
         if rotor_speed_meas is not None:

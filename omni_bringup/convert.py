@@ -48,6 +48,24 @@ def time_s(stamp: Time) -> float:
     return int(stamp.sec) + int(stamp.nanosec) * 1e-9
 
 
+# -- frames --------------------------------------------------------------------
+def frame_mismatch(msg: Any, topic_name: str) -> str | None:
+    """Why ``msg``'s frame ids do not match what omni_bringup.topics gives ``topic_name`` (None: they do).
+
+    Odometry also carries its ``child_frame_id``, which must be the body frame.
+    """
+    from omni_bringup.topics import topic
+
+    expected = topic(topic_name).frame
+    got = msg.header.frame_id
+    if expected and got != expected:
+        return f"frame_id {got!r}, expected {expected!r}"
+    child = getattr(msg, "child_frame_id", None)
+    if child is not None and child != BODY_FRAME:
+        return f"child_frame_id {child!r}, expected {BODY_FRAME!r}"
+    return None
+
+
 # -- small pieces ------------------------------------------------------------
 def _vec(v: Any) -> np.ndarray:
     return np.array([v.x, v.y, v.z], dtype=float)

@@ -90,6 +90,9 @@ def run_node(factory: Callable[[], object], name: str, argv: Sequence[str] | Non
     code = EXIT_OK
     try:
         node = factory()
+        from omni_bringup.clock_guard import guard_clock
+
+        guard_clock(node)  # one bad /clock message must not kill the node
         # OMNI_EXECUTOR=events: rclpy's experimental EventsExecutor.  Not the default: on these
         # wheels a lockstep graph with it did not make progress (sim-time timers, transient local).
         if os.environ.get("OMNI_EXECUTOR", "") == "events":

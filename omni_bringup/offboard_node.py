@@ -10,6 +10,12 @@ Lockstep determinism: a state is processed only once the reference stream covers
 setpoint the state needs is then there too).  The inputs of every computation are thus fixed
 by stamps, never by arrival order.  In realtime mode a state is processed at once with the
 newest reference available.
+
+Input hygiene (omni_model.input_guard, parameters ``input.*``): a state or reference whose stamp
+is too far ahead of the node's clock, too old, or whose frame_id is not the topic's, is dropped
+and counted; so is a state outside the flight volume or jumping too far.  An outlier stamp never
+blocks a stream: after ``input.resync_count`` older messages in a row the stream is followed
+again and what was kept after the outlier is discarded.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from rclpy.node import Node
 
 from omni_bringup import convert, topics
 from omni_bringup.ros_params import NodeParameters
+from omni_model.input_guard import InputGuardParams, PlausibilityGate, RejectionCounter, StampGate
 from omni_model.rotation import quat_integrate
 from omni_model.state import Reference, RigidBodyState
 
@@ -40,6 +47,14 @@ class ReferenceBuffer:
         if self._items and stamp_ns <= self._items[-1][0]:
             return  # duplicate or out of order (a republished step)
         self._items.append((stamp_ns, ref))
+
+    def discard_after(self, stamp_ns: int) -> int:
+        """Drop the setpoints stamped at or after ``stamp_ns`` (an outlier the stream went back from)."""
+        dropped = 0
+        while self._items and self._items[-1][0] >= stamp_ns:
+            self._items.pop()
+            dropped += 1
+        return dropped
 
     def covers(self, stamp_ns: int) -> bool:
         return bool(self._items) and self._items[-1][0] >= stamp_ns
@@ -109,6 +124,12 @@ class OffboardCommandNode(Node):
         self.references = ReferenceBuffer()
         self._queue: deque[tuple[int, RigidBodyState]] = deque()
         self._last_stamp: int | None = None
+        self.guard = self.parameters.declare("input", InputGuardParams, "input.", on_change=self._on_guard)
+        self._odometry_gate: StampGate = StampGate(0.0)
+        self._reference_gate: StampGate = StampGate(0.0)
+        self._plausible = PlausibilityGate(self.guard)
+        self._on_guard(self.guard)
+        self.rejections = RejectionCounter()
         self.rejected = 0
         self.ticks = 0
         lock = self.lockstep
@@ -124,30 +145,70 @@ class OffboardCommandNode(Node):
     def compute(self, state: RigidBodyState, ref: Reference, dt: float) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
+    def _on_guard(self, guard: InputGuardParams) -> None:
+        self.guard = guard
+        self._odometry_gate.configure(guard.max_future_s, guard.max_age_s, guard.resync_count)
+        self._reference_gate.configure(guard.max_reference_lead_s, guard.max_age_s, guard.resync_count)
+        self._plausible.params = guard
+
     # -- inputs --------------------------------------------------------------------------
-    def _reject(self, what: str) -> None:
+    def _reject(self, what: str, reason: str = "dropped") -> None:
+        key = self.rejections.add(what, reason)
         self.rejected += 1
-        self.get_logger().warning(f"{what} dropped ({self.rejected} rejected so far)", throttle_duration_sec=1.0)
+        self.get_logger().warning(f"{key} ({self.rejected} rejected so far)", throttle_duration_sec=1.0)
+
+    def _frame_ok(self, msg: Any, topic_name: str) -> bool:
+        why = convert.frame_mismatch(msg, topic_name) if self.guard.check_frames else None
+        if why is not None:
+            self._reject(topic_name, why)
+        return why is None
 
     def _on_reference(self, msg: Any) -> None:
+        if not self._frame_ok(msg, "reference/setpoint"):
+            return
         ref = convert.reference_from_msg(msg)
         if ref is None:
-            self._reject("non-finite reference/setpoint")
+            self._reject("reference/setpoint", "non-finite")
             return
-        self.references.add(convert.time_ns(msg.header.stamp), ref)
+        stamp = convert.time_ns(msg.header.stamp)
+        gate = self._reference_gate
+        accepted = gate.offer(stamp, ref, self.get_clock().now().nanoseconds)
+        if not accepted:
+            if gate.last_reason != "duplicate stamp":  # the trajectory republishes a held end
+                self._reject("reference/setpoint", gate.last_reason)
+            return
+        if gate.resynced:
+            self.references.discard_after(accepted[0][0])
+        for s, r in accepted:
+            self.references.add(s, r)
         self._process()
 
     def _on_odometry(self, msg: Any) -> None:
+        if not self._frame_ok(msg, "state/odometry"):
+            return
         decoded = convert.state_from_odometry(msg)
         if decoded is None:
-            self._reject("non-finite state/odometry")
+            self._reject("state/odometry", "non-finite")
             return
         stamp = convert.time_ns(msg.header.stamp)
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            return  # duplicate
-        if self._queue and stamp <= self._queue[-1][0]:
+        gate = self._odometry_gate
+        accepted = gate.offer(stamp, decoded[1], self.get_clock().now().nanoseconds)
+        if not accepted:
+            if gate.last_reason != "duplicate stamp":  # a republished step
+                self._reject("state/odometry", gate.last_reason)
             return
-        self._queue.append((stamp, decoded[1]))
+        if gate.resynced:
+            # The newest stamp was an outlier: what is still queued after the run is dropped, and
+            # the answered stamps go back with the stream.
+            while self._queue and self._queue[-1][0] >= accepted[0][0]:
+                self._queue.pop()
+            self._last_stamp = None
+        for s, state in accepted:
+            why = self._plausible.check(s * 1e-9, state.position_m)
+            if why is not None:
+                self._reject("state/odometry", why)
+                continue
+            self._queue.append((s, state))
         self._process()
 
     def _process(self) -> None:

@@ -17,6 +17,13 @@ commands of ticks 0 .. j-1 -- never on arrival order.  The pose captured at 0 is
 by tick 0.  Realtime: a simulation-time timer runs the ticks with what has arrived, and a stale
 observer (no pose for ``observer.stale_after_s``) publishes nothing, so the rate loop falls
 back to its safe hold.
+
+Input hygiene (omni_model.input_guard, parameters ``input.*``): a pose whose stamp is too far
+ahead of the node's clock, too old, or not newer than the last is dropped and counted (an
+outlier never blocks the stream: after ``input.resync_count`` older poses in a row it is
+followed again); so is a pose outside the flight volume, jumping too far, or in another frame
+than ``world``.  The commands are matched to the tick they answer by stamp (the odometry stamp
+of that tick); one that answers no published tick, or a tick already answered, is dropped.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from omni_bringup import convert, topics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
 from omni_mocap_bridge.observer import LuenbergerObserver, ObserverParams
+from omni_model.input_guard import InputGuardParams, PlausibilityGate, RejectionCounter, StampGate
 from omni_model.params import spec, validate
 
 SOURCES_BUILTIN = ("topic",)
@@ -57,7 +65,7 @@ def _clients():
 
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
-    groups: list[tuple[str, type]] = [("observer.", ObserverParams), ("", BridgeParams)]
+    groups: list[tuple[str, type]] = [("observer.", ObserverParams), ("", BridgeParams), ("input.", InputGuardParams)]
     clients = _clients()
     if clients is not None and hasattr(clients, "SourceOptions"):
         # The real sources' options (mocap.host, mocap.port, ...): declared with every source so a
@@ -83,6 +91,7 @@ class MocapBridgeNode(Node):
                                                   on_change=self._on_observer_params)
         self.settings = self.parameters.declare("node", BridgeParams,
                                                 on_change=lambda p: setattr(self, "settings", p))
+        self.guard = self.parameters.declare("input", InputGuardParams, "input.", on_change=self._on_guard)
         self.time_mode = self.parameters.declare_choice("time_mode", "lockstep", topics.TIME_MODES,
                                                         "lockstep | realtime", read_only=True)
         self.source = self.parameters.declare_choice("source", "topic", SOURCES_BUILTIN + _client_sources(),
@@ -101,11 +110,19 @@ class MocapBridgeNode(Node):
         self._mocap_period_ns = int(round(1e9 / topics.MOCAP_RATE_HZ))
         self._poses: deque[tuple[int, tuple | None]] = deque()  # (capture ns, (p, q) or None if rejected)
         self._last_capture: int | None = None
-        self._thrusts: list[tuple[int, np.ndarray | None]] = []  # (stamp ns, thrust) in arrival order
-        self._omegas: list[tuple[int, np.ndarray | None]] = []
-        self._recorded = 0  # commands handed to the observer
+        # The commands by the tick they answer: tick index -> {kind: value}; a command's stamp is the
+        # odometry stamp of its tick (self._sent).
+        self._answers: dict[int, dict[str, np.ndarray | None]] = {}
+        self._recorded = 0  # commands handed to the observer (ticks 0 .. _recorded - 1)
         self._sent: dict[int, int] = {}  # odometry stamp ns -> tick time ns (to place the answers)
+        self._tick_of_stamp: dict[int, int] = {}  # odometry stamp ns -> tick index
+        self._tick_times: dict[int, int] = {}  # tick index -> tick time ns
+        self._published = 0
         self._next_tick = 0
+        self._pose_gate: StampGate = StampGate(0.0)
+        self._plausible = PlausibilityGate(self.guard)
+        self._on_guard(self.guard)
+        self.rejections = RejectionCounter()
         self.rejected = 0
         self.ticks = 0
 
@@ -113,9 +130,9 @@ class MocapBridgeNode(Node):
         self.publisher = self.create_publisher(topics.msg_class(topics.topic("state/odometry").msg_type),
                                                "state/odometry", topics.qos("state/odometry", lock))
         vec = topics.msg_class(topics.topic("cmd/thrust").msg_type)
-        self.create_subscription(vec, "cmd/thrust", lambda m: self._on_command(m, self._thrusts),
+        self.create_subscription(vec, "cmd/thrust", lambda m: self._on_command(m, "cmd/thrust"),
                                  topics.qos("cmd/thrust", lock))
-        self.create_subscription(vec, "cmd/angular_velocity", lambda m: self._on_command(m, self._omegas),
+        self.create_subscription(vec, "cmd/angular_velocity", lambda m: self._on_command(m, "cmd/angular_velocity"),
                                  topics.qos("cmd/angular_velocity", lock))
         self._client = None
         if self.source == "topic":
@@ -139,34 +156,68 @@ class MocapBridgeNode(Node):
             self.observer.params = self._pending_observer
             self._pending_observer = None
 
+    def _on_guard(self, guard: InputGuardParams) -> None:
+        self.guard = guard
+        self._pose_gate.configure(guard.max_future_s, guard.max_age_s, guard.resync_count)
+        self._plausible.params = guard
+
     # -- inputs ---------------------------------------------------------------------------------
-    def _reject(self, what: str) -> None:
+    def _reject(self, what: str, reason: str = "dropped") -> None:
+        key = self.rejections.add(what, reason)
         self.rejected += 1
-        self.get_logger().warning(f"{what} dropped ({self.rejected} so far)", throttle_duration_sec=1.0)
+        self.get_logger().warning(f"{key} ({self.rejected} so far)", throttle_duration_sec=1.0)
 
     def _on_pose_msg(self, msg) -> None:
+        if self.guard.check_frames:
+            why = convert.frame_mismatch(msg, "mocap/pose")
+            if why is not None:
+                self._reject("mocap/pose", why)
+                return
         stamp = convert.time_ns(msg.header.stamp)
         decoded = convert.pose_from_msg(msg)
         if decoded is None:
-            self._reject("non-finite mocap/pose")
+            self._reject("mocap/pose", "non-finite or zero quaternion")
             self._on_pose(stamp, None)
         else:
             self._on_pose(stamp, (decoded[1], decoded[2]))
 
     def _on_pose(self, capture_ns: int, pose: tuple | None) -> None:
         """One pose (capture time ns, (position, quaternion)) -- also the entry point of real clients."""
-        if self._last_capture is not None and capture_ns <= self._last_capture:
-            return  # duplicate (republished step) or out of order
-        self._last_capture = capture_ns
-        self._poses.append((capture_ns, pose))
+        gate = self._pose_gate
+        accepted = gate.offer(capture_ns, pose, self.get_clock().now().nanoseconds)
+        if not accepted:
+            if gate.last_reason != "duplicate stamp":  # a republished step
+                self._reject("mocap/pose", gate.last_reason)
+            return
+        if gate.resynced:
+            # The newest capture was an outlier: drop what was queued after the run.
+            while self._poses and self._poses[-1][0] >= accepted[0][0]:
+                self._poses.pop()
+        for capture, p in accepted:
+            if p is not None:
+                why = self._plausible.check(capture * 1e-9, p[0])
+                if why is not None:
+                    self._reject("mocap/pose", why)
+                    p = None  # the capture still happened: lockstep ticks wait on it
+            self._poses.append((capture, p))
+        self._last_capture = gate.last_ns
         if self.lockstep:
             self._run_ready_ticks()
 
-    def _on_command(self, msg, into: list) -> None:
+    def _on_command(self, msg, name: str) -> None:
         decoded = convert.vector3_from_msg(msg)
         if decoded is None:
-            self._reject("non-finite command")
-        into.append((convert.time_ns(msg.header.stamp), None if decoded is None else decoded[1]))
+            self._reject(name, "non-finite")
+        stamp = convert.time_ns(msg.header.stamp)
+        tick = self._tick_of_stamp.get(stamp)
+        kind = "thrust" if name == "cmd/thrust" else "omega"
+        if tick is None:
+            self._reject(name, f"stamp {stamp * 1e-9:.6f} s answers no published state/odometry")
+            return
+        if tick < self._recorded or kind in self._answers.get(tick, ()):
+            self._reject(name, f"second answer to the state/odometry of {stamp * 1e-9:.6f} s")
+            return
+        self._answers.setdefault(tick, {})[kind] = None if decoded is None else decoded[1]
         if self.lockstep:
             self._run_ready_ticks()
 
@@ -177,14 +228,24 @@ class MocapBridgeNode(Node):
             if pose is not None and not self.observer.update_pose(capture * 1e-9, pose[0], pose[1]):
                 self._reject(f"pose captured at {capture * 1e-9:.3f} s (observer refused it)")
 
+    def _answered(self, count: int) -> bool:
+        """Both commands of each of the first ``count`` published ticks are here."""
+        return all(len(self._answers.get(i, ())) == 2 for i in range(self._recorded, count))
+
     def _record_commands(self, count: int) -> None:
-        """Hand the first ``count`` commands to the observer, placed at the tick they answer."""
-        horizon_ns = int(round(self.observer.params.prediction_horizon_s * 1e9))
-        while self._recorded < min(count, len(self._thrusts), len(self._omegas)):
+        """Hand the commands of the first ``count`` ticks to the observer, placed at the tick they answer.
+
+        Realtime: a tick whose answer is incomplete while a later one is complete is skipped (its
+        command was lost); lockstep waits for every answer (_answered) before it gets here.
+        """
+        complete = [i for i, a in self._answers.items() if len(a) == 2 and i < count]
+        last = max(complete, default=-1)
+        while self._recorded <= last:
             i = self._recorded
-            (stamp, f), (_, w) = self._thrusts[i], self._omegas[i]
-            if f is not None and w is not None:
-                sent_ns = self._sent.get(stamp, stamp - horizon_ns)
+            answer = self._answers.pop(i, {})
+            f, w = answer.get("thrust"), answer.get("omega")
+            sent_ns = self._tick_times.get(i)
+            if f is not None and w is not None and sent_ns is not None:
                 self.observer.record_command(sent_ns * 1e-9, f, w)
             self._recorded += 1
 
@@ -197,11 +258,11 @@ class MocapBridgeNode(Node):
             needed = (limit // self._mocap_period_ns) * self._mocap_period_ns  # last capture <= limit
             if self._last_capture is None or self._last_capture < needed:
                 return
-            if len(self._thrusts) < j or len(self._omegas) < j:
+            if not self._answered(self._published):
                 return
             self._apply_pending_params()
             self._feed(limit)
-            self._record_commands(j)
+            self._record_commands(self._published)
             self._publish(t_ns)
             self._next_tick += 1
 
@@ -209,7 +270,7 @@ class MocapBridgeNode(Node):
         now = self.get_clock().now().nanoseconds
         self._apply_pending_params()
         self._feed(now)
-        self._record_commands(len(self._thrusts))
+        self._record_commands(self._published)
         if not self.observer.initialized:
             self.get_logger().warning("no pose yet: nothing to publish", throttle_duration_sec=2.0)
             return
@@ -237,8 +298,12 @@ class MocapBridgeNode(Node):
         self._last_state = state
         stamp_ns = t_ns + int(round(self.observer.params.prediction_horizon_s * 1e9))
         self._sent[stamp_ns] = t_ns
-        if len(self._sent) > 4096:
-            self._sent.pop(next(iter(self._sent)))
+        self._tick_of_stamp[stamp_ns] = self._published
+        self._tick_times[self._published] = t_ns
+        self._published += 1
+        for table in (self._sent, self._tick_of_stamp, self._tick_times):
+            if len(table) > 4096:
+                table.pop(next(iter(table)))
         self.ticks += 1
         self.publisher.publish(convert.odometry_msg(stamp_ns * 1e-9, state))
 

@@ -147,7 +147,8 @@ def test_rate_loop_drops_non_finite_commands_and_holds_when_they_stop():
     """In-process rate_loop node, callbacks fed directly (lockstep): a NaN thrust never reaches a rotor."""
     from omni_allocator.node import RateLoopNode
 
-    rclpy.init(args=["test", "--ros-args", "-p", "time_mode:=lockstep", "-p", "command_timeout_s:=0.25"],
+    rclpy.init(args=["test", "--ros-args", "-p", "time_mode:=lockstep", "-p", "use_sim_time:=true",
+               "-p", "command_timeout_s:=0.25"],
                domain_id=99)
     node = RateLoopNode()
     try:
