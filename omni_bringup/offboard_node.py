@@ -191,6 +191,12 @@ class OffboardCommandNode(Node):
             self._reject("state/odometry", "non-finite")
             return
         stamp = convert.time_ns(msg.header.stamp)
+        # Content first: a rejected state never moves the stream's order (in lockstep, a real state
+        # dropped as out of order behind it would never be answered).
+        why = self._plausible.check(stamp * 1e-9, decoded[1].position_m)
+        if why is not None:
+            self._reject("state/odometry", why)
+            return
         gate = self._odometry_gate
         accepted = gate.offer(stamp, decoded[1], self.get_clock().now().nanoseconds)
         if not accepted:
@@ -203,12 +209,7 @@ class OffboardCommandNode(Node):
             while self._queue and self._queue[-1][0] >= accepted[0][0]:
                 self._queue.pop()
             self._last_stamp = None
-        for s, state in accepted:
-            why = self._plausible.check(s * 1e-9, state.position_m)
-            if why is not None:
-                self._reject("state/odometry", why)
-                continue
-            self._queue.append((s, state))
+        self._queue.extend(accepted)
         self._process()
 
     def _process(self) -> None:

@@ -28,6 +28,7 @@ of that tick); one that answers no published tick, or a tick already answered, i
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -110,6 +111,9 @@ class MocapBridgeNode(Node):
         self._mocap_period_ns = int(round(1e9 / topics.MOCAP_RATE_HZ))
         self._poses: deque[tuple[int, tuple | None]] = deque()  # (capture ns, (p, q) or None if rejected)
         self._last_capture: int | None = None
+        # Lockstep: every capture stamp that arrived within the clock bounds, sorted (a tick is ready when
+        # the plant has captured near the time it needs -- never on the word of one outlier stamp).
+        self._seen: list[int] = []
         # The commands by the tick they answer: tick index -> {kind: value}; a command's stamp is the
         # odometry stamp of its tick (self._sent).
         self._answers: dict[int, dict[str, np.ndarray | None]] = {}
@@ -184,7 +188,18 @@ class MocapBridgeNode(Node):
     def _on_pose(self, capture_ns: int, pose: tuple | None) -> None:
         """One pose (capture time ns, (position, quaternion)) -- also the entry point of real clients."""
         gate = self._pose_gate
-        accepted = gate.offer(capture_ns, pose, self.get_clock().now().nanoseconds)
+        now_ns = self.get_clock().now().nanoseconds
+        if self.lockstep and gate.clock_reason(capture_ns, now_ns) is None:
+            bisect.insort(self._seen, capture_ns)
+            if len(self._seen) > 2048:
+                del self._seen[:1024]
+        if pose is not None:
+            # Content first: a rejected pose never moves the stream's order.
+            why = self._plausible.check(capture_ns * 1e-9, pose[0])
+            if why is not None:
+                self._reject("mocap/pose", why)
+                pose = None  # the capture still happened: lockstep ticks wait on it
+        accepted = gate.offer(capture_ns, pose, now_ns)
         if not accepted:
             if gate.last_reason != "duplicate stamp":  # a republished step
                 self._reject("mocap/pose", gate.last_reason)
@@ -193,13 +208,7 @@ class MocapBridgeNode(Node):
             # The newest capture was an outlier: drop what was queued after the run.
             while self._poses and self._poses[-1][0] >= accepted[0][0]:
                 self._poses.pop()
-        for capture, p in accepted:
-            if p is not None:
-                why = self._plausible.check(capture * 1e-9, p[0])
-                if why is not None:
-                    self._reject("mocap/pose", why)
-                    p = None  # the capture still happened: lockstep ticks wait on it
-            self._poses.append((capture, p))
+        self._poses.extend(accepted)
         self._last_capture = gate.last_ns
         if self.lockstep:
             self._run_ready_ticks()
@@ -210,6 +219,13 @@ class MocapBridgeNode(Node):
             self._reject(name, "non-finite")
         stamp = convert.time_ns(msg.header.stamp)
         tick = self._tick_of_stamp.get(stamp)
+        if tick is None and self.lockstep:
+            # An answer may arrive before this node's own record of the tick (a re-run feeds the bag's
+            # order): lockstep tick j's odometry is stamped j * period + prediction horizon.
+            horizon_ns = int(round(self.observer.params.prediction_horizon_s * 1e9))
+            j, off = divmod(stamp - horizon_ns, self._period_ns)
+            if off == 0 and j >= self._published:
+                tick = j
         kind = "thrust" if name == "cmd/thrust" else "omega"
         if tick is None:
             self._reject(name, f"stamp {stamp * 1e-9:.6f} s answers no published state/odometry")
@@ -256,7 +272,7 @@ class MocapBridgeNode(Node):
             t_ns = j * self._period_ns
             limit = max(t_ns - delay_ns, 0)
             needed = (limit // self._mocap_period_ns) * self._mocap_period_ns  # last capture <= limit
-            if self._last_capture is None or self._last_capture < needed:
+            if not self._captured_near(needed):
                 return
             if not self._answered(self._published):
                 return
@@ -265,6 +281,14 @@ class MocapBridgeNode(Node):
             self._record_commands(self._published)
             self._publish(t_ns)
             self._next_tick += 1
+
+    def _captured_near(self, needed_ns: int) -> bool:
+        """Lockstep: the plant has captured up to ``needed``: a pose captured in [needed, needed + 2 nominal
+        mocap periods] arrived, or two captured at or after it (a slower capture rate).  One stamp far
+        ahead proves nothing: it would let ticks run on poses that were never captured."""
+        i = bisect.bisect_left(self._seen, needed_ns)
+        return i < len(self._seen) and (self._seen[i] <= needed_ns + 2 * self._mocap_period_ns
+                                        or len(self._seen) - i >= 2)
 
     def _on_timer(self) -> None:
         now = self.get_clock().now().nanoseconds
