@@ -187,7 +187,8 @@ class RateLoopNode(Node):
 
     def _configure_gates(self, guard: InputGuardParams, loop: RateLoopParams) -> None:
         for name, gate in self._gates.items():
-            future = guard.max_reference_lead_s if name == "reference/setpoint" else guard.max_future_s
+            future = {"reference/setpoint": guard.max_reference_lead_s, "imu": guard.max_sensor_lead_s,
+                      "rotor/state": guard.max_sensor_lead_s}.get(name, guard.max_future_s)
             age = min(guard.max_age_s, loop.command_timeout_s) if name.startswith("cmd/") else guard.max_age_s
             gate.configure(future, age, guard.resync_count)
 
@@ -452,6 +453,11 @@ class RateLoopNode(Node):
             self.skipped_ticks += 1
             return
         self._ticked_seq = self._imu_seq
+        if self._last_tick_ns is not None and now <= self._last_tick_ns:
+            # The stream was followed back from an outlier stamp (at most input.max_sensor_lead_s
+            # ahead): the onboard time never goes back (the allocator's hysteresis runs on it), it
+            # waits at the outlier's time, 1 ns a tick, until the gyro stamps pass it.
+            now = self._last_tick_ns + 1
         if self._realtime_queue:
             due = [c for c in self._realtime_queue if c[0] <= now * 1e-9 + 1e-9]
             self._realtime_queue = [c for c in self._realtime_queue if c[0] > now * 1e-9 + 1e-9]

@@ -4,12 +4,14 @@ rclpy's TimeSource subscribes ``/clock`` itself in each node with ``use_sim_time
 message into a ``Time``: one message with negative (int32-overflowed) seconds raises
 ("Seconds value must not be negative") in the executor and kills the node.  :func:`guard_clock`
 puts :class:`omni_model.input_guard.ClockGate` in front of it: readings that overflow, go
-backwards or jump are refused (logged, counted in ``node.clock_refused``) and the node's clock
-keeps its last good value.
+backwards or jump (beyond what the wall time since the last reading allows: a node that was
+stopped missed readings) are refused (logged, counted in ``node.clock_gate``) and the node's
+clock keeps its last good value.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from omni_model.input_guard import ClockGate
@@ -29,7 +31,7 @@ def guard_clock(node: Any, max_jump_s: float = MAX_CLOCK_JUMP_S) -> ClockGate | 
     logger = node.get_logger()
 
     def guarded(msg: Any) -> None:
-        if gate.offer(msg.clock.sec, msg.clock.nanosec) is None:
+        if gate.offer(msg.clock.sec, msg.clock.nanosec, time.monotonic_ns()) is None:
             logger.warning(f"/clock refused: {gate.last_reason} ({gate.refused} refused so far)",
                            throttle_duration_sec=1.0)
             return

@@ -34,6 +34,8 @@ from omni_model.state import Reference, RigidBodyState
 
 # Beyond this a setpoint is not extrapolated (the stream has a gap; hold it instead).
 MAX_EXTRAPOLATION_S = 0.1
+# The longest step a controller takes between two states (five offboard periods).
+MAX_STEP_S = 5 * topics.OFFBOARD_PERIOD_S
 
 
 class ReferenceBuffer:
@@ -224,7 +226,9 @@ class OffboardCommandNode(Node):
             self._queue.popleft()
             ref = self.references.sample(stamp)
             dt = topics.OFFBOARD_PERIOD_S if self._last_stamp is None else (stamp - self._last_stamp) * 1e-9
-            dt = min(max(dt, 1e-4), 1.0)
+            # After a gap (the node was stopped or starved, realtime) the controllers' integrators must
+            # not integrate over time they did not run: at most MAX_STEP_S per state.
+            dt = min(max(dt, 1e-4), MAX_STEP_S)
             self._last_stamp = stamp
             try:
                 out = np.asarray(self.compute(state, ref, dt), dtype=float)

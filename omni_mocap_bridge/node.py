@@ -162,7 +162,7 @@ class MocapBridgeNode(Node):
 
     def _on_guard(self, guard: InputGuardParams) -> None:
         self.guard = guard
-        self._pose_gate.configure(guard.max_future_s, guard.max_age_s, guard.resync_count)
+        self._pose_gate.configure(guard.max_sensor_lead_s, guard.max_age_s, guard.resync_count)
         self._plausible.params = guard
 
     # -- inputs ---------------------------------------------------------------------------------

@@ -38,9 +38,14 @@ class InputGuardParams:
     """Bounds on the stamps and values a node accepts from the graph (parameters ``input.*``)."""
 
     max_future_s: float = spec(
-        "a sensor, state or command stamp further than this ahead of the node's clock is dropped (state/odometry "
+        "a state or command stamp further than this ahead of the node's clock is dropped (state/odometry "
         "and the commands lead the clock by the prediction horizon, 39 ms, plus one /clock period)", "s",
         0.001, 100.0, default=0.25)
+    max_sensor_lead_s: float = spec(
+        "an imu, rotor/state or mocap/pose stamp (the capture time) further than this ahead of the node's clock "
+        "is dropped: a capture leads the clock by one /clock period (10 ms) plus the delivery of /clock (52 ms "
+        "seen at load 22 on 2 cores); an outlier accepted within this bound holds the rate loop's onboard time "
+        "(which never goes back) for at most this long", "s", 0.001, 100.0, default=0.15)
     max_reference_lead_s: float = spec(
         "a reference/setpoint stamp further than this ahead of the node's clock is dropped (the trajectory "
         "publishes up to lookahead_s <= 1 s ahead)", "s", 0.001, 100.0, default=1.5)
@@ -159,22 +164,30 @@ class StampGate(Generic[T]):
 class ClockGate:
     """``/clock`` (sec, nanosec) readings: refuses overflowing, backward and jumping ones.
 
-    The first valid reading is taken as is.  A refused reading followed by ``resync_count`` readings
-    in a row that go forward from it by no more than ``max_jump_s`` each is a clock that really moved
-    (a restarted simulation, a replay looping): they are accepted.
+    The first valid reading is taken as is.  A forward step may exceed ``max_jump_s`` by
+    ``max_rate`` times the wall time since the last reading accepted (a node that was stopped or
+    starved missed the readings in between; a simulation runs at most ``max_rate`` times faster
+    than real time).  A refused reading followed by ``resync_count`` readings in a row that go
+    forward from it by no more than ``max_jump_s`` each is a clock that really moved (a restarted
+    simulation, a replay looping): they are accepted.
     """
 
-    def __init__(self, max_jump_s: float = 1.0, resync_count: int = 10) -> None:
+    def __init__(self, max_jump_s: float = 1.0, resync_count: int = 10, max_rate: float = 10.0) -> None:
         self.max_jump_ns = int(round(max_jump_s * NS))
         self.resync_count = resync_count
+        self.max_rate = float(max_rate)
         self.last_ns: int | None = None
+        self._last_wall_ns: int | None = None
         self.refused = 0
         self.last_reason = ""
         self._run_last: int | None = None
         self._run = 0
 
-    def offer(self, sec: Any, nanosec: Any) -> int | None:
-        """The reading in ns when accepted, else None (the reason in :attr:`last_reason`)."""
+    def offer(self, sec: Any, nanosec: Any, wall_ns: int | None = None) -> int | None:
+        """The reading in ns when accepted, else None (the reason in :attr:`last_reason`).
+
+        ``wall_ns``: a monotonic wall clock reading at arrival (None: no allowance for missed readings).
+        """
         try:
             sec_i, nsec_i = int(sec), int(nanosec)
         except (TypeError, ValueError, OverflowError):
@@ -183,8 +196,11 @@ class ClockGate:
             return self._refuse(f"clock {sec_i} s {nsec_i} ns outside [0, 2^31) s, [0, 1e9) ns (overflow)")
         t = sec_i * NS + nsec_i
         last = self.last_ns
-        if last is None or 0 <= t - last <= self.max_jump_ns:
-            self._accept(t)
+        allowed = self.max_jump_ns
+        if wall_ns is not None and self._last_wall_ns is not None:
+            allowed += int(self.max_rate * max(0, wall_ns - self._last_wall_ns))
+        if last is None or 0 <= t - last <= allowed:
+            self._accept(t, wall_ns)
             return t
         # A run of consistent readings after a refusal: the clock source itself moved.
         if self._run_last is not None and 0 <= t - self._run_last <= self.max_jump_ns:
@@ -193,14 +209,15 @@ class ClockGate:
             self._run = 1
         self._run_last = t
         if self._run >= self.resync_count:
-            self._accept(t)
+            self._accept(t, wall_ns)
             return t
         what = "backwards" if t < last else "forward"
         return self._refuse(f"clock jumps {what} by {abs(t - last) * 1e-9:.6g} s (allowed: forward up to "
-                            f"{self.max_jump_ns * 1e-9:g} s)", keep_run=True)
+                            f"{allowed * 1e-9:g} s)", keep_run=True)
 
-    def _accept(self, t: int) -> None:
+    def _accept(self, t: int, wall_ns: int | None = None) -> None:
         self.last_ns = t
+        self._last_wall_ns = wall_ns
         self._run = 0
         self._run_last = None
 

@@ -251,3 +251,11 @@ def test_rejection_counter_names_stream_and_reason():
     c.add("imu", "non-finite angular velocity")
     c.add("mocap/pose", "duplicate stamp")
     assert c.total == 3 and "imu: non-finite angular velocity x2" in c.summary()
+
+
+def test_a_clock_that_advanced_while_the_node_was_stopped_is_followed():
+    """A node SIGSTOPped for 2 s misses 2 s of /clock: the next reading is a legit forward jump."""
+    gate = ClockGate(max_jump_s=1.0, max_rate=10.0)
+    assert gate.offer(1, 0, wall_ns=0) == NS
+    assert gate.offer(3, 0, wall_ns=2 * NS) == 3 * NS           # 2 s later on the wall
+    assert gate.offer(1000, 0, wall_ns=2 * NS + 10_000_000) is None  # 997 s in 10 ms: refused
