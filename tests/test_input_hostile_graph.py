@@ -238,10 +238,11 @@ def test_realtime_safe_hold_after_sigstop_of_either_controller_names_the_silent_
             # now too old and dropped: up to 0.6 s seen on a loaded machine).  Not asserted after the
             # position controller's stop: 2 s of hold at zero body rate leave the vehicle far off, falling.
             assert any(not on and stop_s + pause_s <= t < stop_s + pause_s + 1.5 for t, on, _ in changes), changes
-    # The future-stamped imu did not stop the loop: no gap in rotor/command around it beyond a few ticks
-    # (the stamps are gyro stamps; on this realtime graph some 2 ms samples are skipped when late).
+    # The future-stamped imu did not stop the loop (on main: nothing for >= 4.5 s).  The monitor reads
+    # rotor/command best effort, and on a loaded machine it misses samples (gaps of 75 ms seen at load 20
+    # away from any injection): the bound is command_timeout_s, a gap that would matter to the vehicle.
     stamps = np.array(sorted(convert.time_ns(m.header.stamp) for m in s["_messages"]["rotor/command"])) * 1e-9
     window = stamps[(stamps > future_imu_s - 0.1) & (stamps < future_imu_s + 0.5)]
-    assert window.size > 0 and np.max(np.diff(window)) < 0.05, np.max(np.diff(window)) if window.size > 1 else window
+    assert window.size > 1 and np.max(np.diff(window)) < timeout_s, window
     assert not np.any(stamps > future_imu_s + 100.0)
     print(f"safe hold latency after SIGSTOP (s): {latencies}")
