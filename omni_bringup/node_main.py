@@ -180,9 +180,12 @@ def run_nodes(factories: Sequence[tuple[str, Callable[[], object]]], name: str,
     code = EXIT_OK
     current = name
     try:
+        from omni_bringup.clock_guard import guard_clock
+
         for node_name, factory in factories:
             current = node_name
             nodes.append(factory())
+            guard_clock(nodes[-1])  # one bad /clock message must not kill the node
         current = name
         executor = make_executor(which)
         for node in nodes:
