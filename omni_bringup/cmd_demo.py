@@ -169,7 +169,7 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, durat
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     ns = topics.DEFAULT_NAMESPACE
-    names = [t if t.startswith("/") else f"{ns}/{t}" for t in topics.RECORDED]
+    names = [t if t.startswith("/") else f"{ns}/{t}" for t in topics.RECORDED] + list(topics.TF_TOPICS)
     recorder = _RecorderProcess(bag, names, env,
                                 {"scenario": scenario, "profile": profile, "time_mode": "lockstep", "namespace": ns,
                                  "end_time_s": repr(duration_s)})

@@ -112,6 +112,7 @@ def topic_rates(stamps: dict[str, list[int]], t0_s: float, t1_s: float) -> dict[
 def _start_recorder(bag: str, graph: Any, scenario: str) -> subprocess.Popen:
     ns = graph.namespace
     names = [graph.clock_topic if t == "/clock" else t if t.startswith("/") else f"{ns}/{t}" for t in topics.RECORDED]
+    names += list(topics.TF_TOPICS)
     argv = [sys.executable, "-m", "omni_bringup.cli", "record", bag, *names, "--use-sim-time", "--overwrite",
             "--namespace", ns, "--time", graph.time_mode, "--meta", f"scenario={scenario}",
             "--meta", f"time_mode={graph.time_mode}", "--meta", f"namespace={ns}"]

@@ -23,9 +23,14 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+from omni_bringup import topics
+
 # Fields measured on the wall clock: they differ between any two runs and are reported apart.
 WALL_CLOCK_FIELDS = ("compute_time_s",)
-IGNORED_TOPICS = ("/rosout", "/parameter_events")
+# Not compared by --rerun: ROS's own topics, and tf2's, which several nodes share (the estimate from
+# mocap_bridge, the ground truth and rotor frames from the plant) -- each is a copy of a state topic
+# that is compared.
+IGNORED_TOPICS = ("/rosout", "/parameter_events", *topics.TF_TOPICS)
 # History of each republishing writer (the recorder's readers keep 1000 too).
 REPUBLISH_DEPTH = 1000
 # Longest wait for the subscribers' acknowledgements of the last samples before exiting.
@@ -356,7 +361,8 @@ def _start_plant_alone(node, executor, captured, timeout_s: float = 15.0):
     original = topics.missing_subscribers
     topics.missing_subscribers = lambda *_args, **_kw: []
     deadline = time.monotonic() + timeout_s
-    while not captured and time.monotonic() < deadline:
+    # Until its first step's outputs (its /tf_static at start-up is not a step).
+    while not any(name not in IGNORED_TOPICS for name in captured) and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
 
     def restore() -> None:

@@ -319,6 +319,8 @@ def graph_topics(namespace: str, lockstep: bool = True) -> dict[str, tuple[str, 
     for rel, spec in graph.TOPICS.items():
         name = rel if rel.startswith("/") else f"{ns}/{rel}"
         out[name] = (spec.msg_type, graph.subscriber_qos(rel, lockstep=lockstep))
+    for name in graph.TF_TOPICS:  # tf2's QoS in every mode
+        out[name] = (graph.TF_MSG_TYPE, graph.tf_qos(static=name == graph.TF_STATIC_TOPIC))
     return out
 
 

@@ -19,9 +19,10 @@ import numpy as np
 from omni_bringup import topics
 from omni_model.rotation import quat_to_ros
 
-TF_TOPIC = "/tf"
-TF_STATIC_TOPIC = "/tf_static"
+TF_TOPIC = topics.TF_TOPIC
+TF_STATIC_TOPIC = topics.TF_STATIC_TOPIC
 TRUTH_FRAME_SUFFIX = "_truth"
+tf_qos = topics.tf_qos
 
 
 def frame(name: str, namespace: str = topics.DEFAULT_NAMESPACE) -> str:
@@ -72,13 +73,9 @@ def rotor_transforms(stamp: Any, positions_m: np.ndarray, normals: np.ndarray,
             for i, (p, n) in enumerate(zip(np.asarray(positions_m), np.asarray(normals)))]
 
 
-def tf_qos(static: bool) -> Any:
-    """tf2's own QoS: /tf reliable, volatile, depth 100; /tf_static reliable, transient local, depth 1."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=1 if static else 100, reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if static else DurabilityPolicy.VOLATILE)
+def truth_frame(namespace: str = topics.DEFAULT_NAMESPACE) -> str:
+    """The simulated ground truth's body frame (``base_link_truth``), apart from the estimate's."""
+    return frame(topics.BODY_FRAME + TRUTH_FRAME_SUFFIX, namespace)
 
 
 class TfBroadcaster:
@@ -89,11 +86,14 @@ class TfBroadcaster:
 
         self._message = TFMessage
         self._node = node
-        self._pub = node.create_publisher(TFMessage, TF_TOPIC, tf_qos(static=False))
+        self.publisher = node.create_publisher(TFMessage, TF_TOPIC, tf_qos(static=False))
         self._static = None
 
+    def message(self, transforms: list) -> Any:
+        return self._message(transforms=transforms)
+
     def send(self, transforms: list) -> None:
-        self._pub.publish(self._message(transforms=transforms))
+        self.publisher.publish(self.message(transforms))
 
     def send_static(self, transforms: list) -> None:
         if self._static is None:

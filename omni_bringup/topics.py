@@ -104,6 +104,25 @@ TOPICS: dict[str, Topic] = {
 # The topics every flight records (what `omni fly --record` and `make demo` write).
 RECORDED = tuple(TOPICS)
 
+# tf2's topics (absolute names, tf2's own QoS, not the graph's; see omni_bringup.tf): the estimate
+# world -> base_link (mocap_bridge), the ground truth world -> base_link_truth and the static rotor
+# frames (plant).  Recorded with the flight; RViz, Foxglove and tf2 read them as they are.
+TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
+TF_MSG_TYPE = "tf2_msgs/msg/TFMessage"
+TF_TOPICS = (TF_TOPIC, TF_STATIC_TOPIC)
+TF_RATE_HZ = OFFBOARD_RATE_HZ  # each world -> body transform, Hz
+
+
+def tf_qos(static: bool) -> Any:
+    """tf2's QoS: /tf reliable, volatile, depth 100; /tf_static reliable, transient local, depth 1."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=1 if static else 100, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if static else DurabilityPolicy.VOLATILE)
+
+
 # ROS diagnostics (diagnostic_msgs/DiagnosticArray, the ROS convention): the rate loop's deadline
 # monitor reports OK / ERROR (DEGRADED) here at 1 Hz and at once on a change.  Absolute name.
 DIAGNOSTICS_TOPIC = "/diagnostics"

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from rclpy.node import Node
 
-from omni_bringup import convert, topics
+from omni_bringup import convert, tf, topics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
 from omni_mocap_bridge.observer import LuenbergerObserver, ObserverParams
@@ -133,6 +133,9 @@ class MocapBridgeNode(Node):
         lock = self.lockstep
         self.publisher = self.create_publisher(topics.msg_class(topics.topic("state/odometry").msg_type),
                                                "state/odometry", topics.qos("state/odometry", lock))
+        # world -> base_link of each estimate, for RViz / Foxglove / tf2 (omni_bringup.tf).
+        self._tf = tf.TfBroadcaster(self)
+        self._body_frame = tf.frame(topics.BODY_FRAME, self.get_namespace())
         vec = topics.msg_class(topics.topic("cmd/thrust").msg_type)
         self.create_subscription(vec, "cmd/thrust", lambda m: self._on_command(m, "cmd/thrust"),
                                  topics.qos("cmd/thrust", lock))
@@ -329,7 +332,10 @@ class MocapBridgeNode(Node):
             if len(table) > 4096:
                 table.pop(next(iter(table)))
         self.ticks += 1
-        self.publisher.publish(convert.odometry_msg(stamp_ns * 1e-9, state))
+        odometry = convert.odometry_msg(stamp_ns * 1e-9, state)
+        self.publisher.publish(odometry)
+        self._tf.send([tf.transform(odometry.header.stamp, topics.WORLD_FRAME, self._body_frame,
+                                    state.position_m, state.quaternion)])
 
     def close(self) -> None:
         stop = getattr(self._client, "close", None)

@@ -36,7 +36,7 @@ import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from omni_bringup import convert, topics
+from omni_bringup import convert, tf, topics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
 from omni_model.params import spec, validate
@@ -144,6 +144,13 @@ class PlantNode(Node):
         self.pub_imu = self._publisher("imu")
         self.pub_rotor = self._publisher("rotor/state")
         self.pub_truth = self._publisher("sim/ground_truth")
+        # The ground truth as a frame of its own (world -> base_link_truth) and the rotors' static frames.
+        from builtin_interfaces.msg import Time
+
+        self._tf = tf.TfBroadcaster(self)
+        self._truth_frame = tf.truth_frame(self.get_namespace())
+        self._tf.send_static(tf.rotor_transforms(Time(), self.vehicle.geometry.positions_m, self.vehicle.geometry.normals,
+                                                 self.get_namespace()))
         self.create_subscription(topics.msg_class(topics.topic("rotor/command").msg_type), "rotor/command",
                                  self._on_command, topics.qos("rotor/command", lock))
         self._wall_start = time.monotonic()
@@ -213,6 +220,9 @@ class PlantNode(Node):
                                                         sample.quaternion)))
         if k % 5 == 0:
             out.append((self.pub_truth, convert.odometry_msg(t, s.rigid_body())))
+        if k % int(round(topics.PLANT_RATE_HZ / topics.TF_RATE_HZ)) == 0:
+            truth = tf.transform(convert.to_time(t), topics.WORLD_FRAME, self._truth_frame, s.position_m, s.quaternion)
+            out.append((self._tf.publisher, self._tf.message([truth])))
         return out
 
     def _publish_step(self) -> None:

@@ -84,6 +84,35 @@ def test_replay_then_record_gives_the_same_messages(tmp_path):
     assert 0.9 < span_s < 1.8, span_s  # 1.99 s of bag time at rate 2 (plus the machine's stalls)
 
 
+def _check_tf_in_the_bag(path):
+    """/tf holds the estimate (world -> base_link, equal to state/odometry) and the ground truth as a frame
+    of its own, each at 50 Hz; /tf_static the eight rotor frames."""
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+    from tf2_msgs.msg import TFMessage
+
+    def stamp(s):
+        return s.sec * 1_000_000_000 + s.nanosec
+
+    frames: dict[str, dict[int, object]] = {}
+    for m in bag.iter_raw(path, ["/tf"]):
+        for t in deserialize_message(m.data, TFMessage).transforms:
+            assert t.header.frame_id == "world"
+            frames.setdefault(t.child_frame_id, {})[stamp(t.header.stamp)] = t.transform
+    assert set(frames) == {"base_link", "base_link_truth"}
+    assert all(len(v) >= 0.8 * 50 * 2.0 for v in frames.values()), {k: len(v) for k, v in frames.items()}
+    odometry = {stamp(o.header.stamp): o.pose.pose for o in
+                (deserialize_message(m.data, Odometry) for m in bag.iter_raw(path, ["/omni/state/odometry"]))}
+    matched = [s for s in frames["base_link"] if s in odometry]
+    assert len(matched) >= 0.9 * len(frames["base_link"])
+    for s in matched:
+        t, p = frames["base_link"][s], odometry[s]
+        assert (t.translation.x, t.translation.y, t.translation.z) == (p.position.x, p.position.y, p.position.z)
+        assert (t.rotation.w, t.rotation.x) == (p.orientation.w, p.orientation.x)
+    static = [deserialize_message(m.data, TFMessage) for m in bag.iter_raw(path, ["/tf_static"])]
+    assert static and sorted(t.child_frame_id for t in static[-1].transforms) == sorted(f"rotor_{i}" for i in range(1, 9))
+
+
 @pytest.mark.graph
 def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
     """Fly 2 s of hover-attitudes in lockstep, then re-run every node of the graph on the bag: zero difference."""
@@ -94,6 +123,7 @@ def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
     assert facts["recorder_exit"] == 0
     summary = bag.bag_summary(tmp_path / "bag")
     assert summary["/omni/rotor/command"]["count"] >= 900
+    _check_tf_in_the_bag(tmp_path / "bag")
     # omni plot on the same bag: the RMSE from the recorded reference stream agrees with the one
     # from the scenario's exact reference (cmd_fly.flight_metrics), and the figure is written.
     from rclpy.serialization import deserialize_message
