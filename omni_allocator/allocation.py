@@ -75,7 +75,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from omni_allocator import _kernels
-from omni_model.params import ParameterError, spec, validate
+from omni_model.params import ParameterError, check_value, spec, validate
 from omni_model.vehicle import Vehicle
 
 SATURATION_MODES = ("paper", "boundary")
@@ -102,30 +102,37 @@ class AllocatorParams:
     hysteresis_s: float = spec("temporal hysteresis tau_hyst on the direction of rotation (eq. 71)", "s",
                                0.0, 60.0, default=0.75)
     efficacy_thrust: float = spec("identified thrust efficacy; thrust rows of the command are divided by it "
-                                  "(§VI-B: 1 - 0.142)", "", 0.0, 1.0, exclusive_minimum=True, default=1.0)
+                                  "(§VI-B: 1 - 0.142); at least 0.5: a smaller one multiplies the command "
+                                  "beyond what any rotor gives (and 1/efficacy overflows near 0)", "", 0.5, 1.0,
+                                  default=1.0)
     efficacy_torque: float = spec("identified torque efficacy; torque rows of the command are divided by it "
-                                  "(§VI-B: 1 - 0.195)", "", 0.0, 1.0, exclusive_minimum=True, default=1.0)
+                                  "(§VI-B: 1 - 0.195); at least 0.5 (see efficacy_thrust)", "", 0.5, 1.0,
+                                  default=1.0)
     power_constraint: bool = spec("add eq. 78: prefer biases that use no more power than the unconstrained "
                                   "optimum (lets the bias jump by 2 f_min instead of wasting power)",
                                   default=True)
     saturation: str = spec("how unattainable commands are scaled: 'paper' (spread <= 2 f_max - 4 f_min, §V-G) "
                            "or 'boundary' (largest attainable scale)", default="paper")
-    reversal_drag_margin_N: float = spec(
-        "when phi~* lies in a hole and one of the two nearest biases reverses a rotor while another rotor of the "
-        "group, on the side being left, stays within this margin of its own hole (it would be dragged over a "
-        "tick later: two rotors of one group crossing the open-loop band together), take the other bias; "
-        "0 is the paper's eq. 78 choice (the rate loop sets f_min, §VII)", "N", 0.0, 10.0, default=0.0)
-    no_reversal_against_held: bool = spec(
-        "with open-loop rotors reported (allocate(open_loop=...)): a bias that reverses a rotor of a group away "
-        "from the direction a held rotor of the same group is locked in is replaced by the nearest feasible "
-        "bias that keeps it, when one exists (two opposite locks pin the bias between f_min - a_i and "
-        "-f_min - a_j, eq. 74-75 with the hysteresis, and the held lock is never released: the torque is "
-        "scaled until a lock expires, §VII); off is the paper's eq. 76-78 choice "
-        "(RateLoopParams.no_reversal_against_held turns it on)",
-        default=False)
+    # The two §VII rules below are options of this core, but as ROS parameters they are declared once, by
+    # the onboard loop that reports the open-loop rotors they act on (RateLoopParams.reversal_drag_margin_N,
+    # RateLoopParams.no_reversal_against_held, which OnboardRateLoop copies in whenever either group
+    # changes).  They carry no spec() so that no node declares them a second time as allocator.*.
+    reversal_drag_margin_N: float = 0.0
+    """N, in [0, 10]: when phi~* lies in a hole and one of the two nearest biases reverses a rotor while
+    another rotor of the group, on the side being left, stays within this margin of its own hole (it would be
+    dragged over a tick later: two rotors of one group crossing the open-loop band together), take the other
+    bias; 0 is the paper's eq. 78 choice."""
+    no_reversal_against_held: bool = False
+    """With open-loop rotors reported (allocate(open_loop=...)): a bias that reverses a rotor of a group away
+    from the direction a held rotor of the same group is locked in is replaced by the nearest feasible bias
+    that keeps it, when one exists (two opposite locks pin the bias between f_min - a_i and -f_min - a_j,
+    eq. 74-75 with the hysteresis, and the held lock is never released: the torque is scaled until a lock
+    expires, §VII); off is the paper's eq. 76-78 choice."""
 
     def __post_init__(self) -> None:
         validate(self, "allocator.")
+        check_value("allocator.reversal_drag_margin_N", self.reversal_drag_margin_N,
+                    {"minimum": 0.0, "maximum": 10.0, "unit": "N"})
         if self.saturation not in SATURATION_MODES:
             raise ParameterError(
                 f"allocator.saturation = {self.saturation!r}; allowed: {', '.join(SATURATION_MODES)}"

@@ -36,8 +36,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from omni_allocator.allocation import AllocatorParams, ControlAllocator
-from omni_allocator.geometric import GeometricGains
-from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, RateLoopParams
+from omni_allocator.geometric import GeometricGains, check_gain_conditions
+from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, RateLoopParams, rate_loop_conditions
 from omni_bringup import convert, topics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
@@ -79,6 +79,10 @@ class RateLoopNode(Node):
                                             on_change=lambda v: self._defer("geometric", v))
         self.settings = self.parameters.declare("node", RateNodeParams,
                                                 on_change=lambda v: setattr(self, "settings", v))
+        # Conditions across groups a change must keep (the loop period vs tau_omega; seed 003 eq. 12/21).
+        self.parameters.add_check(("rate", "loop"), rate_loop_conditions)
+        self.parameters.add_check(("geometric",), lambda g: check_gain_conditions(
+            g, self.vehicle.body.mass_kg, self.vehicle.inertia))
         self.parameters.check_unknown_overrides()
         self.lockstep = self.time_mode == "lockstep"
 
@@ -164,9 +168,9 @@ class RateLoopNode(Node):
             if key == "rate":
                 self.onboard.rate_controller.set_gains(value)
             elif key == "loop":
-                self.onboard.params = value
+                self.onboard.set_params(value)
             elif key == "allocator":
-                self.onboard.allocator.set_params(value)
+                self.onboard.set_allocator_params(value)   # keeps the loop's §VII rules (RateLoopParams)
             elif key == "geometric" and self.onboard.geometric is not None:
                 self.onboard.geometric.set_gains(value)
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from omni_model.params import spec, validate
+from omni_model.params import ParameterError, spec, validate
 from omni_model.vehicle import Vehicle
 
 
@@ -22,8 +22,10 @@ from omni_model.vehicle import Vehicle
 class RateGains:
     """Angular velocity controller tuning (Table IV)."""
 
-    tau_omega_s: float = spec("angular velocity control time constant tau_omega (eq. 68)", "s", 0.0, 10.0,
-                              exclusive_minimum=True, default=0.044)
+    tau_omega_s: float = spec("angular velocity control time constant tau_omega (eq. 68); no faster than the "
+                              "motor speed loop it commands (Table IV tau_mot = 0.032 s; measured, hover profile "
+                              "paper: 0.025 s diverges, 0.03 s holds 0.6 mm) and at least 5 periods of the loop "
+                              "(rate_hz)", "s", 0.03, 10.0, default=0.044)
     rotor_momentum: bool = spec("include the rotors' angular momentum in the gyroscopic term of eq. 68", "",
                                 default=True)
     def __post_init__(self) -> None:
@@ -106,9 +108,12 @@ RATE_LOOP_LAWS = ("cascaded", "geometric")
 class RateLoopParams:
     """Safety limits and timing of the onboard loop."""
 
-    rate_hz: float = spec("rate of the onboard loop (§VI-A: 500 Hz)", "Hz", 1.0, 1e5, default=500.0)
-    command_timeout_s: float = spec("offboard commands older than this put the loop into safe hold", "s",
-                                    0.0, 10.0, exclusive_minimum=True, default=0.25)
+    rate_hz: float = spec("rate of the onboard loop (§VI-A: 500 Hz); at least twice the 50 Hz offboard rate and "
+                          "no faster than the 1 kHz gyro can feed it (with margin)", "Hz", 100.0, 2000.0,
+                          default=500.0)
+    command_timeout_s: float = spec("offboard commands older than this put the loop into safe hold; at least "
+                                    "2.5 periods of the 50 Hz offboard loop (a shorter one would hold between "
+                                    "two commands on time)", "s", 0.05, 10.0, default=0.25)
     max_rate_cmd_rad_s: float = spec("commanded angular velocities are clipped to this magnitude per axis",
                                      "rad/s", 0.0, 1e3, exclusive_minimum=True, default=20.0)
     max_thrust_cmd_N: float = spec("commanded thrust vectors are clipped to this norm", "N", 0.0, 1e4,
@@ -124,7 +129,8 @@ class RateLoopParams:
     reaction_lead_s: float = spec(
         "rotor-momentum lead T (cascaded law): add J_rot sum_i h_i n_i (Omega_cmd,i - Omega_i) / T to the eq. 68 "
         "torque, the angular momentum the motors are about to move from the body into the rotors (the "
-        "J_rot dOmega_i/dt n_i term eq. 54 keeps and eq. 68 neglects, §VII); 0 disables", "s",
+        "J_rot dOmega_i/dt n_i term eq. 54 keeps and eq. 68 neglects, §VII); 0 disables; otherwise above "
+        "0.1 s (the lead's own spin-up feeds back: T <= 0.1 s made the loop diverge in simulation)", "s",
         0.0, 10.0, default=0.2)
 
     uncontrolled_tracking_weight: float = spec(
@@ -146,22 +152,44 @@ class RateLoopParams:
         default=3.0)
 
     reversal_drag_margin_N: float = spec(
-        "configures the allocator's reversal_drag_margin_N (AllocatorParams): a bias jump of eq. 78 that would "
-        "drag a second rotor of the same group over a tick later is not taken (one rotor per group in the "
-        "open-loop band at a time, §VII); None-equivalent 0 keeps the allocator's own setting. Measured on "
+        "the allocator's reversal drag margin (AllocatorParams.reversal_drag_margin_N, declared here only): a "
+        "bias jump of eq. 78 that would drag a second rotor of the same group over a tick later is not taken "
+        "(one rotor per group in the open-loop band at a time, §VII); 0 is the paper's eq. 78. Measured on "
         "hover-attitudes profile paper: worst position error seed 0 6.6 -> 4.7 cm", "N", 0.0, 10.0, default=0.15)
     no_reversal_against_held: bool = spec(
-        "configures the allocator's no_reversal_against_held (AllocatorParams): with hold_open_loop_reversals, "
+        "the allocator's no_reversal_against_held (AllocatorParams, declared here only): with hold_open_loop_reversals, "
         "a bias that reverses a rotor away from the direction a held rotor of its group is locked in is not "
         "taken when another feasible bias keeps it (two opposite locks in one group leave no bias once "
         "a_i - a_j < 2 f_min, the held lock is never released and the torque is scaled until a lock expires, "
-        "§V-E/§VII); off keeps the allocator's own setting. Measured on profile paper: hover-attitudes "
+        "§V-E/§VII); off is the paper's eq. 76-78. Measured on profile paper: hover-attitudes "
         "seed 7 diverged (113 s) -> 3.3 cm worst error, the other seeds 0-9 stay below 4 cm (+0.0-1.2 cm), "
         "figure8 rmse 4.75 -> 5.13 mm: on by default, a divergence costs more than a few mm", "",
         default=True)
 
     def __post_init__(self) -> None:
         validate(self, "rate_loop.")
+        if 0.0 < self.reaction_lead_s <= MIN_REACTION_LEAD_S:
+            raise ParameterError(
+                f"rate_loop.reaction_lead_s = {self.reaction_lead_s!r} s: 0 (off) or above {MIN_REACTION_LEAD_S:g} s "
+                f"(a shorter lead's own spin-up feeds back and the loop diverged in simulation)"
+            )
+
+
+# Shortest rotor-momentum lead that keeps the cascaded loop stable (RateLoopParams.reaction_lead_s).
+MIN_REACTION_LEAD_S = 0.1
+# tau_omega must span this many periods of the loop that runs eq. 68 (rate_loop_conditions).
+RATE_PERIODS_PER_TAU = 5
+
+
+def rate_loop_conditions(gains: "RateGains", params: RateLoopParams) -> list[str]:
+    """The conditions across RateGains and RateLoopParams a change must keep ([] if none is broken)."""
+    problems = []
+    period = 1.0 / params.rate_hz
+    if gains.tau_omega_s < RATE_PERIODS_PER_TAU * period:
+        problems.append(f"tau_omega_s >= {RATE_PERIODS_PER_TAU} periods: rate_loop.tau_omega_s = "
+                        f"{gains.tau_omega_s:g} s is shorter than {RATE_PERIODS_PER_TAU} periods of the loop "
+                        f"(rate_hz = {params.rate_hz:g} Hz: {RATE_PERIODS_PER_TAU * period:g} s)")
+    return problems
 
 
 @dataclass(frozen=True)
@@ -233,15 +261,7 @@ class OnboardRateLoop:
         self._spin_c = np.ascontiguousarray(self._spin)
         self._prelude_key = None
         self._torque_out = np.empty(3)
-        margin = self.params.reversal_drag_margin_N
-        params = getattr(allocator, "params", None)
-        if margin > 0.0 and params is not None and hasattr(params, "reversal_drag_margin_N") \
-                and params.reversal_drag_margin_N != margin:
-            allocator.set_params(dataclasses.replace(params, reversal_drag_margin_N=margin))
-        params = getattr(allocator, "params", None)
-        if self.params.no_reversal_against_held and params is not None \
-                and hasattr(params, "no_reversal_against_held") and not params.no_reversal_against_held:
-            allocator.set_params(dataclasses.replace(params, no_reversal_against_held=True))
+        self.set_allocator_params(getattr(allocator, "params", None))
         self.reset()
         # The whole common tick compiled (omni_allocator._tick.onboard_tick, the same floats as the Python
         # code below, which runs every tick it hands back): step() tries it first; omni_sim's runner runs
@@ -252,6 +272,28 @@ class OnboardRateLoop:
 
             if _tick.CompiledTick.usable(self):
                 self._compiled_tick = _tick.CompiledTick(self)
+
+    # -- configuration: each group is replaced on its own, the others are kept ------------------------
+    def set_params(self, params: RateLoopParams) -> None:
+        """Replace the loop's limits and options; the allocator keeps its own tuning (epsilon, tau_hyst)
+        and takes this loop's two §VII allocator rules (reversal_drag_margin_N, no_reversal_against_held)."""
+        if not isinstance(params, RateLoopParams):
+            raise ValueError(f"params must be a RateLoopParams, got {type(params).__name__}")
+        self.params = params
+        self.set_allocator_params(getattr(self.allocator, "params", None))
+
+    def set_allocator_params(self, params) -> None:
+        """Replace the allocator's tuning (an AllocatorParams, e.g. from the allocator.* parameters) with this
+        loop's two §VII rules in it: retuning epsilon must not turn them off (they are declared once, in
+        RateLoopParams)."""
+        if params is None:
+            return   # an allocator without parameters (a test double): nothing to configure
+        merged = params
+        if hasattr(params, "reversal_drag_margin_N") and hasattr(params, "no_reversal_against_held"):
+            merged = dataclasses.replace(params, reversal_drag_margin_N=self.params.reversal_drag_margin_N,
+                                         no_reversal_against_held=self.params.no_reversal_against_held)
+        if merged != getattr(self.allocator, "params", None):
+            self.allocator.set_params(merged)
 
     def reset(self) -> None:
         self._thrust_cmd = self._hover.copy()

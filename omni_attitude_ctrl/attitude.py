@@ -15,26 +15,43 @@ from dataclasses import dataclass
 import numpy as np
 
 from omni_model.integral import ClampedIntegral
-from omni_model.params import spec, validate
+from omni_model.params import ParameterError, spec, validate
 from omni_model.rotation import quat_to_matrix
 from omni_model.state import Reference
-from omni_position_ctrl.position import check_dt
+from omni_position_ctrl.position import OFFBOARD_PERIOD_S, check_dt
+
+# Table IV's tau_omega, the time constant of the angular-velocity loop (eq. 68) this law commands: the
+# bound of the cascade's time-scale separation (AttitudeGains).  The rate loop runs in another process.
+RATE_TIME_CONSTANT_S = 0.044
 
 
 @dataclass(frozen=True)
 class AttitudeGains:
     """Attitude controller tuning (Table IV) and its anti-windup limit."""
 
-    tau_att_s: float = spec("attitude control time constant tau_att (eq. 63-64)", "s", 0.0, 100.0,
-                            exclusive_minimum=True, default=0.39)
-    tau_att_i_s: float = spec("attitude control integral time constant tau_att,i (eq. 66-67)", "s", 0.0, 1e6,
-                              exclusive_minimum=True, default=1.5)
+    tau_att_s: float = spec("attitude control time constant tau_att (eq. 63-64); at least 5 periods of the "
+                            "50 Hz offboard loop that runs it (measured, hover-attitudes profile paper: 0.08 s "
+                            "-> 14 cm, 0.07 s diverges)", "s", 5 * OFFBOARD_PERIOD_S, 100.0, default=0.39)
+    tau_att_i_s: float = spec("attitude control integral time constant tau_att,i (eq. 66-67); at least 5 "
+                              "periods of the 50 Hz offboard loop (1e-6 s flew a hover into 10.7 m of error)",
+                              "s", 5 * OFFBOARD_PERIOD_S, 1e6, default=1.5)
     integral_limit_rad_s: float = spec(
         "largest angular velocity the integral term may contribute per axis (clamp against wind-up); 0 disables it",
         "rad/s", 0.0, 100.0, default=0.5)
 
     def __post_init__(self) -> None:
         validate(self, "attitude_controller.")
+        k_p = self.pi()[0]
+        if k_p > 1.0 / RATE_TIME_CONSTANT_S:
+            # The cascade's time-scale separation: the attitude loop commands the angular-velocity loop
+            # (eq. 68, first order with tau_omega) and must stay slower than it.  Measured on
+            # hover-attitudes, profile paper: k_p 21-23 /s hold 6-7 mm, 26.3 /s 14 cm, 26.7 /s diverges.
+            raise ParameterError(
+                f"attitude_controller: k_att,p = 2/tau_att_s + 2/tau_att_i_s = {k_p:.4g} 1/s (tau_att_s = "
+                f"{self.tau_att_s:g} s, tau_att_i_s = {self.tau_att_i_s:g} s) exceeds the angular-velocity loop's "
+                f"bandwidth 1/tau_omega = {1.0 / RATE_TIME_CONSTANT_S:.4g} 1/s (Table IV): the cascade needs the "
+                f"attitude loop slower than the loop it commands"
+            )
 
     def pi(self) -> tuple[float, float]:
         """Eq. 66-67: (k_att,p [1/s], k_att,i [1/s^2])."""

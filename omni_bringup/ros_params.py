@@ -149,6 +149,7 @@ class NodeParameters:
         self._groups: dict[str, _Group] = {}
         self._owner: dict[str, tuple[str, str]] = {}  # parameter name -> (group key, field name)
         self._extra: dict[str, Callable[[Any], str | None]] = {}
+        self._checks: list[tuple[tuple[str, ...], Callable[..., list[str]]]] = []
         node.add_on_set_parameters_callback(self._on_set)
 
     # -- declaration --------------------------------------------------------------
@@ -203,7 +204,7 @@ class NodeParameters:
             value = builder(dict(values))
         except ParameterError:
             raise
-        except ValueError as error:
+        except (ValueError, ArithmeticError) as error:
             raise ParameterError(str(error)) from None
         for field in fields:
             name = prefix + field.name
@@ -316,9 +317,44 @@ class NodeParameters:
             )
 
     # -- changes ----------------------------------------------------------------------
+    def add_check(self, keys: tuple[str, ...], check: Callable[..., list[str]]) -> None:
+        """A condition across groups: ``check(*values)`` (one value per key) returns what it violates.
+
+        For what no single dataclass can see, e.g. the loop period against tau_omega or seed 003's
+        eq. 12/21 with the vehicle's mass and inertia.  Each problem reads ``"<condition>: <why>"``.
+        A change that breaks a condition the current values keep is refused naming it.  One the
+        node started with already broken (seed 003's default gains do not meet eq. 21 on the cube)
+        is logged at the start and does not block other changes.
+        """
+        problems = check(*(self._groups[k].value for k in keys))
+        for problem in problems:
+            self.node.get_logger().warning(f"stability condition not met at start: {problem}")
+        self._checks.append((keys, check))
+
     def _on_set(self, parameters: list[Any]) -> Any:
+        """Every change is validated whole; any exception while doing so is a refusal, never a crash.
+
+        rclpy calls this from the parameter service: an exception escaping here would end the
+        node (a ZeroDivisionError from a gain formula did).  The node keeps its old values.
+        """
         from rcl_interfaces.msg import SetParametersResult
 
+        try:
+            reason = self._apply(parameters)
+        except Exception as error:  # noqa: BLE001 -- a refusal with its reason; the node flies on
+            reason = f"{type(error).__name__}: {error}"
+            if isinstance(error, ValueError):
+                reason = str(error)
+        if reason is None:
+            return SetParametersResult(successful=True)
+        names = ", ".join(f"{p.name} = {_shown(p.value)}" for p in parameters)
+        self.node.get_logger().warning(f"refused {names}: {reason}", throttle_duration_sec=0.2)
+        if "keeping the old value" not in reason:
+            reason += "; keeping the old value"
+        return SetParametersResult(successful=False, reason=reason)
+
+    def _apply(self, parameters: list[Any]) -> str | None:
+        """Validate and apply a change; the refusal reason, or None once applied."""
         pending: dict[str, dict[str, Any]] = {}
         extra: list[tuple[str, Any]] = []
         for p in parameters:
@@ -327,7 +363,7 @@ class NodeParameters:
                 continue  # rclpy's own parameters (use_sim_time)
             key, field = owner
             if key == "vehicle":
-                return SetParametersResult(successful=False, reason=f"{p.name} is read-only (fixed at start)")
+                return f"{p.name} is read-only (fixed at start)"
             if key == "__choice__":
                 extra.append((p.name, p.value))
                 continue
@@ -335,7 +371,7 @@ class NodeParameters:
             try:
                 pending.setdefault(key, {})[field] = _coerce(p.name, p.value, group.kinds[field])
             except ParameterError as error:
-                return SetParametersResult(successful=False, reason=str(error))
+                return str(error)
         built: dict[str, Any] = {}
         for key, changes in pending.items():
             group = self._groups[key]
@@ -343,24 +379,50 @@ class NodeParameters:
             values.update(changes)
             try:
                 built[key] = group.build(values)
-            except ValueError as error:
-                return SetParametersResult(successful=False, reason=f"{error}; keeping the old value")
+            except (ValueError, ArithmeticError) as error:
+                # ArithmeticError: a law's gain formula that still divides by something too small.
+                return str(error)
+        for keys, check in self._checks:
+            if not any(k in built for k in keys):
+                continue
+            before = {p.split(":")[0] for p in check(*(self._groups[k].value for k in keys))}
+            broken = [p for p in check(*(built.get(k, self._groups[k].value) for k in keys))
+                      if p.split(":")[0] not in before]
+            if broken:
+                return "; ".join(broken)
         for name, value in extra:
             reason = self._extra[name](value)
             if reason:
-                return SetParametersResult(successful=False, reason=reason)
+                return reason
+        applied: list[tuple[_Group, Any]] = []
         for key, value in built.items():
             group = self._groups[key]
             if group.on_change is not None:
                 try:
                     group.on_change(value)
-                except ValueError as error:
-                    return SetParametersResult(successful=False, reason=f"{error}; keeping the old value")
+                except Exception as error:  # noqa: BLE001 -- undo what was applied, refuse
+                    for done, old in reversed(applied):
+                        if done.on_change is not None:
+                            done.on_change(old)
+                        done.value = old
+                    if group.on_change is not None:
+                        try:
+                            group.on_change(group.value)
+                        except Exception:  # noqa: BLE001 -- the old value was accepted before
+                            pass
+                    return f"{error}"
+            applied.append((group, group.value))
             group.value = value
             self.node.get_logger().info(
                 f"parameters changed: {', '.join(group.prefix + n + ' = ' + repr(v) for n, v in pending[key].items())}"
             )
-        return SetParametersResult(successful=True)
+        return None
+
+
+def _shown(value: Any) -> str:
+    """A parameter value for a log line: long strings and arrays shortened."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 # -- the graph's parameter names (typo check) -----------------------------------------------

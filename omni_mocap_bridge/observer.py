@@ -65,10 +65,11 @@ class ObserverParams:
                                            0.0, 1000.0, exclusive_minimum=True, default=20.0)
     prediction_horizon_s: float = spec("prediction horizon: time from sending a command to its effect (§VI-A: 39 ms)",
                                        "s", 0.0, 1.0, default=0.039)
-    stale_after_s: float = spec("the estimate is stale when the last pose is older than this", "s", 0.0, 10.0,
-                                exclusive_minimum=True, default=0.1)
-    propagation_step_s: float = spec("largest step when integrating the model", "s", 0.0, 0.1,
-                                     exclusive_minimum=True, default=0.005)
+    stale_after_s: float = spec("the estimate is stale when the last pose is older than this; at least two "
+                                "periods of the 200 Hz pose stream (a shorter one is stale between two poses)",
+                                "s", 0.01, 10.0, default=0.1)
+    propagation_step_s: float = spec("largest step when integrating the model; at least 0.1 ms (the prediction "
+                                     "takes horizon / step steps every 20 ms)", "s", 1e-4, 0.1, default=0.005)
 
     def __post_init__(self) -> None:
         validate(self, "observer.")

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from omni_allocator.geometric import GeometricGains
+from omni_allocator.geometric import GeometricGains, check_gain_conditions
 from omni_bringup.node_main import run_node
 from omni_bringup.offboard_node import OffboardCommandNode
 from omni_model.state import Reference, RigidBodyState
@@ -39,6 +39,9 @@ class PositionControllerNode(OffboardCommandNode):
         mass, g = vehicle.body.mass_kg, vehicle.body.gravity_m_s2
         gains = self.parameters.declare("gains", PositionGains, on_change=self._on_gains)
         geometric = self.parameters.declare("geometric", GeometricGains, "geometric.", on_change=self._on_geometric)
+        # Seed 003 eq. 12 (and 21) with this vehicle: a change that breaks one is refused.
+        self.parameters.add_check(("geometric",), lambda g: check_gain_conditions(
+            g, vehicle.body.mass_kg, vehicle.inertia))
         self.parameters.check_unknown_overrides()
         if self.law == "cascaded":
             self.controller = PositionController(gains, mass, g)

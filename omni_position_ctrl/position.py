@@ -16,19 +16,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from omni_model.integral import ClampedIntegral
-from omni_model.params import spec, validate
+from omni_model.params import ParameterError, spec, validate
 from omni_model.rotation import quat_to_matrix
 from omni_model.state import Reference, RigidBodyState
+
+
+# The offboard loop's period (§VI-A: position and attitude control at 50 Hz): the floor of their time
+# constants (PositionGains, AttitudeGains).  The same 50 Hz as omni_bringup.topics.OFFBOARD_PERIOD_S.
+OFFBOARD_PERIOD_S = 0.02
 
 
 @dataclass(frozen=True)
 class PositionGains:
     """Position controller tuning (Table IV) and its anti-windup limit."""
 
-    tau_pos_s: float = spec("position control time constant tau_pos (eq. 56)", "s", 0.0, 100.0,
-                            exclusive_minimum=True, default=0.325)
-    tau_pos_i_s: float = spec("position control integral time constant tau_pos,i (eq. 58-60)", "s", 0.0, 1e6,
-                              exclusive_minimum=True, default=1.33)
+    tau_pos_s: float = spec("position control time constant tau_pos (eq. 56); at least 5 periods of the "
+                            "50 Hz offboard loop that runs it", "s", 5 * OFFBOARD_PERIOD_S, 100.0, default=0.325)
+    tau_pos_i_s: float = spec("position control integral time constant tau_pos,i (eq. 58-60); at least 5 "
+                              "periods of the 50 Hz offboard loop", "s", 5 * OFFBOARD_PERIOD_S, 1e6,
+                              default=1.33)
     zeta_pos: float = spec("position control damping ratio zeta_pos (eq. 56)", "", 0.0, 10.0,
                            exclusive_minimum=True, default=1.0)
     integral_limit_m_s2: float = spec(
@@ -37,6 +43,17 @@ class PositionGains:
 
     def __post_init__(self) -> None:
         validate(self, "position_controller.")
+        k_d = self.pid()[2]
+        if k_d * OFFBOARD_PERIOD_S > 1.0:
+            # A velocity gain above the loop's rate corrects more than the whole velocity error within one
+            # 20 ms period.  Measured on figure8, profile paper: k_d 40-56 /s hold 1-2 mm, 60 /s 69 cm,
+            # 67 /s 48 cm, 106 /s diverges.
+            raise ParameterError(
+                f"position_controller: k_pos,d = 2 zeta_pos/tau_pos_s + 1/tau_pos_i_s = {k_d:.4g} 1/s "
+                f"(tau_pos_s = {self.tau_pos_s:g} s, tau_pos_i_s = {self.tau_pos_i_s:g} s, zeta_pos = "
+                f"{self.zeta_pos:g}) exceeds the offboard loop's rate 1/T = {1.0 / OFFBOARD_PERIOD_S:g} 1/s "
+                f"(eq. 60 sampled every {OFFBOARD_PERIOD_S * 1e3:g} ms)"
+            )
 
     def pid(self) -> tuple[float, float, float]:
         """Eq. 58-60: (k_pos,p [1/s^2], k_pos,i [1/s^3], k_pos,d [1/s])."""

@@ -187,6 +187,13 @@ def plant_step(y, open_loop, cmd, c, cols, spin, model, rows, dt, energy, y_out,
         wz += h6 * (e1z + 2.0 * (e2z + e3z) + e4z)
         norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         q0 *= norm; q1 *= norm; q2 *= norm; q3 *= norm
+        if pz < 0.0:
+            # The ground plane z = 0 (module docstring): an inelastic point contact at the body origin
+            # that sticks (no sliding); above the ground this branch never runs.
+            pz = 0.0
+            if vz < 0.0:
+                vz = 0.0
+            vx = 0.0; vy = 0.0
 
     y_out[0] = px; y_out[1] = py; y_out[2] = pz
     y_out[3] = vx; y_out[4] = vy; y_out[5] = vz

@@ -66,6 +66,13 @@ to +-``vehicle.rotor.speed_max_rad_s``), time constant ``rotor_time_constant_s``
 * ``td``: first-order thrust (seed 003 eq. 2), ``f' = (f_cmd - f) / alpha_f``,
   ``f_cmd = c_f sgn(W_cmd) W_cmd^2``; the state carries the speed of that thrust.
 
+Ground: the plane z = 0 of the world.  The body origin never goes below it: a substep that
+ends below it puts the body on it, takes away the downward velocity (an inelastic contact) and
+the horizontal one (the contact sticks; it exerts no torque: a point contact at the body origin,
+so the attitude is free).  A vehicle with too little thrust lands and rests there; as soon as
+its thrust exceeds its weight it takes off.  Every scenario flies above it (the lowest is the
+figure of eight at 0.3 m), where the contact never acts and the flight is unchanged to the bit.
+
 Integration: substeps of at most ``integration_step_s`` (1 ms); each substep
 runs the motor controller once (so the firmware runs at the integration rate,
 1 kHz by default), advances the rotors, then the rigid body by RK4 with the
@@ -122,12 +129,14 @@ class PlantParams:
                                   exclusive_minimum=True, default=1.0)
     torque_efficacy: float = spec("true torque / modelled torque (§VI-B: 0.805)", "", 0.0, 2.0,
                                   exclusive_minimum=True, default=1.0)
-    integration_step_s: float = spec("largest integration substep (>= 1 kHz)", "s", 0.0, 0.001,
-                                     exclusive_minimum=True, default=0.001)
-    tau_mot_s: float = spec("motor speed control time constant tau_mot (Table IV)", "s", 0.0, 10.0,
-                            exclusive_minimum=True, default=0.032)
-    tau_mot_int_s: float = spec("motor speed control integral time constant (Table IV)", "s", 0.0, 100.0,
-                                exclusive_minimum=True, default=0.199)
+    integration_step_s: float = spec("largest integration substep (>= 1 kHz, also the motor firmware's rate); "
+                                     "at most 10 kHz: every step of the plant costs dt / substep substeps",
+                                     "s", 1e-4, 0.001, default=0.001)
+    tau_mot_s: float = spec("motor speed control time constant tau_mot (Table IV); at least 5 periods of the "
+                            "1 kHz motor firmware that runs eq. 80-83", "s", 0.005, 10.0, default=0.032)
+    tau_mot_int_s: float = spec("motor speed control integral time constant (Table IV); at least twice "
+                                "tau_mot_s (eq. 82-83 divide by tau_mot,int - tau_mot: k_mot,p <= 2/tau_mot)",
+                                "s", 0.01, 100.0, default=0.199)
     motor_voltage_gain_scale: float = spec("true motor gain G / identified G (Table III)", "", 0.1, 10.0,
                                            default=1.0)
     reversal_acceleration_rad_s2: float = spec(
@@ -145,6 +154,12 @@ class PlantParams:
             raise ParameterError(f"plant.rotor_model = {self.rotor_model!r}; valid: {', '.join(ROTOR_MODELS)}")
         validate(self, "plant.")
         MotorControlGains(self.tau_mot_s, self.tau_mot_int_s)  # eq. 82-83 need tau_int > tau
+        if self.tau_mot_int_s < 2.0 * self.tau_mot_s:
+            raise ParameterError(
+                f"plant.tau_mot_int_s = {self.tau_mot_int_s:g} s must be at least twice plant.tau_mot_s = "
+                f"{self.tau_mot_s:g} s (eq. 82-83: k_mot,p = tau_int / (tau (tau_int - tau)) grows without bound "
+                f"as tau_int approaches tau)"
+            )
 
     @property
     def motor_gains(self) -> MotorControlGains:
@@ -575,6 +590,13 @@ class Plant:
             wz += h6 * (e1z + 2.0 * (e2z + e3z) + e4z)
             norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
             q0 *= norm; q1 *= norm; q2 *= norm; q3 *= norm
+            if pz < 0.0:
+                # The ground plane z = 0 (module docstring): an inelastic point contact at the body origin
+                # that sticks (no sliding); above the ground this branch never runs.
+                pz = 0.0
+                if vz < 0.0:
+                    vz = 0.0
+                vx = 0.0; vy = 0.0
 
         return PlantState(
             np.array((px, py, pz)), np.array((vx, vy, vz)), np.array((q0, q1, q2, q3)), np.array((wx, wy, wz)),

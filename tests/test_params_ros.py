@@ -54,8 +54,9 @@ def test_descriptor_has_description_unit_and_range(node_factory):
     assert gains.tau_pos_s == TABLE_IV_TAU_POS_S
     d = node.describe_parameter("tau_pos_s")
     assert "tau_pos" in d.description and "[s]" in d.description
-    assert d.floating_point_range[0].from_value == 0.0 and d.floating_point_range[0].to_value == 100.0
-    assert "(0, 100] s" in d.additional_constraints
+    # The floor is 5 periods of the 50 Hz loop that runs the law (no shorter time constant is stable).
+    assert d.floating_point_range[0].from_value == 0.1 and d.floating_point_range[0].to_value == 100.0
+    assert "[0.1, 100] s" in d.additional_constraints
 
 
 def test_refused_change_names_value_and_range_and_keeps_the_old_value(node_factory):
@@ -63,10 +64,10 @@ def test_refused_change_names_value_and_range_and_keeps_the_old_value(node_facto
     params = NodeParameters(node)
     seen = []
     params.declare("gains", PositionGains, on_change=seen.append)
-    # 0 passes the descriptor's closed range but not the dataclass (exclusive minimum).
+    # Below the floor: refused (by rclpy's descriptor range already), naming the value and the range.
     result = node.set_parameters([Parameter("tau_pos_s", value=0.0)])[0]
     assert not result.successful
-    assert "tau_pos_s" in result.reason and "0.0" in result.reason and "(0, 100] s" in result.reason
+    assert "tau_pos_s" in result.reason and "0.0" in result.reason and "0.1" in result.reason
     assert node.get_parameter("tau_pos_s").value == TABLE_IV_TAU_POS_S
     assert params.value("gains").tau_pos_s == TABLE_IV_TAU_POS_S and not seen
     negative = node.set_parameters([Parameter("tau_pos_s", value=-0.1)])[0]
@@ -98,7 +99,7 @@ def test_bad_value_in_a_params_file_raises_with_key_and_range(node_factory, tmp_
     f = tmp_path / "p.yaml"
     f.write_text("/**/position_controller:\n  ros__parameters:\n    tau_pos_s: -1.0\n")
     node = node_factory(str(f))
-    with pytest.raises(ParameterError, match=r"tau_pos_s = -1.0 is outside the allowed range \(0, 100\] s"):
+    with pytest.raises(ParameterError, match=r"tau_pos_s = -1.0 is outside the allowed range \[0.1, 100\] s"):
         NodeParameters(node).declare("gains", PositionGains)
 
 
@@ -112,7 +113,7 @@ def test_node_start_fails_on_a_bad_params_file_naming_file_key_and_range(tmp_pat
     bad.write_text("/**/position_controller:\n  ros__parameters:\n    tau_pos_s: -1.0\n")
     r = _run_node("omni_position_ctrl.node", "--params-file", str(bad))
     assert r.returncode == 2, r.stderr
-    assert "tau_pos_s = -1.0" in r.stderr and "(0, 100] s" in r.stderr and str(bad) in r.stderr
+    assert "tau_pos_s = -1.0" in r.stderr and "[0.1, 100] s" in r.stderr and str(bad) in r.stderr
     typo = tmp_path / "typo.yaml"
     typo.write_text("/**/position_controller:\n  ros__parameters:\n    tau_pso_s: 0.3\n")
     r = _run_node("omni_position_ctrl.node", "--params-file", str(typo))

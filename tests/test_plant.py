@@ -167,7 +167,8 @@ def test_efficacy_scales_the_wrench(vehicle):
     np.testing.assert_allclose(paper.wrench(state)[3:], TORQUE_EFFICACY * w_ideal[3:], rtol=1e-12)
     # and the body feels it: hover speeds of the ideal model sink in profile paper
     hover = hover_speeds(vehicle)
-    final, _ = run(paper, paper.make_state(rotor_speed_rad_s=hover), hover, 200)
+    # (from 1 m up: at z = 0 the ground would hold it)
+    final, _ = run(paper, paper.make_state(position_m=(0.0, 0.0, 1.0), rotor_speed_rad_s=hover), hover, 200)
     assert final.velocity_m_s[2] == pytest.approx(-(1 - THRUST_EFFICACY) * 9.81 * 0.2, rel=1e-3)
 
 

@@ -66,8 +66,9 @@ def test_segment_equals_python_loop(config, monkeypatch):
 
 @pytest.mark.parametrize("config", [
     SimConfig(scenario="hover", duration_s=1.0, plant_overrides={"disturbance_force_world_N": (300.0, 0.0, 0.0)}),
+    # 6 N m: it tumbles (100 rad/s at 0.38 s) before it reaches the ground (with 3 N m it now lands there)
     SimConfig(scenario="figure8", profile="paper", duration_s=2.0,
-              plant_overrides={"disturbance_torque_body_N_m": (3.0, 0.0, 0.0)}),
+              plant_overrides={"disturbance_torque_body_N_m": (6.0, 0.0, 0.0)}),
 ], ids=["hover-pushed-away", "figure8-torqued"])
 def test_segment_diverges_where_the_python_loop_does(config, monkeypatch):
     """A run that diverges stops at the same record tick, with the same records, energy and reason."""
