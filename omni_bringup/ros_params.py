@@ -342,9 +342,7 @@ class NodeParameters:
         try:
             reason = self._apply(parameters)
         except Exception as error:  # noqa: BLE001 -- a refusal with its reason; the node flies on
-            reason = f"{type(error).__name__}: {error}"
-            if isinstance(error, ValueError):
-                reason = str(error)
+            reason = _why(error)
         if reason is None:
             return SetParametersResult(successful=True)
         names = ", ".join(f"{p.name} = {_shown(p.value)}" for p in parameters)
@@ -379,9 +377,8 @@ class NodeParameters:
             values.update(changes)
             try:
                 built[key] = group.build(values)
-            except (ValueError, ArithmeticError) as error:
-                # ArithmeticError: a law's gain formula that still divides by something too small.
-                return str(error)
+            except Exception as error:  # noqa: BLE001 -- e.g. a gain formula dividing by a tiny time constant
+                return _why(error)
         for keys, check in self._checks:
             if not any(k in built for k in keys):
                 continue
@@ -394,29 +391,35 @@ class NodeParameters:
             reason = self._extra[name](value)
             if reason:
                 return reason
-        applied: list[tuple[_Group, Any]] = []
+        applied: list[_Group] = []
         for key, value in built.items():
             group = self._groups[key]
-            if group.on_change is not None:
-                try:
+            try:
+                if group.on_change is not None:
                     group.on_change(value)
-                except Exception as error:  # noqa: BLE001 -- undo what was applied, refuse
-                    for done, old in reversed(applied):
-                        if done.on_change is not None:
-                            done.on_change(old)
-                        done.value = old
-                    if group.on_change is not None:
+            except Exception as error:  # noqa: BLE001 -- undo what was applied, refuse
+                for done in reversed(applied + [group]):
+                    if done.on_change is not None:
                         try:
-                            group.on_change(group.value)
-                        except Exception:  # noqa: BLE001 -- the old value was accepted before
+                            done.on_change(done.value)     # the value it had, accepted before
+                        except Exception:  # noqa: BLE001 -- nothing more to undo with
                             pass
-                    return f"{error}"
-            applied.append((group, group.value))
+                return _why(error)
+            applied.append(group)
+        for key, value in built.items():
+            group = self._groups[key]
             group.value = value
             self.node.get_logger().info(
                 f"parameters changed: {', '.join(group.prefix + n + ' = ' + repr(v) for n, v in pending[key].items())}"
             )
         return None
+
+
+def _why(error: BaseException) -> str:
+    """A refusal's reason: the core's own ValueError text, or the exception's name with its text."""
+    if isinstance(error, ValueError):
+        return str(error)
+    return f"{type(error).__name__}: {error}"
 
 
 def _shown(value: Any) -> str:
