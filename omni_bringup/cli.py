@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("omni_bringup.cmd_plot", "write a Fig. 15-17 style report of a bag"),
     "param": ("omni_bringup.cmd_param", "list/get/set/dump parameters of a running node"),
     "demo": ("omni_bringup.cmd_demo", "the `make demo` flight: figure8 through the full graph, bag and report"),
+    "fuzz": ("omni_bringup.cmd_fuzz", "attack the live graph: hostile parameters, inputs, process faults"),
 }
 
 
