@@ -420,6 +420,11 @@ def parameter_cases(name: str, descriptor: Any, current: Any) -> list[Case]:
     return cases
 
 
+def input_phase_names() -> list[tuple[str, str]]:
+    """(topic, variant) of every input phase ``omni fuzz inputs`` runs."""
+    return [(topic, variant) for topic, variant, _ in Fuzzer(Report()).input_phases()]
+
+
 # ----------------------------------------------------------------------------- the three modes
 class Fuzzer:
     """One fuzz run over a graph it launches (and relaunches after each SIGKILL)."""
@@ -620,8 +625,12 @@ class Fuzzer:
         return phases
 
     def run_inputs(self, window_s: float = 0.6) -> None:
+        """Each phase: inject, fly ``window_s`` of simulation time watching, then let the loop settle."""
         phases = self.input_phases()
-        if self.max_phases is not None and len(phases) > self.max_phases:
+        if getattr(self, "only_phases", None):
+            wanted = set(self.only_phases)
+            phases = [p for p in phases if (p[0], p[1]) in wanted]
+        elif self.max_phases is not None and len(phases) > self.max_phases:
             # Every topic keeps at least one phase.
             self.rng.shuffle(phases)
             by_topic: dict[str, list] = {}
@@ -669,7 +678,7 @@ class Fuzzer:
             self.report.phases.append(entry)
             self.report.input_phases += 1
             # Let the loop settle before the next phase (a phase's error stays its own).
-            self.fuzz.wait_sim(0.5, 10.0)
+            self.fuzz.wait_sim(window_s, 10.0)
             self.report.max_position_error_m = max(self.report.max_position_error_m, self.fuzz.take_window())
 
     # -- faults ---------------------------------------------------------------------------------
@@ -799,36 +808,46 @@ MODES = ("params", "inputs", "faults")
 
 
 def run(mode: str, duration_s: float | None = None, short: bool = False, output: Any = None,
-        domain_id: int | None = None, seed: int = 0) -> Report:
-    """Fuzz the live graph in ``mode`` (params | inputs | faults | all); ``short``: the test-suite size."""
-    if mode not in MODES + ("all",):
+        domain_id: int | None = None, seed: int = 0, only_phases: tuple[tuple[str, str], ...] | None = None,
+        stop_nodes: tuple[str, ...] | None = None, kills: tuple[str, ...] | None = None) -> Report:
+    """Fuzz the live graph in ``mode`` (params | inputs | faults | all, or "params+inputs").
+
+    ``short``: the test suite's size -- 120 parameter updates, 10 input phases (on the same lockstep
+    graph), a 0.5 s SIGSTOP of position_controller and a SIGKILL of trajectory (on one realtime graph).
+    ``only_phases``: (topic, variant) input phases to run instead of all; ``stop_nodes`` / ``kills``:
+    the nodes to SIGSTOP / SIGKILL instead of every node.
+    """
+    names = mode.split("+")
+    if any(n not in MODES + ("all",) for n in names):
         raise ValueError(f"unknown fuzz mode {mode!r}; valid: {', '.join(MODES + ('all',))}")
-    modes = list(MODES) if mode == "all" else [mode]
+    modes = list(MODES) if "all" in names else [m for m in MODES if m in names]
     report = Report(modes=modes)
     start = time.monotonic()
     fuzzer = Fuzzer(report, max_updates=120 if short else None, max_phases=10 if short else None,
                     duration_s=duration_s,
-                    kills=("trajectory",) if short else None, stops=(0.5,) if short else (0.5, 2.0),
-                    stop_nodes=("position_controller",) if short else None, seed=seed, output=output,
-                    domain_id=domain_id)
+                    kills=kills if kills is not None else (("trajectory",) if short else None),
+                    stops=(0.5,) if short else (0.5, 2.0),
+                    stop_nodes=stop_nodes if stop_nodes is not None else (("position_controller",) if short else None),
+                    seed=seed, output=output, domain_id=domain_id)
+    fuzzer.only_phases = only_phases
     try:
         if "params" in modes or "inputs" in modes:
             fuzzer.launch("lockstep")
             if "params" in modes:
                 fuzzer.run_params()
             if "inputs" in modes:
-                if "params" in modes:
+                if "params" in modes and not short:
                     # Parameter fuzzing may leave the vehicle off its point (valid edge values were applied,
                     # briefly): the input phases start from a fresh graph.
                     fuzzer.shutdown()
                     fuzzer.launch("lockstep")
-                fuzzer.run_inputs()
+                fuzzer.run_inputs(window_s=0.3 if short else 0.6)
             fuzzer.shutdown()
         if "faults" in modes:
             fuzzer.launch("realtime")
             fuzzer.run_stops()
             for k, node in enumerate(fuzzer.kills):
-                if k > 0:
+                if k > 0:   # each SIGKILL in a graph of its own: the others see one node die at a time
                     fuzzer.shutdown()
                     fuzzer.launch("realtime")
                 fuzzer.kill(node)
