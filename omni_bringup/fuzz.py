@@ -553,6 +553,7 @@ class Fuzzer:
         self.say(f"params: {len(work)} updates over {self.report.parameters_fuzzed} parameters")
         dead: set[str] = set()
         deadline = time.monotonic() + self.duration_s if self.duration_s is not None else math.inf
+        current: dict[tuple[str, str], Any] = {}
         for k, (node, name, original, case) in enumerate(work):
             if time.monotonic() > deadline:
                 self.report.notes.append(f"params: --duration reached after {k} of {len(work)} updates")
@@ -568,7 +569,7 @@ class Fuzzer:
                     dead |= set(self.graph.processes) - set(self.alive())
                 continue
             now = value_of(after[0])
-            before = value_of(original)
+            before = current.get((node, name), value_of(original))   # what it held just before this set
             sent = value_of(case.value)
             if not result.successful:
                 if not _same(now, before):
@@ -583,11 +584,16 @@ class Fuzzer:
                     if len(self.report.invalid_accepted_examples) < 10:
                         self.report.invalid_accepted_examples.append(
                             f"{node} {name} = {_short(sent)} ({case.label}: {case.must_refuse}) accepted")
-                if not _same(now, before):
+                if not _same(now, value_of(original)):
                     restored = fuzz.set(node, name, original)
                     if restored is None or not restored.successful:
-                        self.report.notes.append(f"could not restore {node} {name} to {_short(before)}: "
+                        self.report.notes.append(f"could not restore {node} {name} to {_short(value_of(original))}: "
                                                  f"{getattr(restored, 'reason', 'no answer')}")
+                    held = fuzz.get(node, [name])
+                    if held is not None:
+                        current[(node, name)] = value_of(held[0])
+            if k % 500 == 0:
+                self.say(f"params: {k} of {len(work)} updates")
             if k % 50 == 0 and self.collect_exits():
                 dead |= set(self.graph.processes) - set(self.alive())
         self.collect_exits()

@@ -149,7 +149,7 @@ class NodeParameters:
         self._groups: dict[str, _Group] = {}
         self._owner: dict[str, tuple[str, str]] = {}  # parameter name -> (group key, field name)
         self._extra: dict[str, Callable[[Any], str | None]] = {}
-        self._checks: list[tuple[tuple[str, ...], Callable[..., list[str]]]] = []
+        self._checks: list[tuple[tuple[str, ...], Callable[..., list[str]], frozenset[str]]] = []
         node.add_on_set_parameters_callback(self._on_set)
 
     # -- declaration --------------------------------------------------------------
@@ -322,14 +322,14 @@ class NodeParameters:
 
         For what no single dataclass can see, e.g. the loop period against tau_omega or seed 003's
         eq. 12/21 with the vehicle's mass and inertia.  Each problem reads ``"<condition>: <why>"``.
-        A change that breaks a condition the current values keep is refused naming it.  One the
+        A change that breaks a condition the node started with met is refused naming it.  One the
         node started with already broken (seed 003's default gains do not meet eq. 21 on the cube)
-        is logged at the start and does not block other changes.
+        is logged at the start and blocks nothing (so the start values can always be restored).
         """
         problems = check(*(self._groups[k].value for k in keys))
         for problem in problems:
             self.node.get_logger().warning(f"stability condition not met at start: {problem}")
-        self._checks.append((keys, check))
+        self._checks.append((keys, check, frozenset(p.split(":")[0] for p in problems)))
 
     def _on_set(self, parameters: list[Any]) -> Any:
         """Every change is validated whole; any exception while doing so is a refusal, never a crash.
@@ -379,12 +379,13 @@ class NodeParameters:
                 built[key] = group.build(values)
             except Exception as error:  # noqa: BLE001 -- e.g. a gain formula dividing by a tiny time constant
                 return _why(error)
-        for keys, check in self._checks:
+        for keys, check, at_start in self._checks:
             if not any(k in built for k in keys):
                 continue
-            before = {p.split(":")[0] for p in check(*(self._groups[k].value for k in keys))}
+            # Refused: a condition the node started with met and the change breaks (going back to the
+            # start values is always possible).
             broken = [p for p in check(*(built.get(k, self._groups[k].value) for k in keys))
-                      if p.split(":")[0] not in before]
+                      if p.split(":")[0] not in at_start]
             if broken:
                 return "; ".join(broken)
         for name, value in extra:

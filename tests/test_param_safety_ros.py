@@ -149,6 +149,10 @@ def test_a_condition_broken_at_start_does_not_block_other_changes(bare_node):
     params.add_check(("geometric",), lambda g: check_gain_conditions(g, cube.body.mass_kg, cube.inertia))
     assert _set(node, "geometric.k_p", 4.0).successful
     assert not _set(node, "geometric.k_v", 0.3).successful         # eq. 12 newly broken
+    # A change that happens to meet eq. 21, and the way back to the start value (found by omni fuzz: the
+    # shipped c2 could not be restored once a subnormal c2 had been accepted).
+    assert _set(node, "geometric.c2", 5e-324).successful
+    assert _set(node, "geometric.c2", 0.05).successful
 
 
 @pytest.fixture
