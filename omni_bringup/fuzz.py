@@ -100,7 +100,7 @@ class Report:
 class FuzzNode:
     """The fuzzer's rclpy node: watches rotor/command, ground truth and the rate loop; injects; sets."""
 
-    def __init__(self, namespace: str, domain_id: int, lockstep: bool) -> None:
+    def __init__(self, namespace: str, domain_id: int, lockstep: bool, templates: bool = True) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -113,6 +113,7 @@ class FuzzNode:
         self.lockstep = lockstep
         self._lock = threading.Lock()
         self.rotor_commands = 0
+        self.onboard_time_s: float | None = None
         self.nonfinite_rotor_commands = 0
         self.nonfinite_examples: list[str] = []
         self.position: tuple[float, float, float] | None = None
@@ -132,7 +133,10 @@ class FuzzNode:
         self.node.create_subscription(topics.msg_class(topics.topic("rate_loop/status").msg_type),
                                       "rate_loop/status", self._on_status,
                                       topics.subscriber_qos("rate_loop/status", lockstep))
-        for name in INPUT_TOPICS:
+        # The input topics only when injecting (copies of their last messages): a Python reader of 2000
+        # messages a second lags on a loaded machine, and the fault phases time the loop.
+        # /clock always: the plant starts once every node of its wait_for_nodes reads it.
+        for name in INPUT_TOPICS if templates else ("/clock",):
             self.node.create_subscription(topics.msg_class(topics.topic(name).msg_type), name,
                                           lambda m, n=name: self._keep(n, m), topics.subscriber_qos(name, lockstep))
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -153,6 +157,8 @@ class FuzzNode:
         values = [float(v) for v in msg.speed_cmd_rad_s] + [float(v) for v in msg.thrust_cmd_n]
         with self._lock:
             self.rotor_commands += 1
+            # The onboard time: the stamp of the gyro sample the command answers (500 Hz, the freshest clock).
+            self.onboard_time_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             if not all(math.isfinite(v) for v in values):
                 self.nonfinite_rotor_commands += 1
                 if len(self.nonfinite_examples) < 5:
@@ -470,7 +476,8 @@ class Fuzzer:
 
         self.graph = Graph(time_mode=time_mode, scenario="hover", domain_id=domain, output=None, on_line=on_line,
                            overrides={"plant": {"wait_for_nodes": FUZZ_NODE}})
-        self.fuzz = FuzzNode(self.graph.namespace, domain, time_mode == "lockstep")
+        self.fuzz = FuzzNode(self.graph.namespace, domain, time_mode == "lockstep",
+                             templates=time_mode == "lockstep")
         self._killed = set()
         self._counted_exits = 0
         self.graph.start()
@@ -696,13 +703,17 @@ class Fuzzer:
                 process = self.graph.processes[node].process
                 self.fuzz.take_window()
                 holds_before = len(self._hold_lines)
-                t_stop = self.fuzz.sim_time_s()
+                t_stop = self.fuzz.onboard_time_s
+                held_before = self.fuzz.safe_hold
                 os.kill(process.pid, signal.SIGSTOP)
                 time.sleep(pause)
                 os.kill(process.pid, signal.SIGCONT)
                 self.fuzz.wait_sim(1.5, 10.0)
                 entry: dict[str, Any] = {"node": node, "sigstop_s": pause,
-                                         "max_position_error_m": round(self.fuzz.take_window(), 4)}
+                                         "max_position_error_m": round(self.fuzz.take_window(), 4),
+                                         "safe_hold_before": held_before}
+                if held_before:
+                    entry["safe_hold_reason_before"] = self.fuzz.safe_hold_reason
                 holds = self._hold_lines[holds_before:]
                 if node in ("position_controller", "attitude_controller", "mocap_bridge"):
                     latency = None

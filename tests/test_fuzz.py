@@ -17,10 +17,11 @@ pytest.importorskip("rclpy")
 from omni_bringup import fuzz  # noqa: E402
 
 COMMAND_TIMEOUT_S = 0.25     # rate_loop command_timeout_s (params/control.yaml)
+COMMAND_DELAY_S = 0.039      # rate_loop command_delay_s (params/sim.yaml): a command acts 39 ms after it is sent
 OFFBOARD_PERIOD_S = 0.02     # the 50 Hz offboard loop
-# The fuzzer reads simulation time from sim/ground_truth (200 Hz) as it sends SIGSTOP: its view may be
-# a few samples old on a loaded machine, which makes the measured latency look longer by as much.
-SIM_TIME_VIEW_S = 0.1
+# The fuzzer takes the onboard time of the SIGSTOP from the last rotor/command it received (500 Hz): its
+# view may be a few samples old on a loaded machine, which makes the latency look longer by as much.
+ONBOARD_TIME_VIEW_S = 0.05
 
 # Input phases whose handling main already gets right (the values never reach a rotor), one per kind of
 # input: a command, the gyro, a pose, the reference.
@@ -80,8 +81,10 @@ def test_a_stopped_offboard_side_is_held_and_a_killed_node_named():
     assert r.nonfinite_rotor_commands == 0
     (latency,) = r.safe_hold_latency_s["mocap_bridge 0.5 s"]
     assert latency is not None, r.fault_phases
-    assert COMMAND_TIMEOUT_S - OFFBOARD_PERIOD_S - SIM_TIME_VIEW_S <= latency \
-        <= COMMAND_TIMEOUT_S + OFFBOARD_PERIOD_S + SIM_TIME_VIEW_S
+    # The last command before the stop acts COMMAND_DELAY_S after it was sent and goes stale COMMAND_TIMEOUT_S
+    # later; it was sent at most one offboard period before the stop.
+    hold = COMMAND_DELAY_S + COMMAND_TIMEOUT_S
+    assert hold - OFFBOARD_PERIOD_S - ONBOARD_TIME_VIEW_S <= latency <= hold + OFFBOARD_PERIOD_S + ONBOARD_TIME_VIEW_S
     (kill,) = r.kills
     assert kill["node"] == "trajectory" and kill["supervisor_named_it"] and "trajectory" in kill["exit"]
     assert not kill.get("others_crashed")
