@@ -71,6 +71,7 @@ class Report:
     invalid_values_accepted: int = 0
     unanswered_parameter_calls: int = 0
     refused_value_examples: list[str] = field(default_factory=list)
+    pinned_cases: list[dict[str, Any]] = field(default_factory=list)   # the ones asked for by name
     invalid_accepted_examples: list[str] = field(default_factory=list)
     input_phases: int = 0
     phases: list[dict[str, Any]] = field(default_factory=list)
@@ -557,6 +558,11 @@ class Fuzzer:
                     if items and len(sample) < self.max_updates:
                         sample.append(items.pop())
             work = sample
+        originals = {(node, name): pv for node, name, pv, _ in work}
+        for node, name, value in getattr(self, "pinned", ()) or ():
+            if (node, name) in originals:
+                kind = P_DOUBLE if isinstance(value, float) else P_INTEGER if isinstance(value, int) else P_STRING
+                work.append((node, name, originals[(node, name)], Case(_pv(kind, value), "pinned", f"pinned {value!r}")))
         self.say(f"params: {len(work)} updates over {self.report.parameters_fuzzed} parameters")
         dead: set[str] = set()
         deadline = time.monotonic() + self.duration_s if self.duration_s is not None else math.inf
@@ -578,6 +584,10 @@ class Fuzzer:
             now = value_of(after[0])
             before = current.get((node, name), value_of(original))   # what it held just before this set
             sent = value_of(case.value)
+            if case.must_refuse == "pinned":
+                self.report.pinned_cases.append({"node": node, "name": name, "value": sent,
+                                                 "accepted": bool(result.successful), "reason": result.reason,
+                                                 "value_after": now})
             if not result.successful:
                 if not _same(now, before):
                     self.report.refused_values_applied += 1
@@ -586,7 +596,7 @@ class Fuzzer:
                             f"{node} {name} = {_short(sent)} ({case.label}): refused ({result.reason[:120]}) "
                             f"but the value is now {_short(now)}")
             else:
-                if case.must_refuse:
+                if case.must_refuse and case.must_refuse != "pinned":
                     self.report.invalid_values_accepted += 1
                     if len(self.report.invalid_accepted_examples) < 10:
                         self.report.invalid_accepted_examples.append(
@@ -826,13 +836,15 @@ MODES = ("params", "inputs", "faults")
 
 def run(mode: str, duration_s: float | None = None, short: bool = False, output: Any = None,
         domain_id: int | None = None, seed: int = 0, only_phases: tuple[tuple[str, str], ...] | None = None,
-        stop_nodes: tuple[str, ...] | None = None, kills: tuple[str, ...] | None = None) -> Report:
+        stop_nodes: tuple[str, ...] | None = None, kills: tuple[str, ...] | None = None,
+        pinned: tuple[tuple[str, str, Any], ...] = ()) -> Report:
     """Fuzz the live graph in ``mode`` (params | inputs | faults | all, or "params+inputs").
 
     ``short``: the test suite's size -- 120 parameter updates, 10 input phases (on the same lockstep
     graph), a 0.5 s SIGSTOP of position_controller and a SIGKILL of trajectory (on one realtime graph).
     ``only_phases``: (topic, variant) input phases to run instead of all; ``stop_nodes`` / ``kills``:
-    the nodes to SIGSTOP / SIGKILL instead of every node.
+    the nodes to SIGSTOP / SIGKILL instead of every node; ``pinned``: (node, parameter, value) updates
+    made besides the sample, each reported in ``pinned_cases``.
     """
     names = mode.split("+")
     if any(n not in MODES + ("all",) for n in names):
@@ -847,6 +859,7 @@ def run(mode: str, duration_s: float | None = None, short: bool = False, output:
                     stop_nodes=stop_nodes if stop_nodes is not None else (("position_controller",) if short else None),
                     seed=seed, output=output, domain_id=domain_id)
     fuzzer.only_phases = only_phases
+    fuzzer.pinned = pinned
     try:
         if "params" in modes or "inputs" in modes:
             fuzzer.launch("lockstep")
