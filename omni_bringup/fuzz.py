@@ -13,7 +13,8 @@ a user's tool or a broken component would attack it:
   frame_id, past / future / overflowing stamps, 2 kHz bursts, extra messages in lockstep -- each
   followed by a window of flight in which the position error, the rate loop's safe hold (and its
   reason) and the rotor commands are watched.  Messages are copies of the last one the graph sent
-  on that topic, changed in one way.
+  on that topic, changed in one way.  Missing messages cannot be injected from outside (another
+  process's samples cannot be withheld); the SIGSTOP faults are those.
 * ``faults`` (realtime graph): SIGSTOP of each node for 0.5 s and 2 s (the latency of the rate
   loop's safe hold after an offboard controller stops is measured from the loop's own "SAFE HOLD at
   t" line against the simulation time of the SIGSTOP), then SIGKILL of each node, each in a fresh
@@ -664,7 +665,9 @@ class Fuzzer:
             phases = chosen + rest[:max(0, self.max_phases - len(chosen))]
         self.say(f"inputs: {len(phases)} phases over {len({p[0] for p in phases})} topics")
         deadline = time.monotonic() + self.duration_s if self.duration_s is not None else math.inf
-        for name, variant, make in phases:
+        for index, (name, variant, make) in enumerate(phases):
+            if index % 10 == 0:
+                self.say(f"inputs: phase {index + 1} of {len(phases)}")
             if time.monotonic() > deadline:
                 self.report.notes.append(f"inputs: --duration reached after {self.report.input_phases} phases")
                 break
