@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "view": ("omni_bringup.cmd_view", "serve the running graph to Foxglove, live (3-D scene, plots, TF)"),
     "fc": ("omni_bringup.cmd_fc", "ask the flight computer for offboard|arm|disarm|land (through mavlink_bridge)"),
     "demo": ("omni_bringup.cmd_demo", "the `make demo` flight: figure8 through the full graph, bag and report"),
+    "fuzz": ("omni_bringup.cmd_fuzz", "attack the live graph: hostile parameters, inputs, process faults"),
 }
 
 
