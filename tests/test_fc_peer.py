@@ -493,35 +493,60 @@ def test_rates_thrust_and_esc_indices_are_bounded(peer_mod):
 
 # -- 6. TIMESYNC ------------------------------------------------------------------------------------------------
 
+def _timed_autopilot(conn, mod, offset: float, seconds: float) -> None:
+    """Child process: the autopilot with its own clock, away from the bridge's interpreter (no shared GIL
+    to skew one direction of the round trip); sends back what it measured."""
+    ap = ScriptedAutopilot(mod, clock_offset_s=offset, timesync_hz=4.0)
+    conn.send(ap.port)
+    time.sleep(seconds)
+    with ap.lock:
+        conn.send({"replies": list(ap.timesync_replies),
+                   "odometry": [(t_rx, int(m.time_usec)) for t_rx, m in ap.odometry[-20:]]})
+    ap.close()
+
+
 def test_timesync_offset_converges_and_odometry_time_aligns_on_the_fc(peer_mod):
+    import multiprocessing
+
     offset = 1234.567891  # the autopilot's clock runs this far ahead of the bridge's
-    ap = ScriptedAutopilot(peer_mod, clock_offset_s=offset, timesync_hz=4.0)
-    io = BridgeIO(f"udpout:127.0.0.1:{ap.port}", BridgeParams(timesync_rate_hz=5.0))
+    ctx = multiprocessing.get_context("fork")
+    here, there = ctx.Pipe()
+    child = ctx.Process(target=_timed_autopilot, args=(there, peer_mod, offset, 5.0), daemon=True)
+    child.start()
+    io = None
     try:
+        assert here.poll(10.0)
+        port = here.recv()
+        io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(timesync_rate_hz=5.0))
         io.wait_connected(5.0, each=_feed(io, pose=True))
         io.run_for(3.0, each=_feed(io, pose=True))
         fc = io.bridge.fc
         assert abs(fc.timesync_offset_s - offset) < 1e-3, fc.timesync_offset_s - offset
         assert 0.0 < fc.timesync_rtt_s < 0.05
+        replies_answered = fc.timesync_replies
+        while here.poll(0.0) is False and child.is_alive():
+            io.run_for(0.1, each=_feed(io, pose=True))
+        assert here.poll(5.0)
+        got = here.recv()
         # The autopilot's own requests are answered with the bridge's clock: its estimate converges too.
-        with ap.lock:
-            replies = list(ap.timesync_replies)
-        assert len(replies) >= 8 and fc.timesync_replies >= 8
+        replies = got["replies"]
+        assert len(replies) >= 8 and replies_answered >= 8
         rtt, ap_offset = min((rx - tx, tc1 - 0.5 * (tx + rx)) for tx, tc1, rx in replies)
-        assert abs(ap_offset + offset) < 1e-3
+        assert abs(ap_offset + offset) < 1e-3, ap_offset + offset
         # ODOMETRY.time_usec is the capture (20 ms before the pose reached the bridge) on the bridge's
         # clock: through its TIMESYNC estimate the autopilot places it 20 ms before it arrived.
-        with ap.lock:
-            odom = list(ap.odometry[-20:])
-        assert odom
         # error = placed capture - (arrival - 20 ms) = -(transport delay) + the offset's error: never above
         # the 1 ms the offset may be off (a capture cannot be placed after it happened), and on loopback
         # the typical delay is a fraction of a millisecond (the worst frames wait for a busy scheduler).
-        errors = sorted((m.time_usec * 1e-6 - ap_offset) - (t_rx - 0.02) for t_rx, m in odom)
+        assert got["odometry"]
+        errors = sorted((usec * 1e-6 - ap_offset) - (t_rx - 0.02) for t_rx, usec in got["odometry"])
         assert errors[-1] < 1.5e-3 and errors[len(errors) // 2] > -5e-3, errors
     finally:
-        io.close()
-        ap.close()
+        if io is not None:
+            io.close()
+        child.join(5.0)
+        if child.is_alive():
+            child.kill()
 
 
 def test_a_timesync_reply_to_no_request_is_counted_and_ignored(peer_mod):
