@@ -84,7 +84,7 @@ REFUSED = "refused"
 RELEASED = "released"
 LINK_LOST = "link_lost"
 
-_TS_WINDOW = 8  # TIMESYNC samples kept for the least-round-trip offset
+_TS_WINDOW = 32  # TIMESYNC samples kept for the least-round-trip offset (a loaded host delays most)
 _TIMESYNC_REPLY_MAX_HZ = 10.0  # answers to the FC's TIMESYNC requests, at most (a flood costs the uplink)
 
 
@@ -139,7 +139,7 @@ class BridgeParams:
     refusal_retry_s: float = spec("auto_offboard: ask again this long after a refusal", "s", 0.1, 3600.0,
                                   default=5.0)
     request_timeout_s: float = spec("an operator request not sendable within this long (no fresh commands, no FC) "
-                                    "fails", "s", 0.1, 600.0, default=5.0)
+                                    "fails", "s", 0.1, 600.0, default=10.0)
     auto_offboard: bool = spec("simulation only: request OFFBOARD (and ARM with auto_arm) once at start without "
                                "an operator", "", default=False)
     auto_arm: bool = spec("with auto_offboard: arm after OFFBOARD is accepted", "", default=True)

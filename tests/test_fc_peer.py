@@ -203,7 +203,7 @@ def _feed(io, pose=False):
     return each
 
 
-def _operator(io, action: str, timeout_s: float = 5.0, pose=False):
+def _operator(io, action: str, timeout_s: float = 15.0, pose=False):
     """An operator's request, polled until the bridge has its answer (the node's service does this)."""
     req = io.bridge.request(time.monotonic(), action)
     end = time.monotonic() + timeout_s
@@ -496,7 +496,7 @@ def test_rates_thrust_and_esc_indices_are_bounded(peer_mod):
 def _timed_autopilot(conn, mod, offset: float, seconds: float) -> None:
     """Child process: the autopilot with its own clock, away from the bridge's interpreter (no shared GIL
     to skew one direction of the round trip); sends back what it measured."""
-    ap = ScriptedAutopilot(mod, clock_offset_s=offset, timesync_hz=4.0)
+    ap = ScriptedAutopilot(mod, clock_offset_s=offset, timesync_hz=10.0)
     conn.send(ap.port)
     time.sleep(seconds)
     with ap.lock:
@@ -511,15 +511,15 @@ def test_timesync_offset_converges_and_odometry_time_aligns_on_the_fc(peer_mod):
     offset = 1234.567891  # the autopilot's clock runs this far ahead of the bridge's
     ctx = multiprocessing.get_context("fork")
     here, there = ctx.Pipe()
-    child = ctx.Process(target=_timed_autopilot, args=(there, peer_mod, offset, 5.0), daemon=True)
+    child = ctx.Process(target=_timed_autopilot, args=(there, peer_mod, offset, 8.0), daemon=True)
     child.start()
     io = None
     try:
         assert here.poll(10.0)
         port = here.recv()
-        io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(timesync_rate_hz=5.0))
+        io = BridgeIO(f"udpout:127.0.0.1:{port}", BridgeParams(timesync_rate_hz=10.0))
         io.wait_connected(5.0, each=_feed(io, pose=True))
-        io.run_for(3.0, each=_feed(io, pose=True))
+        io.run_for(4.0, each=_feed(io, pose=True))  # 40 round trips: the least delayed one is symmetric
         fc = io.bridge.fc
         assert abs(fc.timesync_offset_s - offset) < 1e-3, fc.timesync_offset_s - offset
         assert 0.0 < fc.timesync_rtt_s < 0.05

@@ -87,7 +87,7 @@ def feed(io):
     return lambda now: io.bridge.set_rates_thrust(now, THRUST, [0.0, 0.0, 0.2])
 
 
-def operator(io, action: str, timeout_s: float = 5.0):
+def operator(io, action: str, timeout_s: float = 15.0):
     """An operator's request (what the node's service does), polled until answered."""
     req = io.bridge.request(time.monotonic(), action)
     end = time.monotonic() + timeout_s

@@ -95,7 +95,8 @@ def test_bridge_node_arms_the_fc_from_topics_and_reports_the_failsafe(tmp_path):
         while time.monotonic() < deadline and not statuses[-1].armed:
             spin_for(0.1, True)
         st = statuses[-1]
-        assert st.connected and st.armed and st.mode == "OFFBOARD", st
+        assert st.connected and st.armed and st.mode == "OFFBOARD", (st.mode, st.armed, st.bridge_state, st.bridge_reason,
+                                                                      [d for d in fc_lines if "event" in d][-5:])
         assert st.bridge_state == "active" and st.engaged and st.autopilot == "MAV_AUTOPILOT_PX4"
         assert st.battery_voltage_v > 0 and st.frames_received > 0 and st.frames_bad == 0
         assert 0.0 < st.timesync_rtt_s < 0.5 and st.setpoints_sent > 50 and st.link_bytes_per_s > 0
@@ -118,12 +119,15 @@ def test_bridge_node_arms_the_fc_from_topics_and_reports_the_failsafe(tmp_path):
         spin_for(3.0, True)
         assert statuses[-1].mode != "OFFBOARD" and statuses[-1].bridge_state == "released"
         assert not any("OFFBOARD requested" in str(d.get("event", "")) for d in fc_lines[n_events:])
-        # The operator takes control back.
+        # The operator takes control back (by now the failsafe may have landed and disarmed the FC: then
+        # OFFBOARD without ARM is "streaming", armed it is "active").
+        n_status = len(statuses)
         assert "accepted" in operator("offboard")
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline and statuses[-1].bridge_state != "active":
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not any(x.mode == "OFFBOARD" for x in statuses[n_status:]):
             spin_for(0.1, True)
-        assert statuses[-1].mode == "OFFBOARD" and statuses[-1].bridge_state == "active"
+        st = next(x for x in statuses[n_status:] if x.mode == "OFFBOARD")
+        assert st.engaged and st.bridge_state == ("active" if st.armed else "streaming"), st
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

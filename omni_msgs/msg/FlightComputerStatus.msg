@@ -42,7 +42,7 @@ bool engaged
 # Setpoints (SET_ATTITUDE_TARGET) sent since start, count.
 uint64 setpoints_sent
 
-# Flight computer clock minus the bridge's clock from TIMESYNC (least round trip of the last 8), s;
+# Flight computer clock minus the bridge's clock from TIMESYNC (least round trip of the last 32), s;
 # and that round trip, s.  0 until the first reply.
 float64 timesync_offset_s
 float64 timesync_rtt_s
