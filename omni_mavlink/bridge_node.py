@@ -343,8 +343,9 @@ class _OperatorServices:
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self._stop = threading.Event()
+        # Started from the bridge's first timer tick (its own executor is spinning by then), not while
+        # the bridge node is still being built.
         self._thread = threading.Thread(target=self._spin, name="operator-services", daemon=True)
-        self._thread.start()
 
     def _spin(self) -> None:
         while not self._stop.is_set():
@@ -368,6 +369,8 @@ class _OperatorServices:
 
     def serve(self, bridge) -> None:
         """Node thread: new calls become bridge requests; finished ones are answered."""
+        if not self._thread.is_alive() and not self._stop.is_set():
+            self._thread.start()
         while True:
             try:
                 action, done, answer = self._queue.get_nowait()
@@ -385,7 +388,8 @@ class _OperatorServices:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(1.0)
+        if self._thread.is_alive():
+            self._thread.join(1.0)
         try:
             self.node.destroy_node()
         except Exception:  # noqa: BLE001
