@@ -357,10 +357,13 @@ def run(args: Any, duration_s: float | None = None, output=sys.stdout) -> int:
         parse_url(args.fc_url)  # a LinkError (ValueError) naming the URL and the valid forms
     opts = graph_options(args)
     # omni launch -p NODE.K=V; the bridge's own go to processes() (a LinkProcess, its own params file).
-    for node, values in parse_sets(bridge_sets(list(getattr(args, "set", None) or []))[1]).items():
+    sets = bridge_sets(list(getattr(args, "set", None) or []))[1]
+    for item in sets:  # the node first: a parameter of a node that does not run here is no typo to check
+        node = item.partition("=")[0].partition(".")[0]
         if node not in OFFBOARD_NODES:
-            raise ValueError(f"-p {node}.{next(iter(values))}: node {node!r} does not run in link mode; "
+            raise ValueError(f"-p {item}: node {node!r} does not run in link mode; "
                              f"nodes: {', '.join(OFFBOARD_NODES + (BRIDGE_NODE,))}")
+    for node, values in parse_sets(sets).items():
         opts["overrides"].setdefault(node, {}).update(values)
     lock = lockstep(args)
     link_procs = processes(args)

@@ -324,8 +324,13 @@ with bag.BagWriter({str(tmp_path / 'b')!r}) as w:
         w.write('/v', b'\\x00\\x01\\x00\\x00' + struct.pack('<3d', i, 2.0, 3.0), i)
 rows = bag.read_decoded({str(tmp_path / 'b')!r})['/v']
 assert [m.x for _, m in rows] == [float(i) for i in range(10)]
-m = report.report({str(tmp_path / 'b')!r}, {str(tmp_path / 'r.png')!r})
-assert m['topics']['/v']['count'] == 10 and 'rmse_position_m' not in m
+try:  # a bag without a flight: refused by name, no figure (and no rclpy needed to say so)
+    report.report({str(tmp_path / 'b')!r}, {str(tmp_path / 'r.png')!r})
+    raise SystemExit('report wrote a figure of a bag without a flight')
+except ValueError as error:
+    assert 'holds no flight' in str(error) and '/v' in str(error), error
+data = report.load_flight({str(tmp_path / 'b')!r})
+assert data['topics']['/v']['count'] == 10 and 't' not in data
 print('ok')
 """
     result = subprocess.run([PY, "-c", script], capture_output=True, text=True, timeout=120)

@@ -31,9 +31,10 @@ string last_status_text
 string autopilot
 
 # The bridge's state (waiting_heartbeat, streaming, set_mode, arming, active, refused, released,
-# link_lost) and why: "released" = the flight computer left offboard or disarmed (pilot, RC,
-# failsafe); the bridge then sends no mode or arming command until the operator asks.
+# link_lost): "released" = the flight computer left offboard or disarmed (pilot, RC, failsafe);
+# the bridge then sends no mode or arming command until the operator asks.
 string bridge_state
+# Why the bridge is in that state (free text); empty when nominal.
 string bridge_reason
 
 # True while an OFFBOARD (GUIDED) of the operator's was accepted and not left since.
@@ -43,15 +44,18 @@ bool engaged
 uint64 setpoints_sent
 
 # Flight computer clock minus the bridge's clock from TIMESYNC (least round trip of the last 32), s;
-# and that round trip, s.  0 until the first reply.
+# 0 until the first reply.
 float64 timesync_offset_s
+# Round trip of the TIMESYNC sample the offset comes from, s; 0 until the first reply.
 float64 timesync_rtt_s
 
-# Link budget: capacity per direction, B/s (0 = not limited); what the bridge plans to send, B/s;
-# what it sent over the last second, B/s; the ODOMETRY rate the budget allows, Hz.
+# Link budget: capacity per direction, B/s (0 = not limited).
 float64 link_capacity_bytes_per_s
+# What the bridge plans to send (setpoints, odometry, heartbeat), B/s.
 float64 link_planned_bytes_per_s
+# What the bridge sent over the last second, B/s.
 float64 link_bytes_per_s
+# The ODOMETRY rate the budget allows, Hz.
 float64 odometry_rate_hz
 
 # Frames dropped, by reason (same length): bad_frame, unknown_message, bad_signature,
@@ -60,4 +64,5 @@ float64 odometry_rate_hz
 # ack_for_another_system, ack_unexpected, esc_index_out_of_range, non_finite_telemetry,
 # timesync_reply_unknown, timesync_request_rate_limited.
 string[] rejected_reasons
+# Frames dropped for the reason at the same index of rejected_reasons, count.
 uint64[] rejected_counts
