@@ -46,8 +46,9 @@ class DeadlineParams:
                                     "DEGRADED while fewer than min_rate_fraction of the 50 Hz commands are on time "
                                     "over the window -- a late controller flies the vehicle as badly as a late loop",
                                     "s", 0.0, 10.0, exclusive_minimum=True, default=0.05)
-    safe_hold_when_degraded: bool = spec("a DEGRADED loop holds its safe command (the last offboard thrust, zero body rate) "
-                                         "instead of flying the offboard commands on", "", default=True)
+    safe_hold_when_degraded: bool = spec("a loop DEGRADED by its own rate holds its safe command (the last offboard "
+                                         "thrust, zero body rate) instead of flying the offboard commands on; late "
+                                         "offboard commands are reported but flown", "", default=True)
 
     def __post_init__(self) -> None:
         validate(self, "deadline.")

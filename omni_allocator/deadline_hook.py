@@ -103,7 +103,10 @@ class DeadlineHook:
     def _update(self, now_s: float) -> None:
         m = self.monitor
         degraded = self.degraded
-        self.hold = degraded and m.params.safe_hold_when_degraded
+        # Hold only when the loop itself cannot keep its rate: late offboard commands are reported
+        # (DEGRADED) but still flown -- the freshest command beats zero body rate, and commands that
+        # stop altogether are held by their own staleness watchdog (command_timeout_s).
+        self.hold = self.monitor.degraded and m.params.safe_hold_when_degraded
         if degraded != self._reported:
             self._reported = degraded
             if degraded:
@@ -135,8 +138,9 @@ class DeadlineHook:
         commands_s = self.commands.degraded_s(onboard_ns * 1e-9) if onboard_ns is not None else 0.0
         msg.degraded_s = float(max(m.degraded_s(now), commands_s) if self.enabled else 0.0)
         if self.hold:
+            # DEGRADED adds to the reason: a stale input the loop already holds for keeps its name.
+            msg.reason = f"{msg.reason}; {self.reason}" if msg.safe_hold and msg.reason else self.reason
             msg.safe_hold = True
-            msg.reason = self.reason
 
     def _publish_diagnostics(self, now_s: float) -> None:
         if self.pub_diag is None:

@@ -376,9 +376,10 @@ class RateLoopNode(Node):
             return
         now = getattr(self, "_latest_imu_ns", self._now_ns()) * 1e-9
         with self._lock:
-            # Acts command_delay_s after the state it answers (its stamp), as in lockstep; one that
-            # arrives later than that (a slow offboard chain) acts at once.
-            t_apply = max(now, stamp * 1e-9 + self.settings.command_delay_s)
+            # Acts at its stamp: state/odometry and the commands answering it are stamped with the time
+            # the command acts (capture + the observer's prediction horizon, which is command_delay_s in
+            # sim), as in lockstep; one that arrives later than that (a slow offboard chain) acts at once.
+            t_apply = max(now, stamp * 1e-9)
             if kind == "thrust":
                 self.deadline.command(now - stamp * 1e-9, now)  # its age: on time or late (deadline_hook)
             self._realtime_queue.append((t_apply, kind, value, stamp))

@@ -208,9 +208,13 @@ def test_realtime_safe_hold_after_sigstop_of_either_controller_names_the_silent_
                (stop_thrust_s, signal_node("position_controller", signal.SIGSTOP)),
                (stop_thrust_s + pause_s, signal_node("position_controller", signal.SIGCONT))]
     try:
+        # The per-input watchdogs under test, apart from the deadline monitor's own hold: with it, a
+        # loop already DEGRADED (its rate below 0.8 x 500 Hz, seen at the start of this flight) would
+        # hold before the stops and no input's hold would start in their windows.
         s = fly("hover", duration_s=8.0, timeout_s=400, domain_id=domain, time_mode="realtime", actions=actions,
                 keep=("sim/ground_truth", "rate_loop/status", "rotor/command"),
-                watch=("rate_loop/status", "rotor/command"))
+                watch=("rate_loop/status", "rotor/command"),
+                overrides={"rate_loop": {"deadline.safe_hold_when_degraded": False}})
     finally:
         if "i" in box:
             box["i"].close()

@@ -50,7 +50,7 @@ def test_hover_through_the_whole_link_graph_on_wall_time():
     text = out.getvalue()
     summary = launch.run.last_summary
     assert code == 0, text[-3000:]
-    assert "[active] armed in OFFBOARD" in text
+    assert "[active] flight computer is armed in OFFBOARD" in text
     assert summary.get("complete"), summary
     # Measured 0.6 mm (max 1.3 mm) in real time on the loaded 2-core machine; 1 cm leaves room for stalls.
     assert summary["rmse_position_m"] < 0.01, summary

@@ -73,7 +73,7 @@ def test_figure8_over_the_link_graph_within_30_percent_of_the_topics_graph():
         (fc["lockstep"], fc["failsafes"], fc["mode"])
     # Every offboard tick from the stream's start came over the link: 50 Hz over >= 22 s of flight.
     assert fc["setpoints"] >= 50 * 22, fc
-    assert "[active] armed in OFFBOARD" in text
+    assert "[active] flight computer is armed in OFFBOARD" in text
 
     ratio_p = link["rmse_position_m"] / graph["rmse_position_m"]
     ratio_q = link["rmse_attitude_rad"] / graph["rmse_attitude_rad"]
