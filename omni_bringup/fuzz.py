@@ -544,6 +544,9 @@ class Fuzzer:
                 self.report.parameters_fuzzed += 1
                 for case in parameter_cases(name, descriptor, value_of(pv)):
                     work.append((node, name, pv, case))
+        # The values held at start, of every parameter (not only the sampled ones): a pinned update is
+        # made whatever the sample holds.
+        originals = {(node, name): pv for node, name, pv, _ in work}
         if self.max_updates is not None and len(work) > self.max_updates:
             # A sample that still reaches every parameter once before it repeats any.
             by_param: dict[tuple[str, str], list] = {}
@@ -559,7 +562,6 @@ class Fuzzer:
                     if items and len(sample) < self.max_updates:
                         sample.append(items.pop())
             work = sample
-        originals = {(node, name): pv for node, name, pv, _ in work}
         for node, name, value in getattr(self, "pinned", ()) or ():
             if (node, name) in originals:
                 kind = P_DOUBLE if isinstance(value, float) else P_INTEGER if isinstance(value, int) else P_STRING
