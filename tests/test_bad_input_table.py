@@ -8,11 +8,11 @@ stderr, that line names the offending value, and no Python traceback anywhere.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 from pathlib import Path
 
 import pytest
+from child_process import interrupt_and_wait
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -146,9 +146,4 @@ def test_param_set_reads_numbers_as_a_user_types_them(tmp_path):
             assert "range" in refused.stderr, refused.stderr
         assert float(param("get", "position_controller", "tau_pos_s").stdout.split("=")[1]) == 0.5  # kept
     finally:
-        node.send_signal(signal.SIGINT)
-        try:
-            node.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            node.kill()
-            node.communicate()
+        interrupt_and_wait(node)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import signal
 import struct
 import subprocess
 import threading
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from child_process import interrupt_and_wait
 
 from omni_bringup import live_view
 
@@ -129,11 +129,7 @@ def test_a_protocol_client_receives_decodes_and_checks_the_live_graph():
         meta, received = asyncio.run(_client(port, wanted, count=5, timeout_s=40.0))
     finally:
         stop.set()
-        server.send_signal(signal.SIGINT)
-        try:
-            server.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        interrupt_and_wait(server)
         node.destroy_node()
         rclpy.shutdown(context=context)
     odometry = meta["channels"]["/omni/state/odometry"]

@@ -9,12 +9,12 @@ parameter service from another process, as ``ros2 param get`` would.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from child_process import interrupt_and_wait
 import yaml
 
 from omni_model.params_yaml import load_document, node_key_matches, node_section
@@ -84,12 +84,7 @@ def test_namespaced_omni_run_applies_the_params_file_read_back_over_the_paramete
             names = [n for n in expected if n != "law"]  # law is a read-only choice, checked below
             got = client.get("rate_loop", names + ["law"])
     finally:
-        node.send_signal(signal.SIGINT)
-        try:
-            output, _ = node.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            node.kill()
-            output, _ = node.communicate()
+        output = interrupt_and_wait(node)
     assert node.returncode == 0, output
     for key in names:
         want = expected[key]
