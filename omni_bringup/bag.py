@@ -684,6 +684,35 @@ def iter_raw(bag: str | os.PathLike, topics: Iterable[str] | None = None) -> Ite
                 yield m
 
 
+def iter_raw_publish_order(bag: str | os.PathLike, topics: Iterable[str]) -> list[RawMessage]:
+    """Serialized messages of ``topics`` in the order they were published.
+
+    A bag's log time is when the recorder took a message; the recorder drains each topic's queue
+    in turn, so across topics its log order can be off by hundreds of messages (in a lockstep
+    bag, /clock logged in batches after 0.2 s of imu).  The publish time is the writer's source
+    timestamp (this recorder and rosbag2 both store it), one host clock for every publisher: the
+    order a node on that host received them in, which is what a rerun must feed.  Ties keep
+    their log order.
+    """
+    wanted = set(topics)
+    messages: list[RawMessage] = []
+    for f in mcap_files(bag):
+        try:
+            from mcap.reader import make_reader
+
+            with open(f, "rb") as stream:
+                reader = make_reader(stream)
+                found = [RawMessage(channel.topic, schema.name if schema else "", m.log_time, m.publish_time,
+                                    bytes(m.data))
+                         for schema, channel, m in reader.iter_messages(topics=sorted(wanted))]
+        except Exception:  # noqa: BLE001 -- a torn file (killed recorder): the tolerant scanner
+            found = [m for m in scan_mcap(f).messages if m.topic in wanted]
+        found.sort(key=lambda m: m.log_time_ns)
+        messages.extend(found)
+    order = sorted(range(len(messages)), key=lambda i: (messages[i].publish_time_ns, i))
+    return [messages[i] for i in order]
+
+
 def check_readable(bag: str | os.PathLike) -> Path:
     """``bag`` if rosbags can open it as a rosbag2 bag, else ValueError naming the path and the reason.
 

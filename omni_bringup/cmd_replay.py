@@ -244,6 +244,7 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
     from rclpy.subscription import Subscription
     from rosbags.rosbag2 import Reader
 
+    from omni_bringup import bag as bagmod
     from omni_bringup import graph as graphmod
     from omni_bringup import topics
     from omni_bringup.recorder import message_class
@@ -305,22 +306,21 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
             restore = _start_plant_alone(node, executor, captured)
         start = time.perf_counter()
         try:
-            with Reader(bag) as reader:
-                conns = [c for c in reader.connections if c.topic in inputs]
-                cls = {c.topic: message_class(c.msgtype) for c in conns}
-                for conn, _t, data in reader.messages(connections=conns):
-                    msg = deserialize_message(bytes(data), cls[conn.topic])
-                    for sub in inputs[conn.topic]:
-                        if sub._callback_type == Subscription.CallbackType.WithMessageInfo:
-                            sub.callback(msg, {})
-                        else:
-                            sub.callback(msg)
-                    fed[conn.topic] += 1
-                    if has_timers:
-                        # Several zero-timeout spins: a sim-time timer made due by this clock
-                        # message must fire before the next one, or rclpy skips the tick.
-                        for _ in range(3):
-                            executor.spin_once(timeout_sec=0.0)
+            # In publish order, not log order: see omni_bringup.bag.iter_raw_publish_order.
+            cls = {topic: message_class(bag_topics[topic]) for topic in inputs}
+            for raw in bagmod.iter_raw_publish_order(bag, inputs):
+                msg = deserialize_message(raw.data, cls[raw.topic])
+                for sub in inputs[raw.topic]:
+                    if sub._callback_type == Subscription.CallbackType.WithMessageInfo:
+                        sub.callback(msg, {})
+                    else:
+                        sub.callback(msg)
+                fed[raw.topic] += 1
+                if has_timers:
+                    # Several zero-timeout spins: a sim-time timer made due by this clock
+                    # message must fire before the next one, or rclpy skips the tick.
+                    for _ in range(3):
+                        executor.spin_once(timeout_sec=0.0)
             if has_timers:
                 # A timer made ready by the last clock message may not have been picked up by
                 # the zero-timeout spin above; let ready work drain before comparing.

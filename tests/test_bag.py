@@ -335,3 +335,27 @@ print('ok')
 """
     result = subprocess.run([PY, "-c", script], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and "ok" in result.stdout, result.stderr
+
+
+def test_publish_order_undoes_a_recorders_per_topic_batches(tmp_path):
+    """A recorder that drained /clock after a batch of poses logs them out of the order they were
+    sent; a rerun feeds the publish order (the writers' source timestamps), ties in log order."""
+    path = tmp_path / "run"
+    poses = _std_messages(6)
+    t0 = 1_700_000_000_000_000_000
+    with bag.BagWriter(path) as w:
+        w.add_topic("/omni/mocap/pose", "geometry_msgs/msg/PoseStamped")
+        w.add_topic("/clock", "geometry_msgs/msg/PoseStamped")
+        # Sent alternately pose, clock, pose, clock, ... (publish times 0, 1, 2, ...); logged poses
+        # first.  The last two poses share one publish time.
+        sent = [0, 2, 4, 6, 8, 8]
+        for i, data in enumerate(poses):
+            w.write("/omni/mocap/pose", data, t0 + i, t0 + sent[i])
+        for i, data in enumerate(poses[:3]):
+            w.write("/clock", data, t0 + 10 + i, t0 + 2 * i + 1)
+    order = [(m.topic, m.publish_time_ns - t0) for m in bag.iter_raw_publish_order(path, ["/clock", "/omni/mocap/pose"])]
+    assert order == [("/omni/mocap/pose", 0), ("/clock", 1), ("/omni/mocap/pose", 2), ("/clock", 3),
+                     ("/omni/mocap/pose", 4), ("/clock", 5), ("/omni/mocap/pose", 6), ("/omni/mocap/pose", 8),
+                     ("/omni/mocap/pose", 8)]
+    xs = [m.data for m in bag.iter_raw_publish_order(path, ["/omni/mocap/pose"])]
+    assert xs == poses  # equal publish times keep their log order
