@@ -340,6 +340,7 @@ class PlantNode(Node):
         base_wall, base_step, factor = time.perf_counter(), self.step_index, self.node_params.realtime_factor
         self._publish_step()
         sampled = (self.pub_clock, self.pub_imu, self.pub_rotor)
+        last_idle_clock = -math.inf
         while not self._stop.is_set() and self.context.ok():
             if self.node_params.realtime_factor != factor:  # a new factor applies from now on
                 base_wall, base_step, factor = time.perf_counter(), self.step_index, self.node_params.realtime_factor
@@ -367,15 +368,20 @@ class PlantNode(Node):
                     return
                 raise
             if self._finished:
-                # At end_time_s: idle (never spin), and repeat the last clock -- in realtime /clock is
-                # best effort, and a watcher waiting for the end time must not miss it.
-                self._stop.wait(0.2)
-                if not self._stop.is_set() and self._finished:
+                # At end_time_s: idle (never spin), and repeat the last clock every 0.2 s -- in realtime
+                # /clock is best effort, and a watcher waiting for the end time must not miss it.
+                # Simulated time stands still while paused: raised again, end_time_s resumes from the
+                # wall time of the resume (rebased here on every idle pass), not by integrating the
+                # pause in one burst of steps (a jump of the clock by the pause's length).
+                if time.perf_counter() - last_idle_clock >= 0.2:
                     clock = Clock()
                     clock.clock = convert.to_time(self.t_ns, is_ns=True)
                     self.pub_clock.publish(clock)
-                    base_wall, base_step = time.perf_counter(), self.step_index  # resumes from now if raised
+                    last_idle_clock = time.perf_counter()
+                self._stop.wait(0.005)
+                base_wall, base_step = time.perf_counter(), self.step_index
                 continue
+            last_idle_clock = -math.inf
             next_wall = base_wall + (self.step_index - base_step + 1) * dt / factor
             delay = next_wall - time.perf_counter()
             if delay > 0:

@@ -49,13 +49,18 @@ class Injector:
         self.clock_topic = clock_topic
         self._pubs: dict[str, object] = {}
 
-    def publish(self, name: str, messages: list, subscribers: int = 1, timeout_s: float = 20.0) -> None:
+    def publisher(self, name: str):
+        """The publisher of ``name`` (made once; made early, it is matched before it is needed)."""
         pub = self._pubs.get(name)
         if pub is None:
             pub = self.node.create_publisher(topics.msg_class(topics.topic(name).msg_type),
                                              self.clock_topic if name == "/clock" else name,
                                              topics.qos(name, self.lockstep))
             self._pubs[name] = pub
+        return pub
+
+    def publish(self, name: str, messages: list, subscribers: int = 1, timeout_s: float = 20.0) -> None:
+        pub = self.publisher(name)
         deadline = time.monotonic() + timeout_s
         while pub.get_subscription_count() < subscribers:
             assert time.monotonic() < deadline, f"no subscriber of {name} matched the injector"
@@ -196,8 +201,6 @@ def test_realtime_safe_hold_after_sigstop_of_either_controller_names_the_silent_
         return act
 
     def future_imu(client):
-        if "i" not in box:
-            box["i"] = Injector(domain, topics.DEFAULT_NAMESPACE, False, "/clock")
         box["i"].publish("imu", [convert.imu_msg(future_imu_s + 1000.0, [0.0, 0.0, 0.0]),
                                  convert.imu_msg(future_imu_s + 0.2, [0.0, 0.0, 0.0]),
                                  convert.imu_msg(future_imu_s + 0.01, [0.0, 0.0, 0.0])])
@@ -207,6 +210,10 @@ def test_realtime_safe_hold_after_sigstop_of_either_controller_names_the_silent_
                (future_imu_s, future_imu),
                (stop_thrust_s, signal_node("position_controller", signal.SIGSTOP)),
                (stop_thrust_s + pause_s, signal_node("position_controller", signal.SIGCONT))]
+    # Made before the flight: built during the action (the plant paused), a context, a node and the
+    # publisher's matching took 0.3 s on a loaded machine.
+    box["i"] = Injector(domain, topics.DEFAULT_NAMESPACE, False, "/clock")
+    box["i"].publisher("imu")
     try:
         # The per-input watchdogs under test, apart from the deadline monitor's own hold: with it, a
         # loop already DEGRADED (its rate below 0.8 x 500 Hz, seen at the start of this flight) would
