@@ -77,8 +77,10 @@ def test_qualisys_wheel_at_200hz_matches_the_server_and_survives_a_half_second_d
                 frame = src.read(timeout_s=0.05)
                 if frame is not None:
                     frames.append(frame)
-            sent = server.snapshot()
             qtm_frames = qtm.read_all() if qtm is not None else []
+            # After both clients' last frames: a frame qtm-rt's thread received after the snapshot had
+            # no sent record to match (1.6-3.2 cm off its predecessor on a loaded machine).
+            sent = server.snapshot()
         finally:
             src.close()
             if qtm is not None:
