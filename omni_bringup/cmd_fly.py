@@ -148,6 +148,7 @@ def fly(
     max_error_m: float = DEFAULT_MAX_ERROR_M,
     offboard_priority: int | None = None,
     on_up: Callable[[Any], None] | None = None,
+    foxglove_port: int | None = None,
 ) -> dict[str, Any]:
     """Fly ``scenario`` through the graph; returns the summary (and the kept messages under ``_messages``).
 
@@ -157,7 +158,8 @@ def fly(
     parameter services take.  ``watch``: the topics the monitor subscribes to besides
     ``/clock`` and ``keep`` (default: all of them).  ``compose``/``executor``: as
     :class:`omni_bringup.graph.Graph`.  ``on_up(graph)``: called once every node is up (a test's
-    hook to load or stop a process).  ``summary["flight_ok"]`` is False when the position error
+    hook to load or stop a process).  ``foxglove_port``: serve the flight to Foxglove there (omni
+    view, its own process).  ``summary["flight_ok"]`` is False when the position error
     exceeded ``max_error_m`` (``lost_control``) or the rate loop was DEGRADED.
     """
     from omni_bringup.graph import Graph, free_domain_id
@@ -196,8 +198,13 @@ def fly(
     summary: dict[str, Any] = {"scenario": scenario, "time_mode": time_mode, "profile": profile,
                                "namespace": graph.namespace, "domain_id": domain, "duration_s": duration,
                                "compose": list(graph.compose), "executor": graph.env.get("OMNI_EXECUTOR") or "events"}
+    view = None
     try:
         graph.start()
+        if foxglove_port is not None:
+            from omni_bringup.cmd_view import ViewProcess
+
+            view = ViewProcess(graph.env, graph.namespace, foxglove_port)
         start = time.monotonic()
         if not graph.wait_up(timeout_s=min(120.0, timeout_s), report=output is not None):
             raise RuntimeError(f"graph did not come up: {graph.describe_exit() or 'up: ' + ', '.join(graph.up())}")
@@ -246,6 +253,8 @@ def fly(
                 summary["recorder_exit"] = recorder.returncode
             except subprocess.TimeoutExpired:
                 recorder.kill()
+        if view is not None:
+            summary["foxglove_exit"] = view.stop()
         graph.stop()
         stamps, _, messages = monitor.snapshot()
         monitor.close()
@@ -342,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
                       progress=None if args.json else progress,
                       watch=None if args.rates else (), compose=parse_compose(args.compose),
                       executor=args.executor, max_error_m=args.max_error,
-                      offboard_priority=args.offboard_priority)
+                      offboard_priority=args.offboard_priority, foxglove_port=args.foxglove)
     except RuntimeError as error:
         print(f"omni fly: {error}", file=sys.stderr)
         return 1

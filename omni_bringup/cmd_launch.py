@@ -19,7 +19,10 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import threading
 import time
+
+from omni_bringup.cli_args import positive_seconds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,10 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     add_graph_arguments(parser)
     parser.add_argument("--scenario", default="hover", help="scenario to fly (default hover)")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="stop the graph after this many seconds of wall time (default: until Ctrl-C)")
-    parser.add_argument("--end-time", type=float, default=None,
-                        help="the plant stops advancing at this simulation time")
+    parser.add_argument("--duration", type=positive_seconds, default=None,
+                        help="simulated seconds, as in omni fly: the plant stops there and the graph is stopped "
+                             "(with --link mavlink, where the flight computer flies in real time: wall seconds)")
+    parser.add_argument("--wall-time", type=positive_seconds, default=None, metavar="S",
+                        help="stop the graph after S seconds of wall time (default: until Ctrl-C)")
+    parser.add_argument("--end-time", type=positive_seconds, default=None,
+                        help="the plant stops advancing at this simulation time; the graph keeps running")
     add_link_arguments(parser)
 
 
@@ -72,6 +78,11 @@ def _say_degraded(process: str, line: str) -> None:
         print(f"[omni] rate loop {line[line.index('DEGRADED'):]}", file=sys.stderr, flush=True)
 
 
+# What the plant logs when it reaches its end_time_s (omni_sim.node); onboard: the composed group.
+PLANT_END_LINE = "end_time_s reached"
+PLANT_PROCESSES = ("plant", "onboard")
+
+
 def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean stop as Ctrl-C
     raise KeyboardInterrupt
 
@@ -82,14 +93,30 @@ def run(args: argparse.Namespace) -> int:
     if not hasattr(args, "link"):  # called with another parser's namespace
         args.link, args.fc_url = "topics", None
     check_link_arguments(args)
+    duration = getattr(args, "duration", None)
+    wall_time = getattr(args, "wall_time", None)
+    if duration is not None and args.end_time is not None:
+        raise ValueError(f"--duration {duration:g} and --end-time {args.end_time:g}: give one (--duration stops "
+                         "the graph at that simulation time, --end-time only the plant)")
     if args.link == "mavlink":
+        if duration is not None and wall_time is not None:
+            raise ValueError("--link mavlink: the flight computer flies in real time; give --duration or --wall-time")
+        args.duration = wall_time if wall_time is not None else duration
         return _run_link(args)
+
+    reached_end = threading.Event()
+
+    def on_line(process: str, line: str) -> None:
+        _say_degraded(process, line)
+        if process in PLANT_PROCESSES and PLANT_END_LINE in line:
+            reached_end.set()
 
     graph = Graph(namespace=args.namespace, params_files=args.params, time_mode=args.time_mode,
                   scenario=args.scenario, profile=args.profile or None, law=args.law,
-                  overrides=parse_sets(args.set), domain_id=args.domain_id, end_time_s=args.end_time,
+                  overrides=parse_sets(args.set), domain_id=args.domain_id,
+                  end_time_s=duration if duration is not None else args.end_time,
                   private_clock=args.private_clock, compose=parse_compose(getattr(args, "compose", "")),
-                  executor=getattr(args, "executor", None), on_line=_say_degraded,
+                  executor=getattr(args, "executor", None), on_line=on_line,
                   offboard_priority=getattr(args, "offboard_priority", None))
     nodes = sum(len(p.members) for p in graph.processes.values())
     composed = "".join(f"; {name}: {'+'.join(p.members)} in one process" for name, p in graph.processes.items()
@@ -99,8 +126,13 @@ def run(args: argparse.Namespace) -> int:
           f"{', '.join(graph.source_params_files)}", flush=True)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     code = 0
+    view = None
     try:
         graph.start()
+        if getattr(args, "foxglove", None) is not None:
+            from omni_bringup.cmd_view import ViewProcess
+
+            view = ViewProcess(graph.env, graph.namespace, args.foxglove)
         if graph.wait_up(timeout_s=90.0):
             print(f"[omni] all {nodes} nodes up; Ctrl-C stops them", flush=True)
         start = time.monotonic()
@@ -109,14 +141,19 @@ def run(args: argparse.Namespace) -> int:
                 print(f"[omni] {graph.describe_exit()}; stopping the others", file=sys.stderr, flush=True)
                 code = 1
                 break
-            if args.duration is not None and time.monotonic() - start >= args.duration:
-                print(f"[omni] --duration {args.duration:g} s over; stopping", flush=True)
+            if duration is not None and reached_end.is_set():
+                print(f"[omni] --duration: simulation time {duration:g} s reached; stopping", flush=True)
+                break
+            if wall_time is not None and time.monotonic() - start >= wall_time:
+                print(f"[omni] --wall-time {wall_time:g} s over; stopping", flush=True)
                 break
             time.sleep(0.1)
     except KeyboardInterrupt:
         print("[omni] interrupted; stopping all nodes", flush=True)
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if view is not None:
+            view.stop()
         graph.stop()
         print("[omni] all nodes stopped", flush=True)
     return code

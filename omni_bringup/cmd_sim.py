@@ -1,8 +1,11 @@
 """`omni sim <scenario>`: fly a scenario in the ROS-free cores and print its metrics.
 
     omni sim figure8 [--law cascaded|geometric] [--rotor-compensation on|off] [--vehicle FILE]
-                     [--profile ideal|paper] [--json] [--plot out.png] [--seed S]
+                     [--params FILE...] [-p NODE.PARAM=VALUE] [--profile ideal|paper] [--json]
+                     [--plot out.png] [--seed S]
 
+``--params`` and ``-p`` take the graph's params files and overrides (omni launch's); the
+values the ROS-free loop flies with are mapped onto its cores by omni_sim.node_params.
 The loop is omni_sim.runner: the same controller, rate-loop and allocator classes the nodes
 run.  Geometric gains that violate seed 003's conditions eq. 12 / eq. 21 are reported as
 warnings naming the inequality; a divergent run reports when and why (exit status 1).
@@ -11,6 +14,7 @@ warnings naming the inequality; a divergent run reports when and why (exit statu
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -34,6 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated seconds (default: the scenario's)")
     parser.add_argument("--vehicle", default=None, metavar="FILE.yaml",
                         help="vehicle params file (params/vehicle.yaml layout; default: the scenario's vehicle)")
+    parser.add_argument("--params", nargs="+", metavar="FILE", default=None,
+                        help="params files of the graph (params/control.yaml layout), later files winning: the "
+                             "values omni sim flies with (the controllers', the allocator's, the plant's) are taken")
+    parser.add_argument("-p", "--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                        help="override one node parameter, as in omni launch: -p position_controller.tau_pos_s=0.4")
     parser.add_argument("--count", type=int, default=None, help="hover-attitudes: number of attitudes (default 100)")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     parser.add_argument("--plot", type=output_file, default=None, metavar="OUT.png",
@@ -44,6 +53,33 @@ def _choice(value: str | None, valid: tuple[str, ...], what: str) -> str | None:
     if value is not None and value not in valid:
         raise ValueError(f"unknown {what} {value!r}; valid: {', '.join(valid)}")
     return value
+
+
+def node_parameters(files: list[str], sets: list[str], profile: str) -> dict:
+    """{node: {name: value}} of ``--params`` files then ``-p`` items, each checked against what the
+    runner flies with (omni_sim.node_params): a -p the runner would not use is refused.
+
+    As in omni launch, the profile's values (omni_bringup.graph.profile_overrides: the plant's
+    efficacies, its sensors) win over the files', and ``-p`` wins over the profile.
+    """
+    from omni_bringup.cli_args import parse_value
+    from omni_bringup.graph import profile_overrides
+    from omni_sim import node_params
+
+    values = node_params.params_file_values(files) if files else {}
+    for node, owned in profile_overrides(profile).items():
+        for name in owned:
+            values.get(node, {}).pop(name, None)
+    node_params.runner_values(values, strict=False, where="--params:")  # types and ranges, named
+    for item in sets:
+        key, sep, text = item.partition("=")
+        node, dot, name = key.partition(".")
+        if not sep or not dot or not name:
+            raise ValueError(f"-p {item!r}: expected NODE.PARAM=VALUE, e.g. position_controller.tau_pos_s=0.4")
+        value = parse_value(text)
+        node_params.runner_values({node: {name: value}}, strict=True, where="-p")
+        values.setdefault(node, {})[name] = value
+    return values
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,6 +100,11 @@ def run(args: argparse.Namespace) -> int:
     config = SimConfig(scenario=args.scenario, law=law, rotor_compensation=compensation == "on", profile=profile,
                        seed=args.seed, duration_s=args.duration, trajectory_options=options,
                        vehicle_file=args.vehicle)
+    if args.params or args.set:
+        from omni_sim.runner import resolve
+
+        chosen = resolve(config)[2].name
+        config = dataclasses.replace(config, node_parameters=node_parameters(args.params or [], args.set, chosen))
     result = run_sim(config)
     for warning in result.warnings:
         print(f"omni sim: warning: {warning}", file=sys.stderr)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
+import subprocess
 import sys
 import time
 
@@ -24,6 +26,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default=None, help="vehicle params file, for the rotor arrows (default: the shipped one)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the graph")
     parser.add_argument("--duration", type=positive_seconds, default=None, help="stop after S wall seconds")
+
+
+def foxglove_port(text: str) -> int:
+    """``--foxglove [PORT]`` of omni launch|fly: a TCP port, 0 for any free one."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--foxglove {text!r}: a port number 0..65535") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"--foxglove {port}: allowed 0..65535")
+    return port
+
+
+class ViewProcess:
+    """``omni view`` beside a graph (``omni launch|fly --foxglove``): its own process, so that
+    serving Foxglove takes no time from the launcher's monitor, stopped with the graph."""
+
+    def __init__(self, env: dict[str, str], namespace: str, port: int, vehicle: str | None = None) -> None:
+        argv = [sys.executable, "-m", "omni_bringup.cli", "view", "--port", str(port), "--namespace", namespace]
+        if vehicle:
+            argv += ["--vehicle", vehicle]
+        # Its lines go to stderr: the launcher's stdout may be a --json summary.
+        self.process = subprocess.Popen(argv, env=env, stdout=sys.stderr.fileno())
+
+    def stop(self, timeout_s: float = 5.0) -> int:
+        """Stop it as Ctrl-C does; its exit code (0: served until stopped)."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return self.process.returncode
 
 
 def run(args: argparse.Namespace) -> int:

@@ -176,9 +176,6 @@ class Graph:
             if node != "plant":
                 per_node[node]["use_sim_time"] = True
         per_node["plant"]["scenario"] = scenario
-        if trajectory.vehicle_file == "hexarotor_lee.yaml":
-            # Seed 003 simulates its rotors with the first-order DCMD model (as omni_sim.runner does).
-            per_node["plant"].update({"plant.rotor_model": "dcmd", "plant.rotor_time_constant_s": 0.1})
         per_node["trajectory"]["scenario"] = scenario
         if end_time_s is not None:
             per_node["plant"]["end_time_s"] = float(end_time_s)
@@ -402,14 +399,34 @@ def namespaced_params_file(path: str) -> str:
         raise ValueError(f"params file {path} is not valid YAML: {error}") from None
     if not isinstance(document, dict):
         raise ValueError(f"params file {path}: expected a mapping of node names")
-    if all(str(k).startswith("/") for k in document):
+    geometry_moved = _absolute_geometry_paths(document, Path(path).resolve().parent)
+    if all(str(k).startswith("/") for k in document) and not geometry_moved:
         return path
     fixed = {(k if str(k).startswith("/") else f"/**/{k}"): v for k, v in document.items()}
     directory = Path(tempfile.mkdtemp(prefix="omni-params-"))
     target = directory / Path(path).name
-    target.write_text(f"# {path} with node keys matching in any namespace (omni_bringup.graph)\n"
-                      + yaml.safe_dump(fixed, sort_keys=False))
+    target.write_text(f"# {path} with node keys matching in any namespace and geometry paths made absolute "
+                      "(omni_bringup.graph)\n" + yaml.safe_dump(fixed, sort_keys=False))
     return str(target)
+
+
+def _absolute_geometry_paths(document: dict, directory: Path) -> bool:
+    """Make relative ``vehicle.geometry`` file paths of ``document`` absolute, from ``directory``.
+
+    A vehicle file's geometry path is relative to the vehicle file (omni_model.load_vehicle); a
+    node reads it from its own working directory, so the copy the nodes load names it absolutely.
+    """
+    from omni_model.geometry import BUILTIN_GEOMETRIES
+
+    moved = False
+    for section in document.values():
+        params = section.get("ros__parameters") if isinstance(section, dict) else None
+        vehicle = params.get("vehicle") if isinstance(params, dict) else None
+        geometry = vehicle.get("geometry") if isinstance(vehicle, dict) else None
+        if isinstance(geometry, str) and geometry not in BUILTIN_GEOMETRIES and not Path(geometry).is_absolute():
+            vehicle["geometry"] = str(directory / Path(geometry).expanduser())
+            moved = True
+    return moved
 
 
 def die_with_parent() -> None:
@@ -433,11 +450,16 @@ def die_with_parent() -> None:
 
 
 def default_params_files(vehicle_file: str = "vehicle.yaml") -> list[str]:
-    """The shipped params files every node loads: the vehicle (the scenario's), control, sim."""
+    """The shipped params files every node loads: control, sim, then the vehicle (the scenario's).
+
+    The vehicle file comes last: besides the vehicle it holds this vehicle's defaults for single
+    nodes (``/**/plant`` in hexarotor_lee.yaml, the geometric gains in vehicle.yaml), which win
+    over the generic values of control.yaml and sim.yaml -- as in omni sim (omni_sim.node_params).
+    """
     from omni_model.paths import default_params_dir
 
     directory = default_params_dir()
-    return [str(directory / n) for n in (vehicle_file, "control.yaml", "sim.yaml") if (directory / n).is_file()]
+    return [str(directory / n) for n in ("control.yaml", "sim.yaml", vehicle_file) if (directory / n).is_file()]
 
 
 # Domains free_domain_id() draws from.  20-101 only: higher domains put Fast DDS's ports
@@ -523,7 +545,8 @@ def free_domain_id() -> int:
 def add_graph_arguments(parser: Any) -> None:
     """The options `omni launch` and `omni fly` share."""
     parser.add_argument("--params", nargs="+", metavar="FILE", default=None,
-                        help="params files for every node (default: params/vehicle.yaml, control.yaml, sim.yaml)")
+                        help="params files for every node, later files winning (default: params/control.yaml, "
+                             "sim.yaml, then the scenario's vehicle file)")
     parser.add_argument("--namespace", default=topics.DEFAULT_NAMESPACE, help="vehicle namespace (default /omni)")
     parser.add_argument("--time", choices=topics.TIME_MODES, default="lockstep", dest="time_mode",
                         help="lockstep (deterministic, faster than real time) or realtime")
@@ -543,6 +566,11 @@ def add_graph_arguments(parser: Any) -> None:
                         help=f"realtime: SCHED_FIFO priority of the offboard node processes (default "
                              f"{OFFBOARD_PRIORITY}; 0: normal scheduling; the plant and the rate loop have their "
                              "realtime.priority parameters)")
+    from omni_bringup.cmd_view import foxglove_port
+
+    parser.add_argument("--foxglove", type=foxglove_port, nargs="?", const=8765, default=None, metavar="PORT",
+                        help="serve the running graph to Foxglove over its WebSocket protocol (omni view) on PORT "
+                             "(default 8765)")
     from omni_bringup.node_main import DEFAULT_EXECUTOR, EXECUTORS
 
     parser.add_argument("--executor", choices=EXECUTORS, default=None,

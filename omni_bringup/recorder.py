@@ -7,8 +7,12 @@ The subscription QoS follows the publishers' offered QoS the way rosbag2 does (r
 if every publisher is reliable, transient-local only if every publisher is), with a deep
 queue so 500 Hz topics are not dropped while the writer flushes a chunk.
 
-Timestamps: log time = the node clock at reception (sim time under ``use_sim_time``, like
-rosbag2), publish time = the middleware's source timestamp.
+Timestamps: log time = the node clock at reception, publish time = the middleware's source
+timestamp.  Under ``use_sim_time`` the node clock is simulation time, which starts at 0: a bag
+logged on it starts on 1 January 1970 in every viewer (Foxglove, ``ros2 bag info``).  So the log
+time is simulation time plus the wall-clock second the recording started at, and the bag's
+metadata names that offset (``sim_time_log_offset_ns``): log time - offset = simulation time.
+Message stamps are untouched (simulation time).
 """
 
 from __future__ import annotations
@@ -77,6 +81,7 @@ class Recorder(Node):
         use_sim_time: bool = False,
         known: dict[str, tuple[str, QoSProfile]] | None = None,
         namespace: str = "",
+        log_offset_ns: int = 0,
     ):
         # In the vehicle's namespace, so that a lockstep plant can wait for it (plant parameter
         # wait_for_nodes: omni_recorder); the recorded topic names are absolute anyway.
@@ -86,6 +91,7 @@ class Recorder(Node):
             parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=use_sim_time)],
         )
         self.writer = writer
+        self.log_offset_ns = int(log_offset_ns)  # added to the node clock for the log time (see above)
         self.requested = list(topics) if topics else None
         self._subs: dict[str, object] = {}
         self._types: dict[str, str] = {}
@@ -168,7 +174,7 @@ class Recorder(Node):
         self.writer.add_topic(topic, self._types[topic], [offered_qos(p.qos_profile) for p in pubs] or None)
 
     def _callback_for(self, topic: str):
-        writer, clock, received = self.writer, self.get_clock(), self.received
+        writer, clock, received, offset = self.writer, self.get_clock(), self.received, self.log_offset_ns
         registered = False
         subs = self._subs
 
@@ -178,7 +184,7 @@ class Recorder(Node):
                 if not registered:
                     self._register(topic)
                     registered = True
-                writer.write(topic, data, clock.now().nanoseconds, info.get("source_timestamp"))
+                writer.write(topic, data, clock.now().nanoseconds + offset, info.get("source_timestamp"))
                 received[topic] += 1
                 # Drain what else is queued on this topic now.  The executor serves ready
                 # subscriptions round-robin, one message each per wait; a topic faster than the
@@ -192,7 +198,7 @@ class Recorder(Node):
                         taken = sub.handle.take_message(sub.msg_type, True)
                     if taken is None:
                         break
-                    writer.write(topic, taken[0], clock.now().nanoseconds, taken[1].get("source_timestamp"))
+                    writer.write(topic, taken[0], clock.now().nanoseconds + offset, taken[1].get("source_timestamp"))
                     received[topic] += 1
             except Exception:  # noqa: BLE001 -- callbacks never raise
                 self.dropped_errors += 1
@@ -266,11 +272,16 @@ def record(
     up to the last flush (see omni_bringup.bag).
     """
     rclpy.init(args=args)
+    offset_ns = (time.time_ns() // 1_000_000_000) * 1_000_000_000 if use_sim_time else 0
+    custom_data = dict(custom_data or {})
+    if offset_ns:
+        custom_data["sim_time_log_offset_ns"] = str(offset_ns)
     writer = BagWriter(bag_dir, overwrite=overwrite, custom_data=custom_data)
     node = None
     executor = make_executor()
     try:
-        node = Recorder(writer, topics, use_sim_time=use_sim_time, known=known, namespace=node_namespace)
+        node = Recorder(writer, topics, use_sim_time=use_sim_time, known=known, namespace=node_namespace,
+                        log_offset_ns=offset_ns)
         executor.add_node(node)
         print(f"[record] ready: {len(node._subs)} topics subscribed", flush=True)
         done = Future()
@@ -284,7 +295,8 @@ def record(
             if progress_period_s > 0 and now - last_print >= progress_period_s:
                 last_print = now
                 # The last log time is sim time under use_sim_time: the demo's progress line reads it.
-                print(f"[record] wall {now - start:6.1f} s  t {writer.end_ns * 1e-9:8.2f} s  "
+                sim_ns = (writer.end_ns or offset_ns) - offset_ns
+                print(f"[record] wall {now - start:6.1f} s  t {sim_ns * 1e-9:8.2f} s  "
                       f"{writer.message_count} messages  {len(node.received)} topics", flush=True)
 
         node.create_timer(0.05, watch, clock=rclpy.clock.Clock())  # wall clock even under sim time

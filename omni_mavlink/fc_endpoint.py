@@ -98,7 +98,7 @@ class _Sim:
         trajectory = make_scenario(scenario, seed=seed)
         rng = np.random.default_rng(seed)
         self.vehicle = vehicle
-        self.plant = Plant(vehicle, runner.plant_params_for(profile, trajectory, {}))
+        self.plant = Plant(vehicle, runner.plant_params_for(profile, {}))
         self.allocator = ControlAllocator(vehicle, 0.95, 0.75, profile.thrust_efficacy, profile.torque_efficacy)
         self.loop = OnboardRateLoop(vehicle, self.allocator, None, "cascaded", None, RateLoopParams())
         self.mocap = MocapSensor(200.0, profile.mocap_position_noise_m, profile.mocap_attitude_noise_rad,

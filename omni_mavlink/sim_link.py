@@ -70,6 +70,7 @@ def run_link_flight(config: Any = None, link: LinkModelParams | None = None, dow
 
     config = config or runner.SimConfig(scenario="figure8", profile="paper")
     trajectory, law, profile, vehicle = runner.resolve(config)
+    config = runner.with_node_parameters(config, trajectory)
     if law != "cascaded":
         raise ValueError(f"law {law!r}: the MAVLink link carries thrust + body rates (cascaded law only)")
     rng = np.random.default_rng(config.seed)
@@ -87,7 +88,7 @@ def run_link_flight(config: Any = None, link: LinkModelParams | None = None, dow
     br = OffboardBridge(bp, mod)
     fc = FlightComputer(ep, mod, vehicle.body.mass_kg, vehicle.body.gravity_m_s2)
 
-    plant = Plant(vehicle, runner.plant_params_for(profile, trajectory, config.plant_overrides))
+    plant = Plant(vehicle, runner.plant_params_for(profile, config.plant_overrides))
     allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,
                                  profile.thrust_efficacy, profile.torque_efficacy)
     onboard = OnboardRateLoop(vehicle, allocator, config.rate_gains, law, None,

@@ -194,11 +194,17 @@ def geometry_from_yaml(path: str | Path, arm_length_m: float | None = None) -> R
     return geometry.scaled(arm_length_m)
 
 
-def resolve_geometry(name_or_path: str, arm_length_m: float) -> RotorGeometry:
-    """A built-in geometry by name, or a geometry YAML file by path, at ``arm_length_m``."""
+def resolve_geometry(name_or_path: str, arm_length_m: float, base_dir: Path | None = None) -> RotorGeometry:
+    """A built-in geometry by name, or a geometry YAML file by path, at ``arm_length_m``.
+
+    A relative path is read from ``base_dir`` when given (the vehicle file's directory: a vehicle
+    file and its geometry travel together), else from the working directory.
+    """
     if name_or_path in BUILTIN_GEOMETRIES:
         return BUILTIN_GEOMETRIES[name_or_path](arm_length_m)
-    path = Path(name_or_path)
+    path = Path(name_or_path).expanduser()
+    if base_dir is not None and not path.is_absolute():
+        path = Path(base_dir) / path
     if path.suffix in (".yaml", ".yml") or path.exists():
         return geometry_from_yaml(path, arm_length_m)
     raise ParameterError(

@@ -68,3 +68,32 @@ def _merge_into(target: dict, source: dict) -> None:
             _merge_into(target[key], value)
         else:
             target[key] = value
+
+
+def flatten(mapping: dict, prefix: str = "") -> dict[str, Any]:
+    """Nested ``ros__parameters`` -> the flat names rcl declares (``geometric.k_p``)."""
+    flat: dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def node_values(documents: list[tuple[str | Path, dict]], node: str) -> dict[str, Any]:
+    """The flat parameter values ``node`` gets from these params files, later files winning (rcl's
+    order for repeated ``--params-file``); files with no section for it add nothing."""
+    values: dict[str, Any] = {}
+    for path, document in documents:
+        if any(node_key_matches(key, node) for key in document):
+            values.update(flatten(node_section(document, node, path)))
+    return values
+
+
+def node_specific_values(document: dict, node: str, path: str | Path = "params file") -> dict[str, Any]:
+    """The flat values of the sections meant for ``node`` by name (``/**/plant``, ``/omni/plant``),
+    not those for every node (``/**``): what a vehicle file sets for one node only."""
+    own = {key: section for key, section in document.items() if str(key) != "/**" and node_key_matches(key, node)}
+    return flatten(node_section(own, node, path)) if own else {}

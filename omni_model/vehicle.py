@@ -247,8 +247,9 @@ class Vehicle:
 SECTIONS = {"body": BodyParams, "rotor": RotorParams, "motor": MotorParams}
 
 
-def vehicle_from_mapping(data: Mapping[str, Any], where: str = "") -> Vehicle:
-    """Build a :class:`Vehicle` from the ``vehicle:`` mapping of a params file."""
+def vehicle_from_mapping(data: Mapping[str, Any], where: str = "", base_dir: Path | None = None) -> Vehicle:
+    """Build a :class:`Vehicle` from the ``vehicle:`` mapping of a params file; a relative geometry
+    path is read from ``base_dir`` (the vehicle file's directory) when given."""
     if not isinstance(data, Mapping):
         raise ParameterError(f"{where}expected a 'vehicle' mapping")
     known = {"name", "geometry", *SECTIONS}
@@ -262,7 +263,7 @@ def vehicle_from_mapping(data: Mapping[str, Any], where: str = "") -> Vehicle:
         section: from_mapping(cls, data[section] or {}, f"{where}vehicle.{section}: ")
         for section, cls in SECTIONS.items()
     }
-    geometry = resolve_geometry(str(data["geometry"]), parts["rotor"].arm_length_m)
+    geometry = resolve_geometry(str(data["geometry"]), parts["rotor"].arm_length_m, base_dir)
     return Vehicle(str(data.get("name", geometry.name)), parts["body"], parts["rotor"], parts["motor"], geometry)
 
 
@@ -292,13 +293,17 @@ def load_vehicle(path: str | Path) -> Vehicle:
     if not isinstance(document, dict):
         raise ParameterError(f"vehicle file {path}: expected a mapping")
     section = document
-    if len(document) == 1 and "vehicle" not in document:
-        node_section = next(iter(document.values()))
-        if isinstance(node_section, dict) and "ros__parameters" in node_section:
-            section = node_section["ros__parameters"]
+    if "vehicle" not in document:
+        # A params file: the vehicle is in the ros__parameters of one section (``/**`` in the shipped
+        # files); other sections carry the vehicle's defaults for single nodes (``/**/plant``).
+        for node_section in document.values():
+            params = node_section.get("ros__parameters") if isinstance(node_section, dict) else None
+            if isinstance(params, dict) and "vehicle" in params:
+                section = params
+                break
     if "vehicle" not in section:
         raise ParameterError(f"vehicle file {path}: no 'vehicle' section")
-    return vehicle_from_mapping(section["vehicle"], f"{path}: ")
+    return vehicle_from_mapping(section["vehicle"], f"{path}: ", base_dir=path.parent)
 
 
 def replace_section(vehicle: Vehicle, section: str, **changes: Any) -> Vehicle:

@@ -51,7 +51,7 @@ from omni_model.vehicle import Vehicle
 from omni_position_ctrl.geometric import GeometricPositionController
 from omni_position_ctrl.position import PositionController, PositionGains
 from omni_position_ctrl.trajectory import Trajectory, make_scenario
-from omni_sim import _segment, metrics as metrics_mod
+from omni_sim import _segment, metrics as metrics_mod, node_params
 from omni_sim.plant import PAPER_THRUST_EFFICACY, PAPER_TORQUE_EFFICACY, Plant, PlantParams
 from omni_sim.sensors import BufferedNormals
 
@@ -125,6 +125,9 @@ class SimConfig:
     allocator_hysteresis_s: float = 0.75
     allocator_power_constraint: bool = True   # eq. 78
     plant_overrides: dict = field(default_factory=dict)
+    # {node: {flat ROS parameter name: value}} from params files and -p (omni sim --params/-p),
+    # mapped onto the fields above by omni_sim.node_params; they win over the fields.
+    node_parameters: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -239,29 +242,30 @@ def resolve(config: SimConfig) -> tuple[Trajectory, str, SimProfile, Vehicle]:
     return trajectory, law, PROFILES[profile_name], vehicle
 
 
-# Seed 003's law on the cubic octorotor: its §V gains (k_omega = 1 N m s) are far too stiff for
-# J = 0.0113 kg m^2 and 32 ms motors (4.5 m RMSE on figure8), and alpha is the motor time constant
-# (Table IV tau_mot).  These flew figure8 at 0.009 m / 0.0015 rad (profile paper), but eq. 21 asks
-# k_omega > c2 + 1/4 N m s, which no well-damped gain for this inertia meets: the run warns.
-OCTOROTOR_GEOMETRIC_GAINS = GeometricGains(k_p=8.0, k_v=4.0, k_R=0.5, k_omega=0.1, alpha_s=0.032, c2=0.02)
-
-
-def geometric_gains_for(config: SimConfig, trajectory: Trajectory) -> GeometricGains:
-    """The run's seed 003 gains: the config's, else seed 003 §V (lee vehicle) or the octorotor's."""
-    gains = config.geometric_gains
-    if gains is None:
-        lee = (config.vehicle_file or trajectory.vehicle_file) == "hexarotor_lee.yaml"
-        gains = GeometricGains() if lee else OCTOROTOR_GEOMETRIC_GAINS
+def geometric_gains_for(config: SimConfig) -> GeometricGains:
+    """The run's seed 003 gains: the config's (with the vehicle file's defaults, see
+    :func:`with_node_parameters`), else seed 003 §V."""
+    gains = config.geometric_gains if config.geometric_gains is not None else GeometricGains()
     return dataclasses.replace(gains, rotor_compensation=bool(config.rotor_compensation))
 
 
-def plant_params_for(profile: SimProfile, trajectory: Trajectory, overrides: dict) -> PlantParams:
+def plant_params_for(profile: SimProfile, overrides: dict) -> PlantParams:
     base: dict[str, Any] = {"thrust_efficacy": profile.thrust_efficacy, "torque_efficacy": profile.torque_efficacy}
-    if trajectory.vehicle_file == "hexarotor_lee.yaml":
-        # Seed 003 §V simulates its rotors with the DCMD model, alpha_m = 0.1 s.
-        base.update(rotor_model="dcmd", rotor_time_constant_s=0.1)
     base.update(overrides)
     return PlantParams(**base)
+
+
+def with_node_parameters(config: SimConfig, trajectory: Trajectory) -> SimConfig:
+    """``config`` with the vehicle file's node sections under it and ``config.node_parameters`` over
+    it (omni_sim.node_params): the same params files fly the graph and this runner."""
+    vehicle_path = params_file(config.vehicle_file or trajectory.vehicle_file)
+    defaults = node_params.runner_values(node_params.vehicle_defaults(vehicle_path), False,
+                                         f"vehicle file {vehicle_path}:")
+    config = node_params.with_values(config, defaults, as_defaults=True)
+    if config.node_parameters:
+        given = node_params.runner_values(config.node_parameters, False, "node parameters:")
+        config = node_params.with_values(config, given, as_defaults=False)
+    return config
 
 
 def _make_sensors(profile: SimProfile, rng: np.random.Generator, config: SimConfig):
@@ -289,8 +293,9 @@ def _make_observer(profile: SimProfile, vehicle: Vehicle):
 def run(config: SimConfig) -> SimResult:
     """Fly ``config.scenario`` and return metrics and the recorded signals."""
     trajectory, law, profile, vehicle = resolve(config)
+    config = with_node_parameters(config, trajectory)
     warnings: list[str] = []
-    geometric_gains = geometric_gains_for(config, trajectory)
+    geometric_gains = geometric_gains_for(config)
     if law == "geometric":
         for problem in check_gain_conditions(geometric_gains, vehicle.body.mass_kg, vehicle.inertia):
             warnings.append(f"gain condition not met: {problem}")
@@ -308,7 +313,7 @@ def run(config: SimConfig) -> SimResult:
     div_rec = base_hz // config.record_hz
     rate_dt = div_rate * base_dt
 
-    plant = Plant(vehicle, plant_params_for(profile, trajectory, config.plant_overrides))
+    plant = Plant(vehicle, plant_params_for(profile, config.plant_overrides))
     allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,
                                  profile.thrust_efficacy, profile.torque_efficacy,
                                  power_constraint=config.allocator_power_constraint)

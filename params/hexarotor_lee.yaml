@@ -27,3 +27,10 @@
         battery_voltage_V: 16.8          # V
         min_closed_loop_speed_rad_s: 0.0 # rad/s, seed 003's rotors reverse without an open-loop phase
         delay_s: 0.0                     # s
+# This vehicle's defaults for single nodes.  Loaded after control.yaml and sim.yaml (omni launch,
+# omni fly, omni sim), so they win over those generic values; a user's own files and -p win over them.
+/**/plant:
+  ros__parameters:
+    plant:
+      rotor_model: dcmd                  # -, seed 003 §V simulates its rotors with the DCMD model
+      rotor_time_constant_s: 0.1         # s, alpha_m of seed 003 §V

@@ -24,3 +24,28 @@
         battery_voltage_V: 16.8          # V, four-cell LiPo fully charged (§III-B); not in the tables
         min_closed_loop_speed_rad_s: 178.0   # rad/s, back-EMF detection limit (§III-B)
         delay_s: 4.7e-3                  # s, Fig. 10
+# This vehicle's defaults for single nodes.  Loaded after control.yaml and sim.yaml (omni launch,
+# omni fly, omni sim), so they win over those generic values; a user's own files and -p win over them.
+# Seed 003's law on this vehicle: its §V gains (k_omega = 1 N m s, control.yaml) are far too stiff
+# for J = 0.0113 kg m^2 and 32 ms motors (4.5 m RMSE on figure8), and alpha is the motor time
+# constant (Table IV tau_mot).  These fly figure8 at 0.009 m / 0.0015 rad (profile paper), but
+# eq. 21 asks k_omega > c2 + 1/4 N m s, which no well-damped gain for this inertia meets: the
+# nodes and omni sim warn at start.
+/**/position_controller:
+  ros__parameters:
+    geometric:
+      k_p: 8.0                           # N/m
+      k_v: 4.0                           # N s/m
+      k_R: 0.5                           # N m
+      k_omega: 0.1                       # N m s
+      alpha_s: 0.032                     # s, Table IV tau_mot
+      c2: 0.02                           # -, design constant of eq. 21
+/**/rate_loop:
+  ros__parameters:
+    geometric:                         # the same gains: both nodes run seed 003's law
+      k_p: 8.0                           # N/m
+      k_v: 4.0                           # N s/m
+      k_R: 0.5                           # N m
+      k_omega: 0.1                       # N m s
+      alpha_s: 0.032                     # s, Table IV tau_mot
+      c2: 0.02                           # -, design constant of eq. 21

@@ -10,6 +10,8 @@ delivered a message first.  Compared by value (CDR padding bytes are not initial
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from omni_bringup import bag, convert, topics
@@ -76,6 +78,23 @@ def test_rerun_reproduces_a_composed_lockstep_flight_exactly(tmp_path):
                                   "offboard": ["mocap_bridge", "trajectory", "position_controller",
                                                "attitude_controller"]}
     assert bag.bag_summary(tmp_path / "bag")["/omni/rotor/command"]["count"] >= 900
+    # The lockstep bag starts on the day it was recorded, not on 1 January 1970: its log time is
+    # simulation time plus the offset its metadata names.
+    import yaml
+
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    offset_ns = int(info["custom_data"]["sim_time_log_offset_ns"])
+    assert abs(offset_ns * 1e-9 - time.time()) < 600 and offset_ns % 1_000_000_000 == 0
+    assert info["starting_time"]["nanoseconds_since_epoch"] >= offset_ns
+    clocks = [(m.log_time_ns, m.data) for m in bag.iter_raw_publish_order(tmp_path / "bag", ["/clock"])]
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+
+    last_log, last_data = clocks[-1]
+    clock = deserialize_message(last_data, Clock).clock
+    # Logged on the recorder's sim clock when it arrived: within a few clock periods of its own value
+    # (the recorder's time source may take the same /clock message after or before the recording).
+    assert -50_000_000 <= (last_log - offset_ns) - (clock.sec * 1_000_000_000 + clock.nanosec) < 200_000_000
     for node in ("plant", "rate_loop", "position_controller"):
         result = rerun_node(tmp_path / "bag", node, None, None, [])
         for topic, c in result["outputs"].items():

@@ -176,3 +176,45 @@ def test_the_shipped_layout_reads_topics_and_fields_the_graph_publishes():
             msg = getattr(msg, attr)  # AttributeError: the type has no such field
             if index is not None:
                 msg = 0.0  # an array element: the field exists (its length is the vehicle's)
+
+
+@pytest.mark.graph
+def test_omni_fly_foxglove_serves_the_flight_and_stops_with_it():
+    """``omni fly hover --foxglove PORT``: a protocol client gets the flight's own odometry and scene
+    while it flies, and the server process ends with the flight."""
+    import socket
+
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+
+    with socket.socket() as probe:  # a port free now (the view binds it a moment later)
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    fly = subprocess.Popen([str(OMNI), "fly", "hover", "--duration", "6", "--json", "--foxglove", str(port)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wanted = ["/omni/state/odometry", live_view.SCENE_CHANNEL]
+        meta, received = asyncio.run(_retrying_client(port, wanted, count=5, timeout_s=90.0))
+        out, err = fly.communicate(timeout=300)
+    finally:
+        if fly.poll() is None:
+            interrupt_and_wait(fly)
+    assert fly.returncode == 0, err[-2000:]
+    summary = json.loads(out)
+    assert summary["foxglove_exit"] == 0 and summary["flight_ok"]
+    states = [deserialize_message(payload, Odometry) for _, payload in received["/omni/state/odometry"]]
+    assert len(states) >= 5 and all(abs(s.pose.pose.position.z - 1.0) < 0.1 for s in states)  # hover at 1 m
+    assert len(received[live_view.SCENE_CHANNEL]) >= 5
+    assert {"/tf", "/omni/rotor/command"} <= set(meta["channels"])
+
+
+async def _retrying_client(port: int, wanted: list[str], count: int, timeout_s: float):
+    """``_client`` once the server listens (it starts with the graph)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return await _client(port, wanted, count, max(1.0, deadline - time.monotonic()))
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.2)

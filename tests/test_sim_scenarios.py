@@ -171,3 +171,82 @@ def test_omni_sim_flies_a_vehicle_file_of_the_user(tmp_path, capsys):
     metrics = json.loads(capsys.readouterr().out)
     assert metrics["vehicle"] == "my_heavier_octorotor"
     assert metrics["rmse_position_m"] < 0.02 and not metrics["diverged"]
+
+
+def test_omni_sim_takes_the_graphs_params_files_and_overrides(tmp_path, capsys):
+    """`omni sim --params FILE -p NODE.PARAM=VALUE` flies what SimConfig with those core values flies
+    (the same source, reached two ways), later files and -p winning; a -p the runner has no use for
+    is refused by name (exit 2)."""
+    import yaml
+
+    from omni_bringup import cli
+    from omni_position_ctrl.position import PositionGains
+
+    direct = run(SimConfig(scenario="hover", duration_s=1.5, profile="ideal",
+                           position_gains=PositionGains(tau_pos_s=0.5, tau_pos_i_s=2.0))).metrics
+    slower = tmp_path / "slower.yaml"
+    slower.write_text(yaml.safe_dump({"/**/position_controller": {"ros__parameters": {"tau_pos_s": 0.7,
+                                                                                      "tau_pos_i_s": 2.0}}}))
+    faster = tmp_path / "faster.yaml"  # the later file wins for tau_pos_s; -p wins over both below
+    faster.write_text(yaml.safe_dump({"/**/position_controller": {"ros__parameters": {"tau_pos_s": 0.6}}}))
+    argv = ["sim", "hover", "--duration", "1.5", "--profile", "ideal", "--json"]
+    assert cli.main([*argv, "--params", str(slower), str(faster), "-p", "position_controller.tau_pos_s=0.5"]) == 0
+    via_files = json.loads(capsys.readouterr().out)
+    assert via_files["rmse_position_m"] == direct["rmse_position_m"] > 0
+    assert cli.main([*argv, "--params", str(slower), str(faster)]) == 0
+    assert json.loads(capsys.readouterr().out)["rmse_position_m"] != direct["rmse_position_m"]
+    # The graph's shipped files fly the runner's defaults exactly (they hold the same values).
+    shipped = [str(Path(__file__).resolve().parents[1] / "params" / n) for n in ("control.yaml", "sim.yaml")]
+    assert cli.main([*argv, "--params", *shipped]) == 0
+    assert json.loads(capsys.readouterr().out)["rmse_position_m"] == run(
+        SimConfig(scenario="hover", duration_s=1.5, profile="ideal")).metrics["rmse_position_m"]
+    assert cli.main([*argv, "-p", "rate_loop.input.max_future_s=1"]) == 2
+    assert "rate_loop.input.max_future_s" in capsys.readouterr().err
+    assert cli.main([*argv, "-p", "attitude_controller.tau_att_s=-1"]) == 2
+    assert "tau_att_s" in capsys.readouterr().err
+
+
+def test_per_vehicle_defaults_come_from_the_vehicle_file_not_its_name(tmp_path):
+    """Seed 003's DCMD rotors and the octorotor's geometric gains are node sections of the vehicle
+    files; a copy of the Lee hexarotor under another name keeps them, one without them has none."""
+    import yaml
+
+    from omni_sim.runner import resolve, with_node_parameters
+
+    lee = yaml.safe_load((Path(__file__).resolve().parents[1] / "params" / "hexarotor_lee.yaml").read_text())
+    renamed = tmp_path / "my_hexarotor.yaml"
+    renamed.write_text(yaml.safe_dump(lee))
+    config = SimConfig(scenario="lee-circle", vehicle_file=str(renamed), duration_s=0.5)
+    applied = with_node_parameters(config, resolve(config)[0])
+    assert applied.plant_overrides == {"rotor_model": "dcmd", "rotor_time_constant_s": 0.1}
+    bare = tmp_path / "bare.yaml"
+    bare.write_text(yaml.safe_dump({"/**": lee["/**"]}))
+    config = SimConfig(scenario="lee-circle", vehicle_file=str(bare), duration_s=0.5)
+    assert with_node_parameters(config, resolve(config)[0]).plant_overrides == {}
+    # An explicit value wins over the vehicle's default.
+    config = SimConfig(scenario="lee-circle", vehicle_file=str(renamed), plant_overrides={"rotor_model": "td"})
+    assert with_node_parameters(config, resolve(config)[0]).plant_overrides["rotor_model"] == "td"
+    # The octorotor's geometric gains (params/vehicle.yaml), not seed 003 §V's.
+    config = SimConfig(scenario="figure8", law="geometric")
+    gains = with_node_parameters(config, resolve(config)[0]).geometric_gains
+    assert (gains.k_p, gains.k_v, gains.k_R, gains.k_omega, gains.alpha_s, gains.c2) == (8.0, 4.0, 0.5, 0.1, 0.032, 0.02)
+
+
+def test_a_relative_geometry_path_is_read_from_the_vehicle_files_directory(tmp_path, monkeypatch):
+    import yaml
+
+    from omni_model import load_vehicle
+    from omni_model.geometry import cubic_octorotor
+
+    cube = cubic_octorotor(1.0)
+    (tmp_path / "vehicles").mkdir()
+    (tmp_path / "vehicles" / "my_cube.yaml").write_text(yaml.safe_dump({"name": "my_cube", "rotors": [
+        {"position_m": [float(x) for x in p], "normal": [float(x) for x in n], "handedness": int(h)}
+        for p, n, h in zip(cube.positions_m, cube.normals, cube.handedness)]}))
+    document = yaml.safe_load((Path(__file__).resolve().parents[1] / "params" / "vehicle.yaml").read_text())
+    document["/**"]["ros__parameters"]["vehicle"]["geometry"] = "my_cube.yaml"
+    (tmp_path / "vehicles" / "octo.yaml").write_text(yaml.safe_dump(document))
+    monkeypatch.chdir(tmp_path)  # not the vehicle file's directory
+    vehicle = load_vehicle("vehicles/octo.yaml")
+    assert vehicle.geometry.name == "my_cube"
+    assert np.allclose(vehicle.geometry.positions_m, cube.scaled(0.184).positions_m)
