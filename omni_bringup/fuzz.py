@@ -52,6 +52,8 @@ INPUT_TOPICS = ("mocap/pose", "imu", "rotor/state", "state/odometry", "reference
 # rclpy's own parameters: only values of the wrong type are sent (a valid use_sim_time = false would
 # take a node off the simulation clock: a change of mode, not a bad value).
 BUILTIN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+# Longest wait (wall s) for the loop to leave a safe hold before a SIGSTOP phase starts.
+SETTLE_BEFORE_STOP_S = 10.0
 SAFE_HOLD_LINE = re.compile(r"SAFE HOLD at t = ([-0-9.eE+]+) s")
 SERVICE_TIMEOUT_S = 3.0
 
@@ -716,6 +718,10 @@ class Fuzzer:
                 if node not in self.alive():
                     continue
                 process = self.graph.processes[node].process
+                # A stop is timed from a flying loop: one still holding (the previous stop, or DEGRADED on a
+                # loaded machine) would print no new SAFE HOLD line, and the next hold -- another phase's --
+                # would be taken for this one's (3.6 s after a 0.5 s stop, seen at load 6).
+                self._wait_flying(SETTLE_BEFORE_STOP_S)
                 self.fuzz.take_window()
                 holds_before = len(self._hold_lines)
                 t_stop = self.fuzz.onboard_time_s
@@ -732,8 +738,11 @@ class Fuzzer:
                 holds = self._hold_lines[holds_before:]
                 if node in ("position_controller", "attitude_controller", "mocap_bridge"):
                     latency = None
-                    if holds and t_stop is not None:
-                        latency = round(holds[0] - t_stop, 4)
+                    # Only a hold that began while the node was stopped (or just after: the watchdog's
+                    # timeout may exceed a short stop) is this stop's.
+                    own = [h for h in holds if t_stop is not None and 0.0 <= h - t_stop <= pause + 1.0]
+                    if own and not held_before:
+                        latency = round(own[0] - t_stop, 4)
                     entry["safe_hold_latency_s"] = latency
                     self.report.safe_hold_latency_s.setdefault(f"{node} {pause:g} s", []).append(latency)
                 crashed = self.collect_exits()
@@ -741,6 +750,13 @@ class Fuzzer:
                     entry["crashed"] = crashed
                 self.report.fault_phases.append(entry)
                 self.report.max_position_error_m = max(self.report.max_position_error_m, entry["max_position_error_m"])
+
+    def _wait_flying(self, timeout_s: float) -> bool:
+        """Wait (wall time) until the rate loop reports no safe hold; False if it still holds."""
+        deadline = time.monotonic() + timeout_s
+        while self.fuzz.safe_hold and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return not self.fuzz.safe_hold
 
     def kill(self, node: str) -> None:
         process = self.graph.processes[node].process
