@@ -128,6 +128,8 @@ class RateLoopNode(Node):
         self._steady_watchdog = InputWatchdog({"imu": loop_params.command_timeout_s,
                                                "rotor/state": loop_params.command_timeout_s})
         self._gyro = GyroHold(self.guard.gyro_hold_ticks)
+        # Eq. 79 at f_max: the scale of the rotor/state plausibility bound.
+        self._speed_at_f_max = float(self.vehicle.thrust_to_speed(np.array([self.vehicle.rotor.f_max_N]))[0])
         self.rejections = RejectionCounter()
         # Geometric law: the attitude setpoint of each command (reference + the offboard attitude).
         self._odometry_q: dict[int, np.ndarray] = {}
@@ -289,6 +291,13 @@ class RateLoopNode(Node):
         if decoded is None:
             self._reject("rotor/state", "non-finite or malformed speeds")
         value = None if decoded is None else decoded[1]
+        if value is not None:
+            limit = self.guard.max_rotor_speed_ratio * self._speed_at_f_max
+            fastest = float(np.max(np.abs(value)))
+            if fastest > limit:
+                self._reject("rotor/state", f"speed {fastest:.4g} rad/s beyond +-{limit:.4g} rad/s "
+                                            "(input.max_rotor_speed_ratio x the speed at f_max)")
+                value = None
         if not self.lockstep:
             if value is not None and self._in_order("rotor/state", stamp, value):
                 self._latest_rotor = value

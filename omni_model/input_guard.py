@@ -69,6 +69,10 @@ class InputGuardParams:
         "a dropped or non-finite gyro sample is replaced by the last good one for at most this many ticks in a "
         "row; beyond, the rate loop holds safe (zero body-rate command, zero torque feedback)", "", 0, 10000,
         default=5)
+    max_rotor_speed_ratio: float = spec(
+        "a rotor/state speed beyond this multiple of the speed at f_max (eq. 79) is rejected as implausible: no "
+        "motor spins its propeller that fast (the cube's battery limit is 1.16 x), an ESC reading beyond it is "
+        "garbage (1e30 rad/s drove the gyroscopic term of eq. 68)", "", 1.0, 1000.0, default=2.0)
     check_frames: bool = spec("reject messages whose frame_id differs from the frame omni_bringup.topics gives "
                               "their topic", "", default=True)
 

@@ -94,3 +94,25 @@ def test_wrong_frame_and_future_stamps_are_dropped_with_their_reason(node):
     imu.header.frame_id = "imu_link"
     node._on_imu(imu)
     assert node.rejected == 2 and "imu: frame_id 'imu_link'" in node.rejections.summary()
+
+
+def test_an_implausible_rotor_speed_is_rejected_and_never_reaches_the_loop(node):
+    """1e30 rad/s on rotor/state (finite, so past the non-finite check) drove eq. 68's gyroscopic term
+    (31 cm in the fuzzer's hover); beyond input.max_rotor_speed_ratio x the speed at f_max it is
+    refused by name and the tick runs on no measured speeds rather than on it."""
+    n = node.vehicle.rotor_count
+    _command(node, 0, [0.0, 0.0, node.vehicle.hover_thrust_N])
+    _sensors(node, 0.0)
+    at_f_max = float(node.vehicle.thrust_to_speed(np.array([node.vehicle.rotor.f_max_N]))[0])
+    node._on_imu(convert.imu_msg(RATE_PERIOD_S, [0.0, 0.0, 0.0]))
+    node._on_rotor_state(convert.rotor_state_msg(RATE_PERIOD_S, [600.0] * (n - 1) + [1e30], [1.7] * n,
+                                                 [False] * n))
+    (reason,) = node.rejections.by_reason
+    assert reason.startswith("rotor/state: speed 1e+30 rad/s beyond") and f"{2 * at_f_max:.4g}" in reason
+    # A fast but possible speed (the battery limit, 1.16 x the speed at f_max) is taken.
+    node._on_imu(convert.imu_msg(2 * RATE_PERIOD_S, [0.0, 0.0, 0.0]))
+    node._on_rotor_state(convert.rotor_state_msg(2 * RATE_PERIOD_S, [1.16 * at_f_max] * n, [1.7] * n, [False] * n))
+    assert node.rejected == 1
+    result = node.onboard.last_result
+    assert result is not None and np.all(np.isfinite(result.rotor_speed))
+    assert np.max(np.abs(result.rotor_speed)) <= 1.2 * at_f_max
