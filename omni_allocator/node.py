@@ -50,6 +50,7 @@ from omni_allocator.allocation import AllocatorParams, ControlAllocator
 from omni_allocator.geometric import GeometricGains, check_gain_conditions
 from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, RateLoopParams, rate_loop_conditions
 from omni_bringup import convert, topics
+from omni_bringup.input_diagnostics import InputDiagnostics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
 from omni_model.input_guard import CommandPairer, GyroHold, InputGuardParams, InputWatchdog, RejectionCounter, StampGate
@@ -131,6 +132,7 @@ class RateLoopNode(Node):
         # Eq. 79 at f_max: the scale of the rotor/state plausibility bound.
         self._speed_at_f_max = float(self.vehicle.thrust_to_speed(np.array([self.vehicle.rotor.f_max_N]))[0])
         self.rejections = RejectionCounter()
+        self.input_diagnostics = InputDiagnostics(self, self.rejections)
         # Geometric law: the attitude setpoint of each command (reference + the offboard attitude).
         self._odometry_q: dict[int, np.ndarray] = {}
         self._references = None

@@ -30,7 +30,8 @@ WALL_CLOCK_FIELDS = ("compute_time_s",)
 # Not compared by --rerun: ROS's own topics, and tf2's, which several nodes share (the estimate from
 # mocap_bridge, the ground truth and rotor frames from the plant) -- each is a copy of a state topic
 # that is compared.
-IGNORED_TOPICS = ("/rosout", "/parameter_events", *topics.TF_TOPICS)
+# /diagnostics: the nodes' 1 Hz health reports, on steady time (not data a rerun reproduces).
+IGNORED_TOPICS = ("/rosout", "/parameter_events", topics.DIAGNOSTICS_TOPIC, *topics.TF_TOPICS)
 # History of each republishing writer (the recorder's readers keep 1000 too).
 REPUBLISH_DEPTH = 1000
 # Longest wait for the subscribers' acknowledgements of the last samples before exiting.

@@ -27,6 +27,7 @@ import numpy as np
 from rclpy.node import Node
 
 from omni_bringup import convert, topics
+from omni_bringup.input_diagnostics import InputDiagnostics
 from omni_bringup.ros_params import NodeParameters
 from omni_model.input_guard import InputGuardParams, PlausibilityGate, RejectionCounter, StampGate
 from omni_model.rotation import quat_integrate
@@ -133,6 +134,7 @@ class OffboardCommandNode(Node):
         self._on_guard(self.guard)
         self.rejections = RejectionCounter()
         self.rejected = 0
+        self.input_diagnostics = InputDiagnostics(self, self.rejections)
         self.ticks = 0
         lock = self.lockstep
         self.publisher = self.create_publisher(

@@ -37,6 +37,7 @@ import numpy as np
 from rclpy.node import Node
 
 from omni_bringup import convert, tf, topics
+from omni_bringup.input_diagnostics import InputDiagnostics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
 from omni_mocap_bridge.observer import LuenbergerObserver, ObserverParams
@@ -128,6 +129,7 @@ class MocapBridgeNode(Node):
         self._on_guard(self.guard)
         self.rejections = RejectionCounter()
         self.rejected = 0
+        self.input_diagnostics = InputDiagnostics(self, self.rejections)
         self.ticks = 0
 
         lock = self.lockstep

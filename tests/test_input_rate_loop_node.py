@@ -116,3 +116,19 @@ def test_an_implausible_rotor_speed_is_rejected_and_never_reaches_the_loop(node)
     result = node.onboard.last_result
     assert result is not None and np.all(np.isfinite(result.rotor_speed))
     assert np.max(np.abs(result.rotor_speed)) <= 1.2 * at_f_max
+
+
+def test_rejected_inputs_are_reported_on_diagnostics_by_reason(node):
+    """The counts a node logs (throttled) are also its /diagnostics status: OK with none, WARN after,
+    one key per stream and reason."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    status = node.input_diagnostics.status()
+    assert status.level == DiagnosticStatus.OK and status.name.endswith("rate_loop: inputs")
+    _command(node, 0, [0.0, 0.0, node.vehicle.hover_thrust_N])
+    node._on_command(convert.vector3_msg(PERIOD_S + HORIZON_S, [0.0, 0.0, 30.0], frame="world"), "thrust")
+    node._on_command(convert.vector3_msg(2 * PERIOD_S + HORIZON_S, [0.0, 0.0, 30.0], frame="world"), "thrust")
+    status = node.input_diagnostics.status()
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.level == DiagnosticStatus.WARN and status.message == "2 inputs rejected"
+    assert values == {"rejected_total": "2", "cmd/thrust: frame_id 'world', expected 'base_link'": "2"}

@@ -1,0 +1,56 @@
+"""Each node's dropped inputs on ``/diagnostics`` (diagnostic_msgs, the ROS convention), at 1 Hz.
+
+Every node that guards its inputs (omni_model.input_guard: stamps, frames, plausibility) counts what
+it drops by stream and reason in a :class:`~omni_model.input_guard.RejectionCounter` and logs it,
+throttled.  A log line is easily missed; this publishes the counts where ``rqt_runtime_monitor``,
+Foxglove's diagnostics panel and ``ros2 topic echo /diagnostics`` look: one DiagnosticStatus named
+``<node>: inputs``, OK while nothing was dropped, WARN after (the node flies on: a dropped input is
+a refused input), with one key per ``stream: reason`` and its count.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from omni_bringup import topics
+from omni_model.input_guard import RejectionCounter
+
+PERIOD_S = 1.0
+
+
+class InputDiagnostics:
+    """Publish ``rejections`` of ``node`` on /diagnostics every second of steady time."""
+
+    def __init__(self, node: Any, rejections: RejectionCounter) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.clock import Clock, ClockType
+
+        self.node = node
+        self.rejections = rejections
+        self.publisher = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS_TOPIC, 10)
+        # Steady time: a lockstep node's clock is simulation time, which stands still between runs.
+        self.timer = node.create_timer(PERIOD_S, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def status(self) -> Any:
+        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+        s = DiagnosticStatus()
+        s.name = f"{self.node.get_fully_qualified_name()}: inputs"
+        s.hardware_id = self.node.get_namespace()
+        total = self.rejections.total
+        s.level = DiagnosticStatus.WARN if total else DiagnosticStatus.OK
+        s.message = f"{total} inputs rejected" if total else "no input rejected"
+        s.values = [KeyValue(key="rejected_total", value=str(total))] + [
+            KeyValue(key=key, value=str(n)) for key, n in sorted(self.rejections.by_reason.items())]
+        return s
+
+    def publish(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        array = DiagnosticArray()
+        array.header.stamp = self.node.get_clock().now().to_msg()
+        array.status = [self.status()]
+        try:
+            self.publisher.publish(array)
+        except Exception:  # noqa: BLE001 -- a publish while the context shuts down
+            pass
