@@ -16,8 +16,9 @@ a user's tool or a broken component would attack it:
   on that topic, changed in one way.  Missing messages cannot be injected from outside (another
   process's samples cannot be withheld); the SIGSTOP faults are those.
 * ``faults`` (realtime graph): SIGSTOP of each node for 0.5 s and 2 s (the latency of the rate
-  loop's safe hold after an offboard controller stops is measured from the loop's own "SAFE HOLD at
-  t" line against the simulation time of the SIGSTOP), then SIGKILL of each node, each in a fresh
+  loop's safe hold after an offboard controller stops is measured on the wall clock, from the
+  SIGSTOP to the reading of the loop's own "SAFE HOLD at t" line; in realtime simulated time is
+  wall time), then SIGKILL of each node, each in a fresh
   graph, checking that the supervisor names the killed node and that nothing else dies.
 
 Throughout: ``node_crashes`` (a node that ended without being killed, with the first lines of what
@@ -456,6 +457,7 @@ class Fuzzer:
         self.domain_id = domain_id
         self.graph = None
         self.fuzz: FuzzNode | None = None
+        # Wall (monotonic) time each "SAFE HOLD at t" line of the rate loop was read.
         self._hold_lines: list[float] = []
         self._killed: set[str] = set()
         self._counted_exits = 0
@@ -476,7 +478,7 @@ class Fuzzer:
             if node == "rate_loop":
                 match = SAFE_HOLD_LINE.search(line)
                 if match:
-                    self._hold_lines.append(float(match.group(1)))
+                    self._hold_lines.append(time.monotonic())
 
         self.graph = Graph(time_mode=time_mode, scenario="hover", domain_id=domain, output=None, on_line=on_line,
                            overrides={"plant": {"wait_for_nodes": FUZZ_NODE}})
@@ -724,8 +726,12 @@ class Fuzzer:
                 self._wait_flying(SETTLE_BEFORE_STOP_S)
                 self.fuzz.take_window()
                 holds_before = len(self._hold_lines)
-                t_stop = self.fuzz.onboard_time_s
                 held_before = self.fuzz.safe_hold
+                # Timed on the wall clock, from the signal to the moment the loop's line is read (its
+                # output pipe is unbuffered; in realtime simulated time is wall time).  Not from the stamps
+                # this process receives: its 500 Hz subscriptions fall behind on a loaded machine, and the
+                # onboard time it saw at the stop was 0.3-1.6 s old after a few phases.
+                t_stop = time.monotonic()
                 os.kill(process.pid, signal.SIGSTOP)
                 time.sleep(pause)
                 os.kill(process.pid, signal.SIGCONT)
@@ -736,11 +742,12 @@ class Fuzzer:
                 if held_before:
                     entry["safe_hold_reason_before"] = self.fuzz.safe_hold_reason
                 holds = self._hold_lines[holds_before:]
+                entry["safe_holds_after_stop_s"] = [round(h - t_stop, 3) for h in holds[:3]]
                 if node in ("position_controller", "attitude_controller", "mocap_bridge"):
                     latency = None
                     # Only a hold that began while the node was stopped (or just after: the watchdog's
                     # timeout may exceed a short stop) is this stop's.
-                    own = [h for h in holds if t_stop is not None and 0.0 <= h - t_stop <= pause + 1.0]
+                    own = [h for h in holds if 0.0 <= h - t_stop <= pause + 1.0]
                     if own and not held_before:
                         latency = round(own[0] - t_stop, 4)
                     entry["safe_hold_latency_s"] = latency

@@ -19,8 +19,9 @@ from omni_bringup import fuzz  # noqa: E402
 COMMAND_TIMEOUT_S = 0.25     # rate_loop command_timeout_s (params/control.yaml)
 COMMAND_DELAY_S = 0.039      # rate_loop command_delay_s (params/sim.yaml): a command acts 39 ms after it is sent
 OFFBOARD_PERIOD_S = 0.02     # the 50 Hz offboard loop
-# The fuzzer takes the onboard time of the SIGSTOP from the last rotor/command it received (500 Hz): its
-# view may be a few samples old on a loaded machine, which makes the latency look longer by as much.
+# The fuzzer times the hold on the wall clock, from its SIGSTOP to reading the loop's "SAFE HOLD" line
+# (the loop ticks every 2 ms; its line crosses a pipe and the graph's reader thread): a few ms either way,
+# more on a loaded machine.
 ONBOARD_TIME_VIEW_S = 0.05
 
 # Input phases whose handling main already gets right (the values never reach a rotor), one per kind of
