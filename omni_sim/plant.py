@@ -86,6 +86,12 @@ numba is available, and otherwise -- with a one-line warning -- the pure-Python 
 (tests/test_kernels.py).  A state the kernel returns keeps its fields as views of one flat
 buffer, so it goes back into the next step without packing.
 
+Rotor faults (``Plant(vehicle, params, faults)``, omni_model.faults): from its start time a rotor stops
+(its motor gets 0 V), sticks at a thrust (the ESC holds the speed of that thrust), loses a fraction of
+its thrust and drag (its column of eq. 15 scaled) or cannot reverse (a command of the other sign runs it
+at min_closed_loop_speed in its own direction).  The state's rotor speeds are what ESC telemetry would
+report: a stopped rotor spins down against its command, a damaged propeller shows nothing.
+
 Rotor power (App. B): ``rotor_power_W`` is the mechanical power ``c_t |W|^3``,
 which dominates the consumption (Fig. 18); ``PlantState.energy_J`` accumulates
 it over the run.
@@ -103,6 +109,7 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
+from omni_model.faults import RotorFault
 from omni_model.params import ParameterError, from_mapping, spec, validate
 from omni_model.state import RigidBodyState
 from omni_model.vehicle import Vehicle
@@ -237,12 +244,18 @@ class PlantState(RigidBodyState):
 class Plant:
     """The simulated vehicle (module docstring); ``step`` is pure."""
 
-    def __init__(self, vehicle: Vehicle, params: PlantParams | None = None) -> None:
+    def __init__(self, vehicle: Vehicle, params: PlantParams | None = None,
+                 faults: Sequence[RotorFault] = ()) -> None:
         self.vehicle = vehicle
         self.params = params if params is not None else PlantParams()
         p = self.params
         n = vehicle.rotor_count
         self.rotor_count = n
+        for fault in faults:
+            if not isinstance(fault, RotorFault):
+                raise ValueError(f"faults must be RotorFault records, got {fault!r}")
+            fault.check_rotor_count(n)
+        self.faults: tuple[RotorFault, ...] = tuple(faults)
         self._model = p.rotor_model
         self._h_max = p.integration_step_s
         self._mass = vehicle.body.mass_kg
@@ -396,8 +409,15 @@ class Plant:
         return self._cf * w * np.abs(w)
 
     def wrench(self, state: PlantState) -> np.ndarray:
-        """(6,) body wrench (f; t) the rotors actually produce: efficacy-scaled B f (eq. 15), no disturbance."""
-        return self._b_eff @ self.rotor_thrust(state)
+        """(6,) body wrench (f; t) the rotors actually produce: efficacy-scaled B f (eq. 15), no disturbance;
+        a propeller efficiency fault active at ``state.time_s`` scales its rotor's column."""
+        b = self._b_eff
+        damaged = [f for f in self.active_faults(float(getattr(state, "time_s", 0.0))) if f.kind == "efficiency"]
+        if damaged:
+            b = b.copy()
+            for fault in damaged:
+                b[:, fault.index] *= fault.value
+        return b @ self.rotor_thrust(state)
 
     def rotor_power_W(self, state: PlantState) -> np.ndarray:
         """App. B, eq. 94: mechanical rotor power c_t |W|^3 per rotor, W."""
@@ -427,6 +447,11 @@ class Plant:
         if kernel is None:
             return self._step_reference(state, rotor_speed_cmd, dt, disturbance)
         cmd = rotor_speed_cmd
+        kcols = self._kcols
+        if self.faults:
+            cmd, columns = self._apply_faults(state, rotor_speed_cmd)
+            if columns is not self._columns:
+                kcols = np.ascontiguousarray(np.array(columns, dtype=float).reshape(self.rotor_count, 6))
         if type(cmd) is not np.ndarray or cmd.dtype != np.float64 or not cmd.flags.c_contiguous:
             cmd = np.ascontiguousarray(cmd, dtype=np.float64)
         n = self.rotor_count
@@ -448,7 +473,7 @@ class Plant:
         y, open_loop = buffers
         y_out = np.empty(self._ksize)
         open_out = np.empty(n, dtype=np.bool_)
-        status = kernel(y, open_loop, cmd, constants, self._kcols, self._kspin, self._kmodel,
+        status = kernel(y, open_loop, cmd, constants, kcols, self._kspin, self._kmodel,
                         self._history_rows, float(dt), float(state.energy_J), y_out, open_out)
         if status != _kernels.OK:
             raise ValueError(f"rotor_speed_cmd = {cmd.tolist()!r} is not finite; allowed range (-inf, inf) rad/s")
@@ -464,6 +489,10 @@ class Plant:
             raise ValueError(f"rotor_speed_cmd has {len(cmd)} entries; allowed: {self.rotor_count}")
         if not all(math.isfinite(c) for c in cmd):
             raise ValueError(f"rotor_speed_cmd = {cmd!r} is not finite; allowed range (-inf, inf) rad/s")
+        columns = self._columns
+        if self.faults:
+            faulted, columns = self._apply_faults(state, cmd)
+            cmd = [float(c) for c in faulted]
         if not isinstance(state, PlantState) or state.rotor_speed_rad_s.size != self.rotor_count \
                 or len(state.motor_voltage_history_V) != self._history_rows:
             state = self._complete(state)
@@ -492,7 +521,6 @@ class Plant:
         energy = state.energy_J
         ct = self._ct
         cf = self._cf
-        columns = self._columns
         spin = self._spin
         inv_m = self._inv_mass
         jx, jy, jz = self._j
@@ -595,6 +623,45 @@ class Plant:
             np.array(speeds), np.array(integral), np.array(direction), np.array(open_loop, dtype=bool),
             np.array(history, dtype=float), state.time_s + dt, energy,
         )
+
+    # ------------------------------------------------------------------ faults
+    def active_faults(self, time_s: float) -> list[RotorFault]:
+        """The faults that have started at ``time_s`` (a step that starts at or after start_s has it)."""
+        return [f for f in self.faults if time_s >= f.start_s - 1e-9]
+
+    def _apply_faults(self, state: RigidBodyState, rotor_speed_cmd: Sequence[float]):
+        """(the speed commands the motors see, the wrench columns) for the faults active over this step.
+
+        The faults act where the hardware fails (omni_model.faults): stop and stuck replace the command the
+        motor controller receives (0: motor off; the speed of the stuck thrust), no-reverse replaces a command
+        of the other sign by the minimum closed-loop speed in the rotor's direction, efficiency scales the
+        rotor's column of the wrench map eq. 15 (thrust and drag torque of a damaged propeller).
+        """
+        time_s = float(getattr(state, "time_s", 0.0))
+        active = self.active_faults(time_s)
+        cmd = np.array(rotor_speed_cmd, dtype=np.float64)
+        columns = self._columns
+        if not active or cmd.shape != (self.rotor_count,) or not np.all(np.isfinite(cmd)):
+            return cmd, columns   # a malformed command is refused by the step, not repaired by a fault
+        speeds = getattr(state, "rotor_speed_rad_s", None)
+        for fault in active:
+            i = fault.index
+            if fault.kind == "stop":
+                cmd[i] = 0.0
+            elif fault.kind == "stuck":
+                cmd[i] = math.copysign(math.sqrt(abs(fault.value) / self._cf), fault.value)
+            elif fault.kind == "no-reverse":
+                w = float(speeds[i]) if speeds is not None and len(speeds) == self.rotor_count else 0.0
+                if w == 0.0 and getattr(state, "rotor_direction", np.zeros(0)).size == self.rotor_count:
+                    w = float(state.rotor_direction[i])
+                direction = 1.0 if w >= 0.0 else -1.0
+                if cmd[i] * direction < 0.0:
+                    cmd[i] = direction * max(self._w_lim, 1.0)
+            else:   # efficiency
+                if columns is self._columns:
+                    columns = list(columns)
+                columns[i] = tuple(fault.value * x for x in columns[i])
+        return cmd, columns
 
     # ------------------------------------------------------------------ rotors
     def _first_order_substep(self, cmd: list[float], speeds: list[float], h: float) -> list[float]:
