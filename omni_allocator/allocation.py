@@ -300,7 +300,7 @@ class ControlAllocator:
 
     # -- the allocation -----------------------------------------------------
     def allocate(self, wrench_cmd: Any, rotor_thrust: Any, t: float, open_loop: Any = None,
-                 tracking_weight: Any = None) -> AllocationResult:
+                 tracking_weight: Any = None, dropped_thrust: Any = None) -> AllocationResult:
         """Allocate ``wrench_cmd`` (6,) body [f N; t N m] given the current ``rotor_thrust`` (N,) N at time ``t`` s.
 
         ``open_loop``: optional (N,) bools, the rotors the ESC is commutating open loop now (§III-B: below
@@ -317,6 +317,10 @@ class ControlAllocator:
         command near what it produces and the group's other rotors carry the rest of the wrench (the
         null space, eq. 72, moves thrust within a group without changing the wrench): §VII's
         "allocate only to the controllable rotors" inside eq. 71.
+
+        ``dropped_thrust``: optional (N,) array, NaN for a healthy rotor and, for a rotor that has failed, the
+        thrust it is counted at (N, modelled, e.g. its measured thrust): the allocation then uses the
+        remaining rotors only (:meth:`_allocate_dropped`).  None, or all NaN, is the nominal allocation.
         """
         # Fast path for float64 arrays of the right shape; anything else goes through the full check.
         w = wrench_cmd
@@ -325,6 +329,10 @@ class ControlAllocator:
         f_arr = rotor_thrust
         if type(f_arr) is not np.ndarray or f_arr.dtype is not _FLOAT64 or f_arr.shape != self._shape:
             f_arr = self._array(f_arr, self._n, "rotor_thrust")
+        if dropped_thrust is not None:
+            dropped = self._array(dropped_thrust, self._n, "dropped_thrust")
+            if not np.all(np.isnan(dropped)):
+                return self._allocate_dropped(w, f_arr, t, dropped, tracking_weight)
         if self._kernel is not None and self._signs_known and type(t) is float and t - t == 0.0 \
                 and t >= self._last_t:
             # Compiled path: it checks that B^+ v and the thrusts are finite itself; on anything unusual
@@ -973,6 +981,148 @@ class ControlAllocator:
         thrust = [_clip_magnitude(x, f_min, f_max, self._last_sign[i]) for i, x in enumerate(f.tolist())]
         locked = [lock is not None for lock in active]
         return thrust, z.tolist(), saturated, scale, locked, tau_used
+
+    # -- failed rotors: the allocation of the remaining ones ----------------------
+    def _allocate_dropped(self, w: np.ndarray, f_arr: np.ndarray, t: float, dropped: np.ndarray,
+                          tracking_weight: Any = None) -> AllocationResult:
+        """Eq. 72-78 over the rotors left when some have failed (``dropped``: their counted thrust p_k, N).
+
+        With the cube's null vectors eq. 17-18 (one per rotor group), the thrusts that produce v with rotor k
+        at p_k are ``f = B^+ v + sum_g phi_g eta_g`` with ``a_k + phi_g(k) = p_k``: the failed rotor's group
+        loses its bias (phi = p_k - a_k, the remaining 7-rotor map has the 1-D null space of the other
+        group), the other groups keep theirs and choose it power-optimally with the hysteresis, exactly as
+        :meth:`_allocate_groups` does (eq. 76-78, tau_hyst shrunk only when nothing else is feasible).
+
+        Saturation (§V-G, along the command's direction): the largest s <= 1 for which the pinned group's
+        thrusts ``p_k + s (a_i - a_k)`` stay within f_max and every free group has a feasible bias.  A pinned
+        rotor that the command takes inside its f_min hole is clipped to f_min in its last direction (a wrench
+        error of at most f_min per rotor, reported as saturated): its group has no bias to avoid the hole.
+        Two failed rotors in one group (the map loses rank): the group's bias is the least-squares fit
+        of their pinned values, and the wrench error is reported through ``wrench`` and ``saturated``.
+
+        A failed rotor's ``rotor_thrust`` entry is the thrust it is counted at, its ``rotor_speed`` command
+        0 (motor off: a rotor that does not follow its commands is not driven).  One Python function for
+        the compiled and the reference allocator alike (the kernel covers the nominal allocation).
+        """
+        if self._groups is None:
+            raise ValueError("dropped_thrust needs a geometry with rotor groups (null vectors eq. 17-18)")
+        f_min, f_max = self._f_min, self._f_max
+        t = float(t)
+        if not t - t == 0.0 or t < self._last_t:
+            raise ValueError(f"t = {t} s; allowed: a finite time >= {self._last_t} s")
+        f_rot = f_arr.tolist()
+        self._check_finite(f_rot, "rotor_thrust", self._n)
+        a = (self._pinv_eff @ w).tolist()
+        self._check_finite(a, "wrench_cmd", 6)
+        if not self._signs_known:
+            self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
+            self._signs_known = True
+        failed = [not math.isnan(x) for x in dropped.tolist()]
+        pinned_value = [min(max(x, -f_max), f_max) if ok else 0.0 for x, ok in zip(dropped.tolist(), failed)]
+        weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
+        # The scale: f_max of the pinned groups' remaining rotors, and a feasible bias in every free group.
+        scale = 1.0
+        pins: list[tuple[list[int], list[int]]] = []   # per group: (failed members, healthy members)
+        for group in self._groups:
+            lost = [i for i in group if failed[i]]
+            pins.append((lost, [i for i in group if not failed[i]]))
+            if not lost:
+                continue
+            p = sum(pinned_value[k] for k in lost) / len(lost)
+            a_k = sum(a[k] for k in lost) / len(lost)
+            for i in pins[-1][1]:
+                d = a[i] - a_k
+                if d > 0.0 and p + d > f_max:
+                    scale = min(scale, (f_max - p) / d)
+                elif d < 0.0 and p + d < -f_max:
+                    scale = min(scale, (f_max + p) / -d)
+        free_a = [[a[i] for i in group] for group, (lost, _) in zip(self._groups, pins) if not lost]
+        if any(not _phi_nonempty([scale * x for x in values], f_min, f_max) for values in free_a):
+            scale = min(scale, self._saturation_scale([[scale * x for x in values] for values in free_a]) * scale)
+        saturated = scale < 1.0
+        a = [scale * x for x in a]
+        group_locks = self._group_locks(t)
+        thrust = [0.0] * self._n
+        speed_mask = [1.0] * self._n
+        bias: list[float] = []
+        locked_out = [False] * self._n
+        tau_used = self._tau
+        last_sign = self._last_sign
+        for k, (group, (lost, healthy)) in enumerate(zip(self._groups, pins)):
+            values = [a[i] for i in group]
+            locks = group_locks[k]
+            if lost:
+                phi = sum(pinned_value[i] - a[i] for i in lost) / len(lost)
+                for i in lost:
+                    thrust[i] = pinned_value[i]
+                    speed_mask[i] = 0.0
+                for i in healthy:
+                    y = a[i] + phi
+                    if -f_min < y < f_min:
+                        y = (last_sign[i] or 1.0) * f_min
+                        saturated = True
+                    thrust[i] = y
+                for pos, sign, reversal in locks:
+                    i = group[pos]
+                    if failed[i]:
+                        continue
+                    if thrust[i] * sign < 0.0:
+                        tau_used = min(tau_used, t - reversal)   # no bias to keep it: the lock is released
+                    else:
+                        locked_out[i] = True
+                if len(lost) > 1:
+                    residual = max(abs(pinned_value[i] - a[i] - phi) for i in lost)
+                    saturated = saturated or residual > 1e-9
+                bias.append(phi)
+                continue
+            frg = [f_rot[i] for i in group]
+            wg = None if weights is None else _weights_or_none([weights[i] for i in group])
+            a_min, a_max = min(values), max(values)
+            if wg is None:
+                phi_q = (sum(frg) - sum(values)) / len(values)
+                phi_t = _root(values, frg, self._c_pow, self._c_quad, a_min, a_max, 0.0, phi_q)
+            else:
+                w_sum = sum(wg)
+                phi_q = sum(x * (f - y) for x, f, y in zip(wg, frg, values)) / w_sum
+                phi_t = _root(values, frg, self._c_pow, self._c_quad, a_min, a_max, 0.0, phi_q, w_sum)
+            base_lo, base_hi = -f_max - a_min, f_max - a_max
+            lo, hi = base_lo, base_hi
+            for pos, sign, _ in locks:
+                if sign > 0.0:
+                    lo = max(lo, f_min - values[pos])
+                else:
+                    hi = min(hi, -f_min - values[pos])
+            if lo <= phi_t <= hi and all(not (-f_min < x + phi_t < f_min) for x in values):
+                phi, used, kept = phi_t, self._tau, locks
+            else:
+                last = [last_sign[i] for i in group] if self._drag_margin > 0.0 else None
+                phi, used, kept = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t,
+                                                    None, wg, last)
+            tau_used = min(tau_used, used)
+            for pos, _, _ in kept:
+                locked_out[group[pos]] = True
+            if phi is None:
+                phi = phi_t
+                saturated = True
+                for i, x in zip(group, values):
+                    thrust[i] = _clip_magnitude(x + phi, f_min, f_max, last_sign[i])
+            else:
+                for i, x in zip(group, values):
+                    thrust[i] = x + phi
+            bias.append(phi)
+        self._remember_directions([x if not failed[i] else 0.0 for i, x in enumerate(thrust)], t)
+        inv_cf = self._inv_cf
+        thrust_array = np.array(thrust)
+        return AllocationResult(
+            thrust_array,
+            np.array([m * math.copysign(math.sqrt(abs(f) * inv_cf), f) for f, m in zip(thrust, speed_mask)]),
+            self._b_eff @ thrust_array,
+            np.array(bias),
+            saturated,
+            scale,
+            np.array(locked_out, dtype=bool),
+            tau_used,
+        )
 
     # -- helpers for tests and tools ------------------------------------------
     def cost(self, rotor_thrust_cmd: Any, rotor_thrust: Any) -> float:
