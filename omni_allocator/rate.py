@@ -210,12 +210,16 @@ class AttitudeSetpoint:
 
 @dataclass
 class RateLoopStatus:
-    """Counters mirrored in omni_msgs/RateLoopStatus."""
+    """Counters mirrored in omni_msgs/RateLoopStatus (the fault fields not yet: the message lacks them)."""
 
     ticks: int = 0
     rejected_inputs: int = 0
     safe_hold: bool = False
     reason: str = ""
+    fault_rotor: int = 0            # 1-based rotor detected as failed and dropped; 0: none
+    fault_kind: str = ""            # stop, stuck, no-reverse (ESC) or thrust-loss (residual)
+    fault_source: str = ""          # esc or residual
+    fault_detected_s: float = math.nan   # onboard time of the detection, s
 
 
 class OnboardRateLoop:
@@ -229,7 +233,7 @@ class OnboardRateLoop:
     """
 
     def __init__(self, vehicle: Vehicle, allocator, rate_gains: RateGains | None = None, law: str = "cascaded",
-                 geometric_gains=None, params: RateLoopParams | None = None) -> None:
+                 geometric_gains=None, params: RateLoopParams | None = None, fault_params=None) -> None:
         if law not in RATE_LOOP_LAWS:
             raise ValueError(f"unknown law {law!r}; valid: {', '.join(RATE_LOOP_LAWS)}")
         self.vehicle = vehicle
@@ -243,6 +247,13 @@ class OnboardRateLoop:
 
             self.geometric = GeometricAttitudeController(vehicle.inertia, geometric_gains)
         self.status = RateLoopStatus()
+        # Rotor-fault detection and reallocation (omni_allocator.fault_detect); None: off, the paper's loop.
+        self.fault_detector = None
+        if fault_params is not None:
+            from omni_allocator.fault_detect import FaultDetector
+
+            efficacy = getattr(getattr(allocator, "params", None), "efficacy_torque", 1.0)
+            self.fault_detector = FaultDetector(vehicle, fault_params, efficacy)
         self._hover = np.array([0.0, 0.0, vehicle.hover_thrust_N])
         self._spin = vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
         self._spin_columns = [tuple(float(x) for x in col) for col in self._spin.T]
@@ -314,6 +325,8 @@ class OnboardRateLoop:
         self.last_result = None
         self.last_wrench_cmd = np.zeros(6)
         self.status = RateLoopStatus()
+        if self.fault_detector is not None:
+            self.fault_detector.reset()
         self.rate_controller.reset()
         if self.geometric is not None:
             self.geometric.reset()
@@ -397,6 +410,8 @@ class OnboardRateLoop:
         ``attitude``: a measured attitude for the geometric law (perfect-state runs); otherwise
         the loop's own estimate, propagated with ``omega_meas``.
         """
+        if self.fault_detector is not None and self._detect_fault(t, omega_meas, rotor_speed_meas, dt):
+            return self._dropped_tick(t, omega_meas, rotor_speed_meas, dt, attitude)
         compiled = self._compiled_tick
         if compiled is not None and not self._hold_reason and type(t) is float and type(omega_meas) is np.ndarray \
                 and type(rotor_speed_meas) is np.ndarray and omega_meas.dtype == np.float64 \
@@ -427,6 +442,49 @@ class OnboardRateLoop:
         else:
             tx, ty, tz, unc = self._python_prelude(t, omega_cmd, omega_meas, speeds, dt, attitude)
         return self._allocate_tick(t, tx, ty, tz, unc, speeds, dt)
+
+    def _detect_fault(self, t, omega_meas, rotor_speed_meas, dt) -> bool:
+        """Run the fault detector on this tick's inputs; whether a rotor has been dropped."""
+        detector = self.fault_detector
+        torque = self.last_result.wrench[3:] if self.last_result is not None else np.zeros(3)
+        meas = None
+        if detector.params.esc_detection and rotor_speed_meas is not None:
+            meas = np.asarray(rotor_speed_meas, dtype=float)
+        was = detector.report
+        report = detector.update(float(t), float(dt), self._last_speed_cmd_arr, meas,
+                                 np.asarray(omega_meas, dtype=float), torque)
+        if report is not None and was is None:
+            self.status.fault_rotor = report.rotor
+            self.status.fault_kind = report.kind
+            self.status.fault_source = report.source
+            self.status.fault_detected_s = report.time_s
+        return report is not None
+
+    def _dropped_tick(self, t, omega_meas, rotor_speed_meas, dt, attitude):
+        """The tick once a rotor has been dropped: the Python path of :meth:`step` with the allocation of
+        the remaining rotors (ControlAllocator ``dropped_thrust``); the dropped rotor is left out of the
+        reaction lead and of the redistribution (it is counted at its measured or modelled thrust)."""
+        self.status.ticks += 1
+        stale = (t - self._command_time) > self.params.command_timeout_s
+        reason = self._hold_reason or (self._stale_reason if stale else "")
+        stale = stale or bool(self._hold_reason)
+        if stale != self.status.safe_hold or (stale and self._hold_reason and reason != self.status.reason):
+            self.status.safe_hold = stale
+            self.status.reason = reason
+        omega_cmd = self._omega_cmd if not stale else np.zeros(3)
+        speeds = None
+        if rotor_speed_meas is not None:
+            speeds = np.asarray(rotor_speed_meas, dtype=float).tolist()
+        detector = self.fault_detector
+        k = detector.dropped
+        if speeds is not None:
+            self._last_speed_cmd[k] = speeds[k]     # no reaction lead for a rotor that is not driven
+        tx, ty, tz, unc = self._python_prelude(t, omega_cmd, omega_meas, speeds, dt, attitude)
+        unc = list(unc)
+        unc[k] = False
+        dropped = detector.dropped_thrust(None if speeds is None or detector.report.source != "esc"
+                                          else np.asarray(speeds))
+        return self._allocate_tick(t, tx, ty, tz, unc, speeds, dt, dropped)
 
     def _compiled_prelude(self, prelude, omega_cmd, omega_meas, rotor_speed_meas, speeds):
         """:meth:`_python_prelude` for the cascaded law through the compiled kernel (same floats)."""
@@ -492,8 +550,9 @@ class OnboardRateLoop:
                     tz += sz * d
         return tx, ty, tz, unc
 
-    def _allocate_tick(self, t, tx, ty, tz, unc, speeds, dt):
-        """The allocator call of the tick and what follows it."""
+    def _allocate_tick(self, t, tx, ty, tz, unc, speeds, dt, dropped=None):
+        """The allocator call of the tick and what follows it (``dropped``: the allocator's dropped_thrust)."""
+        extra = {} if dropped is None else {"dropped_thrust": dropped}
         f = self._thrust_cmd
         wrench = np.array((f[0], f[1], f[2], tx, ty, tz))
         self.last_wrench_cmd = wrench
@@ -511,11 +570,11 @@ class OnboardRateLoop:
                     weights[i] = weight
             result = self.allocator.allocate(wrench, np.array(f_rot), t,
                                              open_loop=band if band is not None and True in band else None,
-                                             tracking_weight=weights)
+                                             tracking_weight=weights, **extra)
         elif band is not None and True in band:
-            result = self.allocator.allocate(wrench, self._last_thrust, t, open_loop=band)
+            result = self.allocator.allocate(wrench, self._last_thrust, t, open_loop=band, **extra)
         else:
-            result = self.allocator.allocate(wrench, self._last_thrust, t)
+            result = self.allocator.allocate(wrench, self._last_thrust, t, **extra)
         # The short-term objective (eq. 70) is taken w.r.t. the thrusts the allocator last chose: the
         # motor loop tracks them, and this keeps the bias a smooth first-order filter.
         self._last_thrust = result.rotor_thrust

@@ -35,6 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default=None, metavar="FILE.yaml",
                         help="vehicle params file (params/vehicle.yaml layout; default: the scenario's vehicle)")
     parser.add_argument("--count", type=int, default=None, help="hover-attitudes: number of attitudes (default 100)")
+    parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                        help="a rotor fault in the plant, e.g. rotor:3:stop@5, rotor:2:stuck=1.5@4, "
+                             "rotor:1:efficiency=0.6@3, rotor:4:no-reverse@2 (repeatable)")
+    parser.add_argument("--fault-detection", default=None, metavar="MODE",
+                        help="onboard detection and reallocation: esc (ESC telemetry and torque residual), "
+                             "residual (residual only) or off (default: esc with --fault, else off)")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     parser.add_argument("--plot", type=output_file, default=None, metavar="OUT.png",
                         help="write Fig. 15-17 style plots of the run")
@@ -61,9 +67,15 @@ def run(args: argparse.Namespace) -> int:
         if args.count < 1:
             raise ValueError(f"--count {args.count}: at least one attitude")
         options["count"] = args.count
+    from omni_model.faults import parse_fault
+    from omni_sim.runner import FAULT_DETECTION
+
+    faults = tuple(parse_fault(text) for text in args.fault)
+    detection = _choice(args.fault_detection, FAULT_DETECTION, "--fault-detection mode") \
+        or ("esc" if faults else "off")
     config = SimConfig(scenario=args.scenario, law=law, rotor_compensation=compensation == "on", profile=profile,
                        seed=args.seed, duration_s=args.duration, trajectory_options=options,
-                       vehicle_file=args.vehicle)
+                       vehicle_file=args.vehicle, faults=faults, fault_detection=detection)
     result = run_sim(config)
     for warning in result.warnings:
         print(f"omni sim: warning: {warning}", file=sys.stderr)

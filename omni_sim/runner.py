@@ -41,10 +41,12 @@ from typing import Any
 import numpy as np
 
 from omni_allocator.allocation import ControlAllocator
+from omni_allocator.fault_detect import FaultDetectorParams
 from omni_allocator.geometric import GeometricGains, check_gain_conditions
 from omni_allocator.rate import AttitudeSetpoint, OnboardRateLoop, RateGains, RateLoopParams
 from omni_attitude_ctrl.attitude import AttitudeController, AttitudeGains
 from omni_model import load_vehicle, params_file
+from omni_model.faults import parse_fault
 from omni_model.params import spec, validate
 from omni_model.state import Reference, RigidBodyState
 from omni_model.vehicle import Vehicle
@@ -56,6 +58,7 @@ from omni_sim.plant import PAPER_THRUST_EFFICACY, PAPER_TORQUE_EFFICACY, Plant, 
 from omni_sim.sensors import BufferedNormals
 
 LAWS = ("cascaded", "geometric")
+FAULT_DETECTION = ("off", "esc", "residual")
 MAX_RECORD_BYTES = 4 * 2**30  # memory a run may take for its records (rate ticks, metric samples)
 
 
@@ -125,6 +128,8 @@ class SimConfig:
     allocator_hysteresis_s: float = 0.75
     allocator_power_constraint: bool = True   # eq. 78
     plant_overrides: dict = field(default_factory=dict)
+    faults: tuple = ()                    # RotorFault records or their spec strings (omni_model.faults)
+    fault_detection: str = "off"          # off, esc (ESC telemetry and residual), residual (residual only)
 
 
 @dataclass
@@ -308,12 +313,19 @@ def run(config: SimConfig) -> SimResult:
     div_rec = base_hz // config.record_hz
     rate_dt = div_rate * base_dt
 
-    plant = Plant(vehicle, plant_params_for(profile, trajectory, config.plant_overrides))
+    faults = tuple(parse_fault(f) if isinstance(f, str) else f for f in config.faults)
+    if config.fault_detection not in FAULT_DETECTION:
+        raise ValueError(f"fault_detection = {config.fault_detection!r}; allowed: {', '.join(FAULT_DETECTION)}")
+    fault_params = None
+    if config.fault_detection != "off":
+        fault_params = FaultDetectorParams(esc_detection=config.fault_detection == "esc")
+    plant = Plant(vehicle, plant_params_for(profile, trajectory, config.plant_overrides), faults)
     allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,
                                  profile.thrust_efficacy, profile.torque_efficacy,
                                  power_constraint=config.allocator_power_constraint)
     onboard = OnboardRateLoop(vehicle, allocator, config.rate_gains, law, geometric_gains,
-                              dataclasses.replace(config.rate_loop_params, rate_hz=float(config.rate_loop_hz)))
+                              dataclasses.replace(config.rate_loop_params, rate_hz=float(config.rate_loop_hz)),
+                              fault_params)
     if profile.perfect_state:
         mocap = gyro = observer = None
         command_delay = 0.0
@@ -371,7 +383,9 @@ def run(config: SimConfig) -> SimResult:
     # command reaching the vehicle); without it mocap ticks are too.
     normals = gyro.rng if gyro is not None else (mocap.rng if mocap is not None else None)
     segment = None
-    if _segment.OnboardSegment.usable(plant, onboard) and (normals is None or isinstance(normals, BufferedNormals)) \
+    # Faults and their detection run in the Python loop (the segment flies the nominal vehicle only).
+    if not faults and onboard.fault_detector is None and _segment.OnboardSegment.usable(plant, onboard) \
+            and (normals is None or isinstance(normals, BufferedNormals)) \
             and (mocap is None or (not mocap.dropouts and mocap.rng is normals)):
         segment = _segment.OnboardSegment(plant, onboard, gyro, normals, state, rotor_cmd, n_rate, div_rate,
                                           next_event, base_dt, n_ticks, mocap, div_mocap)
@@ -509,6 +523,8 @@ def run(config: SimConfig) -> SimResult:
               "rotor_compensation": bool(config.rotor_compensation) if law == "geometric" else None,
               "seed": config.seed, "diverged": diverged is not None,
               "rate_loop_rejected_inputs": onboard.status.rejected_inputs})
+    if faults or onboard.fault_detector is not None:
+        m.update(_fault_metrics(faults, onboard, record))
     if diverged is not None:
         m["diverged_at_s"] = diverged.time_s
         m["divergence_reason"] = diverged.reason
@@ -521,6 +537,26 @@ def run(config: SimConfig) -> SimResult:
 
 # ---------------------------------------------------------------------------------------------
 # helpers
+
+
+def _fault_metrics(faults, onboard: OnboardRateLoop, record: dict) -> dict:
+    """The faults flown, what the rate loop detected and when, and the position RMSE before and after."""
+    status = onboard.status
+    out: dict[str, Any] = {"faults": [f.spec_text() for f in faults],
+                           "fault_detected_rotor": status.fault_rotor or None,
+                           "fault_detected_kind": status.fault_kind or None,
+                           "fault_detected_source": status.fault_source or None}
+    start = min((f.start_s for f in faults), default=None)
+    detected = status.fault_detected_s
+    out["fault_detected_s"] = (detected - start) if start is not None and math.isfinite(detected) else None
+    if start is not None:
+        t = record["t"]
+        err = np.linalg.norm(record["p"] - record["p_ref"], axis=1)
+        before, after = err[t < start], err[t >= start]
+        out["rmse_position_before_fault_m"] = float(np.sqrt(np.mean(before ** 2))) if before.size else None
+        out["rmse_position_after_fault_m"] = float(np.sqrt(np.mean(after ** 2))) if after.size else None
+        out["max_position_error_after_fault_m"] = float(after.max()) if after.size else None
+    return out
 
 
 def _matrix(q: np.ndarray) -> np.ndarray:

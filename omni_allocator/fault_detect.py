@@ -1,0 +1,240 @@
+"""Onboard rotor-fault detection: ESC telemetry and the torque residual, in the 500 Hz rate loop.
+
+Two independent detectors, each with a threshold and a time the threshold must be exceeded for:
+
+* **ESC telemetry** (``rotor/state``): the motor loop eq. 80-83 makes a rotor's speed follow its command
+  as a first-order lag of tau_mot (Table IV) after the motor delay (Fig. 10).  The detector runs that
+  model on the commands it sent; a rotor whose measured speed leaves the model by more than
+  ``speed_error_rad_s`` for ``speed_error_time_s`` has failed (``stop`` if it is losing speed against its
+  command, ``stuck`` if it holds a speed it is not commanded).  A commanded reversal is judged by time
+  instead: the measured direction must follow within ``reversal_timeout_s`` (braking plus the open-loop
+  band, §III-B), else ``no-reverse``.
+* **Torque residual** (gyro only): the torque the body's angular acceleration implies, eq. 54 solved for
+  t, ``J w' + w x (J w + h_rot) + J_rot sum h_i W_i' n_i``, against the torque the allocator produced (its
+  achieved wrench, lagged like the motors).  Both are low-passed over ``residual_filter_s``; a residual
+  above ``residual_threshold_N_m`` for ``residual_time_s`` is a fault, isolated to the rotor whose torque
+  column best explains it with a loss of thrust (the column of eq. 15 times a thrust change of the
+  opposite sign to the rotor's thrust).  ``kind`` is then ``thrust-loss``: the residual alone cannot tell
+  a stopped rotor from a damaged propeller.  The force rows would need an accelerometer, which the
+  onboard loop does not read.
+
+After a detection the rotor is dropped (omni_allocator.allocation ``dropped_thrust``): it is switched
+off and counted at its measured thrust (ESC) or at the thrust of the spin-down eq. 47 at 0 V (residual).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from omni_model.params import spec, validate
+from omni_model.vehicle import Vehicle
+
+SOURCES = ("esc", "residual")
+
+
+@dataclass(frozen=True)
+class FaultDetectorParams:
+    """Thresholds and times of the two detectors (module docstring)."""
+
+    esc_detection: bool = spec("detect failed rotors from rotor/state (measured against modelled speed)", "",
+                               default=True)
+    residual_detection: bool = spec("detect failed rotors from the torque residual (gyro)", "", default=True)
+    speed_error_rad_s: float = spec("ESC: |measured - modelled speed| above this counts towards a fault", "rad/s",
+                                    10.0, 2000.0, default=100.0)
+    speed_error_time_s: float = spec("ESC: how long the speed error must last", "s", 0.0, 1.0, default=0.01)
+    motor_time_constant_s: float = spec("the motor loop's time constant tau_mot the speed model uses (Table IV)",
+                                        "s", 0.005, 1.0, default=0.032)
+    reversal_timeout_s: float = spec("ESC: a commanded reversal the measured direction has not followed within "
+                                     "this is a no-reverse fault (braking plus the open-loop band: 0.36 s "
+                                     "from hover speed in the plant)", "s", 0.1, 10.0, default=0.6)
+    residual_threshold_N_m: float = spec("residual: filtered torque residual norm above this counts towards a "
+                                         "fault", "N m", 0.01, 10.0, default=0.12)
+    residual_time_s: float = spec("residual: how long the residual must last", "s", 0.0, 1.0, default=0.02)
+    residual_filter_s: float = spec("residual: time constant of the low-pass on both torques", "s", 0.002, 1.0,
+                                    default=0.02)
+
+    def __post_init__(self) -> None:
+        validate(self, "fault.")
+
+
+@dataclass
+class FaultReport:
+    """A detected fault: rotor (1-based), kind, source ('esc' or 'residual'), time detected (s)."""
+
+    rotor: int
+    kind: str
+    source: str
+    time_s: float
+
+
+class FaultDetector:
+    """The two detectors of the module docstring; :meth:`update` once per rate-loop tick."""
+
+    def __init__(self, vehicle: Vehicle, params: FaultDetectorParams | None = None,
+                 torque_efficacy: float = 1.0) -> None:
+        self.vehicle = vehicle
+        self.params = params or FaultDetectorParams()
+        n = vehicle.rotor_count
+        self._n = n
+        self._cf = float(vehicle.rotor.thrust_coefficient)
+        self._w_lim = float(vehicle.motor.min_closed_loop_speed_rad_s)
+        self._delay = float(vehicle.motor.delay_s)
+        self._gain = float(vehicle.motor.voltage_gain)
+        self._cu = (float(vehicle.motor.cu2), float(vehicle.motor.cu1), float(vehicle.motor.cu0))
+        self._j = np.array(vehicle.body.inertia_diag_kg_m2, dtype=float)
+        self._spin = vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
+        self._torque_cols = np.array(vehicle.wrench_map, dtype=float)[3:] * float(torque_efficacy)
+        self.reset()
+
+    def reset(self) -> None:
+        n = self._n
+        self.report: FaultReport | None = None
+        self._model: np.ndarray | None = None      # modelled speeds, rad/s
+        self._pending: list[np.ndarray] = []        # commands inside the motor delay
+        self._over = np.zeros(n)                    # time the speed error has lasted, s
+        self._reversal_since = np.full(n, math.nan)  # when the commanded direction last left the measured
+        self._last_meas: np.ndarray | None = None
+        self._omega_prev: np.ndarray | None = None
+        self._tau_meas = np.zeros(3)
+        self._tau_exp = np.zeros(3)
+        self._tau_lag = np.zeros(3)
+        self._res_over = 0.0
+        self.residual_N_m = 0.0
+
+    @property
+    def dropped(self) -> int | None:
+        """0-based index of the detected rotor, or None."""
+        return None if self.report is None else self.report.rotor - 1
+
+    def dropped_thrust(self, speed_meas: np.ndarray | None) -> np.ndarray:
+        """(N,) NaN except the detected rotor: its measured thrust (ESC), else that of the 0 V spin-down model."""
+        out = np.full(self._n, math.nan)
+        k = self.dropped
+        if k is not None:
+            if self.report.source == "esc" and speed_meas is not None:
+                w = float(speed_meas[k])
+            else:
+                w = float(self._model[k]) if self._model is not None else 0.0
+            out[k] = self._cf * w * abs(w)
+        return out
+
+    def update(self, t: float, dt: float, speed_cmd: np.ndarray, speed_meas: np.ndarray | None,
+               omega_meas: np.ndarray, torque_cmd: np.ndarray) -> FaultReport | None:
+        """One tick: ``speed_cmd`` (N,) rad/s the commands acting since the last tick, ``speed_meas`` (N,) the
+        telemetry (None: none), ``omega_meas`` (3,) the gyro, ``torque_cmd`` (3,) N m the allocator's achieved
+        torque for those commands.  Returns the report once a fault is detected (then keeps it)."""
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt = {dt!r} s; allowed range (0, inf) s")
+        p = self.params
+        cmd = np.asarray(speed_cmd, dtype=float)
+        if self._model is None:
+            self._model = cmd.copy() if speed_meas is None else np.asarray(speed_meas, dtype=float).copy()
+        previous_model = self._model.copy()
+        self._advance_model(cmd, dt)
+        if self.report is None and p.esc_detection and speed_meas is not None:
+            self._check_esc(t, dt, cmd, np.asarray(speed_meas, dtype=float))
+        if speed_meas is not None:
+            self._last_meas = np.asarray(speed_meas, dtype=float).copy()
+        self._residual(t, dt, np.asarray(omega_meas, dtype=float), np.asarray(torque_cmd, dtype=float),
+                       previous_model)
+        return self.report
+
+    # -- the speed model (eq. 80-83 as a first-order lag after the motor delay) --
+    def _advance_model(self, cmd: np.ndarray, dt: float) -> None:
+        self._pending.append(cmd.copy())
+        delay_ticks = int(round(self._delay / dt))
+        while len(self._pending) > delay_ticks + 1:
+            self._pending.pop(0)
+        acting = self._pending[0]
+        decay = math.exp(-dt / self.params.motor_time_constant_s)
+        model = self._model
+        k = self.dropped
+        for i in range(self._n):
+            if i == k:
+                model[i] = self._spin_down(model[i], dt)
+                continue
+            c = acting[i]
+            target = math.copysign(max(abs(c), self._w_lim), c) if c != 0.0 else 0.0
+            if target * model[i] < 0.0:
+                model[i] = target   # a reversal: the model jumps (the ESC's band is judged by time)
+            else:
+                model[i] = target + (model[i] - target) * decay
+
+    def _spin_down(self, w: float, dt: float) -> float:
+        """Eq. 47 at 0 V: W' = -G u_bar(|W|), to rest."""
+        cu2, cu1, cu0 = self._cu
+        s = abs(w)
+        s = max(0.0, s - dt * self._gain * ((cu2 * s + cu1) * s + cu0))
+        return math.copysign(s, w)
+
+    def _check_esc(self, t: float, dt: float, cmd: np.ndarray, meas: np.ndarray) -> None:
+        p = self.params
+        for i in range(self._n):
+            c, w, m = cmd[i], meas[i], self._model[i]
+            if c * w < 0.0 or (c != 0.0 and w == 0.0 and not math.isnan(self._reversal_since[i])):
+                if math.isnan(self._reversal_since[i]):
+                    self._reversal_since[i] = t
+                if t - self._reversal_since[i] > p.reversal_timeout_s:
+                    self.report = FaultReport(i + 1, "no-reverse", "esc", t)
+                    return
+                self._over[i] = 0.0
+                continue
+            self._reversal_since[i] = math.nan
+            if m * w < 0.0:
+                self._over[i] = 0.0   # the model's reversal jumped ahead of the band
+                continue
+            if abs(w - m) > p.speed_error_rad_s:
+                self._over[i] += dt
+                if self._over[i] >= p.speed_error_time_s - 1e-12:
+                    last = self._last_meas[i] if self._last_meas is not None else w
+                    kind = "stop" if abs(w) < abs(m) and abs(w) < abs(last) else "stuck"
+                    self.report = FaultReport(i + 1, kind, "esc", t)
+                    return
+            else:
+                self._over[i] = 0.0
+
+    # -- the torque residual (eq. 54 solved for the torque) ------------------------------------------
+    def _residual(self, t: float, dt: float, omega: np.ndarray, torque_cmd: np.ndarray,
+                  previous_model: np.ndarray) -> None:
+        p = self.params
+        if self._omega_prev is None:
+            self._omega_prev = omega.copy()
+            self._tau_lag = torque_cmd.copy()
+            self._tau_exp = torque_cmd.copy()
+            return
+        omega_dot = (omega - self._omega_prev) / dt
+        self._omega_prev = omega.copy()
+        momentum = self._spin @ self._model
+        reaction = self._spin @ ((self._model - previous_model) / dt)
+        tau_body = self._j * omega_dot + np.cross(omega, self._j * omega + momentum) + reaction
+        # The produced torque follows the command like the motors (tau_mot), then the same low-pass.
+        self._tau_lag += (torque_cmd - self._tau_lag) * (1.0 - math.exp(-dt / p.motor_time_constant_s))
+        a = 1.0 - math.exp(-dt / p.residual_filter_s)
+        self._tau_meas += (tau_body - self._tau_meas) * a
+        self._tau_exp += (self._tau_lag - self._tau_exp) * a
+        r = self._tau_meas - self._tau_exp
+        self.residual_N_m = float(np.linalg.norm(r))
+        if self.report is not None or not p.residual_detection:
+            return
+        if self.residual_N_m > p.residual_threshold_N_m:
+            self._res_over += dt
+            if self._res_over >= p.residual_time_s - 1e-12:
+                self.report = FaultReport(self.isolate(r, self._model) + 1, "thrust-loss", "residual", t)
+        else:
+            self._res_over = 0.0
+
+    def isolate(self, residual: np.ndarray, speeds: np.ndarray) -> int:
+        """0-based rotor whose torque column c_i best explains ``residual`` as a thrust loss: the largest
+        cosine between r and c_i df_i, df_i of the opposite sign to the rotor's thrust (sgn of ``speeds``)."""
+        best, best_cos = 0, -math.inf
+        norm_r = float(np.linalg.norm(residual))
+        for i in range(self._n):
+            c = self._torque_cols[:, i]
+            loss = -1.0 if speeds[i] >= 0.0 else 1.0
+            cosine = loss * float(c @ residual) / (float(np.linalg.norm(c)) * norm_r + 1e-300)
+            if cosine > best_cos:
+                best, best_cos = i, cosine
+        return best
