@@ -47,11 +47,14 @@ class FaultDetectorParams:
     speed_error_time_s: float = spec("ESC: how long the speed error must last", "s", 0.0, 1.0, default=0.01)
     motor_time_constant_s: float = spec("the motor loop's time constant tau_mot the speed model uses (Table IV)",
                                         "s", 0.005, 1.0, default=0.032)
+    reversal_acceleration_rad_s2: float = spec("the ESC's open-loop commutation acceleration the speed model "
+                                               "ramps a reversal with below min_closed_loop_speed (§III-B)",
+                                               "rad/s^2", 100.0, 1e5, default=1500.0)
     reversal_timeout_s: float = spec("ESC: a commanded reversal the measured direction has not followed within "
                                      "this is a no-reverse fault (braking plus the open-loop band: 0.36 s "
                                      "from hover speed in the plant)", "s", 0.1, 10.0, default=0.6)
     residual_threshold_N_m: float = spec("residual: filtered torque residual norm above this counts towards a "
-                                         "fault", "N m", 0.01, 10.0, default=0.12)
+                                         "fault", "N m", 0.01, 10.0, default=0.15)
     residual_time_s: float = spec("residual: how long the residual must last", "s", 0.0, 1.0, default=0.02)
     residual_filter_s: float = spec("residual: time constant of the low-pass on both torques", "s", 0.002, 1.0,
                                     default=0.02)
@@ -100,7 +103,6 @@ class FaultDetector:
         self._omega_prev: np.ndarray | None = None
         self._tau_meas = np.zeros(3)
         self._tau_exp = np.zeros(3)
-        self._tau_lag = np.zeros(3)
         self._res_over = 0.0
         self.residual_N_m = 0.0
 
@@ -157,11 +159,23 @@ class FaultDetector:
                 model[i] = self._spin_down(model[i], dt)
                 continue
             c = acting[i]
-            target = math.copysign(max(abs(c), self._w_lim), c) if c != 0.0 else 0.0
-            if target * model[i] < 0.0:
-                model[i] = target   # a reversal: the model jumps (the ESC's band is judged by time)
+            w = model[i]
+            if c == 0.0:
+                model[i] = self._spin_down(w, dt)
+            elif c * w < 0.0 or abs(w) < self._w_lim:
+                # A reversal (§III-B, as the ESC does it): brake at 0 V down to the back-EMF limit, then
+                # commutate open loop at a constant acceleration up to the limit in the new direction.
+                if c * w < 0.0 and abs(w) > self._w_lim:
+                    model[i] = self._spin_down(w, dt)
+                    if abs(model[i]) < self._w_lim:
+                        model[i] = math.copysign(self._w_lim, w)
+                else:
+                    d = 1.0 if c > 0.0 else -1.0
+                    s = d * w + self.params.reversal_acceleration_rad_s2 * dt   # speed in the new direction
+                    model[i] = d * min(s, self._w_lim)
             else:
-                model[i] = target + (model[i] - target) * decay
+                target = math.copysign(max(abs(c), self._w_lim), c)
+                model[i] = target + (w - target) * decay
 
     def _spin_down(self, w: float, dt: float) -> float:
         """Eq. 47 at 0 V: W' = -G u_bar(|W|), to rest."""
@@ -183,8 +197,8 @@ class FaultDetector:
                 self._over[i] = 0.0
                 continue
             self._reversal_since[i] = math.nan
-            if m * w < 0.0:
-                self._over[i] = 0.0   # the model's reversal jumped ahead of the band
+            if m * c < 0.0 or abs(m) <= self._w_lim:
+                self._over[i] = 0.0   # the model is still reversing: the band is judged by time
                 continue
             if abs(w - m) > p.speed_error_rad_s:
                 self._over[i] += dt
@@ -202,19 +216,20 @@ class FaultDetector:
         p = self.params
         if self._omega_prev is None:
             self._omega_prev = omega.copy()
-            self._tau_lag = torque_cmd.copy()
-            self._tau_exp = torque_cmd.copy()
+            self._tau_exp = self._torque_cols @ (self._cf * self._model * np.abs(self._model))
+            self._tau_meas = self._tau_exp.copy()
             return
         omega_dot = (omega - self._omega_prev) / dt
         self._omega_prev = omega.copy()
         momentum = self._spin @ self._model
         reaction = self._spin @ ((self._model - previous_model) / dt)
         tau_body = self._j * omega_dot + np.cross(omega, self._j * omega + momentum) + reaction
-        # The produced torque follows the command like the motors (tau_mot), then the same low-pass.
-        self._tau_lag += (torque_cmd - self._tau_lag) * (1.0 - math.exp(-dt / p.motor_time_constant_s))
+        # The torque the modelled speeds produce (eq. 15 with the identified efficacy), then the same low-pass.
+        mean = 0.5 * (self._model + previous_model)
+        produced = self._torque_cols @ (self._cf * mean * np.abs(mean))
         a = 1.0 - math.exp(-dt / p.residual_filter_s)
         self._tau_meas += (tau_body - self._tau_meas) * a
-        self._tau_exp += (self._tau_lag - self._tau_exp) * a
+        self._tau_exp += (produced - self._tau_exp) * a
         r = self._tau_meas - self._tau_exp
         self.residual_N_m = float(np.linalg.norm(r))
         if self.report is not None or not p.residual_detection:

@@ -583,7 +583,8 @@ class OnboardRateLoop:
         self.last_result = result
         if any(unc):
             speed = np.array(speeds)
-            result = self._redistribute(result, speed, np.array(unc), dt)
+            result = self._redistribute(result, speed, np.array(unc), dt,
+                                        None if dropped is None else ~np.isnan(dropped))
             self._last_speed = speed
         else:
             self._last_speed = speeds
@@ -608,20 +609,21 @@ class OnboardRateLoop:
         self.uncontrolled = unc
         return unc
 
-    def _redistribute(self, result, speed: np.ndarray, unc: np.ndarray, dt: float):
+    def _redistribute(self, result, speed: np.ndarray, unc: np.ndarray, dt: float, dropped=None):
         """Move the wrench the uncontrolled rotors miss (thrust deficit, reaction torque) to the others.
 
         The correction is the least-norm change of the controlled rotors' thrusts that produces it
         (B_c^+ of eq. 73 for the controlled columns; a weighted least-squares fit when fewer than six
         rotors are controlled); signs stay the allocator's (no new reversal),
         magnitudes stay within [f_min, f_max].  The uncontrolled rotors keep their commands, so they
-        finish their reversal.
+        finish their reversal.  ``dropped``: (N,) bools, failed rotors that take part neither way (the
+        allocation counted their thrust already).
         """
-        ctrl = ~unc
+        ctrl = ~unc if dropped is None else ~unc & ~dropped
         n_ctrl = int(ctrl.sum())
         if n_ctrl < 3:
             return result
-        key = unc.tobytes()
+        key = unc.tobytes() if dropped is None else unc.tobytes() + dropped.tobytes()
         pinv = self._pinv_cache.get(key)
         if pinv is None:
             b_c = self._b[:, ctrl]
