@@ -43,8 +43,8 @@ class FaultDetectorParams:
                                default=True)
     residual_detection: bool = spec("detect failed rotors from the torque residual (gyro)", "", default=True)
     speed_error_rad_s: float = spec("ESC: |measured - modelled speed| above this counts towards a fault", "rad/s",
-                                    10.0, 2000.0, default=100.0)
-    speed_error_time_s: float = spec("ESC: how long the speed error must last", "s", 0.0, 1.0, default=0.01)
+                                    10.0, 2000.0, default=80.0)
+    speed_error_time_s: float = spec("ESC: how long the speed error must last", "s", 0.0, 1.0, default=0.006)
     motor_time_constant_s: float = spec("the motor loop's time constant tau_mot the speed model uses (Table IV)",
                                         "s", 0.005, 1.0, default=0.032)
     reversal_acceleration_rad_s2: float = spec("the ESC's open-loop commutation acceleration the speed model "
@@ -54,7 +54,7 @@ class FaultDetectorParams:
                                      "this is a no-reverse fault (braking plus the open-loop band: 0.36 s "
                                      "from hover speed in the plant)", "s", 0.1, 10.0, default=0.6)
     residual_threshold_N_m: float = spec("residual: filtered torque residual norm above this counts towards a "
-                                         "fault", "N m", 0.01, 10.0, default=0.15)
+                                         "fault", "N m", 0.01, 10.0, default=0.1)
     residual_time_s: float = spec("residual: how long the residual must last", "s", 0.0, 1.0, default=0.02)
     residual_filter_s: float = spec("residual: time constant of the low-pass on both torques", "s", 0.002, 1.0,
                                     default=0.02)
@@ -86,6 +86,7 @@ class FaultDetector:
         self._w_lim = float(vehicle.motor.min_closed_loop_speed_rad_s)
         self._delay = float(vehicle.motor.delay_s)
         self._gain = float(vehicle.motor.voltage_gain)
+        self._u_max = float(vehicle.motor.battery_voltage_V)
         self._cu = (float(vehicle.motor.cu2), float(vehicle.motor.cu1), float(vehicle.motor.cu0))
         self._j = np.array(vehicle.body.inertia_diag_kg_m2, dtype=float)
         self._spin = vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
@@ -105,6 +106,8 @@ class FaultDetector:
         self._tau_exp = np.zeros(3)
         self._res_over = 0.0
         self.residual_N_m = 0.0
+        self.max_speed_error_rad_s = 0.0    # largest judged speed error so far (diagnostics), rad/s
+        self.max_residual_N_m = 0.0         # largest filtered residual so far (diagnostics), N m
 
     @property
     def dropped(self) -> int | None:
@@ -154,6 +157,7 @@ class FaultDetector:
         decay = math.exp(-dt / self.params.motor_time_constant_s)
         model = self._model
         k = self.dropped
+        cu2, cu1, cu0 = self._cu
         for i in range(self._n):
             if i == k:
                 model[i] = self._spin_down(model[i], dt)
@@ -174,8 +178,15 @@ class FaultDetector:
                     s = d * w + self.params.reversal_acceleration_rad_s2 * dt   # speed in the new direction
                     model[i] = d * min(s, self._w_lim)
             else:
+                # The first-order lag, within what the motor can do: eq. 47 at the battery voltage when
+                # speeding up, at 0 V when slowing down.
                 target = math.copysign(max(abs(c), self._w_lim), c)
-                model[i] = target + (w - target) * decay
+                s = abs(w)
+                lag = abs(target + (w - target) * decay)
+                u_bar = (cu2 * s + cu1) * s + cu0
+                lag = min(lag, s + dt * self._gain * (self._u_max - u_bar))
+                lag = max(lag, s - dt * self._gain * u_bar)
+                model[i] = math.copysign(lag, c)
 
     def _spin_down(self, w: float, dt: float) -> float:
         """Eq. 47 at 0 V: W' = -G u_bar(|W|), to rest."""
@@ -200,7 +211,10 @@ class FaultDetector:
             if m * c < 0.0 or abs(m) <= self._w_lim:
                 self._over[i] = 0.0   # the model is still reversing: the band is judged by time
                 continue
-            if abs(w - m) > p.speed_error_rad_s:
+            error = abs(w - m)
+            if error > self.max_speed_error_rad_s:
+                self.max_speed_error_rad_s = error
+            if error > p.speed_error_rad_s:
                 self._over[i] += dt
                 if self._over[i] >= p.speed_error_time_s - 1e-12:
                     last = self._last_meas[i] if self._last_meas is not None else w
@@ -232,6 +246,8 @@ class FaultDetector:
         self._tau_exp += (produced - self._tau_exp) * a
         r = self._tau_meas - self._tau_exp
         self.residual_N_m = float(np.linalg.norm(r))
+        if self.report is None and self.residual_N_m > self.max_residual_N_m:
+            self.max_residual_N_m = self.residual_N_m
         if self.report is not None or not p.residual_detection:
             return
         if self.residual_N_m > p.residual_threshold_N_m:

@@ -323,6 +323,7 @@ class OnboardRateLoop:
         self.uncontrolled = [False] * self.vehicle.rotor_count
         self._open_loop = None
         self.last_result = None
+        self._sent_speed_cmd = None
         self.last_wrench_cmd = np.zeros(6)
         self.status = RateLoopStatus()
         if self.fault_detector is not None:
@@ -410,8 +411,17 @@ class OnboardRateLoop:
         ``attitude``: a measured attitude for the geometric law (perfect-state runs); otherwise
         the loop's own estimate, propagated with ``omega_meas``.
         """
-        if self.fault_detector is not None and self._detect_fault(t, omega_meas, rotor_speed_meas, dt):
-            return self._dropped_tick(t, omega_meas, rotor_speed_meas, dt, attitude)
+        if self.fault_detector is not None:
+            if self._detect_fault(t, omega_meas, rotor_speed_meas, dt):
+                result = self._dropped_tick(t, omega_meas, rotor_speed_meas, dt, attitude)
+            else:
+                result = self._step(t, omega_meas, rotor_speed_meas, dt, attitude)
+            self._sent_speed_cmd = np.array(result.rotor_speed, dtype=float)   # what the motors were told
+            return result
+        return self._step(t, omega_meas, rotor_speed_meas, dt, attitude)
+
+    def _step(self, t: float, omega_meas, rotor_speed_meas, dt: float, attitude=None):
+        """:meth:`step` without fault detection."""
         compiled = self._compiled_tick
         if compiled is not None and not self._hold_reason and type(t) is float and type(omega_meas) is np.ndarray \
                 and type(rotor_speed_meas) is np.ndarray and omega_meas.dtype == np.float64 \
@@ -451,7 +461,8 @@ class OnboardRateLoop:
         if detector.params.esc_detection and rotor_speed_meas is not None:
             meas = np.asarray(rotor_speed_meas, dtype=float)
         was = detector.report
-        report = detector.update(float(t), float(dt), self._last_speed_cmd_arr, meas,
+        sent = getattr(self, "_sent_speed_cmd", None)
+        report = detector.update(float(t), float(dt), self._last_speed_cmd_arr if sent is None else sent, meas,
                                  np.asarray(omega_meas, dtype=float), torque)
         if report is not None and was is None:
             self.status.fault_rotor = report.rotor

@@ -546,6 +546,11 @@ def _fault_metrics(faults, onboard: OnboardRateLoop, record: dict) -> dict:
                            "fault_detected_rotor": status.fault_rotor or None,
                            "fault_detected_kind": status.fault_kind or None,
                            "fault_detected_source": status.fault_source or None}
+    detector = onboard.fault_detector
+    if detector is not None:
+        # Before any detection: how close the healthy flight came to each threshold.
+        out["fault_max_speed_error_rad_s"] = detector.max_speed_error_rad_s
+        out["fault_max_residual_N_m"] = detector.max_residual_N_m
     start = min((f.start_s for f in faults), default=None)
     detected = status.fault_detected_s
     out["fault_detected_s"] = (detected - start) if start is not None and math.isfinite(detected) else None
