@@ -13,8 +13,8 @@ Two independent detectors, each with a threshold and a time the threshold must b
   t, ``J w' + w x (J w + h_rot) + J_rot sum h_i W_i' n_i``, against the torque the allocator produced (its
   achieved wrench, lagged like the motors).  Both are low-passed over ``residual_filter_s``; a residual
   above ``residual_threshold_N_m`` for ``residual_time_s`` is a fault, isolated to the rotor whose torque
-  column best explains it with a loss of thrust (the column of eq. 15 times a thrust change of the
-  opposite sign to the rotor's thrust).  ``kind`` is then ``thrust-loss``: the residual alone cannot tell
+  column (a loss of thrust) and spin axis (the reaction of its unmodelled change of speed) best explain
+  it (:meth:`FaultDetector.isolate`).  ``kind`` is then ``thrust-loss``: the residual alone cannot tell
   a stopped rotor from a damaged propeller.  The force rows would need an accelerometer, which the
   onboard loop does not read.
 
@@ -113,6 +113,10 @@ class FaultDetector:
     def dropped(self) -> int | None:
         """0-based index of the detected rotor, or None."""
         return None if self.report is None else self.report.rotor - 1
+
+    def model_speeds(self) -> np.ndarray:
+        """(N,) rad/s the speeds the model expects now (the commands through the motor model)."""
+        return np.array(self._model if self._model is not None else np.zeros(self._n), dtype=float)
 
     def dropped_thrust(self, speed_meas: np.ndarray | None) -> np.ndarray:
         """(N,) NaN except the detected rotor: its measured thrust (ESC), else that of the 0 V spin-down model."""
@@ -258,14 +262,19 @@ class FaultDetector:
             self._res_over = 0.0
 
     def isolate(self, residual: np.ndarray, speeds: np.ndarray) -> int:
-        """0-based rotor whose torque column c_i best explains ``residual`` as a thrust loss: the largest
-        cosine between r and c_i df_i, df_i of the opposite sign to the rotor's thrust (sgn of ``speeds``)."""
-        best, best_cos = 0, -math.inf
-        norm_r = float(np.linalg.norm(residual))
+        """0-based rotor whose failure best explains ``residual``: per rotor the least-squares fit of r by its
+        torque column c_i (eq. 15; a change of thrust, which for a loss has the opposite sign to the rotor's
+        thrust, sgn of ``speeds``) and its spin axis J_rot h_i n_i (the reaction of its unmodelled change of
+        speed, eq. 54); the rotor with the smallest misfit among those whose thrust change is a loss."""
+        best, best_misfit = None, math.inf
+        fallback, fallback_misfit = 0, math.inf
         for i in range(self._n):
-            c = self._torque_cols[:, i]
-            loss = -1.0 if speeds[i] >= 0.0 else 1.0
-            cosine = loss * float(c @ residual) / (float(np.linalg.norm(c)) * norm_r + 1e-300)
-            if cosine > best_cos:
-                best, best_cos = i, cosine
-        return best
+            basis = np.column_stack((self._torque_cols[:, i], self._spin[:, i]))
+            coef, *_ = np.linalg.lstsq(basis, residual, rcond=None)
+            misfit = float(np.linalg.norm(residual - basis @ coef))
+            loss = coef[0] * (1.0 if speeds[i] >= 0.0 else -1.0) < 0.0
+            if loss and misfit < best_misfit:
+                best, best_misfit = i, misfit
+            if misfit < fallback_misfit:
+                fallback, fallback_misfit = i, misfit
+        return fallback if best is None else best

@@ -412,7 +412,11 @@ class OnboardRateLoop:
         the loop's own estimate, propagated with ``omega_meas``.
         """
         if self.fault_detector is not None:
-            if self._detect_fault(t, omega_meas, rotor_speed_meas, dt):
+            dropped = self._detect_fault(t, omega_meas, rotor_speed_meas, dt)
+            if not self.fault_detector.params.esc_detection:
+                # No ESC telemetry: the loop runs on the speeds the detector models from its commands.
+                rotor_speed_meas = self.fault_detector.model_speeds()
+            if dropped:
                 result = self._dropped_tick(t, omega_meas, rotor_speed_meas, dt, attitude)
             else:
                 result = self._step(t, omega_meas, rotor_speed_meas, dt, attitude)
