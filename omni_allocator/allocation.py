@@ -993,8 +993,10 @@ class ControlAllocator:
         group), the other groups keep theirs and choose it power-optimally with the hysteresis, exactly as
         :meth:`_allocate_groups` does (eq. 76-78, tau_hyst shrunk only when nothing else is feasible).
 
-        Saturation (§V-G, along the command's direction): the largest s <= 1 for which the pinned group's
-        thrusts ``p_k + s (a_i - a_k)`` stay within f_max and every free group has a feasible bias.  A pinned
+        Saturation (§V-G): when the pinned group's thrusts ``p_k + a_i - a_k`` leave f_max or a free group has
+        no feasible bias, the torque of the command is scaled down (by bisection) until they do not, and only
+        if the force alone is unattainable the force too (the held case of :meth:`_allocate_held` does the
+        same): losing thrust to a lost rotor drops the vehicle, losing some torque slows its rotation.  A pinned
         rotor that the command takes inside its f_min hole is clipped to f_min in its last direction (a wrench
         error of at most f_min per rotor, reported as saturated): its group has no bias to avoid the hole.
         Two failed rotors in one group (the map loses rank): the group's bias is the least-squares fit
@@ -1020,27 +1022,40 @@ class ControlAllocator:
         failed = [not math.isnan(x) for x in dropped.tolist()]
         pinned_value = [min(max(x, -f_max), f_max) if ok else 0.0 for x, ok in zip(dropped.tolist(), failed)]
         weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
-        # The scale: f_max of the pinned groups' remaining rotors, and a feasible bias in every free group.
-        scale = 1.0
         pins: list[tuple[list[int], list[int]]] = []   # per group: (failed members, healthy members)
         for group in self._groups:
-            lost = [i for i in group if failed[i]]
-            pins.append((lost, [i for i in group if not failed[i]]))
-            if not lost:
-                continue
-            p = sum(pinned_value[k] for k in lost) / len(lost)
-            a_k = sum(a[k] for k in lost) / len(lost)
-            for i in pins[-1][1]:
-                d = a[i] - a_k
-                if d > 0.0 and p + d > f_max:
-                    scale = min(scale, (f_max - p) / d)
-                elif d < 0.0 and p + d < -f_max:
-                    scale = min(scale, (f_max + p) / -d)
-        free_a = [[a[i] for i in group] for group, (lost, _) in zip(self._groups, pins) if not lost]
-        if any(not _phi_nonempty([scale * x for x in values], f_min, f_max) for values in free_a):
-            scale = min(scale, self._saturation_scale([[scale * x for x in values] for values in free_a]) * scale)
+            pins.append(([i for i in group if failed[i]], [i for i in group if not failed[i]]))
+
+        def attainable(values: list[float]) -> bool:
+            """f_max for the pinned groups' remaining rotors, a feasible bias in every free group (eq. 74-75)."""
+            for group, (lost, healthy) in zip(self._groups, pins):
+                if lost:
+                    phi = sum(pinned_value[k] - values[k] for k in lost) / len(lost)
+                    if any(abs(values[i] + phi) > f_max for i in healthy):
+                        return False
+                elif not _phi_nonempty([values[i] for i in group], f_min, f_max):
+                    return False
+            return True
+
+        # Saturation (§V-G, then as the held case does): the torque is scaled first, the force only if even
+        # the force alone is not attainable; 12 halvings, 1/4096 of the command.
+        scale = 1.0
+        if not attainable(a):
+            pinv = self._pinv_eff
+            a_force = (pinv[:, :3] @ w[:3]).tolist()
+            a_torque = (pinv[:, 3:] @ w[3:]).tolist()
+            torque_first = attainable(a_force)
+            lo_s, hi_s = 0.0, 1.0
+            for _ in range(12):
+                mid = 0.5 * (lo_s + hi_s)
+                trial = [x + mid * y for x, y in zip(a_force, a_torque)] if torque_first else [mid * x for x in a_force]
+                if attainable(trial):
+                    lo_s = mid
+                else:
+                    hi_s = mid
+            scale = lo_s
+            a = [x + lo_s * y for x, y in zip(a_force, a_torque)] if torque_first else [lo_s * x for x in a_force]
         saturated = scale < 1.0
-        a = [scale * x for x in a]
         group_locks = self._group_locks(t)
         thrust = [0.0] * self._n
         speed_mask = [1.0] * self._n
