@@ -12,6 +12,7 @@ arguments and prints.  ``--json`` prints exactly one JSON object on stdout.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -39,6 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=int, default=1000,
                    help="thrust directions sampled before local refinement of the worst hover direction")
     p.add_argument("--plot", type=output_file, default=None, metavar="FILE.png", help="write a Fig. 6 style plot of both sets")
+    p.add_argument("--failed", action="append", default=[], metavar="N|all",
+                   help="the sets with rotor N stopped (repeat for two rotors); 'all': every single and double failure")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("optimize", help="solve eq. 9 for rotor positions on a regular solid (Fig. 3)")
@@ -105,10 +108,67 @@ def _distinct_hyperplanes(normals: np.ndarray) -> int:
     return int(np.unique(np.round(normals * signs[:, None], 8), axis=0).shape[0])
 
 
+def _failed_sets(values: list[str], rotor_count: int) -> list[tuple[int, ...]] | None:
+    """The --failed values as the rotor sets to analyse (None: no --failed); ValueError naming a bad value."""
+    if not values:
+        return None
+    if "all" in values:
+        if len(values) > 1:
+            raise ValueError("--failed all takes no other --failed value")
+        rotors = range(1, rotor_count + 1)
+        return [(i,) for i in rotors] + list(itertools.combinations(rotors, 2))
+    failed = []
+    for value in values:
+        try:
+            rotor = int(value)
+        except ValueError:
+            raise ValueError(f"--failed {value!r}: a rotor number in [1, {rotor_count}] or 'all'") from None
+        if not 1 <= rotor <= rotor_count:
+            raise ValueError(f"--failed {rotor}: allowed range [1, {rotor_count}]")
+        if rotor in failed:
+            raise ValueError(f"--failed {rotor} given twice")
+        failed.append(rotor)
+    return [tuple(failed)]
+
+
+def _failed_entry(vehicle, failed: tuple[int, ...], samples: int) -> dict[str, Any]:
+    """The reduced sets of one failure (rotors ``failed`` stopped): the same figures as the nominal command."""
+    b = design.reduced_wrench_map(vehicle.wrench_map, failed)
+    lost = design.lost_wrench_directions(b)
+    entry: dict[str, Any] = {"failed": list(failed), "rank": int(6 - lost.shape[0])}
+    summary = design.attainable_summary(vehicle, samples=samples, failed=failed)
+    entry.update({
+        "thrust_inradius_N": summary.thrust_inradius_N,
+        "torque_inradius_hover_Nm": summary.torque_inradius_hover_Nm,
+        "torque_inradius_zero_thrust_Nm": summary.torque_inradius_zero_thrust_Nm,
+        "worst_hover_thrust_direction": _rounded(summary.worst_hover_thrust_direction, 9),
+        "hover_possible": summary.torque_inradius_hover_Nm > 0.0,
+        "lost_wrench_directions": _rounded(lost, 9),
+    })
+    return entry
+
+
 def _attainable(args: argparse.Namespace) -> dict[str, Any]:
     vehicle = load_vehicle(params_file(args.vehicle) if args.vehicle else default_vehicle_file())
     if args.samples < 10:
         raise ValueError(f"--samples = {args.samples} must be >= 10")
+    failed_sets = _failed_sets(getattr(args, "failed", []), vehicle.rotor_count)
+    if failed_sets is not None:
+        if args.plot:
+            raise ValueError("--plot draws the nominal sets; it does not combine with --failed")
+        entries = [_failed_entry(vehicle, failed, args.samples) for failed in failed_sets]
+        result: dict[str, Any] = {"analysis": "attainable", "vehicle": vehicle.name,
+                                  "rotor_thrust_bound_N": design.convex_thrust_bound(vehicle.rotor.f_min_N,
+                                                                                     vehicle.rotor.f_max_N),
+                                  "hover_thrust_N": vehicle.hover_thrust_N,
+                                  # Exact for V_conv of the rotors left; with a rotor failed its group has
+                                  # no bias, so V_conv is an outer bound of what the f_min holes leave.
+                                  "convex_set_attainable": False}
+        if len(entries) == 1:
+            result.update(entries[0])
+        else:
+            result["failures"] = entries
+        return result
     summary = design.attainable_summary(vehicle, samples=args.samples)
     result = {
         "analysis": "attainable",

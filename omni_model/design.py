@@ -35,7 +35,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy.optimize import linprog, minimize
@@ -298,16 +298,40 @@ class AttainableSummary:
     thrust_set: PolytopeInradius = field(repr=False, compare=False)
 
 
-def attainable_summary(vehicle, samples: int = 1000) -> AttainableSummary:
-    """Thrust inradius at zero torque, torque inradius at hover thrust (worst direction) and at zero thrust."""
-    b = np.asarray(vehicle.wrench_map)
+def reduced_wrench_map(b: np.ndarray, failed: Sequence[int] = ()) -> np.ndarray:
+    """Eq. 15 without the columns of the ``failed`` rotors (1-based): the map of the rotors left, a failed
+    rotor producing nothing (stopped)."""
+    b = np.asarray(b, dtype=float)
+    count = b.shape[1]
+    for rotor in failed:
+        if not (isinstance(rotor, (int, np.integer)) and 1 <= rotor <= count):
+            raise ValueError(f"failed rotor = {rotor!r}; allowed range [1, {count}]")
+    if len(set(failed)) != len(failed):
+        raise ValueError(f"failed rotors {list(failed)} name a rotor twice")
+    keep = [i for i in range(count) if i + 1 not in set(failed)]
+    return b[:, keep]
+
+
+def lost_wrench_directions(b: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
+    """Unit wrench directions (rows, body [f; t]) no thrusts of ``b`` produce: its left null space (empty when
+    the map has rank 6)."""
+    u, sigma, _ = np.linalg.svd(np.asarray(b, dtype=float), full_matrices=True)
+    rank = int(np.sum(sigma > tolerance * max(1.0, float(sigma[0]) if sigma.size else 1.0)))
+    return u[:, rank:].T
+
+
+def attainable_summary(vehicle, samples: int = 1000, failed: Sequence[int] = ()) -> AttainableSummary:
+    """Thrust inradius at zero torque, torque inradius at hover thrust (worst direction) and at zero thrust;
+    with ``failed`` rotors (1-based) those of the rotors left (:func:`reduced_wrench_map`)."""
+    b = reduced_wrench_map(vehicle.wrench_map, tuple(failed))
     bound = convex_thrust_bound(vehicle.rotor.f_min_N, vehicle.rotor.f_max_N)
     thrust_set = thrust_set_at_torque(b, bound)
     hover = vehicle.hover_thrust_N
     hover_value, hover_direction = worst_thrust_direction(b, bound, hover, samples=samples)
     zero = torque_set_at_thrust(b, bound, np.zeros(3)).inradius
     f_min, f_max = vehicle.rotor.f_min_N, vehicle.rotor.f_max_N
-    claim = f_min == 0.0 or (vehicle.null_space_groups is not None and f_max >= 7.0 * f_min)
+    # With a failed rotor its group has no bias left (eq. 17-18), so the Claim of §II-E no longer applies.
+    claim = f_min == 0.0 or (not failed and vehicle.null_space_groups is not None and f_max >= 7.0 * f_min)
     return AttainableSummary(thrust_set.inradius, hover_value, zero, hover_direction, hover, bound, claim, thrust_set)
 
 
