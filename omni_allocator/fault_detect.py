@@ -119,11 +119,12 @@ class FaultDetector:
         return np.array(self._model if self._model is not None else np.zeros(self._n), dtype=float)
 
     def dropped_thrust(self, speed_meas: np.ndarray | None) -> np.ndarray:
-        """(N,) NaN except the detected rotor: its measured thrust (ESC), else that of the 0 V spin-down model."""
+        """(N,) NaN except the detected rotor: its measured thrust (``speed_meas``, telemetry), else that of the
+        0 V spin-down model."""
         out = np.full(self._n, math.nan)
         k = self.dropped
         if k is not None:
-            if self.report.source == "esc" and speed_meas is not None:
+            if speed_meas is not None:
                 w = float(speed_meas[k])
             else:
                 w = float(self._model[k]) if self._model is not None else 0.0

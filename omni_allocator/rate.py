@@ -497,7 +497,8 @@ class OnboardRateLoop:
         tx, ty, tz, unc = self._python_prelude(t, omega_cmd, omega_meas, speeds, dt, attitude)
         unc = list(unc)
         unc[k] = False
-        dropped = detector.dropped_thrust(None if speeds is None or detector.report.source != "esc"
+        # Counted at its measured thrust whenever telemetry is read (whichever detector named it).
+        dropped = detector.dropped_thrust(None if speeds is None or not detector.params.esc_detection
                                           else np.asarray(speeds))
         return self._allocate_tick(t, tx, ty, tz, unc, speeds, dt, dropped)
 
