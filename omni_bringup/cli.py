@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("omni_bringup.cmd_replay", "republish a bag, or re-run one node against it"),
     "plot": ("omni_bringup.cmd_plot", "write a Fig. 15-17 style report of a bag"),
     "param": ("omni_bringup.cmd_param", "list/get/set/dump parameters of a running node"),
+    "fault": ("omni_bringup.cmd_fault", "inject a rotor fault into the running plant (stop, stuck, efficiency, no-reverse)"),
     "view": ("omni_bringup.cmd_view", "serve the running graph to Foxglove, live (3-D scene, plots, TF)"),
     "fc": ("omni_bringup.cmd_fc", "ask the flight computer for offboard|arm|disarm|land (through mavlink_bridge)"),
     "demo": ("omni_bringup.cmd_demo", "the `make demo` flight: figure8 through the full graph, bag and report"),

@@ -39,9 +39,10 @@ from rosgraph_msgs.msg import Clock
 from omni_bringup import convert, tf, topics
 from omni_bringup.node_main import run_node
 from omni_bringup.ros_params import NodeParameters
-from omni_model.params import spec, validate
+from omni_model.params import ParameterError, spec, validate
 from omni_allocator.deadline import RealtimeParams, apply_realtime
 from omni_model.rotation import quat_to_matrix
+from omni_model.faults import RotorFault, parse_fault
 from omni_sim.plant import Plant, PlantParams
 from omni_sim.sensors import Gyro, GyroParams, MocapParams, MocapSensor
 
@@ -64,9 +65,20 @@ class PlantNodeParams:
                                 "use_sim_time wakes up for each one; the graph's computations run on stamps, so 100 Hz is plenty", "Hz", 1.0, 1000.0, default=100.0)
     stall_report_s: float = spec("lockstep: wall time without progress before the node says what it waits "
                                  "for and republishes the step's outputs", "s", 0.1, 60.0, default=1.0)
+    faults: str = spec("rotor faults in the plant, comma-separated rotor:N:KIND[=VALUE]@T (KIND: stop, "
+                       "stuck=F_N, efficiency=X, no-reverse; T in s of simulated time; omni_model.faults); "
+                       "settable at runtime (omni fault); '' none", default="")
 
     def __post_init__(self) -> None:
         validate(self, "plant node: ")
+        try:
+            self.fault_records()
+        except ValueError as error:
+            raise ParameterError(f"faults = {self.faults!r}: {error}") from None
+
+    def fault_records(self) -> tuple[RotorFault, ...]:
+        """The faults of ``faults``, parsed (ValueError naming a bad one)."""
+        return tuple(parse_fault(text) for text in self.faults.split(",") if text.strip())
 
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
@@ -117,7 +129,7 @@ class PlantNode(Node):
         self.lockstep = self.time_mode == "lockstep"
         self.realtime_substeps = 0  # realtime: plant steps integrated while catching up with the wall clock
 
-        self.plant = Plant(self.vehicle, plant_params)
+        self.plant = Plant(self.vehicle, plant_params, self._checked_faults(self.node_params))
         rng = np.random.default_rng(self.node_params.seed)
         self.mocap = MocapSensor.from_params(mocap_params, np.random.default_rng(rng.integers(2**31)))
         self.gyro = Gyro.from_params(gyro_params, np.random.default_rng(rng.integers(2**31)))
@@ -170,7 +182,23 @@ class PlantNode(Node):
         return self.create_publisher(topics.msg_class(spec.msg_type), name, topics.qos(name, self.lockstep))
 
     # -- parameters ------------------------------------------------------------------
+    def _checked_faults(self, params: PlantNodeParams) -> tuple[RotorFault, ...]:
+        """The node's faults, or none with the reason logged when one names a rotor the vehicle lacks."""
+        faults = params.fault_records()
+        for fault in faults:
+            try:
+                fault.check_rotor_count(self.vehicle.rotor_count)
+            except ValueError as error:
+                self.get_logger().error(f"faults = {params.faults!r} ignored: {error}")
+                return ()
+        return faults
+
     def _on_node_params(self, params: PlantNodeParams) -> None:
+        if params.faults != self.node_params.faults:
+            faults = self._checked_faults(params)
+            self.plant = Plant(self.vehicle, self.plant.params, faults)
+            self.get_logger().info(f"rotor faults: {', '.join(f.spec_text() for f in faults) or 'none'} "
+                                   f"(at t = {self.t_s:.3f} s)")
         self.node_params = params
         if self._finished and (params.end_time_s == 0.0 or params.end_time_s > self.t_s + 1e-9):
             # end_time_s raised after the plant stopped there: go on (a deterministic pause point,
@@ -181,7 +209,7 @@ class PlantNode(Node):
                 self._advance_lockstep()
 
     def _on_plant_params(self, params: PlantParams) -> None:
-        self.plant = Plant(self.vehicle, params)  # the state carries over; takes effect next step
+        self.plant = Plant(self.vehicle, params, self.plant.faults)  # the state carries over; takes effect next step
 
     # -- time ----------------------------------------------------------------------------
     @property
