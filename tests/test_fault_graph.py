@@ -1,0 +1,43 @@
+"""Graph test: a rotor fault injected into the running plant through its faults parameter (omni fault).
+
+Hover in lockstep; at 0.5 s the plant is told that rotor 3 stops at 1.0 s, and a malformed spec is refused
+with its reason.  rotor/state shows the stop as ESC telemetry would (the rate loop node has no fault
+detection yet: the flight itself is not judged).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from omni_bringup import convert
+from omni_bringup.cmd_fly import fly
+from omni_model import load_vehicle, params_file
+
+pytestmark = pytest.mark.graph
+
+HOVER_S = 1.6
+INJECT_AT_S = 0.5
+FAULT_AT_S = 1.0
+W_LIM = load_vehicle(params_file("vehicle.yaml")).motor.min_closed_loop_speed_rad_s
+
+
+def test_a_stop_injected_at_runtime_shows_on_rotor_state_and_a_bad_spec_is_refused():
+    answers = {}
+
+    def inject(client):
+        answers["bad"] = client.set("plant", "faults", "rotor:3:explode@1")
+        answers["good"] = client.set("plant", "faults", f"rotor:3:stop@{FAULT_AT_S:g}")
+        answers["after"] = client.get("plant", ["faults"])["faults"]
+
+    s = fly("hover", duration_s=HOVER_S, keep=("rotor/state",), timeout_s=150, actions=[(INJECT_AT_S, inject)])
+    ok, reason = answers["bad"]
+    assert not ok and "explode" in reason, reason
+    assert answers["good"] == (True, ""), answers
+    assert answers["after"] == f"rotor:3:stop@{FAULT_AT_S:g}"
+    speeds = {convert.time_ns(m.header.stamp) * 1e-9: np.array(m.speed_rad_s) for m in s["_messages"]["rotor/state"]}
+    before = [w for t, w in speeds.items() if t < FAULT_AT_S]
+    late = [w for t, w in speeds.items() if t > FAULT_AT_S + 0.4]
+    assert before and late
+    assert min(abs(w[2]) for w in before) > W_LIM        # spinning before the fault
+    assert max(abs(w[2]) for w in late) < W_LIM          # spun down below the back-EMF limit after it
