@@ -39,8 +39,10 @@ SOURCES = ("esc", "residual")
 class FaultDetectorParams:
     """Thresholds and times of the two detectors (module docstring)."""
 
-    esc_detection: bool = spec("detect failed rotors from rotor/state (measured against modelled speed)", "",
-                               default=True)
+    enabled: bool = spec("run the detector in the rate loop and drop a rotor it names (off: the paper's loop)",
+                         "", default=False)
+    esc_detection: bool = spec("detect failed rotors from rotor/state (measured against modelled speed); off: "
+                               "no telemetry is read, the loop runs on the modelled speeds", "", default=True)
     residual_detection: bool = spec("detect failed rotors from the torque residual (gyro)", "", default=True)
     speed_error_rad_s: float = spec("ESC: |measured - modelled speed| above this counts towards a fault", "rad/s",
                                     10.0, 2000.0, default=80.0)

@@ -47,6 +47,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from omni_allocator.allocation import AllocatorParams, ControlAllocator
+from omni_allocator.fault_detect import FaultDetectorParams
 from omni_allocator.geometric import GeometricGains, check_gain_conditions
 from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, RateLoopParams, rate_loop_conditions
 from omni_bringup import convert, topics
@@ -71,7 +72,8 @@ def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
     from omni_allocator.deadline import DeadlineParams, RealtimeParams
 
     return ([("", RateGains), ("", RateLoopParams), ("allocator.", AllocatorParams), ("geometric.", GeometricGains),
-             ("", RateNodeParams), ("input.", InputGuardParams), ("deadline.", DeadlineParams),
+             ("", RateNodeParams), ("input.", InputGuardParams), ("fault.", FaultDetectorParams),
+             ("deadline.", DeadlineParams),
              ("realtime.", RealtimeParams)], ["law", "time_mode"])
 
 
@@ -95,6 +97,7 @@ class RateLoopNode(Node):
         self.settings = self.parameters.declare("node", RateNodeParams,
                                                 on_change=lambda v: setattr(self, "settings", v))
         self.guard = self.parameters.declare("input", InputGuardParams, "input.", on_change=self._on_guard)
+        fault = self.parameters.declare("fault", FaultDetectorParams, "fault.", read_only=True)
         # Deadline monitor (realtime): DEGRADED on status + /diagnostics, safe hold (deadline_hook).
         from omni_allocator.deadline_hook import DeadlineHook
 
@@ -109,7 +112,8 @@ class RateLoopNode(Node):
         allocator = ControlAllocator(self.vehicle, alloc.epsilon, alloc.hysteresis_s, alloc.efficacy_thrust,
                                      alloc.efficacy_torque, power_constraint=alloc.power_constraint,
                                      saturation=alloc.saturation)
-        self.onboard = OnboardRateLoop(self.vehicle, allocator, rate_gains, self.law, geometric, loop_params)
+        self.onboard = OnboardRateLoop(self.vehicle, allocator, rate_gains, self.law, geometric, loop_params, fault)
+        self._fault_reported = False
         n = self.vehicle.rotor_count
         self._imu: dict[int, np.ndarray | None] = {}
         self._rotor: dict[int, np.ndarray | None] = {}
@@ -576,7 +580,11 @@ class RateLoopNode(Node):
         msg.missed_deadlines = int(self.missed_deadlines)
         msg.rejected_inputs = int(s.rejected_inputs)
         msg.safe_hold = bool(s.safe_hold) or bool(stale_sensors)
-        msg.reason = str(stale_sensors or s.reason)
+        # A dropped rotor is named in the reason while nothing holds (RateLoopStatus has no fault fields yet).
+        msg.reason = str(stale_sensors or s.reason or self.onboard.fault_message)
+        if self.onboard.fault_message and not self._fault_reported:
+            self._fault_reported = True
+            self.get_logger().warning(self.onboard.fault_message)
         msg.compute_time_s = float(self._last_compute)
         self.deadline.fill(msg)
         self.pub_status.publish(msg)

@@ -249,7 +249,8 @@ class OnboardRateLoop:
         self.status = RateLoopStatus()
         # Rotor-fault detection and reallocation (omni_allocator.fault_detect); None: off, the paper's loop.
         self.fault_detector = None
-        if fault_params is not None:
+        self.fault_message = ""          # set once a rotor is dropped (the node reports it)
+        if fault_params is not None and fault_params.enabled:
             from omni_allocator.fault_detect import FaultDetector
 
             efficacy = getattr(getattr(allocator, "params", None), "efficacy_torque", 1.0)
@@ -469,6 +470,8 @@ class OnboardRateLoop:
         report = detector.update(float(t), float(dt), self._last_speed_cmd_arr if sent is None else sent, meas,
                                  np.asarray(omega_meas, dtype=float), torque)
         if report is not None and was is None:
+            self.fault_message = (f"rotor fault: rotor {report.rotor} {report.kind} ({report.source}) at "
+                                  f"t = {report.time_s:.3f} s; flying on the other rotors")
             self.status.fault_rotor = report.rotor
             self.status.fault_kind = report.kind
             self.status.fault_source = report.source

@@ -318,7 +318,7 @@ def run(config: SimConfig) -> SimResult:
         raise ValueError(f"fault_detection = {config.fault_detection!r}; allowed: {', '.join(FAULT_DETECTION)}")
     fault_params = None
     if config.fault_detection != "off":
-        fault_params = FaultDetectorParams(esc_detection=config.fault_detection == "esc")
+        fault_params = FaultDetectorParams(enabled=True, esc_detection=config.fault_detection == "esc")
     plant = Plant(vehicle, plant_params_for(profile, trajectory, config.plant_overrides), faults)
     allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,
                                  profile.thrust_efficacy, profile.torque_efficacy,

@@ -1,8 +1,8 @@
 """Graph test: a rotor fault injected into the running plant through its faults parameter (omni fault).
 
 Hover in lockstep; at 0.5 s the plant is told that rotor 3 stops at 1.0 s, and a malformed spec is refused
-with its reason.  rotor/state shows the stop as ESC telemetry would (the rate loop node has no fault
-detection yet: the flight itself is not judged).
+with its reason.  rotor/state shows the stop as ESC telemetry would; with fault.enabled the rate loop
+names the rotor on rate_loop/status (in ``reason``: the message has no fault fields yet) and holds hover.
 """
 
 from __future__ import annotations
@@ -41,3 +41,21 @@ def test_a_stop_injected_at_runtime_shows_on_rotor_state_and_a_bad_spec_is_refus
     assert before and late
     assert min(abs(w[2]) for w in before) > W_LIM        # spinning before the fault
     assert max(abs(w[2]) for w in late) < W_LIM          # spun down below the back-EMF limit after it
+
+
+def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover():
+    def inject(client):
+        client.set("plant", "faults", f"rotor:3:stop@{FAULT_AT_S:g}")
+
+    s = fly("hover", duration_s=HOVER_S + 0.4, keep=("rate_loop/status", "sim/ground_truth"), timeout_s=150,
+            overrides={"rate_loop": {"fault.enabled": True}}, actions=[(INJECT_AT_S, inject)])
+    assert s["node_exits"] is None, s["node_exits"]
+    named = [(convert.time_ns(m.header.stamp) * 1e-9, m.reason) for m in s["_messages"]["rate_loop/status"]
+             if m.reason.startswith("rotor fault: rotor 3 ")]
+    assert named, "rate_loop/status never named rotor 3"
+    first_s = min(t for t, _ in named)
+    print(f"named at {first_s:.3f} s ({first_s - FAULT_AT_S:.3f} s after the stop); max position error "
+          f"{s['max_position_error_m'] * 1e3:.1f} mm")
+    assert FAULT_AT_S < first_s <= FAULT_AT_S + 0.1, named[:3]
+    assert not any(m.safe_hold for m in s["_messages"]["rate_loop/status"])
+    assert s["max_position_error_m"] < 0.1, s["max_position_error_m"]
