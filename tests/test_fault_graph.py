@@ -56,6 +56,7 @@ def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(
     first_s = min(t for t, _ in named)
     print(f"named at {first_s:.3f} s ({first_s - FAULT_AT_S:.3f} s after the stop); max position error "
           f"{s['max_position_error_m'] * 1e3:.1f} mm")
-    assert FAULT_AT_S < first_s <= FAULT_AT_S + 0.1, named[:3]
+    # detection takes tens of ms; the status is published at 10 Hz (topics.py), so by the second one after
+    assert FAULT_AT_S < first_s <= FAULT_AT_S + 0.2 + 1e-9, named[:3]
     assert not any(m.safe_hold for m in s["_messages"]["rate_loop/status"])
     assert s["max_position_error_m"] < 0.1, s["max_position_error_m"]
