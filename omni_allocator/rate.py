@@ -210,12 +210,16 @@ class AttitudeSetpoint:
 
 @dataclass
 class RateLoopStatus:
-    """Counters mirrored in omni_msgs/RateLoopStatus."""
+    """Counters mirrored in omni_msgs/RateLoopStatus (the fault fields not yet: the message lacks them)."""
 
     ticks: int = 0
     rejected_inputs: int = 0
     safe_hold: bool = False
     reason: str = ""
+    fault_rotor: int = 0            # 1-based rotor detected as failed and dropped; 0: none
+    fault_kind: str = ""            # stop, stuck, no-reverse (ESC) or thrust-loss (residual)
+    fault_source: str = ""          # esc or residual
+    fault_detected_s: float = math.nan   # onboard time of the detection, s
 
 
 class OnboardRateLoop:
@@ -229,7 +233,7 @@ class OnboardRateLoop:
     """
 
     def __init__(self, vehicle: Vehicle, allocator, rate_gains: RateGains | None = None, law: str = "cascaded",
-                 geometric_gains=None, params: RateLoopParams | None = None) -> None:
+                 geometric_gains=None, params: RateLoopParams | None = None, fault_params=None) -> None:
         if law not in RATE_LOOP_LAWS:
             raise ValueError(f"unknown law {law!r}; valid: {', '.join(RATE_LOOP_LAWS)}")
         self.vehicle = vehicle
@@ -243,6 +247,14 @@ class OnboardRateLoop:
 
             self.geometric = GeometricAttitudeController(vehicle.inertia, geometric_gains)
         self.status = RateLoopStatus()
+        # Rotor-fault detection and reallocation (omni_allocator.fault_detect); None: off, the paper's loop.
+        self.fault_detector = None
+        self.fault_message = ""          # set once a rotor is dropped (the node reports it)
+        if fault_params is not None and fault_params.enabled:
+            from omni_allocator.fault_detect import FaultDetector
+
+            efficacy = getattr(getattr(allocator, "params", None), "efficacy_torque", 1.0)
+            self.fault_detector = FaultDetector(vehicle, fault_params, efficacy)
         self._hover = np.array([0.0, 0.0, vehicle.hover_thrust_N])
         self._spin = vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
         self._spin_columns = [tuple(float(x) for x in col) for col in self._spin.T]
@@ -312,8 +324,11 @@ class OnboardRateLoop:
         self.uncontrolled = [False] * self.vehicle.rotor_count
         self._open_loop = None
         self.last_result = None
+        self._sent_speed_cmd = None
         self.last_wrench_cmd = np.zeros(6)
         self.status = RateLoopStatus()
+        if self.fault_detector is not None:
+            self.fault_detector.reset()
         self.rate_controller.reset()
         if self.geometric is not None:
             self.geometric.reset()
@@ -397,6 +412,21 @@ class OnboardRateLoop:
         ``attitude``: a measured attitude for the geometric law (perfect-state runs); otherwise
         the loop's own estimate, propagated with ``omega_meas``.
         """
+        if self.fault_detector is not None:
+            dropped = self._detect_fault(t, omega_meas, rotor_speed_meas, dt)
+            if not self.fault_detector.params.esc_detection:
+                # No ESC telemetry: the loop runs on the speeds the detector models from its commands.
+                rotor_speed_meas = self.fault_detector.model_speeds()
+            if dropped:
+                result = self._dropped_tick(t, omega_meas, rotor_speed_meas, dt, attitude)
+            else:
+                result = self._step(t, omega_meas, rotor_speed_meas, dt, attitude)
+            self._sent_speed_cmd = np.array(result.rotor_speed, dtype=float)   # what the motors were told
+            return result
+        return self._step(t, omega_meas, rotor_speed_meas, dt, attitude)
+
+    def _step(self, t: float, omega_meas, rotor_speed_meas, dt: float, attitude=None):
+        """:meth:`step` without fault detection."""
         compiled = self._compiled_tick
         if compiled is not None and not self._hold_reason and type(t) is float and type(omega_meas) is np.ndarray \
                 and type(rotor_speed_meas) is np.ndarray and omega_meas.dtype == np.float64 \
@@ -427,6 +457,53 @@ class OnboardRateLoop:
         else:
             tx, ty, tz, unc = self._python_prelude(t, omega_cmd, omega_meas, speeds, dt, attitude)
         return self._allocate_tick(t, tx, ty, tz, unc, speeds, dt)
+
+    def _detect_fault(self, t, omega_meas, rotor_speed_meas, dt) -> bool:
+        """Run the fault detector on this tick's inputs; whether a rotor has been dropped."""
+        detector = self.fault_detector
+        torque = self.last_result.wrench[3:] if self.last_result is not None else np.zeros(3)
+        meas = None
+        if detector.params.esc_detection and rotor_speed_meas is not None:
+            meas = np.asarray(rotor_speed_meas, dtype=float)
+        was = detector.report
+        sent = getattr(self, "_sent_speed_cmd", None)
+        report = detector.update(float(t), float(dt), self._last_speed_cmd_arr if sent is None else sent, meas,
+                                 np.asarray(omega_meas, dtype=float), torque)
+        if report is not None and was is None:
+            self.fault_message = (f"rotor fault: rotor {report.rotor} {report.kind} ({report.source}) at "
+                                  f"t = {report.time_s:.3f} s; flying on the other rotors")
+            self.status.fault_rotor = report.rotor
+            self.status.fault_kind = report.kind
+            self.status.fault_source = report.source
+            self.status.fault_detected_s = report.time_s
+        return report is not None
+
+    def _dropped_tick(self, t, omega_meas, rotor_speed_meas, dt, attitude):
+        """The tick once a rotor has been dropped: the Python path of :meth:`step` with the allocation of
+        the remaining rotors (ControlAllocator ``dropped_thrust``); the dropped rotor is left out of the
+        reaction lead and of the redistribution (it is counted at its measured or modelled thrust)."""
+        self.status.ticks += 1
+        stale = (t - self._command_time) > self.params.command_timeout_s
+        reason = self._hold_reason or (self._stale_reason if stale else "")
+        stale = stale or bool(self._hold_reason)
+        if stale != self.status.safe_hold or (stale and self._hold_reason and reason != self.status.reason):
+            self.status.safe_hold = stale
+            self.status.reason = reason
+        omega_cmd = self._omega_cmd if not stale else np.zeros(3)
+        speeds = None
+        if rotor_speed_meas is not None:
+            speeds = np.asarray(rotor_speed_meas, dtype=float).tolist()
+        detector = self.fault_detector
+        k = detector.dropped
+        if speeds is not None:
+            self._last_speed_cmd[k] = speeds[k]     # no reaction lead for a rotor that is not driven
+        tx, ty, tz, unc = self._python_prelude(t, omega_cmd, omega_meas, speeds, dt, attitude)
+        unc = list(unc)
+        unc[k] = False
+        # Counted at its measured thrust whenever telemetry is read (whichever detector named it).
+        dropped = detector.dropped_thrust(None if speeds is None or not detector.params.esc_detection
+                                          else np.asarray(speeds))
+        return self._allocate_tick(t, tx, ty, tz, unc, speeds, dt, dropped)
 
     def _compiled_prelude(self, prelude, omega_cmd, omega_meas, rotor_speed_meas, speeds):
         """:meth:`_python_prelude` for the cascaded law through the compiled kernel (same floats)."""
@@ -492,8 +569,9 @@ class OnboardRateLoop:
                     tz += sz * d
         return tx, ty, tz, unc
 
-    def _allocate_tick(self, t, tx, ty, tz, unc, speeds, dt):
-        """The allocator call of the tick and what follows it."""
+    def _allocate_tick(self, t, tx, ty, tz, unc, speeds, dt, dropped=None):
+        """The allocator call of the tick and what follows it (``dropped``: the allocator's dropped_thrust)."""
+        extra = {} if dropped is None else {"dropped_thrust": dropped}
         f = self._thrust_cmd
         wrench = np.array((f[0], f[1], f[2], tx, ty, tz))
         self.last_wrench_cmd = wrench
@@ -511,11 +589,11 @@ class OnboardRateLoop:
                     weights[i] = weight
             result = self.allocator.allocate(wrench, np.array(f_rot), t,
                                              open_loop=band if band is not None and True in band else None,
-                                             tracking_weight=weights)
+                                             tracking_weight=weights, **extra)
         elif band is not None and True in band:
-            result = self.allocator.allocate(wrench, self._last_thrust, t, open_loop=band)
+            result = self.allocator.allocate(wrench, self._last_thrust, t, open_loop=band, **extra)
         else:
-            result = self.allocator.allocate(wrench, self._last_thrust, t)
+            result = self.allocator.allocate(wrench, self._last_thrust, t, **extra)
         # The short-term objective (eq. 70) is taken w.r.t. the thrusts the allocator last chose: the
         # motor loop tracks them, and this keeps the bias a smooth first-order filter.
         self._last_thrust = result.rotor_thrust
@@ -524,7 +602,8 @@ class OnboardRateLoop:
         self.last_result = result
         if any(unc):
             speed = np.array(speeds)
-            result = self._redistribute(result, speed, np.array(unc), dt)
+            result = self._redistribute(result, speed, np.array(unc), dt,
+                                        None if dropped is None else ~np.isnan(dropped))
             self._last_speed = speed
         else:
             self._last_speed = speeds
@@ -549,20 +628,21 @@ class OnboardRateLoop:
         self.uncontrolled = unc
         return unc
 
-    def _redistribute(self, result, speed: np.ndarray, unc: np.ndarray, dt: float):
+    def _redistribute(self, result, speed: np.ndarray, unc: np.ndarray, dt: float, dropped=None):
         """Move the wrench the uncontrolled rotors miss (thrust deficit, reaction torque) to the others.
 
         The correction is the least-norm change of the controlled rotors' thrusts that produces it
         (B_c^+ of eq. 73 for the controlled columns; a weighted least-squares fit when fewer than six
         rotors are controlled); signs stay the allocator's (no new reversal),
         magnitudes stay within [f_min, f_max].  The uncontrolled rotors keep their commands, so they
-        finish their reversal.
+        finish their reversal.  ``dropped``: (N,) bools, failed rotors that take part neither way (the
+        allocation counted their thrust already).
         """
-        ctrl = ~unc
+        ctrl = ~unc if dropped is None else ~unc & ~dropped
         n_ctrl = int(ctrl.sum())
         if n_ctrl < 3:
             return result
-        key = unc.tobytes()
+        key = unc.tobytes() if dropped is None else unc.tobytes() + dropped.tobytes()
         pinv = self._pinv_cache.get(key)
         if pinv is None:
             b_c = self._b[:, ctrl]
