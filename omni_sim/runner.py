@@ -98,6 +98,46 @@ PROFILES: dict[str, SimProfile] = {
 
 
 @dataclass(frozen=True)
+class VehicleTruth:
+    """How the flown vehicle departs from the one the controllers, observer and allocator assume.
+
+    The plant flies ``mass_scale`` times the mass, ``inertia_scale`` times each principal moment and
+    its centre of mass ``com_offset_m`` from the body origin (the rotor positions relative to the
+    centre of mass shift by ``-com_offset_m``, so the thrusts make a torque the model does not
+    expect; the pose the mocap reports stays that of the centre of mass).  Commands reach the
+    vehicle ``latency_error_s`` later than the latency the observer predicts by.
+    """
+
+    mass_scale: float = spec("true mass / modelled mass", "", 0.0, 10.0, exclusive_minimum=True, default=1.0)
+    inertia_scale: float = spec("true / modelled principal moments of inertia", "", 0.0, 10.0,
+                                exclusive_minimum=True, default=1.0)
+    com_offset_m: tuple[float, float, float] = spec("centre of mass from the body origin, body frame", "m",
+                                                    -1.0, 1.0, length=3, default=(0.0, 0.0, 0.0))
+    latency_error_s: float = spec("true latency minus the profile's (which the observer predicts by)", "s",
+                                  -1.0, 1.0, default=0.0)
+
+    def __post_init__(self) -> None:
+        validate(self, "truth.")
+
+    @property
+    def is_nominal(self) -> bool:
+        return self == VehicleTruth()
+
+    def apply(self, vehicle: Vehicle) -> Vehicle:
+        """The vehicle the plant flies: ``vehicle`` with this mass, inertia and centre of mass."""
+        if self.mass_scale == 1.0 and self.inertia_scale == 1.0 and not any(self.com_offset_m):
+            return vehicle
+        from omni_model.geometry import RotorGeometry
+
+        body = dataclasses.replace(vehicle.body, mass_kg=vehicle.body.mass_kg * self.mass_scale,
+                                   inertia_diag_kg_m2=tuple(j * self.inertia_scale
+                                                            for j in vehicle.body.inertia_diag_kg_m2))
+        g = vehicle.geometry
+        geometry = RotorGeometry(g.name, g.positions_m - np.asarray(self.com_offset_m), g.normals, g.handedness)
+        return dataclasses.replace(vehicle, body=body, geometry=geometry)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """One run: scenario, law, profile, rates and divergence bounds."""
 
@@ -125,6 +165,9 @@ class SimConfig:
     allocator_hysteresis_s: float = 0.75
     allocator_power_constraint: bool = True   # eq. 78
     plant_overrides: dict = field(default_factory=dict)
+    profile_overrides: dict = field(default_factory=dict)   # SimProfile fields (noise, latency) replaced
+    vehicle_overrides: dict = field(default_factory=dict)   # {"rotor.f_max_N": 6.0}: the vehicle, both sides
+    truth: VehicleTruth = field(default_factory=VehicleTruth)
 
 
 @dataclass
@@ -236,7 +279,19 @@ def resolve(config: SimConfig) -> tuple[Trajectory, str, SimProfile, Vehicle]:
     if profile_name not in PROFILES:
         raise ValueError(f"unknown profile {profile_name!r}; valid: {', '.join(PROFILES)}")
     vehicle = load_vehicle(params_file(config.vehicle_file or trajectory.vehicle_file))
-    return trajectory, law, PROFILES[profile_name], vehicle
+    profile = PROFILES[profile_name]
+    if config.profile_overrides:
+        profile = dataclasses.replace(profile, **config.profile_overrides)
+    if config.vehicle_overrides:
+        from omni_model.vehicle import SECTIONS, replace_section
+
+        for key, value in config.vehicle_overrides.items():
+            section, _, name = key.partition(".")
+            if section not in SECTIONS or not name:
+                raise ValueError(f"vehicle override {key!r}: expected SECTION.FIELD with SECTION one of "
+                                 f"{', '.join(SECTIONS)}")
+            vehicle = replace_section(vehicle, section, **{name: value})
+    return trajectory, law, profile, vehicle
 
 
 # Seed 003's law on the cubic octorotor: its §V gains (k_omega = 1 N m s) are far too stiff for
@@ -308,7 +363,7 @@ def run(config: SimConfig) -> SimResult:
     div_rec = base_hz // config.record_hz
     rate_dt = div_rate * base_dt
 
-    plant = Plant(vehicle, plant_params_for(profile, trajectory, config.plant_overrides))
+    plant = Plant(config.truth.apply(vehicle), plant_params_for(profile, trajectory, config.plant_overrides))
     allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,
                                  profile.thrust_efficacy, profile.torque_efficacy,
                                  power_constraint=config.allocator_power_constraint)
@@ -320,7 +375,14 @@ def run(config: SimConfig) -> SimResult:
     else:
         mocap, gyro = _make_sensors(profile, rng, config)
         observer = _make_observer(profile, vehicle)
-        command_delay = profile.latency_s - profile.mocap_delay_s
+        command_delay = profile.latency_s - profile.mocap_delay_s + config.truth.latency_error_s
+        if command_delay < 0.0:
+            raise ValueError(f"truth.latency_error_s = {config.truth.latency_error_s:g} s: the true latency "
+                             f"must be at least the mocap delay, {profile.mocap_delay_s:g} s; allowed: >= "
+                             f"{profile.mocap_delay_s - profile.latency_s:g} s")
+    if profile.perfect_state and config.truth.latency_error_s:
+        raise ValueError(f"truth.latency_error_s = {config.truth.latency_error_s:g} s: profile "
+                         f"{profile.name} has no latency; allowed: 0")
     offboard = OffboardController(vehicle, law, config.position_gains, config.attitude_gains, geometric_gains,
                                   observer, command_delay)
 
@@ -502,6 +564,8 @@ def run(config: SimConfig) -> SimResult:
     sim_s = record["t"][-1] if i_rec else 0.0
     m = metrics_mod.summarize(record["t"], record["p_ref"], record["p"], record["q_ref"], record["q"],
                               record["rate_rotor_speed_cmd"], state.energy_J, wall, sim_s)
+    # Time the allocator could not deliver the command (§V-G saturation), summed over rate ticks.
+    m["saturated_s"] = float(np.count_nonzero(record["rate_saturated"]) * rate_dt)
     # CPU time too: on a shared machine the wall-clock factor measures the neighbours' load as well.
     m["cpu_s"] = cpu
     m["realtime_factor_cpu"] = sim_s / cpu if cpu > 0 else float("inf")
