@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "fc": ("omni_bringup.cmd_fc", "ask the flight computer for offboard|arm|disarm|land (through mavlink_bridge)"),
     "demo": ("omni_bringup.cmd_demo", "the `make demo` flight: figure8 through the full graph, bag and report"),
     "fuzz": ("omni_bringup.cmd_fuzz", "attack the live graph: hostile parameters, inputs, process faults"),
+    "campaign": ("omni_bringup.cmd_campaign", "Monte-Carlo robustness campaigns on Dask (local cluster or tcp://scheduler)"),
 }
 
 

@@ -109,7 +109,7 @@ class Progress:
         width = 24
         filled = int(width * self.done / max(self.total, 1))
         self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} samples, "
-                          f"{self.failed} failed, {rate:.1f}/s, ETA {eta}   ")
+                          f"{self.failed} diverged, {rate:.1f}/s, ETA {eta}   ")
         self.stream.flush()
 
     def close(self) -> None:
