@@ -95,7 +95,7 @@ $(PROJECT_STAMP): $(ROS_STAMP)
 	$(VPY) -c "import omni_mocap_bridge.observer as k; k.load_kernels()"
 	# Bytecode now: every node process would otherwise compile the packages at its start
 	# (environments with PYTHONDONTWRITEBYTECODE never cache it), slowing the graph's start-up.
-	$(VPY) -m compileall -q omni_model omni_position_ctrl omni_attitude_ctrl omni_allocator omni_sim omni_mocap_bridge omni_mavlink omni_bringup
+	$(VPY) -m compileall -q omni_model omni_position_ctrl omni_attitude_ctrl omni_allocator omni_sim omni_campaign omni_mocap_bridge omni_mavlink omni_bringup
 	# socat makes the pseudo-terminal pair of the serial-radio test; as root, from Debian.
 	command -v socat >/dev/null || { [ "$$(id -u)" = 0 ] && (apt-get update -qq && apt-get install -y -qq socat) >/dev/null 2>&1; } || echo "make install: socat not installed; the serial-radio test will be skipped"
 	@rm -f $(STAMPS)/project-* && touch $@

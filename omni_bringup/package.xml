@@ -12,6 +12,7 @@
   <exec_depend>omni_position_ctrl</exec_depend>
   <exec_depend>omni_sim</exec_depend>
   <exec_depend>omni_mavlink</exec_depend>
+  <exec_depend>omni_campaign</exec_depend>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>

@@ -29,6 +29,7 @@ PROJECT_PACKAGES = (
     "omni_attitude_ctrl",
     "omni_allocator",
     "omni_sim",
+    "omni_campaign",
     "omni_mocap_bridge",
     "omni_mavlink",
     "omni_bringup",

@@ -44,6 +44,7 @@ DEFAULT_PACKAGES = (
     "omni_attitude_ctrl",
     "omni_allocator",
     "omni_sim",
+    "omni_campaign",
     "omni_mocap_bridge",
     "omni_mavlink",
     "omni_bringup",
