@@ -6,7 +6,7 @@
 
 Rows go to DIR/parts/*.parquet as batches finish; re-running the same command flies only the
 samples without a row (the campaign's key covers scenario, law, profile, vehicle file, duration,
-ranges, sampling, seed and sample count).  Then DIR/summary.json and the plots cdf.png,
+ranges, sampling, seed, sample count and --abort-error-m).  Then DIR/summary.json and the plots cdf.png,
 sensitivity.png, failure_boundary.png.  The flights are omni_sim.runner's (ROS-free); see
 omni_campaign.
 """
@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     robust.add_argument("--batch-size", type=_positive_int, default=None, help="samples per task (default: auto)")
     robust.add_argument("--fail-rmse-m", type=_positive_float, default=0.1,
                         help="a sample fails above this position RMSE, or if it diverged (default 0.1 m)")
+    robust.add_argument("--abort-error-m", type=_positive_float, default=1.0,
+                        help="stop a flight whose position error exceeds this and count it diverged (default 1 m; "
+                             "omni sim's bound is 10 m)")
     robust.add_argument("--no-plots", action="store_true", help="skip the plots")
     robust.add_argument("--quiet", action="store_true", help="no progress line")
     robust.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -102,7 +105,7 @@ def campaign_from_args(args: argparse.Namespace):
     vehicle_path = params_file(args.vehicle or make_scenario(args.scenario).vehicle_file)
     digest = hashlib.sha256(Path(vehicle_path).read_bytes()).hexdigest()[:16]
     return Campaign(args.scenario, uncertainties, args.samples, args.sampling, args.seed, law, profile,
-                    args.vehicle, args.duration, digest)
+                    args.vehicle, args.duration, digest, args.abort_error_m)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -27,7 +27,8 @@ def base_config(campaign: Campaign):
     from omni_sim.runner import SimConfig
 
     return SimConfig(scenario=campaign.scenario, law=campaign.law, profile=campaign.profile,
-                     vehicle_file=campaign.vehicle_file, duration_s=campaign.duration_s, **campaign.extra)
+                     vehicle_file=campaign.vehicle_file, duration_s=campaign.duration_s,
+                     max_position_error_m=campaign.abort_position_error_m, **campaign.extra)
 
 
 @functools.lru_cache(maxsize=16)

@@ -243,6 +243,9 @@ class Campaign:
     vehicle_file: str | None = None
     duration_s: float | None = None
     vehicle_digest: str = ""     # sha256 of the vehicle file: an edited vehicle is another campaign
+    # A flight whose position error exceeds this is stopped and counted as diverged: it has failed
+    # anyway, and a vehicle that lost its trajectory saturates, which costs ten times the CPU time.
+    abort_position_error_m: float = 1.0
     extra: dict = field(default_factory=dict)   # reserved for fixed SimConfig changes (gains of a tune trial)
 
     def __post_init__(self) -> None:
@@ -250,6 +253,8 @@ class Campaign:
             raise ValueError(f"--sampling {self.sampling!r}; valid: {', '.join(SAMPLINGS)}")
         if not 1 <= self.samples <= MAX_SAMPLES:
             raise ValueError(f"--samples {self.samples}; allowed: 1 .. {MAX_SAMPLES}")
+        if not 0.0 < self.abort_position_error_m <= 100.0:
+            raise ValueError(f"--abort-error-m {self.abort_position_error_m:g}; allowed: (0, 100] m")
         names = [u.name for u in self.uncertainties]
         if len(set(names)) != len(names):
             raise ValueError(f"--vary: a parameter declared twice in {', '.join(names)}")

@@ -234,3 +234,13 @@ def test_the_command_writes_rows_summary_and_plots_and_a_rerun_flies_nothing(tmp
     assert json.loads((out / "summary.json").read_text())["campaign"] == summary["campaign"]
     again = json.loads(_omni(*args).stdout)
     assert again["run"]["flown"] == 0 and again["run"]["finished_before"] == 12
+
+
+def test_a_flight_that_loses_its_trajectory_is_stopped_at_the_abort_bound_and_counted_diverged():
+    vary = "efficacy_thrust=0.3..0.4"      # far too little thrust: the vehicle sinks
+    kept = _campaign(samples=1, vary=vary, abort_position_error_m=100.0)
+    stopped = _campaign(samples=1, vary=vary, abort_position_error_m=0.05)
+    (long_row,) = fly_batch(kept.to_dict(), [0], np.array([[0.35]]))
+    (short_row,) = fly_batch(stopped.to_dict(), [0], np.array([[0.35]]))
+    assert not long_row["diverged"] and long_row["max_position_error_m"] > 0.05
+    assert short_row["diverged"] and short_row["diverged_at_s"] < SHORT_S
