@@ -1,7 +1,7 @@
 """`omni sim <scenario>`: fly a scenario in the ROS-free cores and print its metrics.
 
     omni sim figure8 [--law cascaded|geometric] [--rotor-compensation on|off] [--vehicle FILE]
-                     [--profile ideal|paper] [--json] [--plot out.png] [--seed S]
+                     [--profile ideal|paper] [--json] [--plot out.png] [--seed S] [--params FILE.yaml]
 
 The loop is omni_sim.runner: the same controller, rate-loop and allocator classes the nodes
 run.  Geometric gains that violate seed 003's conditions eq. 12 / eq. 21 are reported as
@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated seconds (default: the scenario's)")
     parser.add_argument("--vehicle", default=None, metavar="FILE.yaml",
                         help="vehicle params file (params/vehicle.yaml layout; default: the scenario's vehicle)")
+    parser.add_argument("--params", default=None, metavar="FILE.yaml",
+                        help="fly with the gains of this params file's position_controller, attitude_controller and "
+                             "rate_loop sections (params/control.yaml layout; what omni campaign tune writes)")
     parser.add_argument("--count", type=int, default=None, help="hover-attitudes: number of attitudes (default 100)")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     parser.add_argument("--plot", type=output_file, default=None, metavar="OUT.png",
@@ -61,9 +64,14 @@ def run(args: argparse.Namespace) -> int:
         if args.count < 1:
             raise ValueError(f"--count {args.count}: at least one attitude")
         options["count"] = args.count
+    gains = {}
+    if args.params:
+        from omni_sim.gains_file import gains_from_params
+
+        gains = gains_from_params(args.params)
     config = SimConfig(scenario=args.scenario, law=law, rotor_compensation=compensation == "on", profile=profile,
                        seed=args.seed, duration_s=args.duration, trajectory_options=options,
-                       vehicle_file=args.vehicle)
+                       vehicle_file=args.vehicle, **gains)
     result = run_sim(config)
     for warning in result.warnings:
         print(f"omni sim: warning: {warning}", file=sys.stderr)

@@ -24,11 +24,16 @@ METRICS = ("rmse_position_m", "rmse_attitude_rad", "max_position_error_m", "max_
 
 
 def base_config(campaign: Campaign):
+    """The campaign's flight before its drawn values: scenario, law, profile, vehicle, and the gains of
+    ``extra["gains"]`` (SimConfig field -> mapping, omni_sim.gains_file) if it has any."""
+    from omni_sim.gains_file import from_mappings
     from omni_sim.runner import SimConfig
 
+    extra = dict(campaign.extra)
+    gains = from_mappings(extra.pop("gains", {}))
     return SimConfig(scenario=campaign.scenario, law=campaign.law, profile=campaign.profile,
                      vehicle_file=campaign.vehicle_file, duration_s=campaign.duration_s,
-                     max_position_error_m=campaign.abort_position_error_m, **campaign.extra)
+                     max_position_error_m=campaign.abort_position_error_m, **gains, **extra)
 
 
 @functools.lru_cache(maxsize=16)

@@ -246,7 +246,7 @@ class Campaign:
     # A flight whose position error exceeds this is stopped and counted as diverged: it has failed
     # anyway, and a vehicle that lost its trajectory saturates, which costs ten times the CPU time.
     abort_position_error_m: float = 1.0
-    extra: dict = field(default_factory=dict)   # reserved for fixed SimConfig changes (gains of a tune trial)
+    extra: dict = field(default_factory=dict)   # fixed SimConfig changes: {"gains": {"position_gains": {...}}}
 
     def __post_init__(self) -> None:
         if self.sampling not in SAMPLINGS:
