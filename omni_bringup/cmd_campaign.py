@@ -76,6 +76,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     robust.add_argument("--quiet", action="store_true", help="no progress line")
     robust.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
+    tune = sub.add_parser("tune", help="tune the cascaded gains with optuna over a robustness set",
+                          description="tune the cascaded gains with optuna, each trial scored over a robustness set; "
+                                      "writes DIR/tuned.yaml (omni sim --params, omni launch --params)")
+    tune.add_argument("scenario", help=f"one of: {', '.join(SCENARIOS)}")
+    tune.add_argument("--vary", required=True, metavar="NAME=RANGE,...|FILE.yaml",
+                      help="the uncertainties of the robustness sets (as for robustness)")
+    tune.add_argument("--trials", type=_positive_int, default=40, help="optuna trials (default 40; resumes)")
+    tune.add_argument("--robust-samples", type=_positive_int, default=8,
+                      help="samples each trial is scored over (default 8)")
+    tune.add_argument("--held-out", type=_positive_int, default=32,
+                      help="samples of the held-out set comparing Table IV with the result (default 32)")
+    tune.add_argument("--seed", type=int, default=0, help="sampler and robustness-set seed (held-out: seed + 1)")
+    tune.add_argument("--profile", default=None, help="ideal or paper (default: the scenario's)")
+    tune.add_argument("--duration", type=positive_seconds, default=None, help="simulated seconds per flight")
+    tune.add_argument("--out", default=None, metavar="DIR", help="output directory (default tune-SCENARIO)")
+    tune.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786", help="an existing Dask cluster")
+    tune.add_argument("--workers", type=_positive_int, default=None, help="LocalCluster workers (default: cores)")
+    tune.add_argument("--abort-error-m", type=_positive_float, default=1.0,
+                      help="a flight beyond this error stops and scores this (default 1 m)")
+    tune.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
 
 def _choice(value: str | None, valid: tuple[str, ...], what: str) -> str | None:
     if value is not None and value not in valid:
@@ -108,9 +129,48 @@ def campaign_from_args(args: argparse.Namespace):
                     args.vehicle, args.duration, digest, args.abort_error_m)
 
 
+def run_tune(args: argparse.Namespace) -> int:
+    from omni_campaign.engine import connect
+    from omni_campaign.flight import nominal_of
+    from omni_campaign.space import parse_vary
+    from omni_campaign.store import write_json
+    from omni_campaign.tune import tune
+
+    if args.scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {args.scenario!r}; valid: {', '.join(SCENARIOS)}")
+    profile = _choice(args.profile, PROFILE_CHOICES, "profile")
+    if args.scheduler and args.workers:
+        raise ValueError("--scheduler and --workers: the cluster decides its workers; give one of them")
+    uncertainties = parse_vary(args.vary, nominal_of(args.scenario, "cascaded", profile))
+    out = Path(args.out or f"tune-{args.scenario}")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a directory")
+    client, cluster = connect(args.scheduler, args.workers)
+    try:
+        summary = tune(args.scenario, uncertainties, out, client, trials=args.trials,
+                       robust_samples=args.robust_samples, held_out_samples=args.held_out, seed=args.seed,
+                       profile=profile, duration_s=args.duration, abort_position_error_m=args.abort_error_m,
+                       progress=lambda line: print(line, file=sys.stderr, flush=True))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    write_json(out / "summary.json", summary)
+    if args.json:
+        print(json.dumps(summary, default=float))
+    else:
+        held = summary["held_out"]
+        print(f"held-out robust RMSE ({held['samples']} samples): Table IV {held['table_iv_score_m']:.4g} m, "
+              f"tuned {held['tuned_score_m']:.4g} m; gains in {summary['params_file']}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
-    if getattr(args, "campaign", None) != "robustness":
-        print("omni campaign: choose one of: robustness", file=sys.stderr)
+    kind = getattr(args, "campaign", None)
+    if kind == "tune":
+        return run_tune(args)
+    if kind != "robustness":
+        print("omni campaign: choose one of: robustness, tune", file=sys.stderr)
         return 2
     from omni_bringup.cli_args import check_output_file
 

@@ -1,0 +1,75 @@
+"""omni campaign tune: stability pruning, the written params file, the study's resumption."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from omni_campaign.tune import SPACE, gains_of, robust_score
+from omni_model.params import ParameterError
+from omni_sim.gains_file import gains_from_params, write_gains
+
+ROOT = Path(__file__).resolve().parents[1]
+TABLE_IV = {"tau_pos_s": 0.325, "tau_pos_i_s": 1.33, "zeta_pos": 1.0, "tau_att_s": 0.39, "tau_att_i_s": 1.5,
+            "tau_omega_s": 0.044}
+
+
+def test_table_iv_is_inside_the_search_space_and_passes_the_stability_checks():
+    for name, (low, high, _) in SPACE.items():
+        assert low <= TABLE_IV[name] <= high, name
+    gains_of(TABLE_IV)
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"tau_pos_s": 0.1, "zeta_pos": 3.0}, "k_pos,d"),                # 2 zeta/tau + 1/tau_i above 50 1/s
+    ({"tau_att_s": 0.2, "tau_omega_s": 0.09}, "slower than the angular-velocity loop"),  # 11.3 > 11.1 1/s
+])
+def test_gains_that_break_a_stability_condition_are_refused(change, words):
+    with pytest.raises(ParameterError, match=words):
+        gains_of({**TABLE_IV, **change})
+
+
+def test_a_diverged_sample_scores_the_penalty():
+    rows = [{"diverged": False, "error": "", "rmse_position_m": 0.01},
+            {"diverged": True, "error": "", "rmse_position_m": 0.2}]
+    assert robust_score(rows, 1.0) == pytest.approx(0.505)
+
+
+def test_written_gains_read_back_equal(tmp_path):
+    gains = gains_of({**TABLE_IV, "tau_pos_s": 0.3, "tau_omega_s": 0.05})
+    path = tmp_path / "tuned.yaml"
+    write_gains(path, gains, "a header\nof two lines")
+    assert gains_from_params(path) == gains
+    text = path.read_text()
+    assert text.startswith("# a header\n# of two lines\n") and "/**/rate_loop:" in text
+
+
+def test_the_shipped_control_file_gives_table_iv():
+    gains = gains_from_params(ROOT / "params" / "control.yaml")
+    assert gains == gains_of(TABLE_IV)
+
+
+def test_tune_writes_a_params_file_that_omni_sim_flies_and_resumes_its_study(tmp_path):
+    out = tmp_path / "tune"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    args = [sys.executable, "-m", "omni_bringup.cli", "campaign", "tune", "hover", "--vary",
+            "mass_kg=±10%,latency_s=0.03..0.05", "--trials", "3", "--robust-samples", "2", "--held-out", "2",
+            "--duration", "0.5", "--workers", "1", "--out", str(out), "--json"]
+    first = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert first.returncode == 0, first.stderr[-2000:]
+    summary = json.loads(first.stdout)
+    assert summary["trials"] == 3 and set(summary["best_params"]) == set(SPACE)
+    assert summary["held_out"]["table_iv_score_m"] > 0 and summary["held_out"]["tuned_score_m"] > 0
+    flown = subprocess.run([sys.executable, "-m", "omni_bringup.cli", "sim", "hover", "--duration", "0.5",
+                            "--params", summary["params_file"], "--json"], cwd=ROOT, env=env, capture_output=True,
+                           text=True, timeout=120)
+    assert flown.returncode == 0 and not json.loads(flown.stdout)["diverged"], flown.stderr
+    more = subprocess.run([*args[:args.index("--trials") + 1], "4", *args[args.index("--trials") + 2:]], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=120)
+    assert more.returncode == 0, more.stderr[-2000:]
+    assert json.loads(more.stdout)["trials"] == 4      # one more trial, the first three kept
