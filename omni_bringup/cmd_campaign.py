@@ -83,8 +83,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     tune.add_argument("--vary", required=True, metavar="NAME=RANGE,...|FILE.yaml",
                       help="the uncertainties of the robustness sets (as for robustness)")
     tune.add_argument("--trials", type=_positive_int, default=40, help="optuna trials (default 40; resumes)")
-    tune.add_argument("--robust-samples", type=_positive_int, default=8,
-                      help="samples each trial is scored over (default 8)")
+    tune.add_argument("--robust-samples", type=_positive_int, default=16,
+                      help="samples each trial is scored over (default 16; its score: the mean of the worst quarter)")
     tune.add_argument("--held-out", type=_positive_int, default=32,
                       help="samples of the held-out set comparing Table IV with the result (default 32)")
     tune.add_argument("--seed", type=int, default=0, help="sampler and robustness-set seed (held-out: seed + 1)")

@@ -151,22 +151,24 @@ def run_campaign(campaign: Campaign, out_dir: str, *, client=None, scheduler: st
         size = batch_size or batch_size_for(len(todo), n_workers)
         if size < 1:
             raise ValueError(f"--batch-size {size}; allowed: an integer >= 1")
+        # The declaration travels with each task (a few hundred bytes): scattered once instead, it would
+        # be lost with the last worker holding it, and every batch after that with it.
         data = campaign.to_dict()
-        data_future = client.scatter(data, broadcast=True)   # the declaration once per worker, not per task
         run_id = uuid.uuid4().hex[:8]
         futures = []
         for start in range(0, len(todo), size):
             indices = todo[start:start + size]
-            futures.append(client.submit(fly_batch, data_future, indices, design[indices],
+            futures.append(client.submit(fly_batch, data, indices, design[indices],
                                          key=f"fly-{campaign.key}-{indices[0]}-{run_id}", pure=False))
         parts = 0
         for future in as_completed(futures):
-            if future.status != "finished":
+            try:
+                rows = future.result()
+            except Exception as error:   # a batch the cluster gave up on (e.g. KilledWorker): re-run flies it
                 report.batches_failed += 1
-                report.errors.append(f"batch {future.key}: {future.exception()!r}")
+                report.errors.append(f"batch {future.key}: {type(error).__name__}: {error}")
                 future.release()
                 continue
-            rows = future.result()
             future.release()
             store.write(rows)
             parts += 1

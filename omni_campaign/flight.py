@@ -110,10 +110,8 @@ def fly_sample(campaign: Campaign, index: int, values: dict[str, float], nominal
     except Exception as exc:   # a flight that cannot be flown is a failed sample, not a lost one
         metrics, error = {}, f"{type(exc).__name__}: {exc}"
     for key in METRICS:
-        value = metrics.get(key, float("nan"))
-        row[key] = int(value) if key == "rotor_reversals" and value == value else float(value)
-    if isinstance(row["rotor_reversals"], float):
-        row["rotor_reversals"] = -1   # not flown
+        row[key] = float(metrics.get(key, float("nan")))
+    row["rotor_reversals"] = int(metrics.get("rotor_reversals", -1))   # -1: not flown (an int column)
     row["diverged"] = bool(metrics.get("diverged", True))
     row["diverged_at_s"] = float(metrics.get("diverged_at_s", float("nan")))
     row["error"] = error

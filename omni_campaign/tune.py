@@ -6,9 +6,10 @@ of about three around Table IV.  A trial whose gains break a stability condition
 pruned without a flight: the sampled position law (k_pos,d T <= 1, PositionGains), the cascade's
 time-scale separation (k_att,p <= 1/tau_omega, omni_sim.gains_file.check_cascade) and every range.
 
-Score of a trial: the mean over a fixed robustness set (``robust_samples`` draws of the declared
-uncertainties, Latin hypercube, seed ``seed``) of the position RMSE, a diverged or unflown sample
-counting as ``abort_position_error_m``.  The study (TPE sampler, seeded) lives in an optuna
+Score of a trial: over a fixed robustness set (``robust_samples`` draws of the declared
+uncertainties, Latin hypercube, seed ``seed``), the mean of the worst quarter of the samples'
+position RMSE, a diverged or unflown sample counting as ``abort_position_error_m`` (see
+:func:`robust_score`).  The study (TPE sampler, seeded) lives in an optuna
 SQLite storage, so a killed tuning resumes where it stopped.  The result is compared with Table
 IV on a held-out set (other draws: seed ``seed + 1``) and written as a params file.
 """
@@ -51,11 +52,21 @@ def gains_of(values: dict[str, float]) -> dict[str, Any]:
     return {"position_gains": position, "attitude_gains": attitude, "rate_gains": rate}
 
 
-def robust_score(rows: list[dict[str, Any]], penalty_m: float) -> float:
-    """Mean position RMSE over the set, a diverged or unflown sample counting ``penalty_m``."""
-    scores = [penalty_m if (r["diverged"] or r["error"] or not math.isfinite(r["rmse_position_m"]))
-              else min(r["rmse_position_m"], penalty_m) for r in rows]
-    return float(np.mean(scores))
+TAIL_FRACTION = 0.25
+
+
+def sample_scores(rows: list[dict[str, Any]], penalty_m: float) -> np.ndarray:
+    """Position RMSE per sample, a diverged or unflown sample counting ``penalty_m``."""
+    return np.array([penalty_m if (r["diverged"] or r["error"] or not math.isfinite(r["rmse_position_m"]))
+                     else min(r["rmse_position_m"], penalty_m) for r in rows])
+
+
+def robust_score(rows: list[dict[str, Any]], penalty_m: float, tail: float = TAIL_FRACTION) -> float:
+    """Mean of the worst ``tail`` of the samples' scores (conditional value at risk, at least one
+    sample): a mean over a small set rewards gains that fly most samples well and lose the rest, which
+    then diverge on other draws (measured: 8 samples, mean score, 6 of 32 held-out flights diverged)."""
+    scores = np.sort(sample_scores(rows, penalty_m))[::-1]
+    return float(np.mean(scores[:max(1, math.ceil(tail * len(scores)))]))
 
 
 def evaluate(client, campaign: Campaign, gains: dict[str, Any] | None) -> list[dict[str, Any]]:
@@ -75,7 +86,7 @@ def evaluate(client, campaign: Campaign, gains: dict[str, Any] | None) -> list[d
 
 
 def tune(scenario: str, uncertainties: tuple[Uncertainty, ...], out_dir: str | Path, client, *, trials: int = 40,
-         robust_samples: int = 8, held_out_samples: int = 32, seed: int = 0, profile: str | None = None,
+         robust_samples: int = 16, held_out_samples: int = 32, seed: int = 0, profile: str | None = None,
          duration_s: float | None = None, abort_position_error_m: float = 1.0,
          progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run (or resume) the study in ``out_dir``; returns the summary (also the params file's header)."""
@@ -135,13 +146,16 @@ def tune(scenario: str, uncertainties: tuple[Uncertainty, ...], out_dir: str | P
         "held_out": {"samples": held_out_samples, "seed": seed + 1,
                      "table_iv_score_m": robust_score(baseline_rows, abort_position_error_m),
                      "tuned_score_m": robust_score(best_rows, abort_position_error_m),
+                     "table_iv_mean_rmse_m": float(np.mean(sample_scores(baseline_rows, abort_position_error_m))),
+                     "tuned_mean_rmse_m": float(np.mean(sample_scores(best_rows, abort_position_error_m))),
                      "table_iv_diverged": sum(bool(r["diverged"]) for r in baseline_rows),
                      "tuned_diverged": sum(bool(r["diverged"]) for r in best_rows)},
         "best_params": study.best_params,
         "vary": {u.name: [u.low, u.high] for u in uncertainties},
     }
     header = (f"omni campaign tune {scenario}: cascaded gains, study {study.study_name}, {len(study.trials)} trials\n"
-              f"robust score (mean position RMSE, diverged = {abort_position_error_m:g} m) on {held_out_samples} "
+              f"robust score (mean of the worst quarter of position RMSE, diverged = {abort_position_error_m:g} m) on "
+              f"{held_out_samples} "
               f"held-out samples: Table IV {summary['held_out']['table_iv_score_m']:.4g} m, "
               f"these {summary['held_out']['tuned_score_m']:.4g} m")
     write_gains(out / "tuned.yaml", best_gains, header)

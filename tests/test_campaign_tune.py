@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from omni_campaign.tune import SPACE, gains_of, robust_score
@@ -34,10 +35,21 @@ def test_gains_that_break_a_stability_condition_are_refused(change, words):
         gains_of({**TABLE_IV, **change})
 
 
+def _row(rmse: float, diverged: bool = False) -> dict:
+    return {"diverged": diverged, "error": "", "rmse_position_m": rmse}
+
+
 def test_a_diverged_sample_scores_the_penalty():
-    rows = [{"diverged": False, "error": "", "rmse_position_m": 0.01},
-            {"diverged": True, "error": "", "rmse_position_m": 0.2}]
-    assert robust_score(rows, 1.0) == pytest.approx(0.505)
+    assert robust_score([_row(0.01), _row(0.2, diverged=True)], 1.0) == pytest.approx(1.0)
+
+
+def test_the_score_is_the_worst_quarter_so_one_lost_sample_outweighs_many_good_ones():
+    steady = [_row(0.05)] * 8
+    gambler = [_row(0.01)] * 7 + [_row(0.3)]       # the better mean: 0.046 m against 0.05 m
+    assert np.mean([r["rmse_position_m"] for r in gambler]) < 0.05
+    assert robust_score(steady, 1.0) == pytest.approx(0.05)
+    assert robust_score(gambler, 1.0) == pytest.approx((0.3 + 0.01) / 2)   # worst 2 of 8
+    assert robust_score(gambler, 1.0) > robust_score(steady, 1.0)
 
 
 def test_written_gains_read_back_equal(tmp_path):
