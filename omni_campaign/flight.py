@@ -41,11 +41,12 @@ def nominal_of(scenario: str, law: str | None = None, profile: str | None = None
                vehicle_file: str | None = None) -> Nominal:
     """The nominal values of the knobs for a scenario, as the runner resolves it."""
     from omni_sim.plant import PlantParams
-    from omni_sim.runner import SimConfig, plant_params_for, resolve
+    from omni_sim.runner import SimConfig, plant_params_for, resolve, with_node_parameters
 
     config = SimConfig(scenario=scenario, law=law, profile=profile, vehicle_file=vehicle_file)
     trajectory, _, prof, vehicle = resolve(config)
-    plant: PlantParams = plant_params_for(prof, trajectory, {})
+    # The plant as the runner builds it: the profile's efficacies under the vehicle file's plant section.
+    plant: PlantParams = plant_params_for(prof, with_node_parameters(config, trajectory).plant_overrides)
     return Nominal(mass_kg=vehicle.body.mass_kg, f_min_N=vehicle.rotor.f_min_N, f_max_N=vehicle.rotor.f_max_N,
                    thrust_efficacy=plant.thrust_efficacy, torque_efficacy=plant.torque_efficacy,
                    latency_s=prof.latency_s, mocap_delay_s=prof.mocap_delay_s,

@@ -1,11 +1,8 @@
-"""The cascaded law's gains read from, and written to, a params file (``params/control.yaml`` layout).
+"""The cascaded law's gains written to, and read from, a params file (``params/control.yaml`` layout).
 
-``omni sim --params FILE`` flies with the gains of FILE's ``position_controller``,
-``attitude_controller`` and ``rate_loop`` sections (sections keyed as rcl matches them:
-``/**``, ``/**/node``, full names); ``omni campaign tune`` writes such a file, which ``omni
-launch --params`` gives to the nodes.  Only the gain fields are taken (PositionGains,
-AttitudeGains, RateGains); a key that is neither a gain nor a parameter the node declares in the
-shipped ``params/control.yaml`` is refused (a typo must not fly the defaults silently).
+``omni campaign tune`` writes its result as the ``position_controller``, ``attitude_controller``
+and ``rate_loop`` sections of a params file, which ``omni sim --params`` (omni_sim.node_params)
+and ``omni launch --params`` read; :func:`gains_from_params` reads it back the runner's way.
 """
 
 from __future__ import annotations
@@ -37,33 +34,17 @@ def check_cascade(attitude: AttitudeGains, rate: RateGains) -> None:
                              f"loop must stay slower than the angular-velocity loop it commands")
 
 
-def _declared_keys(node: str) -> set[str]:
-    from omni_model import params_file
-    from omni_model.params_yaml import load_document, node_section
-
-    return set(node_section(load_document(params_file("control.yaml")), node))
-
-
 def gains_from_params(path: str | Path) -> dict[str, Any]:
-    """SimConfig fields (``position_gains``, ...) -> gains, for each node section ``path`` has."""
-    from omni_model.params_yaml import load_document, node_key_matches, node_section
+    """SimConfig fields (``position_gains``, ``attitude_gains``, ``rate_gains``) -> the gains the runner
+    flies with ``path`` as its one params file (omni_sim.node_params reads it, as ``omni sim --params``)."""
+    from omni_sim import node_params
+    from omni_sim.runner import SimConfig
 
-    document = load_document(path)
-    out: dict[str, Any] = {}
-    for node, (config_field, cls) in NODES.items():
-        if not any(node_key_matches(key, node) for key in document):
-            continue
-        section = node_section(document, node, path)
-        fields = set(field_specs(cls))
-        unknown = sorted(set(section) - fields - _declared_keys(node))
-        if unknown:
-            raise ParameterError(f"{path}: {node}: unknown parameter(s) {', '.join(unknown)}; gains: "
-                                 f"{', '.join(sorted(fields))}")
-        out[config_field] = from_mapping(cls, {k: v for k, v in section.items() if k in fields}, f"{path}: {node}: ")
-    if not out:
-        raise ParameterError(f"{path}: no section for {', '.join(NODES)}")
-    check_cascade(out.get("attitude_gains", AttitudeGains()), out.get("rate_gains", RateGains()))
-    return out
+    chosen = node_params.runner_values(node_params.params_file_values([str(path)]), False, f"{path}:")
+    config = node_params.with_values(SimConfig(), chosen, as_defaults=False)
+    gains = {field: getattr(config, field) for field, _ in NODES.values()}
+    check_cascade(gains["attitude_gains"], gains["rate_gains"])
+    return gains
 
 
 def write_gains(path: str | Path, gains: dict[str, Any], header: str = "") -> None:
