@@ -196,6 +196,10 @@ def run(args: argparse.Namespace) -> int:
     write_json(out / "summary.json", summary)
     for error in report.errors[:5]:
         print(f"omni campaign: {error}", file=sys.stderr)
+    unflown = [e for e in columns.get("error", []) if e]
+    if unflown:
+        print(f"omni campaign: {len(unflown)} samples could not be flown (counted failed); first: {unflown[0]}",
+              file=sys.stderr)
     if args.json:
         print(json.dumps(summary, default=float))
     else:

@@ -82,7 +82,12 @@ def evaluate(client, campaign: Campaign, gains: dict[str, Any] | None) -> list[d
     size = max(1, math.ceil(campaign.samples / (2 * workers)))
     futures = [client.submit(fly_batch, data, list(range(s, min(s + size, campaign.samples))),
                              design[s:s + size], pure=False) for s in range(0, campaign.samples, size)]
-    return [row for batch in client.gather(futures) for row in batch]
+    rows = [row for batch in client.gather(futures) for row in batch]
+    if rows and all(r["error"] for r in rows):
+        # Not a bad trial: nothing can fly (a broken install, workers on other code); scoring on would
+        # rank every trial equal and write the sampler's last guess as the result.
+        raise RuntimeError(f"no flight of {campaign.scenario} could be flown: {rows[0]['error']}")
+    return rows
 
 
 def tune(scenario: str, uncertainties: tuple[Uncertainty, ...], out_dir: str | Path, client, *, trials: int = 40,
