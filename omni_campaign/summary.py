@@ -115,7 +115,7 @@ def _logistic_fit(x: np.ndarray, y: np.ndarray, l2: float = 1e-2) -> np.ndarray:
 
 
 def plot(columns: dict[str, np.ndarray], parameters: tuple[str, ...], summary: dict[str, Any],
-         fail_rmse_position_m: float, out_dir: Path) -> list[str]:
+         fail_rmse_position_m: float, out_dir: Path, dpi: int = 110) -> list[str]:
     """cdf.png, sensitivity.png and failure_boundary.png in ``out_dir``; their paths."""
     import matplotlib
 
@@ -148,7 +148,7 @@ def plot(columns: dict[str, np.ndarray], parameters: tuple[str, ...], summary: d
                  f"{rate['wilson_95'][1]:.3f}); diverged flights excluded from the curves")
     fig.tight_layout()
     path = out_dir / "cdf.png"
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     written.append(str(path))
 
@@ -177,7 +177,7 @@ def plot(columns: dict[str, np.ndarray], parameters: tuple[str, ...], summary: d
     axes[0, 0].set_ylabel("rmse_position_m")
     fig.tight_layout()
     path = out_dir / "sensitivity.png"
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     written.append(str(path))
 
@@ -206,7 +206,7 @@ def plot(columns: dict[str, np.ndarray], parameters: tuple[str, ...], summary: d
         ax.set_ylabel(pair[1])
         fig.tight_layout()
         path = out_dir / "failure_boundary.png"
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=dpi)
         plt.close(fig)
         written.append(str(path))
     return written
