@@ -55,6 +55,8 @@ INPUT_TOPICS = ("mocap/pose", "imu", "rotor/state", "state/odometry", "reference
 BUILTIN_PARAMETERS = ("use_sim_time", "start_type_description_service")
 # Longest wait (wall s) for the loop to leave a safe hold before a SIGSTOP phase starts.
 SETTLE_BEFORE_STOP_S = 10.0
+# Distance from the hover point within which the vehicle counts as settled before a SIGSTOP phase.
+SETTLED_ERROR_M = 0.02
 SAFE_HOLD_LINE = re.compile(r"SAFE HOLD at t = ([-0-9.eE+]+) s")
 SERVICE_TIMEOUT_S = 3.0
 
@@ -723,7 +725,7 @@ class Fuzzer:
                 # A stop is timed from a flying loop: one still holding (the previous stop, or DEGRADED on a
                 # loaded machine) would print no new SAFE HOLD line, and the next hold -- another phase's --
                 # would be taken for this one's (3.6 s after a 0.5 s stop, seen at load 6).
-                self._wait_flying(SETTLE_BEFORE_STOP_S)
+                settled = self._wait_flying(SETTLE_BEFORE_STOP_S)
                 self.fuzz.take_window()
                 holds_before = len(self._hold_lines)
                 held_before = self.fuzz.safe_hold
@@ -738,7 +740,7 @@ class Fuzzer:
                 self.fuzz.wait_sim(1.5, 10.0)
                 entry: dict[str, Any] = {"node": node, "sigstop_s": pause,
                                          "max_position_error_m": round(self.fuzz.take_window(), 4),
-                                         "safe_hold_before": held_before}
+                                         "safe_hold_before": held_before, "settled_before": settled}
                 if held_before:
                     entry["safe_hold_reason_before"] = self.fuzz.safe_hold_reason
                 holds = self._hold_lines[holds_before:]
@@ -759,11 +761,18 @@ class Fuzzer:
                 self.report.max_position_error_m = max(self.report.max_position_error_m, entry["max_position_error_m"])
 
     def _wait_flying(self, timeout_s: float) -> bool:
-        """Wait (wall time) until the rate loop reports no safe hold; False if it still holds."""
+        """Wait (wall time) until the rate loop reports no safe hold and the vehicle is back within
+        SETTLED_ERROR_M of the hover point (a phase's error is its own, not the last one's recovery:
+        a 0.5 s trajectory stop read 0.29 m while the vehicle was still coming back from the mocap
+        bridge's 2 s stop); False if it did not settle in time."""
         deadline = time.monotonic() + timeout_s
-        while self.fuzz.safe_hold and time.monotonic() < deadline:
+        while time.monotonic() < deadline:
+            position = self.fuzz.position
+            settled = position is not None and math.dist(position, HOVER_POINT_M) < SETTLED_ERROR_M
+            if settled and not self.fuzz.safe_hold:
+                return True
             time.sleep(0.02)
-        return not self.fuzz.safe_hold
+        return False
 
     def kill(self, node: str) -> None:
         process = self.graph.processes[node].process
