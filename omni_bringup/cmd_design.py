@@ -4,6 +4,7 @@
     omni design attainable [--vehicle <file>] [--json] [--plot file.png]
     omni design optimize   --positions octahedron|cube|icosahedron|dodecahedron|two-tetrahedra
                            [--starts K | --patience K] [--hops H] [--seed S] [--output geometry.yaml] [--json]
+                           [--workers N | --scheduler tcp://HOST:8786]
 
 The mathematics lives in :mod:`omni_model.design`; this module parses
 arguments and prints.  ``--json`` prints exactly one JSON object on stdout.
@@ -54,6 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--hops", type=int, default=None,
                    help=f"basin hops from the best design after the starts (default per set: {design.DEFAULT_HOPS})")
     p.add_argument("--seed", type=int, default=0, help="random seed of the starts")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="solve the random starts on N local worker processes (Dask LocalCluster); the result is "
+                        "the sequential run's")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                   help="solve the random starts on an existing Dask cluster (as omni campaign)")
     p.add_argument("--output", type=output_file, default=None, metavar="FILE.yaml",
                    help="write the optimum as a geometry YAML (usable by --geometry and a vehicle's geometry:)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -193,10 +199,24 @@ def _optimize(args: argparse.Namespace) -> dict[str, Any]:
         print(f"omni design optimize {args.positions}: run {start}/{starts}, best r_max {best:.5f}, "
               f"{elapsed:.1f} s", file=sys.stderr, flush=True)
 
-    result = design.optimize_configuration(
-        args.positions, starts=args.starts, seed=args.seed, progress=progress, hops=args.hops,
-        patience=args.patience,
-    )
+    client = cluster = None
+    evaluate, batch = None, 1
+    if args.workers is not None or args.scheduler:
+        from omni_campaign.engine import connect, design_evaluator, worker_count
+
+        client, cluster = connect(args.scheduler, args.workers)
+        # Two starts per worker thread in flight: none idles while the client takes a batch's results.
+        evaluate, batch = design_evaluator(client), 2 * worker_count(client)
+    try:
+        result = design.optimize_configuration(
+            args.positions, starts=args.starts, seed=args.seed, progress=progress, hops=args.hops,
+            patience=args.patience, evaluate=evaluate, batch=batch,
+        )
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
     if args.output:
         _write_geometry(args.output, result)
     return {

@@ -184,3 +184,28 @@ def run_campaign(campaign: Campaign, out_dir: str, *, client=None, scheduler: st
             if cluster is not None:
                 cluster.close()
     return report
+
+
+def design_evaluator(client) -> Callable:
+    """An ``evaluate`` for omni_model.design.optimize_configuration: the random starts of eq. 9
+    solved on the client's workers, in the order given (``omni design optimize --workers N`` or
+    ``--scheduler``).  The design space, the equality basis and the facet subsets go to every
+    worker once."""
+    from omni_model.design import local_solution
+
+    shared: dict[int, list] = {}
+
+    def evaluate(design, basis, subsets, starts: list) -> list:
+        if id(design) not in shared:
+            shared[id(design)] = client.scatter([design, basis, subsets], broadcast=True)
+        d, b, s = shared[id(design)]
+        n = len(starts)
+        futures = client.map(local_solution, [d] * n, [b] * n, starts, [s] * n, pure=False)
+        return client.gather(futures)
+
+    return evaluate
+
+
+def worker_count(client) -> int:
+    """Threads the client's cluster offers (one per worker process by default)."""
+    return max(1, sum(client.nthreads().values()))

@@ -35,7 +35,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.optimize import linprog, minimize
@@ -626,6 +626,22 @@ def design_space(positions_name: str) -> TangentNormals:
     return TangentNormals(positions)
 
 
+def local_solution(design: TangentNormals, basis: Any, x0: np.ndarray, subsets: Any) -> tuple[np.ndarray, float]:
+    """One local solution of eq. 9 from ``x0`` and its value (-inf off eq. 9's feasible set).
+
+    What a campaign worker runs for ``optimize_configuration(evaluate=...)``: a function of its
+    arguments only, so any process can run it.
+    """
+    x, value = _slp_maximin(design, basis, x0, subsets)
+    if np.max(np.abs(_gram_residual(design, x)[0])) > 1e-9:
+        value = -np.inf  # the run did not reach eq. 9's feasible set
+    return x, float(value)
+
+
+# evaluate(design, basis, subsets, starts) -> [(x, value)] of local_solution for each start, in order.
+Evaluator = Callable[[Any, Any, Any, list], list]
+
+
 def optimize_configuration(
     positions_name: str,
     starts: int | None = None,
@@ -633,6 +649,8 @@ def optimize_configuration(
     progress: Callable[[int, int, float, float], None] | None = None,
     hops: int | None = None,
     patience: int | None = None,
+    evaluate: Evaluator | None = None,
+    batch: int = 1,
 ) -> DesignResult:
     """Eq. 9 for rotors on a regular solid (or two tetrahedra): the best of many local solutions.
 
@@ -642,6 +660,12 @@ def optimize_configuration(
     afresh and the local solution from there replaces the best one if it is better.
     ``progress(run, runs, best_so_far, elapsed_s)`` is called after every run; ``runs`` is the
     number of runs if nothing improves any more.
+
+    ``evaluate`` (e.g. omni_campaign.engine's, on Dask workers) solves the random starts
+    ``batch`` at a time elsewhere.  The starts are drawn from the same generator in the same
+    order and their results taken in that order; where the stopping rule ends the starts inside a
+    batch, the rest of the batch is dropped and the generator put back to where the sequential
+    run would be, so the hops, the result and every reported value are the sequential run's.
     """
     started = time.perf_counter()
     design = design_space(positions_name)
@@ -672,19 +696,9 @@ def optimize_configuration(
         return max(count, min(MAX_STARTS, last_gain + 1 + patience))
 
     start_count = 0
-    while not starts_done(start_count) or len(values) < start_count + hops:
-        random_start = not starts_done(start_count)
-        if random_start or best_x is None:
-            x0 = design.random(rng)
-        else:
-            x0 = best_x.copy()
-            count = int(rng.integers(2, max(3, design.rotor_count // 4) + 1))
-            chosen = rng.choice(design.rotor_count, size=count, replace=False)
-            x0[chosen] = rng.uniform(-np.pi, np.pi, count)
-        x, value = _slp_maximin(design, basis, x0, subsets)
-        if np.max(np.abs(_gram_residual(design, x)[0])) > 1e-9:
-            value = -np.inf  # the run did not reach eq. 9's feasible set
-        run = len(values)
+
+    def take(run: int, x: np.ndarray, value: float, random_start: bool) -> None:
+        nonlocal best_x, best_value, best_start, last_gain, start_count
         values.append(float(value))
         if random_start:
             if value > best_value + IMPROVEMENT:
@@ -694,6 +708,33 @@ def optimize_configuration(
             best_x, best_value, best_start = x, value, run
         if progress is not None:
             progress(run + 1, start_budget(start_count) + hops, best_value, time.perf_counter() - started)
+
+    if evaluate is not None:
+        if batch < 1:
+            raise ValueError(f"batch = {batch} must be >= 1")
+        while not starts_done(start_count):
+            size = batch if starts is None else min(batch, int(starts) - start_count)
+            states, x0s = [], []
+            for _ in range(size):
+                states.append(rng.bit_generator.state)
+                x0s.append(design.random(rng))
+            for k, (x, value) in enumerate(evaluate(design, basis, subsets, x0s)):
+                take(len(values), x, value, True)
+                if starts_done(start_count):
+                    if k + 1 < size:
+                        rng.bit_generator.state = states[k + 1]  # as if the starts after k were never drawn
+                    break
+    while not starts_done(start_count) or len(values) < start_count + hops:
+        random_start = not starts_done(start_count)
+        if random_start or best_x is None:
+            x0 = design.random(rng)
+        else:
+            x0 = best_x.copy()
+            count = int(rng.integers(2, max(3, design.rotor_count // 4) + 1))
+            chosen = rng.choice(design.rotor_count, size=count, replace=False)
+            x0[chosen] = rng.uniform(-np.pi, np.pi, count)
+        x, value = local_solution(design, basis, x0, subsets)
+        take(len(values), x, value, random_start)
     runs = len(values)
     if best_x is None:
         raise ValueError(f"{positions_name}: none of the {runs} runs reached eq. 9's feasible set "
