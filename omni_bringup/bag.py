@@ -751,6 +751,16 @@ def _is_reader_error(error: Exception) -> bool:
     return isinstance(error, (ReaderError, BagError))
 
 
+def sim_time_log_offset_ns(bag: str | os.PathLike) -> int:
+    """What the recorder added to simulation time for the log time (omni_bringup.recorder: a
+    lockstep bag starts on its recording day, not in 1970); 0 for a bag logged on wall time."""
+    meta = Path(bag) / "metadata.yaml"
+    if not meta.is_file():
+        return 0
+    info = yaml.safe_load(meta.read_text()).get("rosbag2_bagfile_information", {})
+    return int((info.get("custom_data") or {}).get("sim_time_log_offset_ns", 0))
+
+
 def bag_summary(bag: str | os.PathLike) -> dict:
     """Per-topic type, count, first/last log time and rate (Hz) of a bag; via iter_raw."""
     topics: dict[str, dict] = {}

@@ -7,12 +7,19 @@
   <maintainer email="maintainers@omni-stack.example.org">omni-stack maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>omni_model</exec_depend>
+  <exec_depend>omni_position_ctrl</exec_depend>
+  <exec_depend>omni_attitude_ctrl</exec_depend>
+  <exec_depend>omni_allocator</exec_depend>
   <exec_depend>omni_sim</exec_depend>
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-pyarrow</exec_depend>
+  <exec_depend>python3-optuna</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -62,7 +62,7 @@ def test_lockstep_hover_over_a_lossy_serial_link_never_stalls_and_records_the_li
     """Lockstep over a lossy serial link (bridge <-> socat pty pair <-> emulator, 5 % loss): lost setpoints
     are given up (seen by the next frame), counted, and the flight goes on; --record writes the offboard,
     FC and truth topics on sim time."""
-    from omni_bringup.bag import read_decoded
+    from omni_bringup.bag import read_decoded, sim_time_log_offset_ns
 
     out = io.StringIO()
     bag = tmp_path / "hover"
@@ -78,6 +78,8 @@ def test_lockstep_hover_over_a_lossy_serial_link_never_stalls_and_records_the_li
     assert fc["lockstep"]["lost_seen"] + fc["setpoints"] >= 0.99 * 50 * (fc["t"] - 1.5), fc
     assert summary["recorder_exit"] == 0
     msgs = read_decoded(bag, ["/omni/sim/ground_truth", "/omni/cmd/thrust", "/clock"])
-    truth = [t for t, _ in msgs["/omni/sim/ground_truth"]]
+    offset = sim_time_log_offset_ns(bag)
+    truth = [t - offset for t, _ in msgs["/omni/sim/ground_truth"]]
+    assert offset > 0  # logged on simulation time, shifted to the recording day
     assert len(truth) >= 100 * 12 and truth[0] <= 0.011e9  # sim-time stamps from t = 0, 100 Hz
     assert len(msgs["/omni/cmd/thrust"]) >= 50 * 12
