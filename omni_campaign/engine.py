@@ -80,9 +80,11 @@ def connect(scheduler: str | None, workers: int | None):
 
 
 def batch_size_for(todo: int, workers: int) -> int:
-    """Batches of about a sixteenth of each worker's share, at most 16 samples: the scheduler's cost
-    per task stays small beside the flights, and a lost worker or client costs little."""
-    return max(1, min(16, math.ceil(todo / max(1, workers * 16))))
+    """Batches of about a quarter of each worker's share, at most 16 samples: the engine's cost per
+    batch (about 50 ms: scheduling, the result's round trip, a Parquet part) stays small beside the
+    flights (a sixteenth made 48 figure8 flights on one worker 14 % slower than a bare loop), and a
+    lost worker or client costs at most 16 flights."""
+    return max(1, min(16, math.ceil(todo / max(1, workers * 4))))
 
 
 class Progress:
