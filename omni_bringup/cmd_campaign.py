@@ -82,6 +82,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     tune.add_argument("scenario", help=f"one of: {', '.join(SCENARIOS)}")
     tune.add_argument("--vary", required=True, metavar="NAME=RANGE,...|FILE.yaml",
                       help="the uncertainties of the robustness sets (as for robustness)")
+    tune.add_argument("--law", default="cascaded", help="cascaded (Table IV's time constants) or geometric "
+                                                        "(seed 003's k_p, k_v, k_R, k_omega; eq. 12/21 prune)")
+    tune.add_argument("--objective", default="rmse",
+                      help="rmse, or a Pareto front of the robust RMSE against rmse+energy / rmse+saturation")
     tune.add_argument("--trials", type=_positive_int, default=40, help="optuna trials (default 40; resumes)")
     tune.add_argument("--robust-samples", type=_positive_int, default=16,
                       help="samples each trial is scored over (default 16; its score: the mean of the worst quarter)")
@@ -141,7 +145,11 @@ def run_tune(args: argparse.Namespace) -> int:
     profile = _choice(args.profile, PROFILE_CHOICES, "profile")
     if args.scheduler and args.workers:
         raise ValueError("--scheduler and --workers: the cluster decides its workers; give one of them")
-    uncertainties = parse_vary(args.vary, nominal_of(args.scenario, "cascaded", profile))
+    from omni_campaign.tune import OBJECTIVES, SPACES
+
+    law = _choice(args.law, tuple(SPACES), "law")
+    objective = _choice(args.objective, OBJECTIVES, "objective")
+    uncertainties = parse_vary(args.vary, nominal_of(args.scenario, law, profile))
     out = Path(args.out or f"tune-{args.scenario}")
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a directory")
@@ -150,7 +158,8 @@ def run_tune(args: argparse.Namespace) -> int:
         summary = tune(args.scenario, uncertainties, out, client, trials=args.trials,
                        robust_samples=args.robust_samples, held_out_samples=args.held_out, seed=args.seed,
                        profile=profile, duration_s=args.duration, abort_position_error_m=args.abort_error_m,
-                       progress=lambda line: print(line, file=sys.stderr, flush=True))
+                       progress=lambda line: print(line, file=sys.stderr, flush=True), law=law,
+                       objective=objective)
     finally:
         client.close()
         if cluster is not None:
@@ -160,7 +169,8 @@ def run_tune(args: argparse.Namespace) -> int:
         print(json.dumps(summary, default=float))
     else:
         held = summary["held_out"]
-        print(f"held-out robust RMSE ({held['samples']} samples): Table IV {held['table_iv_score_m']:.4g} m, "
+        baseline = "Table IV" if law == "cascaded" else "the vehicle's geometric gains"
+        print(f"held-out robust RMSE ({held['samples']} samples): {baseline} {held['table_iv_score_m']:.4g} m, "
               f"tuned {held['tuned_score_m']:.4g} m; gains in {summary['params_file']}")
     return 0
 

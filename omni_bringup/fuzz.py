@@ -58,7 +58,9 @@ SETTLE_BEFORE_STOP_S = 10.0
 # Distance from the hover point within which the vehicle counts as settled before a SIGSTOP phase.
 SETTLED_ERROR_M = 0.02
 SAFE_HOLD_LINE = re.compile(r"SAFE HOLD at t = ([-0-9.eE+]+) s")
-SERVICE_TIMEOUT_S = 3.0
+# A parameter service call unanswered this long counts as unanswered (a node busy in a lockstep step
+# or starved on a loaded machine answers within a few seconds).
+SERVICE_TIMEOUT_S = 10.0
 
 # ParameterType ids (rcl_interfaces/msg/ParameterType)
 P_BOOL, P_INTEGER, P_DOUBLE, P_STRING = 1, 2, 3, 4

@@ -37,6 +37,51 @@ SPACE: dict[str, tuple[float, float, bool]] = {
 }
 
 
+# Seed 003's law: k_p, k_v, k_R, k_omega (eq. 8, 10) around the vehicle file's gains (alpha, c1, c2 kept).
+GEOMETRIC_SPACE: dict[str, tuple[float, float, bool]] = {
+    "k_p": (1.0, 30.0, True),
+    "k_v": (0.5, 15.0, True),
+    "k_R": (0.05, 5.0, True),
+    "k_omega": (0.02, 1.0, True),
+}
+SPACES = {"cascaded": SPACE, "geometric": GEOMETRIC_SPACE}
+
+# What a trial is scored by: its robust RMSE (first, always) and, for a Pareto front, a second cost.
+OBJECTIVES = ("rmse", "rmse+energy", "rmse+saturation")
+SECOND_COST = {"rmse+energy": "energy_J", "rmse+saturation": "saturated_s"}
+
+
+def geometric_base(scenario: str, profile: str | None):
+    """The geometric gains the scenario flies by default (its vehicle file's, else seed 003 §V), with
+    the vehicle's mass and inertia for eq. 12 / 21."""
+    from omni_sim.runner import SimConfig, geometric_gains_for, resolve, with_node_parameters
+
+    config = SimConfig(scenario=scenario, law="geometric", profile=profile)
+    trajectory, _law, _profile, vehicle = resolve(config)
+    return geometric_gains_for(with_node_parameters(config, trajectory)), vehicle
+
+
+def geometric_gains_of(values: dict[str, float], base: Any, vehicle: Any) -> dict[str, Any]:
+    """SimConfig gains of a geometric trial; ParameterError naming the violated inequality when the
+    gains break seed 003's eq. 12 or eq. 21 for this vehicle (what the nodes refuse in flight)."""
+    from omni_allocator.geometric import check_gain_conditions
+    from omni_model.params import ParameterError
+
+    gains = dataclasses.replace(base, **values)
+    problems = check_gain_conditions(gains, vehicle.body.mass_kg, vehicle.inertia)
+    if problems:
+        raise ParameterError("; ".join(problems))
+    return {"geometric_gains": gains}
+
+
+def second_cost(rows: list[dict[str, Any]], objective: str) -> float:
+    """Mean of the second objective's metric over the flown samples (diverged ones count their value
+    up to the abort: the RMSE objective already ranks them last)."""
+    key = SECOND_COST[objective]
+    values = [float(r[key]) for r in rows if not r["error"] and math.isfinite(float(r.get(key, math.nan)))]
+    return float(np.mean(values)) if values else math.inf
+
+
 def gains_of(values: dict[str, float]) -> dict[str, Any]:
     """SimConfig gains of a trial's values; ParameterError if they break a stability condition."""
     from omni_allocator.rate import RateGains
@@ -93,8 +138,15 @@ def evaluate(client, campaign: Campaign, gains: dict[str, Any] | None) -> list[d
 def tune(scenario: str, uncertainties: tuple[Uncertainty, ...], out_dir: str | Path, client, *, trials: int = 40,
          robust_samples: int = 16, held_out_samples: int = 32, seed: int = 0, profile: str | None = None,
          duration_s: float | None = None, abort_position_error_m: float = 1.0,
-         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run (or resume) the study in ``out_dir``; returns the summary (also the params file's header)."""
+         progress: Callable[[str], None] | None = None, law: str = "cascaded",
+         objective: str = "rmse") -> dict[str, Any]:
+    """Run (or resume) the study in ``out_dir``; returns the summary (also the params file's header).
+
+    ``law``: the gains searched (cascaded: Table IV's; geometric: seed 003's k_p, k_v, k_R, k_omega).
+    ``objective``: ``rmse`` (one score) or ``rmse+energy`` / ``rmse+saturation`` (a Pareto front of
+    robust RMSE against the mean energy or time saturated; the params file takes the front's trial
+    of least robust RMSE, ``pareto`` in the summary lists the front).
+    """
     import optuna
 
     from omni_model.params import ParameterError
@@ -103,51 +155,78 @@ def tune(scenario: str, uncertainties: tuple[Uncertainty, ...], out_dir: str | P
     if trials < 1 or robust_samples < 1 or held_out_samples < 1:
         raise ValueError(f"--trials {trials}, --robust-samples {robust_samples}, --held-out {held_out_samples}: "
                          f"each must be >= 1")
+    if law not in SPACES:
+        raise ValueError(f"law {law!r}; valid: {', '.join(SPACES)}")
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective {objective!r}; valid: {', '.join(OBJECTIVES)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    robust = Campaign(scenario, uncertainties, robust_samples, "lhs", seed, "cascaded", profile,
+    robust = Campaign(scenario, uncertainties, robust_samples, "lhs", seed, law, profile,
                       duration_s=duration_s, abort_position_error_m=abort_position_error_m)
     held = dataclasses.replace(robust, samples=held_out_samples, seed=seed + 1)
+    space = SPACES[law]
+    if law == "geometric":
+        base, vehicle = geometric_base(scenario, profile)
+
+        def trial_gains(values: dict[str, float]) -> dict[str, Any]:
+            return geometric_gains_of(values, base, vehicle)
+    else:
+        trial_gains = gains_of
+    multi = objective != "rmse"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(study_name=f"tune-{robust.key}", storage=f"sqlite:///{out / 'study.db'}",
-                                load_if_exists=True, direction="minimize",
+    name = f"tune-{robust.key}" + (f"-{objective}" if multi else "")
+    study = optuna.create_study(study_name=name, storage=f"sqlite:///{out / 'study.db'}",
+                                load_if_exists=True, directions=["minimize", "minimize"] if multi else ["minimize"],
                                 sampler=optuna.samplers.TPESampler(seed=seed))
     finished = [t for t in study.trials if t.state in (optuna.trial.TrialState.COMPLETE,
                                                          optuna.trial.TrialState.PRUNED)]
     t0 = time.perf_counter()
     pruned = sum(1 for t in finished if t.state == optuna.trial.TrialState.PRUNED)
     if not any(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials):
-        # Table IV first: the study starts from the paper's tuning and must beat it.
-        from omni_allocator.rate import RateGains
-        from omni_attitude_ctrl.attitude import AttitudeGains
-        from omni_position_ctrl.position import PositionGains
+        # The defaults first: the study starts from the paper's tuning (Table IV; for the geometric law
+        # the vehicle file's gains, pruned if they break eq. 12/21) and must beat it.
+        if law == "geometric":
+            study.enqueue_trial({k: getattr(base, k) for k in space}, skip_if_exists=True)
+        else:
+            from omni_allocator.rate import RateGains
+            from omni_attitude_ctrl.attitude import AttitudeGains
+            from omni_position_ctrl.position import PositionGains
 
-        p, a, r = PositionGains(), AttitudeGains(), RateGains()
-        study.enqueue_trial({"tau_pos_s": p.tau_pos_s, "tau_pos_i_s": p.tau_pos_i_s, "zeta_pos": p.zeta_pos,
-                             "tau_att_s": a.tau_att_s, "tau_att_i_s": a.tau_att_i_s, "tau_omega_s": r.tau_omega_s},
-                            skip_if_exists=True)
+            p, a, r = PositionGains(), AttitudeGains(), RateGains()
+            study.enqueue_trial({"tau_pos_s": p.tau_pos_s, "tau_pos_i_s": p.tau_pos_i_s, "zeta_pos": p.zeta_pos,
+                                 "tau_att_s": a.tau_att_s, "tau_att_i_s": a.tau_att_i_s,
+                                 "tau_omega_s": r.tau_omega_s}, skip_if_exists=True)
     for number in range(len(finished), trials):
         trial = study.ask()
-        values = {name: trial.suggest_float(name, lo, hi, log=log) for name, (lo, hi, log) in SPACE.items()}
+        values = {name: trial.suggest_float(name, lo, hi, log=log) for name, (lo, hi, log) in space.items()}
         try:
-            gains = gains_of(values)
+            gains = trial_gains(values)
         except ParameterError as error:
             trial.set_user_attr("pruned_because", str(error))
             study.tell(trial, state=optuna.trial.TrialState.PRUNED)
             pruned += 1
             continue
-        score = robust_score(evaluate(client, robust, gains), abort_position_error_m)
-        study.tell(trial, score)
+        rows = evaluate(client, robust, gains)
+        score = robust_score(rows, abort_position_error_m)
+        study.tell(trial, [score, second_cost(rows, objective)] if multi else score)
         if progress is not None:
-            progress(f"trial {number + 1}/{trials}: robust RMSE {score:.4g} m (best {study.best_value:.4g} m), "
+            best = min(t.values[0] for t in study.best_trials)
+            progress(f"trial {number + 1}/{trials}: robust RMSE {score:.4g} m (best {best:.4g} m), "
                      f"{pruned} pruned, {time.perf_counter() - t0:.0f} s")
-    best_gains = gains_of(study.best_params)
+    completed = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if not completed:
+        raise RuntimeError(f"every one of the {len(study.trials)} trials was pruned (a stability condition, "
+                           f"first: {study.trials[0].user_attrs.get('pruned_because', '?')}); widen the search")
+    front = study.best_trials  # one trial for one objective; the Pareto front for two
+    chosen = min(front, key=lambda t: (t.values[0], t.number))
+    best_gains = trial_gains(chosen.params)
     baseline_rows = evaluate(client, held, None)
     best_rows = evaluate(client, held, best_gains)
     summary = {
         "scenario": scenario, "study": study.study_name, "trials": len(study.trials),
         "pruned": sum(1 for t in study.trials if t.state == optuna.trial.TrialState.PRUNED),
-        "robust_set": {"samples": robust_samples, "seed": seed, "best_score_m": study.best_value},
+        "law": law, "objective": objective,
+        "robust_set": {"samples": robust_samples, "seed": seed, "best_score_m": chosen.values[0]},
         "held_out": {"samples": held_out_samples, "seed": seed + 1,
                      "table_iv_score_m": robust_score(baseline_rows, abort_position_error_m),
                      "tuned_score_m": robust_score(best_rows, abort_position_error_m),
@@ -155,10 +234,16 @@ def tune(scenario: str, uncertainties: tuple[Uncertainty, ...], out_dir: str | P
                      "tuned_mean_rmse_m": float(np.mean(sample_scores(best_rows, abort_position_error_m))),
                      "table_iv_diverged": sum(bool(r["diverged"]) for r in baseline_rows),
                      "tuned_diverged": sum(bool(r["diverged"]) for r in best_rows)},
-        "best_params": study.best_params,
+        "best_params": chosen.params,
         "vary": {u.name: [u.low, u.high] for u in uncertainties},
     }
-    header = (f"omni campaign tune {scenario}: cascaded gains, study {study.study_name}, {len(study.trials)} trials\n"
+    if multi:
+        summary["pareto"] = [{"trial": t.number, "robust_rmse_m": t.values[0], SECOND_COST[objective]: t.values[1],
+                              "params": t.params} for t in sorted(front, key=lambda t: t.values[0])]
+    if law == "geometric":
+        summary["gain_conditions"] = "eq. 12 and eq. 21 of seed 003 hold for every flown trial (others pruned)"
+    header = (f"omni campaign tune {scenario}: {law} gains, {objective}, study {study.study_name}, "
+              f"{len(study.trials)} trials\n"
               f"robust score (mean of the worst quarter of position RMSE, diverged = {abort_position_error_m:g} m) on "
               f"{held_out_samples} "
               f"held-out samples: Table IV {summary['held_out']['table_iv_score_m']:.4g} m, "

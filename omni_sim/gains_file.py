@@ -1,4 +1,5 @@
-"""The cascaded law's gains written to, and read from, a params file (``params/control.yaml`` layout).
+"""Tuned gains written to, and read from, a params file (``params/control.yaml`` layout): the
+cascaded law's, and seed 003's (``geometric.*`` of position_controller and rate_loop).
 
 ``omni campaign tune`` writes its result as the ``position_controller``, ``attitude_controller``
 and ``rate_loop`` sections of a params file, which ``omni sim --params`` (omni_sim.node_params)
@@ -16,12 +17,14 @@ from omni_attitude_ctrl.attitude import AttitudeGains
 from omni_model.params import ParameterError, as_flat_dict, field_specs, from_mapping
 from omni_position_ctrl.position import PositionGains
 
-# node -> (SimConfig field, gains class)
+# node -> (SimConfig field, gains class): the cascaded law's gains
 NODES: dict[str, tuple[str, type]] = {
     "position_controller": ("position_gains", PositionGains),
     "attitude_controller": ("attitude_gains", AttitudeGains),
     "rate_loop": ("rate_gains", RateGains),
 }
+# Seed 003's gains: one GeometricGains, declared by both nodes that run its law, as geometric.*
+GEOMETRIC_NODES = ("position_controller", "rate_loop")
 
 
 def check_cascade(attitude: AttitudeGains, rate: RateGains) -> None:
@@ -50,18 +53,29 @@ def gains_from_params(path: str | Path) -> dict[str, Any]:
 def write_gains(path: str | Path, gains: dict[str, Any], header: str = "") -> None:
     """A params file of the gains (``position_gains`` ... -> dataclass), one unit comment a line."""
     lines = [f"# {line}" for line in header.splitlines()] if header else []
-    for node, (config_field, cls) in NODES.items():
-        value = gains.get(config_field)
-        if value is None:
-            continue
-        specs = field_specs(cls)
-        lines += [f"/**/{node}:", "  ros__parameters:"]
+
+    def entries(value: Any, indent: str) -> list[str]:
+        specs = field_specs(type(value))
+        out = []
         for name, item in as_flat_dict(value).items():
             meta = specs.get(name, {})
             text = str(item).lower() if isinstance(item, bool) else repr(item)
             unit = meta.get("unit") or "-"
             description = str(meta.get("description", "")).split(";")[0]
-            lines.append(f"    {name}: {text}".ljust(34) + f" # {unit}, {description}")
+            out.append(f"{indent}{name}: {text}".ljust(34) + f" # {unit}, {description}")
+        return out
+
+    geometric = gains.get("geometric_gains")
+    for node in dict.fromkeys([*NODES, *GEOMETRIC_NODES]):
+        config_field = NODES[node][0] if node in NODES else None
+        value = gains.get(config_field) if config_field else None
+        if value is None and (geometric is None or node not in GEOMETRIC_NODES):
+            continue
+        lines += [f"/**/{node}:", "  ros__parameters:"]
+        if value is not None:
+            lines += entries(value, "    ")
+        if geometric is not None and node in GEOMETRIC_NODES:
+            lines += ["    geometric:"] + entries(geometric, "      ")
     Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
@@ -71,5 +85,8 @@ def as_mappings(gains: dict[str, Any]) -> dict[str, dict]:
 
 
 def from_mappings(data: dict[str, dict]) -> dict[str, Any]:
+    from omni_allocator.geometric import GeometricGains
+
     classes = {config_field: cls for config_field, cls in NODES.values()}
+    classes["geometric_gains"] = GeometricGains
     return {k: from_mapping(classes[k], v, f"{k}: ") for k, v in data.items()}

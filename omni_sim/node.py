@@ -55,6 +55,11 @@ class PlantNodeParams:
                              "resumes the run)", "s", 0.0, 1e6, default=0.0)
     realtime_factor: float = spec("simulation speed against wall time in realtime mode", "", 0.01, 100.0,
                                   default=1.0)
+    max_catch_up_s: float = spec(
+        "realtime: the most simulated time the plant integrates at once after falling behind the wall clock; "
+        "beyond, the rest is dropped (the simulation stalled, not the vehicle: integrating a 2 s SIGSTOP of "
+        "the plant in one burst flew the vehicle 2 s open loop on commands the rate loop never saw the "
+        "states for)", "s", 0.001, 10.0, default=0.1)
     seed: int = spec("seed of the sensor noise generators", "", 0, 2**31 - 1, default=0)
     wait_for_nodes: str = spec("comma-separated names of further nodes (recorder, monitor) that must "
                                "be up (in this namespace or the root one) before the run starts", default="")
@@ -128,6 +133,7 @@ class PlantNode(Node):
         self.parameters.check_unknown_overrides()
         self.lockstep = self.time_mode == "lockstep"
         self.realtime_substeps = 0  # realtime: plant steps integrated while catching up with the wall clock
+        self.realtime_dropped_s = 0.0  # realtime: simulated time dropped beyond max_catch_up_s (a stalled plant)
 
         self.plant = Plant(self.vehicle, plant_params, self._checked_faults(self.node_params))
         rng = np.random.default_rng(self.node_params.seed)
@@ -374,6 +380,17 @@ class PlantNode(Node):
                 base_wall, base_step, factor = time.perf_counter(), self.step_index, self.node_params.realtime_factor
             due = base_step + int((time.perf_counter() - base_wall) * factor / dt)
             behind = due - self.step_index
+            most = max(1, int(round(self.node_params.max_catch_up_s / dt)))
+            if behind > most:
+                # The simulation itself stalled (SIGSTOP, a starved process): go on from now, counted.
+                self.realtime_dropped_s += (behind - most) * dt
+                self.get_logger().warning(
+                    f"realtime: the plant fell {behind * dt:.3f} s behind the wall clock at t = {self.t_s:.3f} s; "
+                    f"integrating max_catch_up_s = {most * dt:g} s of it and going on from now "
+                    f"({self.realtime_dropped_s:.3f} s dropped so far)", throttle_duration_sec=1.0)
+                base_wall = time.perf_counter()
+                base_step = self.step_index + most
+                behind = most
             try:
                 newest: dict = {}
                 for _ in range(max(0, behind)):

@@ -85,3 +85,42 @@ def test_tune_writes_a_params_file_that_omni_sim_flies_and_resumes_its_study(tmp
                           env=env, capture_output=True, text=True, timeout=120)
     assert more.returncode == 0, more.stderr[-2000:]
     assert json.loads(more.stdout)["trials"] == 4      # one more trial, the first three kept
+
+
+def test_geometric_gains_breaking_eq_21_are_pruned_and_a_geometric_file_flies(tmp_path):
+    """Seed 003's law on the octorotor: the vehicle file's gains (k_omega 0.1 N m s) break eq. 21
+    (k_omega > c2 + 1/4 for this inertia), so that trial is pruned with the inequality named."""
+    from omni_campaign.tune import geometric_base, geometric_gains_of
+    from omni_model.params import ParameterError
+
+    base, vehicle = geometric_base("hover", None)
+    with pytest.raises(ParameterError, match="eq. 21"):
+        geometric_gains_of({"k_omega": base.k_omega}, base, vehicle)
+    # Gains that meet both conditions give a params file both geometric nodes read back.
+    met = geometric_gains_of({"k_omega": 0.6, "k_R": 5.0}, base, vehicle)
+    path = tmp_path / "geometric.yaml"
+    write_gains(path, met)
+    text = path.read_text()
+    assert text.count("    geometric:") == 2 and "/**/position_controller:" in text and "/**/rate_loop:" in text
+    from omni_sim import node_params
+
+    chosen = node_params.runner_values(node_params.params_file_values([str(path)]), True, "")
+    assert chosen["geometric_gains"]["k_omega"] == 0.6 and chosen["geometric_gains"]["k_R"] == 5.0
+
+
+def test_tune_with_two_objectives_writes_the_front_and_its_least_rmse_trial(tmp_path):
+    out = tmp_path / "tune"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    args = [sys.executable, "-m", "omni_bringup.cli", "campaign", "tune", "hover", "--vary", "mass_kg=±10%",
+            "--trials", "4", "--robust-samples", "2", "--held-out", "2", "--duration", "0.5", "--workers", "1",
+            "--objective", "rmse+energy", "--out", str(out), "--json"]
+    done = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads(done.stdout)
+    front = summary["pareto"]
+    assert summary["objective"] == "rmse+energy" and front
+    # A front: sorted by RMSE, the energy never rises along it (else a member would be dominated).
+    assert all(a["robust_rmse_m"] <= b["robust_rmse_m"] and a["energy_J"] >= b["energy_J"]
+               for a, b in zip(front, front[1:]))
+    assert summary["best_params"] == front[0]["params"]
+    assert summary["robust_set"]["best_score_m"] == front[0]["robust_rmse_m"]
