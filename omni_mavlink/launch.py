@@ -130,6 +130,22 @@ def _latency(args: Any) -> float:
     return max(0.0, p.latency_s - p.mocap_delay_s)
 
 
+def setpoint_airtime_s(args: Any) -> float:
+    """Wall time one SET_ATTITUDE_TARGET frame takes on the radio (``--link-baud``; 0 without one).
+
+    On wall time the emulated link delays a command by its latency and then by its bytes at the
+    radio's rate: at 57600 baud a setpoint frame is 51 bytes, 8.9 ms, which the observer must
+    predict over as well (without it the serial flight's RMSE was 8.5 mm against 6.3 mm on topics).
+    """
+    if not getattr(args, "link_baud", None):
+        return 0.0
+    from omni_mavlink import dialect
+    from omni_mavlink.budget import frame_bytes, serial_capacity_Bps
+
+    size = frame_bytes(dialect.load(), "MAVLink_set_attitude_target_message", bool(getattr(args, "signing_key", None)))
+    return size / serial_capacity_Bps(int(args.link_baud))
+
+
 def graph_options(args: Any) -> dict[str, Any]:
     """Keyword arguments for omni_bringup.graph.Graph in link mode (lockstep or realtime offboard nodes)."""
     overrides: dict[str, dict[str, Any]] = {"trajectory": {"start_time_s": start_delay(args)}}
@@ -140,7 +156,11 @@ def graph_options(args: Any) -> dict[str, Any]:
         for node in OFFBOARD_NODES:
             overrides.setdefault(node, {})["use_sim_time"] = False
     else:
-        overrides["mocap_bridge"] = {"observer.prediction_horizon_s": _latency(args)}
+        horizon = _latency(args)
+        if not lockstep(args):
+            # Simulation time: the radio's wall time scaled by the rate factor.
+            horizon += setpoint_airtime_s(args) * float(getattr(args, "rate_factor", 1.0) or 1.0)
+        overrides["mocap_bridge"] = {"observer.prediction_horizon_s": horizon}
     return {"nodes": OFFBOARD_NODES, "time_mode": "lockstep" if lockstep(args) else "realtime",
             "overrides": overrides}
 

@@ -93,6 +93,15 @@ def test_link_mode_values_reach_the_nodes_through_the_file_loaded_last():
     # Pose capture to command on board = the paper's 39 ms: 10 ms mocap + 29 ms link; the observer
     # predicts over the link part.
     assert _node_file(g, "mocap_bridge")["observer.prediction_horizon_s"] == pytest.approx(0.029)
+    # On wall time over a 57600 baud radio a setpoint also spends its airtime on the link (51 bytes at
+    # 5760 B/s): the observer predicts over that too; in lockstep the FC applies it 29 ms after its tick.
+    radio = ("--link", "mavlink", "--scenario", "figure8", "--link-baud", "57600")
+    airtime = launch.setpoint_airtime_s(_link_args(*radio))
+    assert 0.007 < airtime < 0.011
+    assert _node_file(_graph(_link_args(*radio, "--wall-clock")), "mocap_bridge")[
+        "observer.prediction_horizon_s"] == pytest.approx(0.029 + airtime)
+    assert _node_file(_graph(_link_args(*radio)), "mocap_bridge")["observer.prediction_horizon_s"] == pytest.approx(
+        0.029)
 
 
 def test_lockstep_link_processes_carry_the_latency_in_sim_time_not_in_the_emulator():
