@@ -436,14 +436,7 @@ class OnboardRateLoop:
             result = compiled.step(t, omega_meas, rotor_speed_meas, float(dt))
             if result is not None:
                 return result
-        self.status.ticks += 1
-        stale = (t - self._command_time) > self.params.command_timeout_s
-        reason = self._hold_reason or (self._stale_reason if stale else "")
-        stale = stale or bool(self._hold_reason)
-        if stale != self.status.safe_hold or (stale and self._hold_reason and reason != self.status.reason):
-            self.status.safe_hold = stale
-            self.status.reason = reason
-        omega_cmd = self._omega_cmd if not stale else np.zeros(3)
+        omega_cmd = self._count_tick_and_hold(t)
         speeds = None
         if rotor_speed_meas is not None:
             speeds = rotor_speed_meas.tolist() if isinstance(rotor_speed_meas, np.ndarray) else list(rotor_speed_meas)
@@ -457,6 +450,18 @@ class OnboardRateLoop:
         else:
             tx, ty, tz, unc = self._python_prelude(t, omega_cmd, omega_meas, speeds, dt, attitude)
         return self._allocate_tick(t, tx, ty, tz, unc, speeds, dt)
+
+    def _count_tick_and_hold(self, t: float) -> np.ndarray:
+        """Count the tick and update the safe hold (stale offboard commands, or a hold reason set from
+        outside); the body-rate command this tick flies: the commanded one, zero while holding."""
+        self.status.ticks += 1
+        stale = (t - self._command_time) > self.params.command_timeout_s
+        reason = self._hold_reason or (self._stale_reason if stale else "")
+        stale = stale or bool(self._hold_reason)
+        if stale != self.status.safe_hold or (stale and self._hold_reason and reason != self.status.reason):
+            self.status.safe_hold = stale
+            self.status.reason = reason
+        return self._omega_cmd if not stale else np.zeros(3)
 
     def _detect_fault(self, t, omega_meas, rotor_speed_meas, dt) -> bool:
         """Run the fault detector on this tick's inputs; whether a rotor has been dropped."""
@@ -482,14 +487,7 @@ class OnboardRateLoop:
         """The tick once a rotor has been dropped: the Python path of :meth:`step` with the allocation of
         the remaining rotors (ControlAllocator ``dropped_thrust``); the dropped rotor is left out of the
         reaction lead and of the redistribution (it is counted at its measured or modelled thrust)."""
-        self.status.ticks += 1
-        stale = (t - self._command_time) > self.params.command_timeout_s
-        reason = self._hold_reason or (self._stale_reason if stale else "")
-        stale = stale or bool(self._hold_reason)
-        if stale != self.status.safe_hold or (stale and self._hold_reason and reason != self.status.reason):
-            self.status.safe_hold = stale
-            self.status.reason = reason
-        omega_cmd = self._omega_cmd if not stale else np.zeros(3)
+        omega_cmd = self._count_tick_and_hold(t)
         speeds = None
         if rotor_speed_meas is not None:
             speeds = np.asarray(rotor_speed_meas, dtype=float).tolist()
