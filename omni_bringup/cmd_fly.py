@@ -32,6 +32,8 @@ import numpy as np
 from omni_bringup import topics
 
 RECORDER_NODE = "omni_recorder"
+# The environment that configures a DDS participant (omni_bringup.graph sets both for the nodes).
+DDS_ENVIRONMENT = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
 MONITOR_NODE = "omni_monitor"
 # Exit code of `omni fly` when the flight lost control (position error beyond --max-error) or the rate
 # loop was DEGRADED: a flight that did not fly as commanded must not look like a success to a script.
@@ -178,6 +180,12 @@ def fly(
                   profile=profile, law=law, overrides=all_overrides, domain_id=domain, output=output,
                   end_time_s=pauses[0] if pauses else duration, private_clock=private_clock, compose=compose,
                   executor=executor, offboard_priority=offboard_priority)
+    # This process joins the graph (the monitor, the parameter client): with the nodes' DDS settings --
+    # the discovery range (LOCALHOST) and the writer profile -- or some of their endpoints go
+    # undiscovered (a monitor of this process's defaults saw no state/odometry at all in one flight).
+    for key in DDS_ENVIRONMENT:
+        if key in graph.env:
+            os.environ[key] = graph.env[key]
     keep = tuple(dict.fromkeys((*keep, "rate_loop/status")))  # the DEGRADED verdict is always read
     lockstep = time_mode == "lockstep"
     # The monitor competes with the graph for CPU: ``watch`` limits it (rates are given for those only).

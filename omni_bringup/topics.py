@@ -115,12 +115,17 @@ TF_RATE_HZ = OFFBOARD_RATE_HZ  # each world -> body transform, Hz
 
 
 def tf_qos(static: bool) -> Any:
-    """tf2's QoS: /tf reliable, volatile, depth 100; /tf_static reliable, transient local, depth 1."""
+    """/tf: reliable, transient local, depth 100 (tf2's depth; tf2 offers volatile, which every tf2
+    listener still matches); /tf_static: reliable, transient local, depth 1, as tf2.
+
+    Transient local because a reader that matches a writer late otherwise loses what came before:
+    a lockstep bag's /tf started 0.83 s into the flight (the recorder met the mocap bridge's writer
+    then), while the bridge's transient-local state/odometry was whole from t = 0."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=1 if static else 100, reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if static else DurabilityPolicy.VOLATILE)
+        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 # ROS diagnostics (diagnostic_msgs/DiagnosticArray, the ROS convention): the rate loop's deadline

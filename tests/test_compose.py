@@ -60,7 +60,7 @@ def test_every_executor_and_layout_publishes_the_reference_data(reference, execu
         ra, rb = _by_stamp(reference["_messages"], name), _by_stamp(s["_messages"], name)
         common = [t for t in ra if t in rb and t <= end_ns]
         expected = topics.topic(name).rate_hz * (FIGURE8_S - 0.05)
-        assert len(common) >= 0.95 * expected, (name, len(common), expected)
+        assert len(common) >= 0.95 * expected, (name, len(common), expected, len(ra), len(rb), sorted(ra)[:2], sorted(rb)[:2])
         if name == "rate_loop/status":  # compute_time_s is wall-clock time: not part of the comparison
             continue
         differing = [t * 1e-9 for t in common if ra[t] != rb[t]]

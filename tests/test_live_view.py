@@ -61,6 +61,8 @@ async def _client(port: int, wanted: list[str], count: int, timeout_s: float) ->
                 frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except asyncio.TimeoutError:
                 continue
+            except websockets.exceptions.ConnectionClosed:
+                break  # the server stopped (its flight ended): what came is what is checked
             if isinstance(frame, str):
                 op = json.loads(frame)
                 if op["op"] == "serverInfo":
@@ -190,7 +192,9 @@ def test_omni_fly_foxglove_serves_the_flight_and_stops_with_it():
     with socket.socket() as probe:  # a port free now (the view binds it a moment later)
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    fly = subprocess.Popen([str(OMNI), "fly", "hover", "--duration", "6", "--json", "--foxglove", str(port)],
+    # 20 s simulated (several seconds of wall time at the lockstep's pace): the client connects and
+    # collects while it flies.
+    fly = subprocess.Popen([str(OMNI), "fly", "hover", "--duration", "20", "--json", "--foxglove", str(port)],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         wanted = ["/omni/state/odometry", live_view.SCENE_CHANNEL]
