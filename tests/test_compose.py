@@ -71,8 +71,21 @@ def test_rerun_reproduces_a_composed_lockstep_flight_exactly(tmp_path):
     from omni_bringup.cmd_demo import graph_flight
     from omni_bringup.cmd_replay import rerun_node
 
-    facts = graph_flight(tmp_path, "hover-attitudes", "paper", timeout_s=200.0, duration_s=2.0, quiet=True,
-                         compose="onboard,offboard")
+    def record(out):
+        return graph_flight(out, "hover-attitudes", "paper", timeout_s=200.0, duration_s=2.0, quiet=True,
+                            compose="onboard,offboard")
+
+    facts = record(tmp_path)
+    missing = [t for t in ("/omni/cmd/thrust", "/omni/cmd/angular_velocity", "/omni/imu", "/omni/rotor/command")
+               if t not in bag.bag_summary(tmp_path / "bag")]
+    if missing:
+        # Now and then the recorder never discovers the offboard process's writers (seen twice in ~10 suite
+        # runs; the flight itself is whole): that is a recording fault, not what this test is about, so
+        # it says so and records once more -- a second incomplete bag fails below.
+        print(f"recorder missed {missing}; recording again")
+        tmp_path = tmp_path / "again"
+        tmp_path.mkdir()
+        facts = record(tmp_path)
     assert facts["recorder_exit"] == 0
     assert facts["processes"] == {"onboard": ["plant", "rate_loop"],
                                   "offboard": ["mocap_bridge", "trajectory", "position_controller",
