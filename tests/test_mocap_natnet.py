@@ -6,6 +6,7 @@ what it sent (send time, motion time) so every pose the client reports is checke
 """
 
 import math
+import random
 import socket
 import time
 
@@ -23,9 +24,16 @@ BODIES = ("other", "omni")  # the target is not the first body and has streaming
 
 
 def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A UDP port free now, below Linux's ephemeral range (32768-60999): a port drawn from that range
+    was taken again by another socket before the client bound it ("bind: Address already in use")."""
+    for port in random.sample(range(20000, 32000), 200):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("0.0.0.0", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError("no free UDP port in 20000-32000")
 
 
 def _match(frames, sent, motion, index, window_s=(0.5, 0.2)):
