@@ -3,7 +3,7 @@
 Kept apart from omni_allocator.node so the node gains only a few calls:
 
 * ``DeadlineHook(node, nominal_rate_hz)`` in the constructor (before the unknown-parameter check):
-  declares ``deadline.*`` (omni_allocator.deadline.DeadlineParams) and ``realtime.*``
+  declares ``deadline.*`` (omni_ros.deadline.DeadlineParams) and ``realtime.*``
   (RealtimeParams) and the ``/diagnostics`` publisher;
 * ``hook.after_start_up()`` once the process is up: SCHED_FIFO / CPU affinity for the process's
   threads (where the OS permits; a one-line note either way);
@@ -22,8 +22,8 @@ from __future__ import annotations
 import threading
 import time
 
-from omni_allocator.deadline import DeadlineMonitor, DeadlineParams, RealtimeParams, apply_realtime
-from omni_bringup import topics
+from omni_ros.deadline import DeadlineMonitor, DeadlineParams, RealtimeParams, apply_realtime
+from omni_ros import topics
 
 DIAGNOSTICS_PERIOD_S = 1.0
 # SCHED_FIFO priority of the rate loop by default (realtime mode): above the plant's (omni_sim.node), whose

@@ -24,7 +24,7 @@ Parameter changes reach the allocator and the rate controller at the next tick.
 
 Input hygiene (omni_model.input_guard, parameters ``input.*``): every input's stamp is checked
 against the node's clock (too far ahead or too old: dropped and counted with the reason) and its
-frame_id against omni_bringup.topics.  In lockstep the commands are paired by stamp
+frame_id against omni_ros.topics.  In lockstep the commands are paired by stamp
 (:class:`~omni_model.input_guard.CommandPairer`): the k-th pair answers offboard tick k; an
 unpaired, duplicate or late command is dropped and counted.  In realtime ``cmd/thrust`` and
 ``cmd/angular_velocity`` each keep their own staleness clock (the older one starts the command
@@ -50,10 +50,10 @@ from omni_allocator.allocation import AllocatorParams, ControlAllocator
 from omni_allocator.fault_detect import FaultDetectorParams
 from omni_allocator.geometric import GeometricGains, check_gain_conditions
 from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, RateLoopParams, rate_loop_conditions
-from omni_bringup import convert, topics
-from omni_bringup.input_diagnostics import InputDiagnostics
-from omni_bringup.node_main import run_node
-from omni_bringup.ros_params import NodeParameters
+from omni_ros import convert, topics
+from omni_ros.input_diagnostics import InputDiagnostics
+from omni_ros.node_main import run_node
+from omni_ros.ros_params import NodeParameters
 from omni_model.input_guard import CommandPairer, GyroHold, InputGuardParams, InputWatchdog, RejectionCounter, StampGate
 from omni_model.params import spec, validate
 
@@ -70,7 +70,7 @@ class RateNodeParams:
 
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
-    from omni_allocator.deadline import DeadlineParams, RealtimeParams
+    from omni_ros.deadline import DeadlineParams, RealtimeParams
 
     return ([("", RateGains), ("", RateLoopParams), ("allocator.", AllocatorParams), ("geometric.", GeometricGains),
              ("", RateNodeParams), ("input.", InputGuardParams), ("fault.", FaultDetectorParams),
@@ -171,7 +171,7 @@ class RateLoopNode(Node):
         self.create_subscription(vec, "cmd/angular_velocity", lambda m: self._on_command(m, "omega"),
                                  topics.qos("cmd/angular_velocity", lock))
         if self.law == "geometric":
-            from omni_bringup.offboard_node import ReferenceBuffer
+            from omni_model.reference_buffer import ReferenceBuffer
 
             self._references = ReferenceBuffer(keep=256)
             self.create_subscription(topics.msg_class(topics.topic("state/odometry").msg_type), "state/odometry",

@@ -2,7 +2,7 @@
 
 A thin wrapper of :class:`omni_attitude_ctrl.attitude.AttitudeController`: ``state/odometry`` +
 ``reference/setpoint`` -> ``cmd/angular_velocity`` (body frame, rad/s), stamped with the
-odometry stamp it answers (omni_bringup.offboard_node explains the timing).  With
+odometry stamp it answers (omni_ros.offboard_node explains the timing).  With
 ``law: geometric`` (seed 003) the attitude is controlled on board by the rate loop's moment law,
 and this node forwards the reference body rate, as the ROS-free runner does.
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from omni_attitude_ctrl.attitude import AttitudeController, AttitudeGains
-from omni_bringup.node_main import run_node
-from omni_bringup.offboard_node import OffboardCommandNode
+from omni_ros.node_main import run_node
+from omni_ros.offboard_node import OffboardCommandNode
 from omni_model.state import Reference, RigidBodyState
 
 LAWS = ("cascaded", "geometric")

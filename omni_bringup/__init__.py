@@ -1,1 +1,1 @@
-"""The `omni` command and the ROS 2 plumbing shared by the nodes."""
+"""The `omni` command: launch the node graph, fly, record and replay bags, plot, set parameters, bench."""

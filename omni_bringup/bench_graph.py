@@ -40,7 +40,7 @@ def _p99_ms(values: list[float] | np.ndarray, scale: float = 1e3) -> float | Non
 
 
 def measure(realtime_s: float = 10.0, lockstep_s: float = 4.0, executor: str | None = None) -> dict[str, Any]:
-    from omni_bringup import topics
+    from omni_ros import topics
     from omni_bringup.cmd_fly import fly
 
     stats_file = os.path.join(tempfile.mkdtemp(prefix="omni-bench-"), "rate_loop.json")
@@ -89,7 +89,7 @@ def measure(realtime_s: float = 10.0, lockstep_s: float = 4.0, executor: str | N
 
 def _realtime(duration_s: float, stats_file: str, executor: str | None = None) -> dict[str, Any]:
     """Realtime hover flight with a monitor that records transport latencies."""
-    from omni_bringup import topics
+    from omni_ros import topics
     from omni_bringup.cmd_fly import flight_metrics
     from omni_bringup.graph import Graph, free_domain_id
     from omni_bringup.monitor import Monitor
@@ -99,7 +99,7 @@ def _realtime(duration_s: float, stats_file: str, executor: str | None = None) -
                   overrides={"rate_loop": {"stats_file": stats_file}}, executor=executor)
     monitor = Monitor(graph.namespace, keep=("sim/ground_truth", "rate_loop/status"), lockstep=False, domain_id=domain)
     # As omni fly's: the monitor that measures the hops must keep up (SCHED_FIFO below the nodes').
-    from omni_allocator.deadline import RealtimeParams, apply_realtime, normal_scheduling
+    from omni_ros.deadline import RealtimeParams, apply_realtime, normal_scheduling
     from omni_bringup.cmd_fly import MONITOR_PRIORITY
 
     apply_realtime(RealtimeParams(priority=MONITOR_PRIORITY), "bench monitor")

@@ -157,7 +157,7 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, durat
     ``duration_s`` cuts the scenario short (tests); ``quiet`` drops the progress lines.
     """
     from omni_bringup import graph as graphmod
-    from omni_bringup import topics
+    from omni_ros import topics
     from omni_position_ctrl.trajectory import make_scenario
 
     if duration_s is None:
@@ -231,7 +231,7 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, durat
 
 def rate_table(topic_stats: dict, ns: str = "/omni") -> dict:
     """Measured vs nominal rate per graph topic (stamp-based, i.e. sim time)."""
-    from omni_bringup import topics
+    from omni_ros import topics
 
     table = {}
     for rel, spec in topics.TOPICS.items():

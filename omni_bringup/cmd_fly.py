@@ -29,7 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from omni_bringup import topics
+from omni_ros import topics
 
 RECORDER_NODE = "omni_recorder"
 # The environment that configures a DDS participant (omni_bringup.graph sets both for the nodes).
@@ -73,7 +73,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def flight_metrics(truth: list[Any], scenario: str, t0_s: float = 0.0, t1_s: float | None = None,
                    seed: int = 0) -> dict[str, float]:
     """RMSE / max of position and attitude error of ground-truth messages against the scenario."""
-    from omni_bringup import convert
+    from omni_ros import convert
     from omni_position_ctrl.trajectory import make_scenario
     from omni_sim.metrics import attitude_errors, position_errors, rmse
 
@@ -196,7 +196,7 @@ def fly(
         # Realtime: the monitor must keep up with the graph it judges (the rate loop's statuses are not
         # kept for a late reader): its threads -- the middleware's and the spin -- on SCHED_FIFO where
         # the OS permits, below every node's.  The node processes start on normal scheduling.
-        from omni_allocator.deadline import RealtimeParams, apply_realtime
+        from omni_ros.deadline import RealtimeParams, apply_realtime
 
         note = apply_realtime(RealtimeParams(priority=MONITOR_PRIORITY), "omni fly monitor")
         if note and output is not None:
@@ -267,7 +267,7 @@ def fly(
         stamps, _, messages = monitor.snapshot()
         monitor.close()
         if not lockstep:
-            from omni_allocator.deadline import normal_scheduling
+            from omni_ros.deadline import normal_scheduling
 
             normal_scheduling()  # the caller (a test, a script) goes on at normal priority
     summary["node_exits"] = graph.describe_exit() or None
@@ -300,7 +300,7 @@ def rate_loop_summary(status: list[Any], time_mode: str, end_s: float | None = N
     stopped there (stamped with the last tick, while no fresh gyro sample comes any more) do not
     describe the flight.
     """
-    from omni_bringup import convert
+    from omni_ros import convert
 
     last = status[-1]
     if end_s is not None:

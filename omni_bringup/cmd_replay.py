@@ -3,7 +3,7 @@
 * ``omni replay BAG [--rate X | --fast] [--topics T...]``: every recorded message is published
   again (serialized bytes, unchanged) on its topic with the offered QoS recorded in the bag, at
   the recorded receive times scaled by ``1/X`` (``--fast``: as fast as possible).
-* ``omni replay BAG --rerun NODE``: the node (one of omni_bringup.topics.NODES) is built in
+* ``omni replay BAG --rerun NODE``: the node (one of omni_ros.topics.NODES) is built in
   this process with the parameters the graph gave it (params files, the bag's profile and
   scenario from its custom_data, ``-p NODE.PARAM=VALUE`` overrides); its subscriptions' callbacks
   are fed the recorded input messages in recorded order -- i.e. the node's own conversion
@@ -23,7 +23,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from omni_bringup import topics
+from omni_ros import topics
 
 # Fields measured on the wall clock: they differ between any two runs and are reported apart.
 WALL_CLOCK_FIELDS = ("compute_time_s",)
@@ -247,7 +247,7 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
 
     from omni_bringup import bag as bagmod
     from omni_bringup import graph as graphmod
-    from omni_bringup import topics
+    from omni_ros import topics
     from omni_bringup.recorder import message_class
 
     if node_name not in topics.NODES:
@@ -356,8 +356,8 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
 
 def _start_plant_alone(node, executor, captured, timeout_s: float = 15.0):
     """Let the lockstep plant start without its graph: it waits for the rate loop and the mocap
-    bridge to subscribe (omni_bringup.topics.missing_subscribers); here nobody else is there."""
-    from omni_bringup import topics
+    bridge to subscribe (omni_ros.topics.missing_subscribers); here nobody else is there."""
+    from omni_ros import topics
 
     original = topics.missing_subscribers
     topics.missing_subscribers = lambda *_args, **_kw: []
@@ -373,7 +373,7 @@ def _start_plant_alone(node, executor, captured, timeout_s: float = 15.0):
 
 
 def _guess_namespace(bag_topics: dict[str, str]) -> str | None:
-    from omni_bringup import topics
+    from omni_ros import topics
 
     for rel in topics.TOPICS:
         if rel.startswith("/"):

@@ -16,7 +16,7 @@ from omni_bringup.cli_args import check_ros_args
 
 def executables() -> dict[str, dict[str, str]]:
     """package -> {executable: "module:function"} of the installed console scripts (or the graph's table)."""
-    from omni_bringup import topics
+    from omni_ros import topics
 
     table: dict[str, dict[str, str]] = {}
     try:

@@ -15,7 +15,7 @@ import subprocess
 import sys
 import time
 
-from omni_bringup import topics
+from omni_ros import topics
 from omni_bringup.cli_args import positive_seconds
 
 

@@ -40,7 +40,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from omni_bringup import topics
+from omni_ros import topics
 
 FUZZ_NODE = "omni_fuzz"
 HOVER_POINT_M = (0.0, 0.0, 1.0)            # the hover scenario's set point (omni_position_ctrl.trajectory)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
-from omni_bringup import topics
+from omni_ros import topics
 
 GRAPH_NODES = tuple(topics.NODES)
 # Composed mode (``--compose onboard,offboard``): the nodes of a group share one process and one
@@ -200,7 +200,7 @@ class Graph:
             self.env["ROS_DOMAIN_ID"] = str(domain_id)
         self.domain_id = self.env.get("ROS_DOMAIN_ID")
         if executor is not None:
-            from omni_bringup.node_main import EXECUTORS
+            from omni_ros.node_main import EXECUTORS
 
             if executor not in EXECUTORS:
                 raise ValueError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
@@ -238,7 +238,7 @@ class Graph:
         if len(members) == 1:
             args = [sys.executable, "-m", module_of(members[0])]
         else:
-            args = [sys.executable, "-m", "omni_bringup.node_main", *members]
+            args = [sys.executable, "-m", "omni_ros.node_main", *members]
         args += ["--ros-args", "-r", f"__ns:={self.namespace}"]
         if self.clock_topic != "/clock":
             args += ["-r", f"/clock:={self.clock_topic}"]
@@ -290,7 +290,7 @@ class Graph:
         for proc in self.processes.values():
             env = self.env
             if self.offboard_priority and not set(proc.members) & {"plant", "rate_loop"}:
-                env = dict(self.env, OMNI_REALTIME_PRIORITY=str(self.offboard_priority))  # omni_bringup.node_main
+                env = dict(self.env, OMNI_REALTIME_PRIORITY=str(self.offboard_priority))  # omni_ros.node_main
             proc.process = subprocess.Popen(proc.argv, env=env, stdout=subprocess.PIPE,
                                             stderr=subprocess.STDOUT, text=True, bufsize=1,
                                             start_new_session=True, preexec_fn=die_with_parent)
@@ -571,7 +571,7 @@ def add_graph_arguments(parser: Any) -> None:
     parser.add_argument("--foxglove", type=foxglove_port, nargs="?", const=8765, default=None, metavar="PORT",
                         help="serve the running graph to Foxglove over its WebSocket protocol (omni view) on PORT "
                              "(default 8765)")
-    from omni_bringup.node_main import DEFAULT_EXECUTOR, EXECUTORS
+    from omni_ros.node_main import DEFAULT_EXECUTOR, EXECUTORS
 
     parser.add_argument("--executor", choices=EXECUTORS, default=None,
                         help=f"rclpy executor of the node processes (default: $OMNI_EXECUTOR or {DEFAULT_EXECUTOR}): "

@@ -24,7 +24,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from omni_bringup import topics
+from omni_ros import topics
 
 LIVE_TOPICS = ("state/odometry", "sim/ground_truth", "reference/setpoint", "cmd/thrust", "cmd/angular_velocity",
                "rotor/command", "wrench/command", "rate_loop/status")
@@ -119,7 +119,8 @@ class LiveView:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
 
-        from omni_bringup import bag, tf
+        from omni_bringup import bag
+        from omni_ros import tf
 
         self._deserialize = deserialize_message
         self.server = foxglove.start_server(name="omni", host=host, port=port)

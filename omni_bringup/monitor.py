@@ -1,6 +1,6 @@
 """A subscriber to the graph's topics for tests, `omni fly` and the bench: counts, stamps, arrival times.
 
-It subscribes with :func:`omni_bringup.topics.subscriber_qos` (compatible with both time
+It subscribes with :func:`omni_ros.topics.subscriber_qos` (compatible with both time
 modes), spins in a background thread, and keeps for every topic the header stamps, the wall
 arrival times (``time.perf_counter``) and, for the topics asked for, the messages themselves.
 
@@ -21,7 +21,7 @@ import time
 from collections import defaultdict
 from typing import Any, Iterable
 
-from omni_bringup import convert, topics
+from omni_ros import convert, topics
 
 
 class Monitor:

@@ -3,11 +3,12 @@
 <package format="3">
   <name>omni_bringup</name>
   <version>0.1.0</version>
-  <description>The omni command of the omnidirectional multirotor stack: launch the node graph, fly, record and replay rosbag2 MCAP bags, plot, set parameters; the ROS plumbing the nodes share.</description>
+  <description>The omni command of the omnidirectional multirotor stack: launch the node graph, fly, record and replay rosbag2 MCAP bags, plot, set parameters, bench.</description>
   <maintainer email="maintainers@omni-stack.example.org">omni-stack maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>omni_model</exec_depend>
+  <exec_depend>omni_ros</exec_depend>
   <exec_depend>omni_allocator</exec_depend>
   <exec_depend>omni_position_ctrl</exec_depend>
   <exec_depend>omni_sim</exec_depend>

@@ -99,7 +99,7 @@ class Recorder(Node):
         self.dropped_errors = 0
         self._started = time.monotonic()
         self._timer = self.create_timer(discovery_period_s, self._on_timer)
-        # Topics whose type and QoS are known beforehand (the graph's, from omni_bringup.topics)
+        # Topics whose type and QoS are known beforehand (the graph's, from omni_ros.topics)
         # are subscribed at once, before any publisher exists: the first samples of a flight are
         # then not lost to discovery.  Their bag channel is registered at the first message,
         # with the publishers' offered QoS as discovered by then.
@@ -323,8 +323,8 @@ def record(
 
 
 def graph_topics(namespace: str, lockstep: bool = True) -> dict[str, tuple[str, QoSProfile]]:
-    """The node graph's topics (omni_bringup.topics) under ``namespace``: name -> (type, QoS to subscribe with)."""
-    from omni_bringup import topics as graph
+    """The node graph's topics (omni_ros.topics) under ``namespace``: name -> (type, QoS to subscribe with)."""
+    from omni_ros import topics as graph
 
     ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
     out = {}

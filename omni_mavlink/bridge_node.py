@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 from rclpy.node import Node
 
-from omni_bringup import convert
-from omni_bringup.node_main import run_node
-from omni_bringup.ros_params import NodeParameters
+from omni_ros import convert
+from omni_ros.node_main import run_node
+from omni_ros.ros_params import NodeParameters
 from omni_mavlink import topics_link as T
 from std_srvs.srv import Trigger
 
@@ -397,7 +397,7 @@ class _OperatorServices:
 
 
 def _msg(type_name: str):
-    from omni_bringup.topics import msg_class
+    from omni_ros.topics import msg_class
 
     return msg_class(type_name)
 

@@ -147,7 +147,7 @@ class _Sim:
         return samples
 
 
-_PLANT_STEP_S = 0.001  # omni_bringup.topics.PLANT_STEP_S (the topics graph's plant step)
+_PLANT_STEP_S = 0.001  # omni_ros.topics.PLANT_STEP_S (the topics graph's plant step)
 
 # Lockstep: who must be connected before the first step (the plant node's topics.LOCKSTEP_SUBSCRIBERS for
 # the link graph, whose rate loop and plant are inside this process): topic -> subscribing nodes, and the
@@ -176,7 +176,7 @@ class _Ros:
         import rclpy
         from rclpy.node import Node
 
-        from omni_bringup import convert, topics
+        from omni_ros import convert, topics
 
         rclpy.init()
         self.rclpy = rclpy

@@ -563,7 +563,7 @@ def _monitor_main(namespace: str, scenario: str, start_s: float, clock: str = "w
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
 
-    from omni_bringup import convert, topics
+    from omni_ros import convert, topics
     from omni_model.rotation import rotation_angle
     from omni_position_ctrl.trajectory import make_scenario
 

@@ -12,6 +12,7 @@
   <exec_depend>omni_position_ctrl</exec_depend>
   <exec_depend>omni_attitude_ctrl</exec_depend>
   <exec_depend>omni_sim</exec_depend>
+  <exec_depend>omni_ros</exec_depend>
   <exec_depend>omni_bringup</exec_depend>
 
   <exec_depend>rclpy</exec_depend>

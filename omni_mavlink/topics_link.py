@@ -1,14 +1,14 @@
 """Topics of the MAVLink bridge (telemetry out, commands in) -- now part of the one table.
 
-The entries live in :data:`omni_bringup.topics.LINK_TOPICS` (merged there, so docs/topics.md lists
+The entries live in :data:`omni_ros.topics.LINK_TOPICS` (merged there, so docs/topics.md lists
 them); this module keeps the names the bridge node imports: :data:`LINK_TOPICS`, :func:`topic` and
 :func:`qos`, which know the graph's topics too.
 """
 
 from __future__ import annotations
 
-from omni_bringup import topics as graph_topics
-from omni_bringup.topics import LINK_TOPICS, Topic  # noqa: F401 -- re-exported
+from omni_ros import topics as graph_topics
+from omni_ros.topics import LINK_TOPICS, Topic  # noqa: F401 -- re-exported
 
 __all__ = ["LINK_TOPICS", "Topic", "topic", "qos"]
 
@@ -19,5 +19,5 @@ def topic(name: str) -> Topic:
 
 
 def qos(name: str, lockstep: bool = False):
-    """QoS as :func:`omni_bringup.topics.qos` (link topics are always realtime: volatile, depth 10)."""
+    """QoS as :func:`omni_ros.topics.qos` (link topics are always realtime: volatile, depth 10)."""
     return graph_topics.qos(name, lockstep)

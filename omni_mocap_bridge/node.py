@@ -36,10 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 from rclpy.node import Node
 
-from omni_bringup import convert, tf, topics
-from omni_bringup.input_diagnostics import InputDiagnostics
-from omni_bringup.node_main import run_node
-from omni_bringup.ros_params import NodeParameters
+from omni_ros import convert, tf, topics
+from omni_ros.input_diagnostics import InputDiagnostics
+from omni_ros.node_main import run_node
+from omni_ros.ros_params import NodeParameters
 from omni_mocap_bridge.observer import LuenbergerObserver, ObserverParams
 from omni_model.input_guard import InputGuardParams, PlausibilityGate, RejectionCounter, StampGate
 from omni_model.params import spec, validate
@@ -135,7 +135,7 @@ class MocapBridgeNode(Node):
         lock = self.lockstep
         self.publisher = self.create_publisher(topics.msg_class(topics.topic("state/odometry").msg_type),
                                                "state/odometry", topics.qos("state/odometry", lock))
-        # world -> base_link of each estimate, for RViz / Foxglove / tf2 (omni_bringup.tf).
+        # world -> base_link of each estimate, for RViz / Foxglove / tf2 (omni_ros.tf).
         self._tf = tf.TfBroadcaster(self)
         self._body_frame = tf.frame(topics.BODY_FRAME, self.get_namespace())
         vec = topics.msg_class(topics.topic("cmd/thrust").msg_type)

@@ -8,7 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>omni_model</exec_depend>
-  <exec_depend>omni_bringup</exec_depend>
+  <exec_depend>omni_ros</exec_depend>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

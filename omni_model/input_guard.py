@@ -73,7 +73,7 @@ class InputGuardParams:
         "a rotor/state speed beyond this multiple of the speed at f_max (eq. 79) is rejected as implausible: no "
         "motor spins its propeller that fast (the cube's battery limit is 1.16 x), an ESC reading beyond it is "
         "garbage (1e30 rad/s drove the gyroscopic term of eq. 68)", "", 1.0, 1000.0, default=2.0)
-    check_frames: bool = spec("reject messages whose frame_id differs from the frame omni_bringup.topics gives "
+    check_frames: bool = spec("reject messages whose frame_id differs from the frame omni_ros.topics gives "
                               "their topic", "", default=True)
 
     def __post_init__(self) -> None:

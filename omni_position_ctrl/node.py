@@ -3,7 +3,7 @@
 A thin wrapper of :class:`omni_position_ctrl.position.PositionController` (and
 :class:`omni_position_ctrl.geometric.GeometricPositionController` for ``law: geometric``):
 ``state/odometry`` + ``reference/setpoint`` -> ``cmd/thrust`` (body frame, N), stamped with the
-odometry stamp it answers (omni_bringup.offboard_node explains the timing).
+odometry stamp it answers (omni_ros.offboard_node explains the timing).
 
 Parameters: the PositionGains fields (``tau_pos_s`` ...), unprefixed; ``geometric.*``; ``law``;
 the vehicle (mass, gravity).  A gain change is applied at once: the controller recomputes
@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from omni_allocator.geometric import GeometricGains, check_gain_conditions
-from omni_bringup.node_main import run_node
-from omni_bringup.offboard_node import OffboardCommandNode
+from omni_ros.node_main import run_node
+from omni_ros.offboard_node import OffboardCommandNode
 from omni_model.state import Reference, RigidBodyState
 from omni_position_ctrl.geometric import GeometricPositionController
 from omni_position_ctrl.position import PositionController, PositionGains

@@ -9,7 +9,7 @@
 
   <exec_depend>omni_model</exec_depend>
   <exec_depend>omni_allocator</exec_depend>
-  <exec_depend>omni_bringup</exec_depend>
+  <exec_depend>omni_ros</exec_depend>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

@@ -22,7 +22,7 @@ from omni_model.state import Reference, RigidBodyState
 
 
 # The offboard loop's period (§VI-A: position and attitude control at 50 Hz): the floor of their time
-# constants (PositionGains, AttitudeGains).  The same 50 Hz as omni_bringup.topics.OFFBOARD_PERIOD_S.
+# constants (PositionGains, AttitudeGains).  The same 50 Hz as omni_ros.topics.OFFBOARD_PERIOD_S.
 OFFBOARD_PERIOD_S = 0.02
 
 

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 from rclpy.node import Node
 
-from omni_bringup import convert, topics
-from omni_bringup.node_main import run_node
-from omni_bringup.ros_params import NodeParameters
+from omni_ros import convert, topics
+from omni_ros.node_main import run_node
+from omni_ros.ros_params import NodeParameters
 from omni_model.params import spec, validate
 from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
 

@@ -36,11 +36,11 @@ import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from omni_bringup import convert, tf, topics
-from omni_bringup.node_main import run_node
-from omni_bringup.ros_params import NodeParameters
+from omni_ros import convert, tf, topics
+from omni_ros.node_main import run_node
+from omni_ros.ros_params import NodeParameters
 from omni_model.params import ParameterError, spec, validate
-from omni_allocator.deadline import RealtimeParams, apply_realtime
+from omni_ros.deadline import RealtimeParams, apply_realtime
 from omni_model.rotation import quat_to_matrix
 from omni_model.faults import RotorFault, parse_fault
 from omni_sim.plant import Plant, PlantParams

@@ -14,7 +14,8 @@ import time
 
 import pytest
 
-from omni_bringup import bag, convert, topics
+from omni_bringup import bag
+from omni_ros import convert, topics
 from omni_bringup.cmd_fly import fly
 
 pytestmark = pytest.mark.graph

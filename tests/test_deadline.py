@@ -1,4 +1,4 @@
-"""The deadline monitor (omni_allocator.deadline): DEGRADED below a fraction of the rate over a window."""
+"""The deadline monitor (omni_ros.deadline): DEGRADED below a fraction of the rate over a window."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from omni_allocator.deadline import DeadlineMonitor, DeadlineParams, RealtimeParams, apply_realtime, parse_cpus
+from omni_ros.deadline import DeadlineMonitor, DeadlineParams, RealtimeParams, apply_realtime, parse_cpus
 from omni_model.params import ParameterError
 
 

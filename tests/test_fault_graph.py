@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from omni_bringup import convert
+from omni_ros import convert
 from omni_bringup.cmd_fly import fly
 from omni_model import load_vehicle, params_file
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from omni_bringup import convert, topics
+from omni_ros import convert, topics
 from omni_bringup.cmd_fly import fly
 
 pytestmark = pytest.mark.graph

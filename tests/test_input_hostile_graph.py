@@ -26,7 +26,7 @@ import time
 import numpy as np
 import pytest
 
-from omni_bringup import convert, topics
+from omni_ros import convert, topics
 from omni_bringup.cmd_fly import fly
 
 pytestmark = pytest.mark.graph

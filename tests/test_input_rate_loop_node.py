@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import rclpy
 
-from omni_bringup import convert, topics
+from omni_ros import convert, topics
 
 HORIZON_S = 0.039          # the commands' stamps: tick time + prediction horizon
 PERIOD_S = topics.OFFBOARD_PERIOD_S

@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from omni_bringup import cli, topics
+from omni_bringup import cli
+from omni_ros import topics
 from omni_bringup.graph import Graph, free_domain_id
 from omni_mavlink import launch
 
@@ -173,7 +174,7 @@ def test_trajectory_starts_at_node_start_on_wall_time():
 
     import numpy as np
 
-    from omni_bringup import convert
+    from omni_ros import convert
     from omni_position_ctrl.trajectory import make_scenario
 
     node = _trajectory_node("scenario:=figure8", "start_mode:=node_start", "start_time_s:=0.3")

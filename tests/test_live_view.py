@@ -89,7 +89,7 @@ def test_a_protocol_client_receives_decodes_and_checks_the_live_graph():
     from nav_msgs.msg import Odometry
     from rclpy.serialization import deserialize_message
 
-    from omni_bringup import topics
+    from omni_ros import topics
     from omni_bringup.graph import free_domain_id
     from omni_msgs.msg import RotorCommand
 
@@ -160,7 +160,7 @@ def test_the_shipped_layout_reads_topics_and_fields_the_graph_publishes():
     field its type has, so the layout opens a bag of `omni fly` (and `omni demo`) as well as the live view."""
     import re
 
-    from omni_bringup import topics
+    from omni_ros import topics
 
     layout = json.loads((REPO / "docs" / "foxglove_layout.json").read_text())
     paths = [p["value"] for c in layout["configById"].values() for p in c.get("paths", [])]

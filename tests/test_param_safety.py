@@ -147,7 +147,7 @@ def test_the_loop_period_bounds_tau_omega():
 # ----------------------------------------------------------------------------- declared once
 def test_each_allocator_option_is_declared_once():
     from omni_allocator.node import parameter_layout
-    from omni_bringup.ros_params import parameter_names
+    from omni_ros.ros_params import parameter_names
 
     names = sorted(parameter_names(parameter_layout()[0]))
     for option in ("reversal_drag_margin_N", "no_reversal_against_held"):

@@ -1,4 +1,4 @@
-"""The parameter callback (omni_bringup.ros_params) never raises: every failure is a refusal with its reason.
+"""The parameter callback (omni_ros.ros_params) never raises: every failure is a refusal with its reason.
 
 In-process rclpy nodes: a bare node with the cores' dataclasses declared through NodeParameters (the
 machinery every node uses), and the real rate_loop node for the allocator.* retune.
@@ -19,7 +19,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from omni_allocator.geometric import GeometricGains, check_gain_conditions  # noqa: E402
 from omni_attitude_ctrl.attitude import AttitudeGains  # noqa: E402
 from omni_bringup.graph import free_domain_id  # noqa: E402
-from omni_bringup.ros_params import NodeParameters  # noqa: E402
+from omni_ros.ros_params import NodeParameters  # noqa: E402
 from omni_model import load_vehicle, params_file  # noqa: E402
 from omni_mocap_bridge.observer import ObserverParams  # noqa: E402
 from omni_sim.plant import PlantParams  # noqa: E402

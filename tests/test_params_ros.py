@@ -1,4 +1,4 @@
-"""Declared ROS parameters from the cores' spec metadata (omni_bringup.ros_params) and the msg boundary.
+"""Declared ROS parameters from the cores' spec metadata (omni_ros.ros_params) and the msg boundary.
 
 In-process rclpy nodes (fast) for descriptors and refused changes; node processes for the
 start-up failures (a bad params file must stop the node with file, key and range).
@@ -20,8 +20,8 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from omni_bringup import convert  # noqa: E402
-from omni_bringup.ros_params import NodeParameters  # noqa: E402
+from omni_ros import convert  # noqa: E402
+from omni_ros.ros_params import NodeParameters  # noqa: E402
 from omni_model.params import ParameterError  # noqa: E402
 from omni_position_ctrl.position import PositionGains  # noqa: E402
 

@@ -23,7 +23,7 @@ import time
 
 import pytest
 
-from omni_bringup import convert, topics
+from omni_ros import convert, topics
 from omni_bringup.cmd_fly import EXIT_FLIGHT_FAILED, fly
 
 pytestmark = pytest.mark.graph

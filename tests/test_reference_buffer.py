@@ -1,4 +1,4 @@
-"""The controllers' reference between two 50 Hz setpoints (omni_bringup.offboard_node.ReferenceBuffer).
+"""The controllers' reference between two 50 Hz setpoints (omni_model.reference_buffer.ReferenceBuffer).
 
 The controllers want the reference at a state's stamp, 29-39 ms after an offboard tick, i.e.
 between two setpoints.  It must be the scenario's own reference there (what the ROS-free runner
@@ -9,12 +9,9 @@ samples), not the earlier setpoint's acceleration held: that lagged the graph's 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-pytest.importorskip("rclpy")  # offboard_node is a node module
-
-from omni_bringup.offboard_node import ReferenceBuffer  # noqa: E402
-from omni_position_ctrl.trajectory import make_scenario  # noqa: E402
+from omni_model.reference_buffer import ReferenceBuffer
+from omni_position_ctrl.trajectory import make_scenario
 
 PERIOD_NS = 20_000_000
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omni_bringup import tf
+from omni_ros import tf
 from omni_model.geometry import cubic_octorotor
 from omni_model.rotation import quat_from_ros, quat_rotate
 

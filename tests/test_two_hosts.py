@@ -21,7 +21,8 @@ import sys
 import numpy as np
 import pytest
 
-from omni_bringup import netns, topics
+from omni_bringup import netns
+from omni_ros import topics
 
 REASON = netns.unavailable_reason()
 needs_netns = pytest.mark.skipif(REASON is not None, reason=f"two-host test needs network namespaces: {REASON}")

@@ -104,7 +104,7 @@ TOPICS: dict[str, Topic] = {
 # The topics every flight records (what `omni fly --record` and `make demo` write).
 RECORDED = tuple(TOPICS)
 
-# tf2's topics (absolute names, tf2's own QoS, not the graph's; see omni_bringup.tf): the estimate
+# tf2's topics (absolute names, tf2's own QoS, not the graph's; see omni_ros.tf): the estimate
 # world -> base_link (mocap_bridge), the ground truth world -> base_link_truth and the static rotor
 # frames (plant).  Recorded with the flight; RViz, Foxglove and tf2 read them as they are.
 TF_TOPIC = "/tf"

@@ -121,7 +121,7 @@ def realtime_from_environment(name: str) -> None:
     cpus = os.environ.get("OMNI_REALTIME_CPUS", "")
     if not (priority or cpus):
         return
-    from omni_allocator.deadline import RealtimeParams, apply_realtime
+    from omni_ros.deadline import RealtimeParams, apply_realtime
 
     try:
         params = RealtimeParams(priority=int(priority or 0), cpus=cpus)
@@ -180,7 +180,7 @@ def run_nodes(factories: Sequence[tuple[str, Callable[[], object]]], name: str,
     code = EXIT_OK
     current = name
     try:
-        from omni_bringup.clock_guard import guard_clock
+        from omni_ros.clock_guard import guard_clock
 
         for node_name, factory in factories:
             current = node_name
@@ -247,7 +247,7 @@ def node_class(node: str):
 
 
 def main(args: list[str] | None = None) -> int:
-    """``python -m omni_bringup.node_main NODE [NODE ...] --ros-args ...``: the nodes in one process."""
+    """``python -m omni_ros.node_main NODE [NODE ...] --ros-args ...``: the nodes in one process."""
     argv = list(sys.argv if args is None else args)
     ros = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     names = argv[1:ros]

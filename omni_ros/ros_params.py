@@ -430,14 +430,9 @@ def _shown(value: Any) -> str:
 
 
 # -- the graph's parameter names (typo check) -----------------------------------------------
-_NODE_MODULES = (
-    "omni_sim.node",
-    "omni_mocap_bridge.node",
-    "omni_position_ctrl.node",
-    "omni_position_ctrl.trajectory_node",
-    "omni_attitude_ctrl.node",
-    "omni_allocator.node",
-)
+# Each node package registers its node modules' ``parameter_layout`` under this entry-point group
+# (pyproject.toml), so the plumbing finds every node's parameters without importing its callers.
+LAYOUT_ENTRY_POINTS = "omni_stack.parameter_layouts"
 _GRAPH_NAMES: set[str] | None = None
 
 
@@ -447,21 +442,23 @@ def parameter_names(layout: list[tuple[str, type]]) -> set[str]:
 
 
 def graph_parameter_names() -> set[str] | None:
-    """Every parameter any node of the graph declares (each node module's ``parameter_layout()``)."""
+    """Every parameter any node of the graph declares (each registered ``parameter_layout()``)."""
     global _GRAPH_NAMES
     if _GRAPH_NAMES is not None:
         return _GRAPH_NAMES
-    import importlib
+    from importlib.metadata import entry_points
 
     from omni_model.vehicle import SECTIONS
 
     names: set[str] = {"vehicle.name", "vehicle.geometry"}
     for section, cls in SECTIONS.items():
         names |= {f"vehicle.{section}.{f.name}" for f in dataclasses.fields(cls) if f.metadata}
-    for module_name in _NODE_MODULES:
+    registered = entry_points(group=LAYOUT_ENTRY_POINTS)
+    if not registered:
+        return None  # not installed (a source tree on PYTHONPATH): no typo check across nodes
+    for entry in registered:
         try:
-            module = importlib.import_module(module_name)
-            layout = module.parameter_layout()
+            layout = entry.load()()
         except Exception:  # noqa: BLE001 -- a node module that does not import yet: no typo check for it
             return None
         names |= parameter_names(layout[0]) | set(layout[1])

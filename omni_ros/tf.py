@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from omni_bringup import topics
+from omni_ros import topics
 from omni_model.rotation import quat_to_ros
 
 TF_TOPIC = topics.TF_TOPIC

@@ -21,7 +21,7 @@ from geometry_msgs.msg import PoseStamped, Vector3, Vector3Stamped, WrenchStampe
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
-from omni_bringup.topics import BODY_FRAME, WORLD_FRAME
+from omni_ros.topics import BODY_FRAME, WORLD_FRAME
 from omni_model.rotation import quat_from_ros, quat_to_ros
 from omni_model.state import Reference, RigidBodyState
 
@@ -50,11 +50,11 @@ def time_s(stamp: Time) -> float:
 
 # -- frames --------------------------------------------------------------------
 def frame_mismatch(msg: Any, topic_name: str) -> str | None:
-    """Why ``msg``'s frame ids do not match what omni_bringup.topics gives ``topic_name`` (None: they do).
+    """Why ``msg``'s frame ids do not match what omni_ros.topics gives ``topic_name`` (None: they do).
 
     Odometry also carries its ``child_frame_id``, which must be the body frame.
     """
-    from omni_bringup.topics import topic
+    from omni_ros.topics import topic
 
     expected = topic(topic_name).frame
     got = msg.header.frame_id

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from omni_bringup import topics
+from omni_ros import topics
 from omni_model.input_guard import RejectionCounter
 
 PERIOD_S = 1.0

@@ -1,0 +1,30 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>omni_ros</name>
+  <version>0.1.0</version>
+  <description>ROS 2 plumbing the nodes of the omnidirectional multirotor stack share: topic names, types and QoS, message conversion, parameters declared from the cores' dataclasses, the node entry point and executor, /tf, /clock and input diagnostics.</description>
+  <maintainer email="maintainers@omni-stack.example.org">omni-stack maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>omni_model</exec_depend>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>omni_msgs</exec_depend>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
