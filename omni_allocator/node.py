@@ -48,7 +48,7 @@ from rclpy.node import Node
 
 from omni_allocator.allocation import AllocatorParams, ControlAllocator
 from omni_allocator.fault_detect import FaultDetectorParams
-from omni_allocator.geometric import GeometricGains, check_gain_conditions
+from omni_model.geometric_law import GeometricGains, check_gain_conditions
 from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, RateLoopParams, rate_loop_conditions
 from omni_ros import convert, topics
 from omni_ros.input_diagnostics import InputDiagnostics

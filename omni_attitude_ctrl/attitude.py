@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from omni_model.integral import ClampedIntegral
+from omni_model.loop_rates import OFFBOARD_PERIOD_S, check_dt
 from omni_model.params import ParameterError, spec, validate
 from omni_model.rotation import quat_to_matrix
 from omni_model.state import Reference
-from omni_position_ctrl.position import OFFBOARD_PERIOD_S, check_dt
 
 # Table IV's tau_omega, the time constant of the angular-velocity loop (eq. 68) this law commands: the
 # bound of the cascade's time-scale separation (AttitudeGains).  The rate loop runs in another process.

@@ -64,7 +64,7 @@ def geometric_base(scenario: str, profile: str | None):
 def geometric_gains_of(values: dict[str, float], base: Any, vehicle: Any) -> dict[str, Any]:
     """SimConfig gains of a geometric trial; ParameterError naming the violated inequality when the
     gains break seed 003's eq. 12 or eq. 21 for this vehicle (what the nodes refuse in flight)."""
-    from omni_allocator.geometric import check_gain_conditions
+    from omni_model.geometric_law import check_gain_conditions
     from omni_model.params import ParameterError
 
     gains = dataclasses.replace(base, **values)

@@ -11,10 +11,10 @@ import math
 
 import numpy as np
 
-from omni_allocator.geometric import GeometricGains, RotorLagCompensation
+from omni_model.geometric_law import GeometricGains, RotorLagCompensation
+from omni_model.loop_rates import check_dt
 from omni_model.rotation import quat_to_matrix
 from omni_model.state import Reference, RigidBodyState
-from omni_position_ctrl.position import check_dt
 
 
 class GeometricPositionController(RotorLagCompensation):

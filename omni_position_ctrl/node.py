@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from omni_allocator.geometric import GeometricGains, check_gain_conditions
+from omni_model.geometric_law import GeometricGains, check_gain_conditions
 from omni_ros.node_main import run_node
 from omni_ros.offboard_node import OffboardCommandNode
 from omni_model.state import Reference, RigidBodyState

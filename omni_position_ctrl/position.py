@@ -16,14 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from omni_model.integral import ClampedIntegral
+from omni_model.loop_rates import OFFBOARD_PERIOD_S, check_dt
 from omni_model.params import ParameterError, spec, validate
 from omni_model.rotation import quat_to_matrix
 from omni_model.state import Reference, RigidBodyState
 
-
-# The offboard loop's period (§VI-A: position and attitude control at 50 Hz): the floor of their time
-# constants (PositionGains, AttitudeGains).  The same 50 Hz as omni_ros.topics.OFFBOARD_PERIOD_S.
-OFFBOARD_PERIOD_S = 0.02
+# The offboard loop's period (§VI-A: position and attitude control at 50 Hz) is the floor of the
+# time constants below (five periods).
 
 
 @dataclass(frozen=True)
@@ -62,13 +61,6 @@ class PositionGains:
         k_i = 1.0 / (tau**2 * tau_i)
         k_d = 2.0 * zeta / tau + 1.0 / tau_i
         return k_p, k_i, k_d
-
-
-def check_dt(dt: float, where: str) -> float:
-    """A controller time step must be finite and in (0, 1] s."""
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0.0 < dt <= 1.0):
-        raise ValueError(f"{where}: dt = {dt!r} s is outside the allowed range (0, 1] s")
-    return float(dt)
 
 
 class PositionController:

@@ -22,6 +22,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+# The paper's loop rates, Hz, and their periods (used as topics.RATE_LOOP_HZ etc. by the nodes).
+from omni_model.loop_rates import (CLOCK_RATE_HZ, MOCAP_RATE_HZ, OFFBOARD_PERIOD_S, OFFBOARD_RATE_HZ,  # noqa: F401
+                                   PLANT_RATE_HZ, PLANT_STEP_S, RATE_LOOP_HZ, RATE_LOOP_PERIOD_S,
+                                   STATUS_RATE_HZ)
+
 # Frame ids (REP-103 ENU world, body frame B of Fig. 11 as base_link).
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"
@@ -29,18 +34,6 @@ BODY_FRAME = "base_link"
 # Default vehicle namespace; a second vehicle runs under /omni2.
 DEFAULT_NAMESPACE = "/omni"
 
-# The paper's loop rates (DESIGN "Rates and time"), Hz.
-PLANT_RATE_HZ = 1000.0
-RATE_LOOP_HZ = 500.0
-OFFBOARD_RATE_HZ = 50.0
-MOCAP_RATE_HZ = 200.0
-STATUS_RATE_HZ = 10.0
-CLOCK_RATE_HZ = 100.0
-
-# Plant integration step and the rate loop's period in plant steps (lockstep bookkeeping).
-PLANT_STEP_S = 1.0 / PLANT_RATE_HZ
-RATE_LOOP_PERIOD_S = 1.0 / RATE_LOOP_HZ
-OFFBOARD_PERIOD_S = 1.0 / OFFBOARD_RATE_HZ
 
 
 @dataclass(frozen=True)

@@ -85,7 +85,7 @@ def as_mappings(gains: dict[str, Any]) -> dict[str, dict]:
 
 
 def from_mappings(data: dict[str, dict]) -> dict[str, Any]:
-    from omni_allocator.geometric import GeometricGains
+    from omni_model.geometric_law import GeometricGains
 
     classes = {config_field: cls for config_field, cls in NODES.values()}
     classes["geometric_gains"] = GeometricGains

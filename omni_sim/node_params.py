@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from omni_allocator.allocation import AllocatorParams
-from omni_allocator.geometric import GeometricGains
+from omni_model.geometric_law import GeometricGains
 from omni_allocator.rate import RateGains, RateLoopParams
 from omni_attitude_ctrl.attitude import AttitudeGains
 from omni_model.params import ParameterError, check_value, of_declared_kind

@@ -42,7 +42,7 @@ import numpy as np
 
 from omni_allocator.allocation import ControlAllocator
 from omni_allocator.fault_detect import FaultDetectorParams
-from omni_allocator.geometric import GeometricGains, check_gain_conditions
+from omni_model.geometric_law import GeometricGains, check_gain_conditions
 from omni_allocator.rate import AttitudeSetpoint, OnboardRateLoop, RateGains, RateLoopParams
 from omni_attitude_ctrl.attitude import AttitudeController, AttitudeGains
 from omni_model import load_vehicle, params_file

@@ -9,15 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from omni_allocator.geometric import (
-    FilteredDerivative,
-    GeometricAttitudeController,
-    GeometricGains,
-    check_gain_conditions,
-)
+from omni_allocator.geometric import GeometricAttitudeController
 from omni_allocator.rate import AngularVelocityController, RateGains
 from omni_attitude_ctrl.attitude import AttitudeController, AttitudeGains
 from omni_model import load_vehicle, default_vehicle_file
+from omni_model.geometric_law import FilteredDerivative, GeometricGains, check_gain_conditions
 from omni_model.rotation import (
     IDENTITY_QUAT,
     quat_from_axis_angle,

@@ -16,7 +16,7 @@ import pytest
 
 from omni_allocator import rate as rate_mod
 from omni_allocator.allocation import AllocatorParams, ControlAllocator
-from omni_allocator.geometric import GeometricGains, check_gain_conditions
+from omni_model.geometric_law import GeometricGains, check_gain_conditions
 from omni_allocator.rate import OnboardRateLoop, RateGains, RateLoopParams, rate_loop_conditions
 from omni_attitude_ctrl.attitude import AttitudeController, AttitudeGains
 from omni_model import default_vehicle_file, load_vehicle, params_file

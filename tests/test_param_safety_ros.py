@@ -16,7 +16,7 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from omni_allocator.geometric import GeometricGains, check_gain_conditions  # noqa: E402
+from omni_model.geometric_law import GeometricGains, check_gain_conditions  # noqa: E402
 from omni_attitude_ctrl.attitude import AttitudeGains  # noqa: E402
 from omni_bringup.graph import free_domain_id  # noqa: E402
 from omni_ros.ros_params import NodeParameters  # noqa: E402

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omni_allocator.geometric import GeometricGains
+from omni_model.geometric_law import GeometricGains
 from omni_bringup import cli
 from omni_sim.metrics import attitude_errors, reversal_events
 from omni_sim.runner import SimConfig, run
