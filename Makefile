@@ -91,7 +91,7 @@ $(PROJECT_STAMP): $(ROS_STAMP)
 	# the compiled rate-loop tick), the sim's onboard segment, the observer.
 	$(VPY) -c "import omni_sim._kernels as k; k.load()"
 	$(VPY) -c "import omni_allocator._kernels as k; k.load()"
-	$(VPY) -c "import omni_sim._segment as k; k.load()"
+	$(VPY) -c "import omni_harness._segment as k; k.load()"
 	$(VPY) -c "import omni_mocap_bridge.observer as k; k.load_kernels()"
 	# Bytecode now: every node process would otherwise compile the packages at its start
 	# (environments with PYTHONDONTWRITEBYTECODE never cache it), slowing the graph's start-up.
@@ -106,7 +106,9 @@ $(AMENT_STAMP): $(PROJECT_STAMP)
 	@rm -f $(STAMPS)/ament-* && touch $@
 
 # pytest exits 5 when it collected no test; that is a failure here, not a pass.
+# The dependency floors first ([tool.importlinter] in pyproject.toml; seconds), then the suite.
 test: install
+	$(VENV)/bin/lint-imports --no-cache
 	@rc=0; $(VENV)/bin/pytest -q $(PYTEST_ARGS) || rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; \
 	exit $$rc

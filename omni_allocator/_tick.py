@@ -17,7 +17,7 @@ anything* and the caller runs the Python path.
 The state it keeps is a flat float64 vector ``s`` (offsets from :func:`layout`): the loop's
 command and flags, the allocator's scalars, then per rotor the last thrusts and speed
 commands, the directions of rotation and reversal times, the per-group warm starts, and the
-outputs of the last tick.  :class:`omni_sim._segment.OnboardSegment` copies it from and to the
+outputs of the last tick.  :class:`omni_harness._segment.OnboardSegment` copies it from and to the
 Python objects when the path changes.
 
 Matrix products (B^+ v of eq. 73, B f of the reported wrench, the redistribution's) use
@@ -278,7 +278,7 @@ class CompiledTick:
 
     The Python objects stay the truth between calls: :meth:`load` copies their state in,
     :meth:`store` copies a compiled tick's result back (both cheap).  :meth:`step` is one tick
-    through it (what ``OnboardRateLoop.step`` calls first), omni_sim._segment runs many.
+    through it (what ``OnboardRateLoop.step`` calls first), omni_harness._segment runs many.
     """
 
     def __init__(self, onboard) -> None:

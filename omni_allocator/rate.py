@@ -98,7 +98,7 @@ class AngularVelocityController:
 
 
 # ---------------------------------------------------------------------------------------------
-# The onboard 500 Hz loop as one reusable step: the rate_loop node and omni_sim.runner both
+# The onboard 500 Hz loop as one reusable step: the rate_loop node and omni_harness.runner both
 # drive this class, so the simulation flies exactly the code the node runs.
 
 RATE_LOOP_LAWS = ("cascaded", "geometric")

@@ -18,7 +18,7 @@ BENCHMARKS: dict[str, tuple[str, str, str]] = {
     "allocator": ("omni_allocator.bench", "run",
                   "control allocation: us per allocate() vs a generic solver of eq. 71, optimality gap"),
     "graph": ("omni_bringup.bench_graph", "run", "ROS node graph: rates, latencies and deadline misses"),
-    "sim": ("omni_sim.bench", "run", "ROS-free closed loop: simulated seconds per wall-clock second"),
+    "sim": ("omni_harness.bench", "run", "ROS-free closed loop: simulated seconds per wall-clock second"),
     "campaign": ("omni_campaign.bench", "run",
                  "campaign throughput on 1 and 2 local Dask workers, and its overhead against a bare loop"),
 }

@@ -7,7 +7,7 @@
 Rows go to DIR/parts/*.parquet as batches finish; re-running the same command flies only the
 samples without a row (the campaign's key covers scenario, law, profile, vehicle file, duration,
 ranges, sampling, seed, sample count and --abort-error-m).  Then DIR/summary.json and the plots cdf.png,
-sensitivity.png, failure_boundary.png.  The flights are omni_sim.runner's (ROS-free); see
+sensitivity.png, failure_boundary.png.  The flights are omni_harness.runner's (ROS-free); see
 omni_campaign.
 """
 

@@ -1,6 +1,6 @@
 """``omni demo``: the `make demo` flight -- figure8, profile paper, through the full node graph.
 
-1. The ROS-free reference: ``omni sim figure8 --profile paper`` (omni_sim.runner), in process.
+1. The ROS-free reference: ``omni sim figure8 --profile paper`` (omni_harness.runner), in process.
 2. The graph flight: a recorder process (``omni record --use-sim-time``, all graph topics), then
    the six nodes in lockstep (omni_bringup.graph.Graph) with the plant stopping at the end of
    the scenario; a progress line while flying; then everything is stopped.
@@ -51,7 +51,7 @@ def _log(msg: str) -> None:
 
 def ros_free_reference(scenario: str, profile: str):
     """`omni sim SCENARIO --profile PROFILE` in process: (metrics, SimResult)."""
-    from omni_sim.runner import SimConfig, run
+    from omni_harness.runner import SimConfig, run
 
     result = run(SimConfig(scenario=scenario, profile=profile))
     return dict(result.metrics), result

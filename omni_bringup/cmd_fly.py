@@ -9,11 +9,11 @@ scenario's reference, the rate of every topic (by stamps, i.e. per simulated sec
 loop's counters and the real-time factor.  :func:`fly` is what the graph tests call.
 
 ``--link mavlink [--fc-url URL]``: the flight goes through the MAVLink link instead
-(:func:`omni_mavlink.launch.run`: offboard nodes -> mavlink_bridge -> link_emulator -> fc_endpoint;
+(:func:`omni_bringup.mavlink_launch.run`: offboard nodes -> mavlink_bridge -> link_emulator -> fc_endpoint;
 in sim lockstep by default -- the endpoint advances simulation time as the graph answers and applies
 the 29 ms link latency in simulation time -- or ``--wall-clock`` / ``--rate-factor``); the summary is
 the RMSE of ``sim/ground_truth`` against the scenario (and the wall time); ``--record DIR`` records the
-link-mode topics (omni_mavlink.launch.RECORDED: offboard graph, FC telemetry, ground truth).  With ``--fc-url`` it flies the real vehicle for ``--start-delay`` + the scenario.
+link-mode topics (omni_bringup.mavlink_launch.RECORDED: offboard graph, FC telemetry, ground truth).  With ``--fc-url`` it flies the real vehicle for ``--start-delay`` + the scenario.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def flight_metrics(truth: list[Any], scenario: str, t0_s: float = 0.0, t1_s: flo
     """RMSE / max of position and attitude error of ground-truth messages against the scenario."""
     from omni_ros import convert
     from omni_position_ctrl.trajectory import make_scenario
-    from omni_sim.metrics import attitude_errors, position_errors, rmse
+    from omni_harness.metrics import attitude_errors, position_errors, rmse
 
     trajectory = make_scenario(scenario, seed=seed)
     rows_p, rows_q, refs_p, refs_q = [], [], [], []
@@ -400,7 +400,7 @@ def _fly_link(args: argparse.Namespace) -> int:
     """``omni fly SCENARIO --link mavlink``: one flight through the MAVLink link, then its summary."""
     import copy
 
-    from omni_mavlink import launch as link_launch
+    from omni_bringup import mavlink_launch as link_launch
     from omni_position_ctrl.trajectory import make_scenario
 
     largs = copy.copy(args)

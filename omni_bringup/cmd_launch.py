@@ -7,7 +7,7 @@ input.
 
 ``--link topics`` (default): the six-node graph, everything on ROS topics.
 ``--link mavlink``: the offboard nodes talk to the flight computer over MAVLink 2
-(:mod:`omni_mavlink.launch`): without ``--fc-url`` the whole loop flies in sim through
+(:mod:`omni_bringup.mavlink_launch`): without ``--fc-url`` the whole loop flies in sim through
 mavlink_bridge -> link_emulator -> fc_endpoint (FC rate loop + plant), lockstep by default
 (``--wall-clock`` / ``--rate-factor``: on wall time); with
 ``--fc-url URL`` the offboard nodes and the bridge go to the external flight computer at URL
@@ -45,7 +45,7 @@ LINKS = ("topics", "mavlink")
 
 def add_link_arguments(parser: argparse.ArgumentParser) -> None:
     """``--link`` and the MAVLink options (shared with ``omni fly``)."""
-    from omni_mavlink import launch as link_launch
+    from omni_bringup import mavlink_launch as link_launch
 
     parser.add_argument("--link", default="topics", metavar="{topics,mavlink}",
                         help="topics: the six-node graph on ROS topics; mavlink: offboard nodes -> MAVLink 2 -> "
@@ -67,7 +67,7 @@ def check_link_arguments(args: argparse.Namespace) -> None:
         parse_url(args.fc_url)  # LinkError (a ValueError) names the URL and the valid forms
     if args.rate_factor <= 0 or args.rate_factor > 1:
         raise ValueError(f"--rate-factor {args.rate_factor:g} outside (0, 1]")
-    from omni_mavlink import launch as link_launch
+    from omni_bringup import mavlink_launch as link_launch
 
     link_launch.lockstep(args)  # --lockstep with --fc-url or --rate-factor: a ValueError naming both
 
@@ -160,8 +160,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_link(args: argparse.Namespace) -> int:
-    """``--link mavlink``: omni_mavlink.launch supervises the offboard graph + bridge (+ emulator, FC)."""
-    from omni_mavlink import launch as link_launch
+    """``--link mavlink``: omni_bringup.mavlink_launch supervises the offboard graph + bridge (+ emulator, FC)."""
+    from omni_bringup import mavlink_launch as link_launch
 
     where = f"flight computer at {args.fc_url}" if args.fc_url else "emulated flight computer (fc_endpoint)"
     clock = "lockstep" if link_launch.lockstep(args) else f"wall clock, rate factor {args.rate_factor:g}"

@@ -5,8 +5,8 @@
                      [--plot out.png] [--seed S]
 
 ``--params`` and ``-p`` take the graph's params files and overrides (omni launch's); the
-values the ROS-free loop flies with are mapped onto its cores by omni_sim.node_params.
-The loop is omni_sim.runner: the same controller, rate-loop and allocator classes the nodes
+values the ROS-free loop flies with are mapped onto its cores by omni_harness.node_params.
+The loop is omni_harness.runner: the same controller, rate-loop and allocator classes the nodes
 run.  Geometric gains that violate seed 003's conditions eq. 12 / eq. 21 are reported as
 warnings naming the inequality; a divergent run reports when and why (exit status 1).
 """
@@ -63,14 +63,14 @@ def _choice(value: str | None, valid: tuple[str, ...], what: str) -> str | None:
 
 def node_parameters(files: list[str], sets: list[str], profile: str) -> dict:
     """{node: {name: value}} of ``--params`` files then ``-p`` items, each checked against what the
-    runner flies with (omni_sim.node_params): a -p the runner would not use is refused.
+    runner flies with (omni_harness.node_params): a -p the runner would not use is refused.
 
     As in omni launch, the profile's values (omni_bringup.graph.profile_overrides: the plant's
     efficacies, its sensors) win over the files', and ``-p`` wins over the profile.
     """
     from omni_bringup.cli_args import parse_value
     from omni_bringup.graph import profile_overrides
-    from omni_sim import node_params
+    from omni_harness import node_params
 
     values = node_params.params_file_values(files) if files else {}
     for node, owned in profile_overrides(profile).items():
@@ -89,7 +89,7 @@ def node_parameters(files: list[str], sets: list[str], profile: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from omni_sim.runner import SimConfig, run as run_sim
+    from omni_harness.runner import SimConfig, run as run_sim
 
     if args.scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {args.scenario!r}; valid: {', '.join(SCENARIOS)}")
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--count {args.count}: at least one attitude")
         options["count"] = args.count
     from omni_model.faults import parse_fault
-    from omni_sim.runner import FAULT_DETECTION
+    from omni_harness.runner import FAULT_DETECTION
 
     faults = tuple(parse_fault(text) for text in args.fault)
     detection = _choice(args.fault_detection, FAULT_DETECTION, "--fault-detection mode") \
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
                        seed=args.seed, duration_s=args.duration, trajectory_options=options,
                        vehicle_file=args.vehicle, faults=faults, fault_detection=detection)
     if args.params or args.set:
-        from omni_sim.runner import resolve
+        from omni_harness.runner import resolve
 
         chosen = resolve(config)[2].name
         config = dataclasses.replace(config, node_parameters=node_parameters(args.params or [], args.set, chosen))

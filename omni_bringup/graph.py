@@ -7,7 +7,7 @@ prints with a ``[node]`` prefix, notices when a node is up (it logs ``<what> up:
 its constructor), and when one process ends it says which, with what exit code and its last
 error line -- then the caller stops the others.
 
-Profiles map the ROS-free runner's profiles (omni_sim.runner.PROFILES) onto node parameters,
+Profiles map the ROS-free runner's profiles (omni_harness.runner.PROFILES) onto node parameters,
 so that the graph flies what `omni sim --profile` flies: efficacy loss in the plant and its
 compensation in the allocator, sensor noise, mocap delay, and the command latency split into
 the part before the observer (mocap delay, bridged by capture stamps) and after it
@@ -64,7 +64,7 @@ def module_of(node: str) -> str:
 
 def profile_overrides(profile: str) -> dict[str, dict[str, Any]]:
     """Per-node parameter values of a runner profile (``ideal`` / ``paper``)."""
-    from omni_sim.runner import PROFILES
+    from omni_harness.runner import PROFILES
 
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; valid: {', '.join(PROFILES)}")
@@ -454,7 +454,7 @@ def default_params_files(vehicle_file: str = "vehicle.yaml") -> list[str]:
 
     The vehicle file comes last: besides the vehicle it holds this vehicle's defaults for single
     nodes (``/**/plant`` in hexarotor_lee.yaml, the geometric gains in vehicle.yaml), which win
-    over the generic values of control.yaml and sim.yaml -- as in omni sim (omni_sim.node_params).
+    over the generic values of control.yaml and sim.yaml -- as in omni sim (omni_harness.node_params).
     """
     from omni_model.paths import default_params_dir
 

@@ -11,7 +11,7 @@
   <exec_depend>omni_ros</exec_depend>
   <exec_depend>omni_allocator</exec_depend>
   <exec_depend>omni_position_ctrl</exec_depend>
-  <exec_depend>omni_sim</exec_depend>
+  <exec_depend>omni_harness</exec_depend>
   <exec_depend>omni_mavlink</exec_depend>
   <exec_depend>omni_campaign</exec_depend>
 

@@ -11,7 +11,7 @@ Data come from the bag only (decoded by rosbags from the schema text in the bag)
 * ``wrench/command``: commanded body force and torque (Fig. 17).
 
 Time axis: header stamps (simulation time), so a lockstep bag and a real-time bag read alike.
-Errors follow omni_sim.metrics (the numbers `omni sim` prints): Euclidean position error and
+Errors follow omni_harness.metrics (the numbers `omni sim` prints): Euclidean position error and
 the angle of the shortest rotation between reference and vehicle attitude; RMSE over the span
 where both reference and state exist.
 """
@@ -135,8 +135,8 @@ def interpolate_reference(data: dict[str, Any]) -> tuple[np.ndarray, np.ndarray,
 
 
 def flight_metrics(data: dict[str, Any]) -> dict[str, Any]:
-    """RMSE and maxima of position/attitude error (omni_sim.metrics definitions), reversals, rates."""
-    from omni_sim import metrics as m
+    """RMSE and maxima of position/attitude error (omni_harness.metrics definitions), reversals, rates."""
+    from omni_harness import metrics as m
 
     result: dict[str, Any] = {"state_source": data.get("state_source")}
     if "t" in data and "ref_t" in data:
@@ -178,7 +178,7 @@ def plot_report(data: dict[str, Any], metrics: dict[str, Any], out: str | Path, 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from omni_sim.metrics import reversal_events
+    from omni_harness.metrics import reversal_events
 
     groups = data["bias"].shape[1] if "bias" in data and data["bias"].size else 1
     panels = 6 + groups

@@ -1,4 +1,4 @@
-"""Fig. 15-17 style plots of a `omni sim` run (omni_sim.runner.SimResult).
+"""Fig. 15-17 style plots of a `omni sim` run (omni_harness.runner.SimResult).
 
 One figure, five panels sharing the time axis:
 
@@ -25,7 +25,7 @@ def plot_run(result, path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from omni_sim.metrics import reversal_events
+    from omni_harness.metrics import reversal_events
 
     r = result.record
     m = result.metrics

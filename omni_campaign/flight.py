@@ -1,7 +1,7 @@
 """One campaign sample flown in the ROS-free closed loop (what a worker runs; no ROS, no Dask).
 
 :func:`fly_batch` is the task a worker executes: a few sample indices with their drawn values,
-flown one after another through ``omni_sim.runner.run``; it returns one row per sample (the
+flown one after another through ``omni_harness.runner.run``; it returns one row per sample (the
 parameters, then the run's metrics).  A flight that raises is a row with ``error`` set and
 counted as failed, never a lost sample.
 """
@@ -18,16 +18,16 @@ import numpy as np
 
 from omni_campaign.space import Campaign, Nominal
 
-# The metric columns of a row, from the runner's metrics (omni_sim.metrics, omni_sim.runner).
+# The metric columns of a row, from the runner's metrics (omni_harness.metrics, omni_harness.runner).
 METRICS = ("rmse_position_m", "rmse_attitude_rad", "max_position_error_m", "max_attitude_error_rad",
            "saturated_s", "rotor_reversals", "energy_J", "sim_s", "cpu_s")
 
 
 def base_config(campaign: Campaign):
     """The campaign's flight before its drawn values: scenario, law, profile, vehicle, and the gains of
-    ``extra["gains"]`` (SimConfig field -> mapping, omni_sim.gains_file) if it has any."""
-    from omni_sim.gains_file import from_mappings
-    from omni_sim.runner import SimConfig
+    ``extra["gains"]`` (SimConfig field -> mapping, omni_harness.gains_file) if it has any."""
+    from omni_harness.gains_file import from_mappings
+    from omni_harness.runner import SimConfig
 
     extra = dict(campaign.extra)
     gains = from_mappings(extra.pop("gains", {}))
@@ -41,7 +41,7 @@ def nominal_of(scenario: str, law: str | None = None, profile: str | None = None
                vehicle_file: str | None = None) -> Nominal:
     """The nominal values of the knobs for a scenario, as the runner resolves it."""
     from omni_sim.plant import PlantParams
-    from omni_sim.runner import SimConfig, plant_params_for, resolve, with_node_parameters
+    from omni_harness.runner import SimConfig, plant_params_for, resolve, with_node_parameters
 
     config = SimConfig(scenario=scenario, law=law, profile=profile, vehicle_file=vehicle_file)
     trajectory, _, prof, vehicle = resolve(config)
@@ -58,7 +58,7 @@ def sample_config(campaign: Campaign, index: int, values: dict[str, float], nomi
     """The SimConfig of sample ``index`` whose true parameters are ``values`` (column -> value)."""
     import dataclasses
 
-    from omni_sim.runner import VehicleTruth
+    from omni_harness.runner import VehicleTruth
 
     base = base_config(campaign)
     truth: dict[str, Any] = {}
@@ -100,7 +100,7 @@ def sample_config(campaign: Campaign, index: int, values: dict[str, float], nomi
 
 def fly_sample(campaign: Campaign, index: int, values: dict[str, float], nominal: Nominal) -> dict[str, Any]:
     """One row: sample index, its parameters, the run's metrics, ``diverged`` and ``error``."""
-    from omni_sim.runner import run
+    from omni_harness.runner import run
 
     row: dict[str, Any] = {"sample": int(index), "campaign": campaign.key}
     row.update({k: float(v) for k, v in values.items()})
@@ -132,7 +132,7 @@ def fly_batch(campaign_data: dict[str, Any], indices: list[int], values: np.ndar
 
 def warm_up() -> str:
     """Import the cores and fly a 0.1 s hover, so the compiled kernels are loaded before timing starts."""
-    from omni_sim.runner import SimConfig, run
+    from omni_harness.runner import SimConfig, run
 
     run(SimConfig(scenario="hover", duration_s=0.1))
     return f"{socket.gethostname()}:{os.getpid()}"

@@ -12,6 +12,7 @@
   <exec_depend>omni_attitude_ctrl</exec_depend>
   <exec_depend>omni_allocator</exec_depend>
   <exec_depend>omni_sim</exec_depend>
+  <exec_depend>omni_harness</exec_depend>
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

@@ -11,7 +11,7 @@ either on the command line (``--vary mass_kg=±20%,inertia=±30%``; ``+-`` may s
 in a YAML file (``mass_kg: ±20%`` or ``mass_kg: [0.7, 1.1]`` per line).
 
 What each parameter does in the flight, and which side knows it: the controllers, observer and
-allocator keep the nominal model; the plant flies the drawn one (``omni_sim.runner.VehicleTruth``,
+allocator keep the nominal model; the plant flies the drawn one (``omni_harness.runner.VehicleTruth``,
 the plant overrides), except for ``f_max_N`` (a limit the allocator is told: both sides) and the
 sensor noises (what the sensors do; the observer's gains are fixed anyway).
 

@@ -4,7 +4,7 @@ Search space: Table IV's time constants and damping (``tau_pos_s``, ``tau_pos_i_
 ``tau_att_s``, ``tau_att_i_s``, ``tau_omega_s``) within their specs' ranges, narrowed to a factor
 of about three around Table IV.  A trial whose gains break a stability condition the code knows is
 pruned without a flight: the sampled position law (k_pos,d T <= 1, PositionGains), the cascade's
-time-scale separation (k_att,p <= 1/tau_omega, omni_sim.gains_file.check_cascade) and every range.
+time-scale separation (k_att,p <= 1/tau_omega, omni_harness.gains_file.check_cascade) and every range.
 
 Score of a trial: over a fixed robustness set (``robust_samples`` draws of the declared
 uncertainties, Latin hypercube, seed ``seed``), the mean of the worst quarter of the samples'
@@ -54,7 +54,7 @@ SECOND_COST = {"rmse+energy": "energy_J", "rmse+saturation": "saturated_s"}
 def geometric_base(scenario: str, profile: str | None):
     """The geometric gains the scenario flies by default (its vehicle file's, else seed 003 §V), with
     the vehicle's mass and inertia for eq. 12 / 21."""
-    from omni_sim.runner import SimConfig, geometric_gains_for, resolve, with_node_parameters
+    from omni_harness.runner import SimConfig, geometric_gains_for, resolve, with_node_parameters
 
     config = SimConfig(scenario=scenario, law="geometric", profile=profile)
     trajectory, _law, _profile, vehicle = resolve(config)
@@ -87,7 +87,7 @@ def gains_of(values: dict[str, float]) -> dict[str, Any]:
     from omni_allocator.rate import RateGains
     from omni_attitude_ctrl.attitude import AttitudeGains
     from omni_position_ctrl.position import PositionGains
-    from omni_sim.gains_file import check_cascade
+    from omni_harness.gains_file import check_cascade
 
     position = PositionGains(tau_pos_s=values["tau_pos_s"], tau_pos_i_s=values["tau_pos_i_s"],
                              zeta_pos=values["zeta_pos"])
@@ -117,7 +117,7 @@ def robust_score(rows: list[dict[str, Any]], penalty_m: float, tail: float = TAI
 def evaluate(client, campaign: Campaign, gains: dict[str, Any] | None) -> list[dict[str, Any]]:
     """The rows of every sample of ``campaign`` flown with ``gains`` (None: Table IV), on the cluster."""
     from omni_campaign.flight import fly_batch
-    from omni_sim.gains_file import as_mappings
+    from omni_harness.gains_file import as_mappings
 
     if gains is not None:
         campaign = dataclasses.replace(campaign, extra={**campaign.extra, "gains": as_mappings(gains)})
@@ -150,7 +150,7 @@ def tune(scenario: str, uncertainties: tuple[Uncertainty, ...], out_dir: str | P
     import optuna
 
     from omni_model.params import ParameterError
-    from omni_sim.gains_file import write_gains
+    from omni_harness.gains_file import write_gains
 
     if trials < 1 or robust_samples < 1 or held_out_samples < 1:
         raise ValueError(f"--trials {trials}, --robust-samples {robust_samples}, --held-out {held_out_samples}: "

@@ -7,7 +7,7 @@ A thin wrapper of :class:`omni_mavlink.bridge.OffboardBridge` driven over a
   SET_ATTITUDE_TARGET with ``thrust_body``), ``mocap/pose`` or ``state/odometry`` (forwarded as ODOMETRY,
   decimated to ``mavlink.odometry_rate_hz``), ``reference/setpoint`` (attitude, px4 profile only);
 * out: ``fc/status`` (omni_msgs/FlightComputerStatus, 10 Hz), ``fc/imu``, ``fc/battery``, ``fc/esc``,
-  ``fc/status_text`` (omni_mavlink.topics_link);
+  ``fc/status_text`` (omni_ros.topics.LINK_TOPICS);
 * services (std_srvs/Trigger): ``~/offboard``, ``~/arm``, ``~/disarm``, ``~/land`` -- the operator's
   requests (``omni fc ACTION``), answered with the flight computer's COMMAND_ACK or why it was not sent.
 
@@ -35,10 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 from rclpy.node import Node
 
-from omni_ros import convert
+from omni_ros import convert, topics
 from omni_ros.node_main import run_node
 from omni_ros.ros_params import NodeParameters
-from omni_mavlink import topics_link as T
+
 from std_srvs.srv import Trigger
 
 from omni_mavlink import budget
@@ -108,20 +108,21 @@ class MavlinkBridgeNode(Node):
         self._references: deque = deque(maxlen=64)
         self.rejected = 0
 
-        vec = T.topic("cmd/thrust")
+        vec = topics.topic("cmd/thrust")
         cls = _msg(vec.msg_type)
-        self.create_subscription(cls, "cmd/thrust", lambda m: self._on_cmd(m, "thrust"), T.qos("cmd/thrust"))
+        self.create_subscription(cls, "cmd/thrust", lambda m: self._on_cmd(m, "thrust"),
+                                 topics.qos("cmd/thrust", lockstep=False))
         self.create_subscription(cls, "cmd/angular_velocity", lambda m: self._on_cmd(m, "omega"),
-                                 T.qos("cmd/angular_velocity"))
+                                 topics.qos("cmd/angular_velocity", lockstep=False))
         if lp.pose_source == "mocap/pose":
-            self.create_subscription(_msg(T.topic("mocap/pose").msg_type), "mocap/pose", self._on_pose,
+            self.create_subscription(_msg(topics.topic("mocap/pose").msg_type), "mocap/pose", self._on_pose,
                                      _sensor_qos())
         elif lp.pose_source == "state/odometry":
-            self.create_subscription(_msg(T.topic("state/odometry").msg_type), "state/odometry", self._on_odom,
-                                     T.qos("state/odometry"))
+            self.create_subscription(_msg(topics.topic("state/odometry").msg_type), "state/odometry", self._on_odom,
+                                     topics.qos("state/odometry", lockstep=False))
         if bridge_params.profile == "px4_attitude_thrust_body":
-            self.create_subscription(_msg(T.topic("reference/setpoint").msg_type), "reference/setpoint",
-                                     self._on_reference, T.qos("reference/setpoint"))
+            self.create_subscription(_msg(topics.topic("reference/setpoint").msg_type), "reference/setpoint",
+                                     self._on_reference, topics.qos("reference/setpoint", lockstep=False))
         self.pub_status = self._pub("fc/status")
         self.pub_imu = self._pub("fc/imu")
         self.pub_battery = self._pub("fc/battery")
@@ -138,9 +139,8 @@ class MavlinkBridgeNode(Node):
             self.get_logger().warning(note)
 
 
-
     def _pub(self, name: str):
-        return self.create_publisher(_msg(T.topic(name).msg_type), name, T.qos(name))
+        return self.create_publisher(_msg(topics.topic(name).msg_type), name, topics.qos(name, lockstep=False))
 
     # -- inputs ---------------------------------------------------------------------------------
     def _on_cmd(self, msg, which: str) -> None:
@@ -236,7 +236,7 @@ class MavlinkBridgeNode(Node):
                 self.get_logger().warning(text)
             else:
                 self.get_logger().info(text)
-            out = _msg(T.topic("fc/status_text").msg_type)()
+            out = _msg(topics.topic("fc/status_text").msg_type)()
             out.data = text
             self.pub_text.publish(out)
         self._operator.serve(self.bridge)
@@ -261,7 +261,7 @@ class MavlinkBridgeNode(Node):
         fc = self.bridge.fc
         link = self.io.link
         t_ros = self.get_clock().now().nanoseconds * 1e-9
-        status = _msg(T.topic("fc/status").msg_type)()
+        status = _msg(topics.topic("fc/status").msg_type)()
         status.header.stamp = convert.to_time(t_ros)
         status.connected = bool(fc.connected)
         status.armed = bool(fc.armed)
@@ -303,14 +303,14 @@ class MavlinkBridgeNode(Node):
                 imu.orientation_covariance[0] = 0.0
                 self.pub_imu.publish(imu)
         if math.isfinite(fc.battery_voltage_v):
-            bat = _msg(T.topic("fc/battery").msg_type)()
+            bat = _msg(topics.topic("fc/battery").msg_type)()
             bat.header.stamp = convert.to_time(t_ros)
             bat.voltage = float(fc.battery_voltage_v)
             bat.present = True
             self.pub_battery.publish(bat)
         if fc.esc_rpm:
             n = max(fc.esc_rpm) + 1
-            esc = _msg(T.topic("fc/esc").msg_type)()
+            esc = _msg(topics.topic("fc/esc").msg_type)()
             esc.header.stamp = convert.to_time(t_ros)
             esc.speed_rad_s = [fc.esc_rpm.get(i, 0) * 2.0 * math.pi / 60.0 for i in range(n)]
             self.pub_esc.publish(esc)

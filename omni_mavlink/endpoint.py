@@ -97,23 +97,24 @@ class FcCommand:
 
 
 class FlightComputer:
-    """Pure FC core; ``module`` is the generated dialect, ``mass_kg``/``gravity_m_s2`` for the failsafe."""
+    """Pure FC core; ``module`` is the generated dialect.
 
-    def __init__(self, params: EndpointParams, module: Any, mass_kg: float, gravity_m_s2: float = 9.81,
+    ``position_controller`` / ``attitude_controller``: the failsafe's hold law, objects with
+    ``update(state, ref, dt) -> thrust_body_N`` / ``update(quaternion, ref, dt) -> omega_cmd`` and
+    ``reset()`` (the stack's PositionController and AttitudeController:
+    omni_harness.vehicle_side.flight_computer builds them), so this core imports no controller.
+    """
+
+    def __init__(self, params: EndpointParams, module: Any, position_controller: Any, attitude_controller: Any,
                  start_time_s: float = 0.0) -> None:
-        from omni_attitude_ctrl.attitude import AttitudeController
-        from omni_position_ctrl.position import PositionController
-
         self.params = params
         self.mod = module
-        self.mass_kg = float(mass_kg)
-        self.g = float(gravity_m_s2)
         self.t0 = float(start_time_s)
         self.mode = MANUAL
         self.armed = False
         self.reason = "booted"
-        self._position_ctrl = PositionController(None, mass_kg, gravity_m_s2)
-        self._attitude_ctrl = AttitudeController(None)
+        self._position_ctrl = position_controller
+        self._attitude_ctrl = attitude_controller
         self._sp_thrust_frd = np.zeros(3)
         self._sp_rates_frd = np.zeros(3)
         self._sp_q_ned: np.ndarray | None = None

@@ -30,8 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from omni_harness import vehicle_side
 from omni_mavlink import dialect
-from omni_mavlink.endpoint import EndpointParams, FlightComputer, specific_force_body
+from omni_mavlink.endpoint import EndpointParams, FlightComputer
 from omni_mavlink.frames import default_thrust_scale
 from omni_mavlink.link import Link, LinkError, load_signing_key
 from omni_mavlink.lockstep import LockstepParams, SetpointSchedule
@@ -43,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default=None, help="vehicle params file (default params/vehicle.yaml)")
     parser.add_argument("--scenario", default="figure8",
                         help="start pose from this scenario's start state (omni_position_ctrl.trajectory)")
-    parser.add_argument("--profile", default="paper", help="sim profile (omni_sim.runner.PROFILES)")
+    parser.add_argument("--profile", default="paper", help="sim profile (omni_harness.runner.PROFILES)")
     parser.add_argument("--sim", choices=("plant", "none"), default="plant")
     parser.add_argument("--ros", action="store_true", help="publish mocap/pose and sim/ground_truth")
     parser.add_argument("--namespace", default="/omni")
@@ -82,72 +83,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "machine (scale the link emulator's latency by 1/factor to keep it in sim time)")
 
 
-class _Sim:
-    """Rate loop + allocator + plant + mocap sensor of the vehicle behind the FC."""
-
-    def __init__(self, vehicle: Any, scenario: str, profile_name: str, seed: int) -> None:
-        from omni_allocator.allocation import ControlAllocator
-        from omni_allocator.rate import OnboardRateLoop, RateLoopParams
-        from omni_model.rotation import quat_to_matrix
-        from omni_position_ctrl.trajectory import make_scenario
-        from omni_sim import runner
-        from omni_sim.plant import Plant
-        from omni_sim.sensors import Gyro, MocapSensor
-
-        profile = runner.PROFILES[profile_name]
-        trajectory = make_scenario(scenario, seed=seed)
-        rng = np.random.default_rng(seed)
-        self.vehicle = vehicle
-        self.plant = Plant(vehicle, runner.plant_params_for(profile, {}))
-        self.allocator = ControlAllocator(vehicle, 0.95, 0.75, profile.thrust_efficacy, profile.torque_efficacy)
-        self.loop = OnboardRateLoop(vehicle, self.allocator, None, "cascaded", None, RateLoopParams())
-        self.mocap = MocapSensor(200.0, profile.mocap_position_noise_m, profile.mocap_attitude_noise_rad,
-                                 profile.mocap_delay_s, rng)
-        self.gyro = Gyro(500.0, profile.gyro_noise_rad_s, rng=rng)
-        start = trajectory.start_state()
-        f0 = vehicle.body.mass_kg * (quat_to_matrix(start.quaternion).T @ np.array([0, 0, vehicle.body.gravity_m_s2]))
-        init = self.allocator.allocate(np.concatenate((f0, np.zeros(3))), np.zeros(vehicle.rotor_count), 0.0)
-        self.allocator.reset()
-        self.state = self.plant.make_state(start.position_m, start.quaternion, rotor_speed_rad_s=init.rotor_speed)
-        self.loop.reset()
-        self.loop._last_thrust = init.rotor_thrust.copy()
-        self.rotor_cmd = init.rotor_speed.copy()
-        self.accel = np.array([0.0, 0.0, vehicle.body.gravity_m_s2])
-
-    def poll_mocap(self, t_s: float) -> list:
-        """Mocap samples delivered by ``t_s`` (sim time), the pose taken from the state at ``t_s``."""
-        return self.mocap.poll(t_s, self.state.position_m, self.state.quaternion)
-
-    def tick(self, t: float, fc_cmd: Any, armed: bool, dt: float, t_s: float) -> list:
-        """One rate-loop tick from ``t`` (FC time; ``t_s`` the same instant in sim time) to ``t + dt``.
-
-        The rate loop runs on the state at ``t``; the plant then advances in 1 ms steps (the topics
-        graph's PLANT_STEP_S) with the mocap polled after each inner step, so captures fall on the
-        sensor's own 5 ms grid.  Returns the mocap samples delivered inside the tick (after ``t_s``).
-        """
-        # The gyro samples every tick, motors on or not: its noise sequence stays tied to the time (a
-        # lockstep flight armed a few ticks later still sees the same noise at the same instant).
-        omega = self.gyro.measure(self.state.angular_velocity_rad_s)
-        if fc_cmd.motors_on:
-            self.loop.set_command(t, fc_cmd.thrust_body_N, fc_cmd.omega_cmd_rad_s)
-            result = self.loop.step(t, omega, self.state.rotor_speed_rad_s, dt)
-            self.rotor_cmd = result.rotor_speed
-        else:
-            self.rotor_cmd = np.zeros(self.vehicle.rotor_count)
-        prev = self.state
-        n = max(1, int(round(dt / _PLANT_STEP_S)))
-        h = dt / n
-        samples: list = []
-        for i in range(n):
-            if armed:  # before arming (and after a landing) the vehicle rests on its stand
-                self.state = self.plant.step(self.state, self.rotor_cmd, h)
-            if i < n - 1:
-                samples += self.poll_mocap(t_s + (i + 1) * h)
-        self.accel = specific_force_body(prev, self.state, dt, self.vehicle.body.gravity_m_s2)
-        return samples
-
-
-_PLANT_STEP_S = 0.001  # omni_ros.topics.PLANT_STEP_S (the topics graph's plant step)
 
 # Lockstep: who must be connected before the first step (the plant node's topics.LOCKSTEP_SUBSCRIBERS for
 # the link graph, whose rate loop and plant are inside this process): topic -> subscribing nodes, and the
@@ -248,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
             if args.rate_factor != 1.0:
                 raise ValueError(f"--rate-factor {args.rate_factor:g} with --lockstep: lockstep runs as fast as "
                                  "the offboard graph answers; the rate factor is for wall mode")
-            from omni_sim.runner import PROFILES
+            from omni_harness.runner import PROFILES
 
             prof = PROFILES[args.profile]
             delay = args.command_delay if args.command_delay is not None else \
@@ -265,8 +200,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     mod = dialect.load()
     t0 = 0.0 if args.lockstep else time.monotonic()
-    fc = FlightComputer(params, mod, vehicle.body.mass_kg, vehicle.body.gravity_m_s2, start_time_s=t0)
-    sim = _Sim(vehicle, args.scenario, args.profile, args.seed) if args.sim == "plant" else None
+    fc = vehicle_side.flight_computer(params, mod, vehicle.body.mass_kg, vehicle.body.gravity_m_s2, start_time_s=t0)
+    sim = (vehicle_side.SimulatedVehicle(vehicle, args.scenario, args.profile, args.seed) if args.sim == "plant"
+           else None)
     ros = _Ros(args.namespace, lockstep=args.lockstep) if args.ros else None
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("now", True))

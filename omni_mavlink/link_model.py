@@ -1,7 +1,7 @@
 """A pure model of a radio link: latency, jitter, loss and a baud-rate limit, in explicit time.
 
 Used by the ``link_emulator`` process (wall clock, between sockets / pseudo-terminals) and by the
-ROS-free link flight (:mod:`omni_mavlink.sim_link`, simulated time), so both see the same link.
+ROS-free link flight (:mod:`omni_harness.sim_link`, simulated time), so both see the same link.
 
 * Serialisation: a frame of n bytes occupies the channel for ``n * 10 / baud`` s (8N1: 10 bits per
   byte); frames queue behind each other (a radio's buffer).  ``baud = 0``: no limit.

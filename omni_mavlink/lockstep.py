@@ -4,7 +4,7 @@ In sim, ``fc_endpoint --lockstep`` advances the vehicle's time only as fast as t
 answers, like the topics graph's plant node (omni_sim/node.py): the offboard tick ``j`` runs at
 ``t_j = j * period_s`` on the poses captured up to ``t_j - mocap_delay`` and its command acts on board
 from ``t_j + command_delay_s`` -- the paper's 39 ms from pose capture to command on board (10 ms mocap
-+ 29 ms link, seed 000 §VI; omni_sim.runner splits ``latency_s`` the same way).  Before running a
++ 29 ms link, seed 000 §VI; omni_harness.runner splits ``latency_s`` the same way).  Before running a
 rate-loop tick at ``t`` the endpoint therefore needs the SET_ATTITUDE_TARGET of every offboard tick
 with ``t_j + command_delay_s <= t``.
 

@@ -8,12 +8,8 @@
   <license>Apache-2.0</license>
 
   <exec_depend>omni_model</exec_depend>
-  <exec_depend>omni_allocator</exec_depend>
-  <exec_depend>omni_position_ctrl</exec_depend>
-  <exec_depend>omni_attitude_ctrl</exec_depend>
-  <exec_depend>omni_sim</exec_depend>
   <exec_depend>omni_ros</exec_depend>
-  <exec_depend>omni_bringup</exec_depend>
+  <exec_depend>omni_harness</exec_depend>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

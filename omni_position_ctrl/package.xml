@@ -8,7 +8,6 @@
   <license>Apache-2.0</license>
 
   <exec_depend>omni_model</exec_depend>
-  <exec_depend>omni_allocator</exec_depend>
   <exec_depend>omni_ros</exec_depend>
 
   <exec_depend>rclpy</exec_depend>

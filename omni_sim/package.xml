@@ -10,8 +10,6 @@
   <exec_depend>omni_model</exec_depend>
   <exec_depend>omni_allocator</exec_depend>
   <exec_depend>omni_position_ctrl</exec_depend>
-  <exec_depend>omni_attitude_ctrl</exec_depend>
-  <exec_depend>omni_mocap_bridge</exec_depend>
   <exec_depend>omni_ros</exec_depend>
 
   <exec_depend>rclpy</exec_depend>

@@ -177,7 +177,7 @@ class BufferedNormals:
     def reserve(self, size: int) -> None:
         """Make sure the block holds the next ``size`` normals (refilled as :meth:`standard_normal` would).
 
-        For the compiled onboard segment (omni_sim._segment), which reads the gyro's normals from
+        For the compiled onboard segment (omni_harness._segment), which reads the gyro's normals from
         the block at ``_next`` itself: the stream is the Generator's, whatever the block size.
         """
         start = self._next

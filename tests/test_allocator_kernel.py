@@ -2,7 +2,7 @@
 
 Both must agree bit for bit: thrusts, speeds, biases, scale, saturation, locks, tau_hyst used and the
 hysteresis state left behind, on random command sequences (saturated ones, reversals, shrinking
-tau_hyst, the drag margin) and on closed-loop simulations through omni_sim.runner.
+tau_hyst, the drag margin) and on closed-loop simulations through omni_harness.runner.
 """
 
 from __future__ import annotations
@@ -212,7 +212,7 @@ def test_disabled_by_environment(monkeypatch):
 
 
 def _closed_loop(monkeypatch, use_kernel, scenario, duration_s):
-    from omni_sim import runner
+    from omni_harness import runner
 
     original = allocation.ControlAllocator.__init__
 
@@ -265,7 +265,7 @@ def test_closed_loop_identical(monkeypatch, scenario, duration_s):
         calls["python_ticks"] = 0
         fast = _closed_loop(monkeypatch, True, scenario, duration_s)
         # Compiled ticks: through the compiled prelude in OnboardRateLoop.step, or the whole tick in the
-        # runner's compiled onboard segment (omni_sim._segment; the ticks it does not hand to step()).
+        # runner's compiled onboard segment (omni_harness._segment; the ticks it does not hand to step()).
         segment_ticks = len(fast["record.rate_t"]) - calls["python_ticks"]
         assert calls["compiled"] + segment_ticks > 1000
     finally:

@@ -16,7 +16,7 @@ from omni_campaign.flight import fly_batch, nominal_of, sample_config
 from omni_campaign.space import Campaign, parse_vary
 from omni_campaign.store import CampaignStore
 from omni_campaign.summary import summarize, wilson_interval
-from omni_sim.runner import SimConfig, VehicleTruth, run
+from omni_harness.runner import SimConfig, VehicleTruth, run
 
 ROOT = Path(__file__).resolve().parents[1]
 NOMINAL = nominal_of("hover")     # profile paper, the octorotor

@@ -13,7 +13,7 @@ import pytest
 
 from omni_campaign.tune import SPACE, gains_of, robust_score
 from omni_model.params import ParameterError
-from omni_sim.gains_file import gains_from_params, write_gains
+from omni_harness.gains_file import gains_from_params, write_gains
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE_IV = {"tau_pos_s": 0.325, "tau_pos_i_s": 1.33, "zeta_pos": 1.0, "tau_att_s": 0.39, "tau_att_i_s": 1.5,
@@ -102,7 +102,7 @@ def test_geometric_gains_breaking_eq_21_are_pruned_and_a_geometric_file_flies(tm
     write_gains(path, met)
     text = path.read_text()
     assert text.count("    geometric:") == 2 and "/**/position_controller:" in text and "/**/rate_loop:" in text
-    from omni_sim import node_params
+    from omni_harness import node_params
 
     chosen = node_params.runner_values(node_params.params_file_values([str(path)]), True, "")
     assert chosen["geometric_gains"]["k_omega"] == 0.6 and chosen["geometric_gains"]["k_R"] == 5.0

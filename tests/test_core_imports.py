@@ -7,7 +7,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 CORE_PACKAGES = ["omni_model", "omni_position_ctrl", "omni_attitude_ctrl", "omni_allocator", "omni_sim", "omni_mocap_bridge",
-                 "omni_campaign"]
+                 "omni_harness", "omni_campaign"]
 # Modules that are ROS nodes by design: thin wrappers, allowed to import rclpy.
 NODE_MODULE_NAMES = {"node", "nodes"}
 

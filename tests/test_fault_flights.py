@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from omni_sim.runner import SimConfig, run
+from omni_harness.runner import SimConfig, run
 
 FAULT_START_S = 5.0
 ESC_DETECT_S = 0.05          # the bound with ESC telemetry

@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 
 from omni_bringup.cmd_fly import flight_metrics, fly
-from omni_sim.runner import SimConfig, run
+from omni_harness.runner import SimConfig, run
 
 pytestmark = pytest.mark.graph
 

@@ -15,7 +15,7 @@ from omni_model import default_vehicle_file, load_vehicle
 from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
 from omni_sim import _kernels
 from omni_sim.plant import Plant, plant_params_for_profile
-from omni_sim.runner import SimConfig, run
+from omni_harness.runner import SimConfig, run
 
 DT_S = 0.001                  # the plant's 1 kHz step
 G_M_S2 = 9.81                 # vehicle.yaml body gravity

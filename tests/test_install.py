@@ -23,17 +23,8 @@ REPO = Path(__file__).resolve().parents[1]
 VENV = REPO / ".venv"
 INDEX = VENV / "share" / "ament_index" / "resource_index" / "packages"
 
-PROJECT_PACKAGES = (
-    "omni_model",
-    "omni_position_ctrl",
-    "omni_attitude_ctrl",
-    "omni_allocator",
-    "omni_sim",
-    "omni_campaign",
-    "omni_mocap_bridge",
-    "omni_mavlink",
-    "omni_bringup",
-)
+# The Python packages of the project: every omni_* folder with a manifest (omni_msgs is built by CMake).
+PROJECT_PACKAGES = tuple(sorted(p.parent.name for p in REPO.glob("omni_*/package.xml") if p.parent.name != "omni_msgs"))
 
 
 def _load_register_tool():
@@ -206,3 +197,8 @@ def test_long_interpreter_path_uses_the_sh_trampoline(tmp_path: Path) -> None:
 def test_malformed_entry_point_is_rejected_with_its_text() -> None:
     with pytest.raises(ValueError, match="omni_sim.node"):
         ament_register.parse_entry_point("omni_sim.node")
+
+
+def test_ament_register_knows_every_project_package() -> None:
+    """A package missing from the tool's list would have no marker: `ros2 pkg list` would not show it."""
+    assert sorted(ament_register.DEFAULT_PACKAGES) == list(PROJECT_PACKAGES)

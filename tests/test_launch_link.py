@@ -17,7 +17,7 @@ import yaml
 from omni_bringup import cli
 from omni_ros import topics
 from omni_bringup.graph import Graph, free_domain_id
-from omni_mavlink import launch
+from omni_bringup import mavlink_launch as launch
 
 
 def _omni(capsys, *argv: str) -> tuple[int, str]:
@@ -143,10 +143,7 @@ def test_with_an_external_flight_computer_the_graph_runs_on_wall_time_and_starts
 
 
 def test_link_topics_are_in_the_one_table_and_in_docs():
-    from omni_mavlink import topics_link
-
     assert set(topics.LINK_TOPICS) == {"fc/status", "fc/imu", "fc/battery", "fc/status_text", "fc/esc"}
-    assert topics_link.LINK_TOPICS is topics.LINK_TOPICS
     assert topics.topic("fc/status").msg_type == "omni_msgs/msg/FlightComputerStatus"
     assert not set(topics.LINK_TOPICS) & set(topics.RECORDED)  # a topics flight does not expect them
     with pytest.raises(ValueError, match="fc/esc"):

@@ -13,7 +13,8 @@ import pytest
 from omni_model.params import ParameterError
 from omni_mavlink import budget, dialect
 from omni_mavlink.bridge import BridgeParams, OffboardBridge
-from omni_mavlink.endpoint import EndpointParams, FlightComputer
+from omni_harness.vehicle_side import flight_computer
+from omni_mavlink.endpoint import EndpointParams
 from omni_model.state import RigidBodyState
 
 MOD = dialect.load()
@@ -57,7 +58,7 @@ def test_a_configuration_that_cannot_fit_is_refused_naming_the_numbers():
 def test_the_scheduler_keeps_the_uplink_inside_the_budget_with_every_setpoint_sent():
     """Core over 20 s of simulated time: 50 Hz command pairs, 200 Hz poses, a 57600-baud budget."""
     br = OffboardBridge(BridgeParams(auto_offboard=True), MOD, capacity_Bps=RADIO_BPS)
-    fc = FlightComputer(EndpointParams(), MOD, 0.892)
+    fc = flight_computer(EndpointParams(), MOD, 0.892)
     mb, mf = dialect.new_mavlink(1, 191), dialect.new_mavlink(1, 1)
     state = RigidBodyState(position_m=np.array([0.0, 0.0, 1.0]))
     sent_bytes = {}

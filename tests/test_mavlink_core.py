@@ -8,7 +8,8 @@ import pytest
 from omni_mavlink import dialect, frames
 from omni_mavlink import protocol as P
 from omni_mavlink.bridge import ACTIVE, RELEASED, LINK_LOST, REFUSED, STREAMING, BridgeParams, OffboardBridge
-from omni_mavlink.endpoint import DESCEND, HOLD, OFFBOARD, EndpointParams, FlightComputer
+from omni_harness.vehicle_side import flight_computer
+from omni_mavlink.endpoint import DESCEND, HOLD, OFFBOARD, EndpointParams
 from omni_mavlink.link import LinkError, load_signing_key, parse_url, setup_signing
 from omni_model.rotation import quat_to_matrix, random_quaternion
 from omni_model.state import RigidBodyState
@@ -74,7 +75,7 @@ def test_default_thrust_scale_is_the_largest_single_axis_force():
 def _pair(bp=None, ep=None):
     # auto_offboard: the simulation's start-up intent (OFFBOARD + ARM once), as the sim launcher sets it.
     br = OffboardBridge(bp or BridgeParams(auto_offboard=True), MOD)
-    fc = FlightComputer(ep or EndpointParams(), MOD, 0.892)
+    fc = flight_computer(ep or EndpointParams(), MOD, 0.892)
     return br, fc, dialect.new_mavlink(1, 191), dialect.new_mavlink(1, 1)
 
 

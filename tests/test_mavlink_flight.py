@@ -1,7 +1,7 @@
 """The figure of eight flown through the MAVLink link (ROS-free, simulated time) vs the topics flight.
 
-Topics flight: omni_sim.runner.run (commands handed over in memory after the paper's latency).
-Link flight: omni_mavlink.sim_link.run_link_flight -- the same cores, but every command goes through
+Topics flight: omni_harness.runner.run (commands handed over in memory after the paper's latency).
+Link flight: omni_harness.sim_link.run_link_flight -- the same cores, but every command goes through
 OffboardBridge -> MAVLink 2 bytes -> LinkModel -> FlightComputer, with pose capture to command on
 board = 39 ms (10 ms mocap delay + 29 ms link), and the FC's telemetry coming back over the downlink.
 """
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from omni_mavlink.link_model import LinkModelParams
-from omni_mavlink.sim_link import run_link_flight
-from omni_sim.runner import SimConfig, run
+from omni_harness.sim_link import run_link_flight
+from omni_harness.runner import SimConfig, run
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import shutil
 import pytest
 
 from omni_bringup.graph import free_domain_id
-from omni_mavlink import launch
+from omni_bringup import mavlink_launch as launch
 
 pytestmark = pytest.mark.graph
 

@@ -23,7 +23,7 @@ import pytest
 
 from omni_bringup.cmd_fly import flight_metrics, fly
 from omni_bringup.graph import free_domain_id
-from omni_mavlink import launch
+from omni_bringup import mavlink_launch as launch
 
 pytestmark = pytest.mark.graph
 

@@ -8,7 +8,7 @@ import sys
 import pytest
 import yaml
 
-from omni_mavlink import launch
+from omni_bringup import mavlink_launch as launch
 
 
 def _link_args(*argv: str) -> argparse.Namespace:

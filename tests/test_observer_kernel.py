@@ -75,7 +75,7 @@ def test_compiled_observer_matches_the_reference_on_a_pose_and_command_stream():
 
 
 def test_simulator_records_the_same_with_either_observer(monkeypatch):
-    from omni_sim import runner
+    from omni_harness import runner
 
     config = runner.SimConfig(scenario="figure8", profile="paper", duration_s=2.0)
     fast = runner.run(config).record

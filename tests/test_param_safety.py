@@ -24,7 +24,7 @@ from omni_model.params import ParameterError
 from omni_mocap_bridge.observer import ObserverParams, make_observer
 from omni_position_ctrl.position import PositionController, PositionGains
 from omni_sim.plant import Plant, PlantParams
-from omni_sim.runner import SimConfig, run
+from omni_harness.runner import SimConfig, run
 
 TINY = 5e-324                 # the smallest subnormal double
 HOSTILE = (math.nan, math.inf, -math.inf, TINY, -TINY, 1e-300, 1e-6, 1e300, -1e300, 0.0, -1.0)

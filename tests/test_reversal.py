@@ -17,7 +17,7 @@ from omni_allocator.allocation import AllocatorParams, ControlAllocator
 from omni_allocator.bench import random_attainable_wrench
 from omni_allocator.rate import RateLoopParams
 from omni_model import load_vehicle, params_file
-from omni_sim.runner import SimConfig, run
+from omni_harness.runner import SimConfig, run
 
 F_MIN_N = 0.15     # Table I
 F_MAX_N = 6.25     # Table I

@@ -19,7 +19,7 @@ import pytest
 from omni_allocator.allocation import AllocatorParams, ControlAllocator, _spare_held
 from omni_allocator.rate import RateLoopParams
 from omni_model import load_vehicle, params_file
-from omni_sim.runner import SimConfig, run
+from omni_harness.runner import SimConfig, run
 
 F_MIN_N = 0.15        # vehicle.yaml rotor f_min (the 178 rad/s ESC limit, §III-B)
 
@@ -79,7 +79,7 @@ def test_compiled_segment_flies_the_rule_like_the_python_loop(monkeypatch):
     # only with the drag margin): the segment and the Python rate loop agree bit for bit on the seed-7 stretch.
     from omni_allocator import _tick
     from omni_allocator import rate as rate_mod
-    from omni_sim import _segment
+    from omni_harness import _segment
 
     if _segment.load() is None:
         pytest.skip(f"segment not compiled: {_segment.LOAD_ERROR}")

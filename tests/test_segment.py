@@ -1,4 +1,4 @@
-"""The compiled onboard segment (omni_sim._segment) flies exactly what the Python loop flies.
+"""The compiled onboard segment (omni_harness._segment) flies exactly what the Python loop flies.
 
 Each case runs the ROS-free loop twice, once with the compiled segment and once with it
 disabled (every tick through OnboardRateLoop.step and Plant.step, the code the rate_loop node
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from omni_allocator import _tick, rate as rate_mod
-from omni_sim import _segment
-from omni_sim.runner import SimConfig, run
+from omni_harness import _segment
+from omni_harness.runner import SimConfig, run
 
 pytestmark = pytest.mark.skipif(_segment.load() is None, reason=f"segment not compiled: {_segment.LOAD_ERROR}")
 
@@ -84,7 +84,7 @@ def test_rejected_commands_count_alike_up_to_a_divergence(monkeypatch):
     """Every third offboard command from 0.4 s is not finite (the rate loop rejects it on arrival); the run
     diverges at a record tick between two offboard steps (1.47 s) just as such a command arrives: it is not
     counted (the Python loop stops before applying it), the earlier ones are."""
-    from omni_sim import runner
+    from omni_harness import runner
 
     tick = runner.OffboardController.tick
 
@@ -109,7 +109,7 @@ def test_segment_with_undelayed_mocap_equals_python_loop(monkeypatch):
     """A zero mocap delay: the pose captured at an offboard tick reaches that tick's observer update."""
     import dataclasses
 
-    from omni_sim import runner
+    from omni_harness import runner
 
     profile = dataclasses.replace(runner.PROFILES["paper"], name="paper-no-mocap-delay", mocap_delay_s=0.0)
     monkeypatch.setitem(runner.PROFILES, profile.name, profile)

@@ -1,4 +1,4 @@
-"""Closed-loop scenarios flown by omni_sim.runner (the cores the nodes run), against issue 3's figures.
+"""Closed-loop scenarios flown by omni_harness.runner (the cores the nodes run), against issue 3's figures.
 
 Each test flies at most ~20 simulated seconds, except issue 3's must-show: two whole 100-attitude
 hover-attitudes runs (~800 simulated s, ~6 s CPU each on the compiled onboard tick).  The benchmark
@@ -14,8 +14,8 @@ import pytest
 
 from omni_model.geometric_law import GeometricGains
 from omni_bringup import cli
-from omni_sim.metrics import attitude_errors, reversal_events
-from omni_sim.runner import SimConfig, run
+from omni_harness.metrics import attitude_errors, reversal_events
+from omni_harness.runner import SimConfig, run
 
 F_MIN = 0.15  # N, Table I
 
@@ -211,7 +211,7 @@ def test_per_vehicle_defaults_come_from_the_vehicle_file_not_its_name(tmp_path):
     files; a copy of the Lee hexarotor under another name keeps them, one without them has none."""
     import yaml
 
-    from omni_sim.runner import resolve, with_node_parameters
+    from omni_harness.runner import resolve, with_node_parameters
 
     lee = yaml.safe_load((Path(__file__).resolve().parents[1] / "params" / "hexarotor_lee.yaml").read_text())
     renamed = tmp_path / "my_hexarotor.yaml"

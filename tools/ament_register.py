@@ -47,6 +47,7 @@ DEFAULT_PACKAGES = (
     "omni_campaign",
     "omni_mocap_bridge",
     "omni_mavlink",
+    "omni_harness",
     "omni_ros",
     "omni_bringup",
 )

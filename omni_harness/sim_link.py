@@ -1,6 +1,6 @@
 """The closed loop flown through the MAVLink link, ROS-free and in simulated time.
 
-Same vehicle, plant, sensors, observer and controllers as :func:`omni_sim.runner.run` (the "topics"
+Same vehicle, plant, sensors, observer and controllers as :func:`omni_harness.runner.run` (the "topics"
 flight: commands handed over in memory after ``latency_s - mocap_delay_s``), but every offboard
 command goes the way it goes on the real vehicle:
 
@@ -14,7 +14,7 @@ is the paper's 39 ms as in the topics flight (and the observer predicts by that 
 Start-up follows the real sequence: the vehicle rests at the trajectory's start pose with the
 rotors at the hover solution (held, as on a stand; the plant is not integrated) until the FC is
 armed in OFFBOARD; the trajectory clock starts ``warmup_s`` after the run starts.  Metrics are over
-the trajectory only, with the same :func:`omni_sim.metrics.summarize` as the topics flight.
+the trajectory only, with the same :func:`omni_harness.metrics.summarize` as the topics flight.
 
 ``cut_commands_at_s`` stops the offboard commands at that trajectory time (the bridge then stops
 streaming, the FC fails safe): the record shows the FC mode and the time of the safe state.
@@ -32,7 +32,7 @@ import numpy as np
 
 from omni_mavlink import dialect
 from omni_mavlink.bridge import BridgeParams, OffboardBridge
-from omni_mavlink.endpoint import EndpointParams, FlightComputer
+from omni_mavlink.endpoint import EndpointParams
 from omni_mavlink.frames import default_thrust_scale
 from omni_mavlink.link_model import LinkModel, LinkModelParams
 
@@ -60,11 +60,12 @@ class _Shifted:
 def run_link_flight(config: Any = None, link: LinkModelParams | None = None, downlink: LinkModelParams | None = None,
                     bridge: dict | None = None, endpoint: dict | None = None, warmup_s: float = 2.0,
                     cut_commands_at_s: float | None = None, extra_s: float = 0.0) -> LinkFlightResult:
-    """Fly ``config`` (an omni_sim.runner.SimConfig) through the MAVLink link; see the module docstring."""
+    """Fly ``config`` (an omni_harness.runner.SimConfig) through the MAVLink link; see the module docstring."""
     from omni_allocator.allocation import ControlAllocator
     from omni_allocator.rate import OnboardRateLoop, RateLoopParams
-    from omni_sim import metrics as metrics_mod
-    from omni_sim import runner
+    from omni_harness import metrics as metrics_mod
+    from omni_harness import runner
+    from omni_harness.vehicle_side import flight_computer
     from omni_sim.plant import Plant
     from omni_sim.sensors import Gyro, MocapSensor
 
@@ -86,7 +87,7 @@ def run_link_flight(config: Any = None, link: LinkModelParams | None = None, dow
     mav_b_rx = dialect.new_mavlink(bp.system_id, bp.component_id)
     mav_f_rx = dialect.new_mavlink(ep.system_id, ep.component_id)
     br = OffboardBridge(bp, mod)
-    fc = FlightComputer(ep, mod, vehicle.body.mass_kg, vehicle.body.gravity_m_s2)
+    fc = flight_computer(ep, mod, vehicle.body.mass_kg, vehicle.body.gravity_m_s2)
 
     plant = Plant(vehicle, runner.plant_params_for(profile, config.plant_overrides))
     allocator = ControlAllocator(vehicle, config.allocator_epsilon, config.allocator_hysteresis_s,

@@ -1,4 +1,4 @@
-"""The onboard part of the ROS-free loop between two Python-level events, compiled (omni_sim.runner).
+"""The onboard part of the ROS-free loop between two Python-level events, compiled (omni_harness.runner).
 
 Between two events that need Python -- a mocap capture (5 ms), an offboard step (20 ms), a
 record sample (10 ms), a command reaching the vehicle -- the loop only runs the onboard side:

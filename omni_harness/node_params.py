@@ -118,7 +118,7 @@ def with_values(config: Any, chosen: dict[str, dict[str, Any]], as_defaults: boo
     class default (an unset SimConfig.geometric_gains counts as GeometricGains()), so that values
     given explicitly win.  Else the values win.  ParameterError if a group fails its checks.
     """
-    from omni_sim.runner import SimConfig
+    from omni_harness.runner import SimConfig
 
     changes: dict[str, Any] = {}
     for target, fields in chosen.items():

@@ -19,7 +19,7 @@ A run stops early, with ``diverged`` set and the time and reason reported, when 
 not finite or leaves the bounds of :class:`SimConfig`.
 
 Speed: Python runs only the ticks with Python-level work (offboard 50 Hz, record 100 Hz, a
-command reaching the vehicle); between them :mod:`omni_sim._segment` flies the onboard side in
+command reaching the vehicle); between them :mod:`omni_harness._segment` flies the onboard side in
 one compiled call -- gyro, mocap capture, the rate loop's compiled tick
 (:class:`omni_allocator._tick.CompiledTick`, the one ``OnboardRateLoop.step`` runs too),
 plant, record row -- and hands any tick that tick does not cover back to
@@ -53,7 +53,7 @@ from omni_model.vehicle import Vehicle
 from omni_position_ctrl.geometric import GeometricPositionController
 from omni_position_ctrl.position import PositionController, PositionGains
 from omni_position_ctrl.trajectory import Trajectory, make_scenario
-from omni_sim import _segment, metrics as metrics_mod, node_params
+from omni_harness import _segment, metrics as metrics_mod, node_params
 from omni_sim.plant import PAPER_THRUST_EFFICACY, PAPER_TORQUE_EFFICACY, Plant, PlantParams
 from omni_sim.sensors import BufferedNormals
 
@@ -169,7 +169,7 @@ class SimConfig:
     allocator_power_constraint: bool = True   # eq. 78
     plant_overrides: dict = field(default_factory=dict)
     # {node: {flat ROS parameter name: value}} from params files and -p (omni sim --params/-p),
-    # mapped onto the fields above by omni_sim.node_params; they win over the fields.
+    # mapped onto the fields above by omni_harness.node_params; they win over the fields.
     node_parameters: dict = field(default_factory=dict)
     faults: tuple = ()                    # RotorFault records or their spec strings (omni_model.faults)
     fault_detection: str = "off"          # off, esc (ESC telemetry and residual), residual (residual only)
@@ -317,7 +317,7 @@ def plant_params_for(profile: SimProfile, overrides: dict) -> PlantParams:
 
 def with_node_parameters(config: SimConfig, trajectory: Trajectory) -> SimConfig:
     """``config`` with the vehicle file's node sections under it and ``config.node_parameters`` over
-    it (omni_sim.node_params): the same params files fly the graph and this runner."""
+    it (omni_harness.node_params): the same params files fly the graph and this runner."""
     vehicle_path = params_file(config.vehicle_file or trajectory.vehicle_file)
     defaults = node_params.runner_values(node_params.vehicle_defaults(vehicle_path), False,
                                          f"vehicle file {vehicle_path}:")
@@ -443,7 +443,7 @@ def run(config: SimConfig) -> SimResult:
     periods = (div_rate, div_mocap if mocap is not None else div_rate, div_off, div_rec)
     cycle = math.lcm(*periods)
     next_event = [_ticks_to_next_event(k, periods) for k in range(cycle)]
-    # The onboard side between the ticks with Python-level work: compiled (omni_sim._segment) when it covers
+    # The onboard side between the ticks with Python-level work: compiled (omni_harness._segment) when it covers
     # this loop, else the Python loop below -- the same ticks, the same code for every tick the segment hands
     # back.  The segment also takes the mocap captures (the runner delivers them to the observer before its
     # offboard step, which is the only reader), so Python-level ticks are offboard and record ticks (and a

@@ -124,7 +124,7 @@ def _free_udp_port() -> int:
 def _latency(args: Any) -> float:
     if getattr(args, "link_latency", None) is not None:
         return float(args.link_latency)
-    from omni_sim.runner import PROFILES
+    from omni_harness.runner import PROFILES
 
     p = PROFILES[getattr(args, "profile", "paper") or "paper"]
     return max(0.0, p.latency_s - p.mocap_delay_s)
@@ -190,7 +190,7 @@ def overrides_params_file(overrides: dict[str, dict[str, Any]], scenario: str | 
         values.setdefault("trajectory", {})["scenario"] = scenario
     doc = {f"/**/{node}": {"ros__parameters": nest(v)} for node, v in values.items()}
     path = Path(tempfile.mkdtemp(prefix="omni-link-")) / "link_overrides.yaml"
-    path.write_text("# omni_mavlink.launch: link-mode parameters\n" + yaml.safe_dump(doc, sort_keys=False))
+    path.write_text("# omni_bringup.mavlink_launch: link-mode parameters\n" + yaml.safe_dump(doc, sort_keys=False))
     return str(path)
 
 
@@ -518,7 +518,7 @@ class _TruthMonitor:
 
     def __init__(self, env: dict[str, str], namespace: str, scenario: str, start_s: float,
                  lockstep: bool = False) -> None:
-        self.script = [sys.executable, "-m", "omni_mavlink.launch", "--_monitor", namespace, scenario, repr(start_s),
+        self.script = [sys.executable, "-m", "omni_bringup.mavlink_launch", "--_monitor", namespace, scenario, repr(start_s),
                        "lockstep" if lockstep else "wall"]
         from omni_bringup.graph import die_with_parent
 

@@ -2,7 +2,7 @@
 cascaded law's, and seed 003's (``geometric.*`` of position_controller and rate_loop).
 
 ``omni campaign tune`` writes its result as the ``position_controller``, ``attitude_controller``
-and ``rate_loop`` sections of a params file, which ``omni sim --params`` (omni_sim.node_params)
+and ``rate_loop`` sections of a params file, which ``omni sim --params`` (omni_harness.node_params)
 and ``omni launch --params`` read; :func:`gains_from_params` reads it back the runner's way.
 """
 
@@ -39,9 +39,9 @@ def check_cascade(attitude: AttitudeGains, rate: RateGains) -> None:
 
 def gains_from_params(path: str | Path) -> dict[str, Any]:
     """SimConfig fields (``position_gains``, ``attitude_gains``, ``rate_gains``) -> the gains the runner
-    flies with ``path`` as its one params file (omni_sim.node_params reads it, as ``omni sim --params``)."""
-    from omni_sim import node_params
-    from omni_sim.runner import SimConfig
+    flies with ``path`` as its one params file (omni_harness.node_params reads it, as ``omni sim --params``)."""
+    from omni_harness import node_params
+    from omni_harness.runner import SimConfig
 
     chosen = node_params.runner_values(node_params.params_file_values([str(path)]), False, f"{path}:")
     config = node_params.with_values(SimConfig(), chosen, as_defaults=False)

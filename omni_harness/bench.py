@@ -6,14 +6,14 @@ and in CPU time (on the shared machine the wall-clock factor also measures the n
 load), with the cost per simulated millisecond.
 
 Before timing, a short warm-up run loads the compiled kernels (plant omni_sim._kernels, onboard
-segment omni_sim._segment with the rate loop tick and allocator, observer) and fills the
+segment omni_harness._segment with the rate loop tick and allocator, observer) and fills the
 Python-level caches, so no JIT or cache load is timed; the cost of that start is reported
 separately: ``kernel_load_s`` (this process: numba import plus loading -- or, with a cold
 cache, compiling -- the kernels) and ``cold_start_s`` (a fresh process importing the
 plant and loading the kernel from the cache, what the ROS plant node pays at start).
 
 ``--breakdown`` adds the CPU time per simulated ms of each part of the loop (the compiled onboard
-segment -- gyro, rate loop, allocator and plant between Python-level events, omni_sim._segment --,
+segment -- gyro, rate loop, allocator and plant between Python-level events, omni_harness._segment --,
 the ticks it hands to the Python rate loop + allocator and plant, observer, sensors, offboard
 controllers, the runner's own bookkeeping),
 measured with per-call timers that add ~0.3 us per call (so the total exceeds the plain run).
@@ -30,7 +30,7 @@ import sys
 import time
 from pathlib import Path
 
-from omni_sim.runner import SimConfig, run as run_sim
+from omni_harness.runner import SimConfig, run as run_sim
 
 WARM_UP_S = 0.3  # simulated seconds flown before timing
 
@@ -53,7 +53,8 @@ def kernel_load_s() -> tuple[float, float, str]:
     """
     started, cpu = time.perf_counter(), time.process_time()
     from omni_mocap_bridge import observer
-    from omni_sim import _kernels, _segment
+    from omni_sim import _kernels
+    from omni_harness import _segment
 
     kernel = _kernels.load()
     backend = "numba" if kernel is not None else f"python ({_kernels.LOAD_ERROR})"
@@ -127,7 +128,8 @@ def breakdown(scenario: str = "figure8", profile: str = "paper", duration_s: flo
 
     from omni_allocator import rate as rate_mod
     from omni_mocap_bridge import observer as obs_mod
-    from omni_sim import _segment as segment_mod, plant as plant_mod, runner as runner_mod, sensors as sens_mod
+    from omni_sim import plant as plant_mod, sensors as sens_mod
+    from omni_harness import _segment as segment_mod, runner as runner_mod
 
     spent: collections.Counter = collections.Counter()
     patched = []
