@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from omni_model.jit import compile_kernels
+from omni_model.jit import KernelLoader
 
 # The same constants as omni_allocator.allocation (kept equal by a test).
 ROOT_STEP_TOL_N = 1e-11
@@ -39,10 +39,6 @@ C_SIZE = 12
 # status codes of the kernel
 OK, GIVE_UP, NOT_FINITE = 0, 1, 2
 
-LOAD_ERROR: str | None = None
-_LOADED = False
-_KERNEL = None
-_RATE: dict = {}
 
 
 def _root(a, f_rot, c_pow, c_quad, a_min, a_max, offset, phi_q, weight_sum):  # pragma: no cover (compiled)
@@ -630,28 +626,21 @@ def warm_up() -> None:
 
 def load_rate_prelude():
     """The compiled :func:`rate_prelude`, or None (as :func:`load`)."""
-    if load() is None:
-        return None
-    return _RATE.get("prelude")
+    return None if load() is None else globals()["rate_prelude"]
 
 
-def load():
-    """The compiled kernel, or None if numba is unavailable/disabled (the reason in LOAD_ERROR)."""
-    global _LOADED, _KERNEL, LOAD_ERROR
-    if _LOADED:
-        return _KERNEL
-    _LOADED = True
-    LOAD_ERROR = compile_kernels(globals(), _JITTED, "OMNI_ALLOC_NO_NUMBA", "allocator", warm_up)
-    if LOAD_ERROR is not None:
-        return None
-    _KERNEL = globals()["allocate_groups"]
-    _RATE["prelude"] = globals()["rate_prelude"]
-    # The rate loop's whole compiled tick (omni_allocator._tick) calls these kernels: loaded with them, so
-    # that warming the allocator kernel (make install) warms it too.  Its failure leaves this kernel usable.
+def _load_tick() -> None:
+    """The rate loop's whole compiled tick (omni_allocator._tick) calls these kernels: loaded with them, so
+    that warming the allocator kernel (make install) warms it too.  Its failure leaves this kernel usable."""
     try:
         from omni_allocator import _tick
 
         _tick.load()
     except Exception:
         pass
-    return _KERNEL
+
+
+# The compiled allocate_groups, or None if numba is unavailable or OMNI_ALLOC_NO_NUMBA=1 (LOADER.error).
+LOADER = KernelLoader(globals(), _JITTED, "allocate_groups", "OMNI_ALLOC_NO_NUMBA", "allocator", warm_up,
+                      after=_load_tick)
+load = LOADER.load

@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from omni_allocator import _kernels as ak
-from omni_model.jit import compile_kernels
+from omni_model.jit import KernelLoader
 
 # scalar slots of the state vector
 S_THRUST_CMD = 0          # 3: the offboard thrust command (N, body)
@@ -463,9 +463,6 @@ class CompiledTick:
         self._remember()
 
 _JITTED = ("onboard_tick",)
-LOAD_ERROR: str | None = None
-_LOADED = False
-_KERNEL = None
 
 
 def _warm_up() -> None:
@@ -482,18 +479,7 @@ def _warm_up() -> None:
                               np.zeros(n, dtype=np.bool_), np.zeros(n))
 
 
-def load():
-    """The compiled :func:`onboard_tick`, or None (numba unavailable or OMNI_ALLOC_NO_NUMBA=1; LOAD_ERROR)."""
-    global _LOADED, _KERNEL, LOAD_ERROR
-    if _LOADED:
-        return _KERNEL
-    _LOADED = True
-    if ak.load() is None:
-        LOAD_ERROR = ak.LOAD_ERROR
-        return None
-    LOAD_ERROR = compile_kernels(globals(), _JITTED, "OMNI_ALLOC_NO_NUMBA", "onboard tick", _warm_up,
-                                 depends=(ak.__file__,))
-    if LOAD_ERROR is not None:
-        return None
-    _KERNEL = globals()["onboard_tick"]
-    return _KERNEL
+# The compiled onboard_tick, or None (numba unavailable or OMNI_ALLOC_NO_NUMBA=1: LOADER.error).
+LOADER = KernelLoader(globals(), _JITTED, "onboard_tick", "OMNI_ALLOC_NO_NUMBA", "onboard tick", _warm_up,
+                      requires=(ak.LOADER,), depends=(ak.__file__,))
+load = LOADER.load

@@ -26,8 +26,9 @@ import math
 
 import numpy as np
 
+from omni_allocator import _kernels as ak
 from omni_allocator import _tick
-from omni_model.jit import compile_kernels
+from omni_model.jit import KernelLoader
 from omni_sim import _kernels as pk
 
 # slots of the segment's own small vector ``q``
@@ -243,38 +244,6 @@ def S_OFFSETS(n, k):  # pragma: no cover (compiled)
 
 
 _JITTED = ("S_OFFSETS", "mocap_capture", "run_segment")
-LOAD_ERROR: str | None = None
-_LOADED = False
-_KERNEL = None
-
-
-def load():
-    """The compiled :func:`run_segment`, or None (numba missing/disabled: LOAD_ERROR says why)."""
-    global _LOADED, _KERNEL, LOAD_ERROR
-    if _LOADED:
-        return _KERNEL
-    _LOADED = True
-    if pk.load() is None:
-        LOAD_ERROR = pk.LOAD_ERROR
-        return None
-    if _tick.load() is None:
-        LOAD_ERROR = _tick.LOAD_ERROR
-        return None
-    import os
-
-    if os.environ.get("OMNI_SIM_NO_SEGMENT", "") not in ("", "0"):
-        LOAD_ERROR = "disabled by OMNI_SIM_NO_SEGMENT"
-        return None
-    from omni_allocator import _kernels as ak
-
-    LOAD_ERROR = compile_kernels(globals(), _JITTED, "OMNI_SIM_NO_NUMBA", "onboard segment", _warm_up,
-                                 depends=(pk.__file__, _tick.__file__, ak.__file__))
-    if LOAD_ERROR is not None:
-        return None
-    _KERNEL = globals()["run_segment"]
-    return _KERNEL
-
-
 def _warm_up() -> None:
     """One run of the dummy 8-rotor problem (compiles, or loads the cache)."""
     n, k, rows = 8, 2, 3
@@ -298,8 +267,6 @@ def _warm_up() -> None:
 
 
 def _kernels_r_size() -> int:
-    from omni_allocator import _kernels as ak
-
     return ak.R_SIZE
 
 
@@ -486,3 +453,12 @@ def write_record_row(rec: np.ndarray, cols: dict, i: int, t: float, result, wren
 
 
 _NO_NORMALS = np.zeros(1)
+
+
+# The compiled run_segment, or None (numba missing, OMNI_SIM_NO_SEGMENT or OMNI_SIM_NO_NUMBA set, or the
+# plant or tick kernels it calls not compiled: LOADER.error says why).  Its cache entry is stamped with
+# the callees' sources too (omni_model.jit: depends).
+LOADER = KernelLoader(globals(), _JITTED, "run_segment", ("OMNI_SIM_NO_SEGMENT", "OMNI_SIM_NO_NUMBA"),
+                      "onboard segment", _warm_up, requires=(pk.LOADER, _tick.LOADER),
+                      depends=(pk.__file__, _tick.__file__, ak.__file__))
+load = LOADER.load

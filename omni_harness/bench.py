@@ -57,9 +57,9 @@ def kernel_load_s() -> tuple[float, float, str]:
     from omni_harness import _segment
 
     kernel = _kernels.load()
-    backend = "numba" if kernel is not None else f"python ({_kernels.LOAD_ERROR})"
+    backend = "numba" if kernel is not None else f"python ({_kernels.LOADER.error})"
     if kernel is not None:
-        backend += "+segment" if _segment.load() is not None else f" (no segment: {_segment.LOAD_ERROR})"
+        backend += "+segment" if _segment.load() is not None else f" (no segment: {_segment.LOADER.error})"
         backend += "+observer" if observer.load_kernels() is None else " (no compiled observer)"
     return time.perf_counter() - started, time.process_time() - cpu, backend
 

@@ -51,6 +51,7 @@ from typing import Sequence
 
 import numpy as np
 
+from omni_model.jit import KernelLoader
 from omni_model.params import ParameterError, from_mapping, spec, validate
 from omni_model.state import RigidBodyState
 
@@ -614,8 +615,6 @@ def _k_estimate(f, t, times, cmds, count, g, inv_m, h_max, out):  # pragma: no c
 
 _K_NAMES = ("_k_qmul", "_k_qexp", "_k_qlog", "_k_qnorm", "_k_count_le", "_k_propagate", "_k_prune", "_k_update",
             "_k_update_rows", "_k_estimate")
-_K_LOADED = False
-_K_ERROR: str | None = None
 
 
 def _k_warm_up() -> None:
@@ -636,15 +635,13 @@ def _k_warm_up() -> None:
     globals()["_k_update_rows"](f, True, times, cmds, counts, rows, 0, np.full((2, 4), 0.5), g, 1.0, 0.005)
 
 
+LOADER = KernelLoader(globals(), _K_NAMES, "_k_update", "OMNI_SIM_NO_NUMBA", "observer", _k_warm_up)
+
+
 def load_kernels() -> str | None:
     """Compile the observer kernels (once); None on success, else why the reference runs instead."""
-    global _K_LOADED, _K_ERROR
-    if not _K_LOADED:
-        _K_LOADED = True
-        from omni_model.jit import compile_kernels
-
-        _K_ERROR = compile_kernels(globals(), _K_NAMES, "OMNI_SIM_NO_NUMBA", "observer", _k_warm_up)
-    return _K_ERROR
+    LOADER.load()
+    return LOADER.error
 
 
 class CompiledLuenbergerObserver(LuenbergerObserver):

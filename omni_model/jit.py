@@ -1,5 +1,7 @@
 """Compiling a module's kernels with numba, with the pure-Python functions as the fallback.
 
+:class:`KernelLoader` is what each compiled module keeps (``LOADER``): compile once, say why not.
+
 Shared by ``omni_sim._kernels`` (the plant step) and ``omni_allocator._kernels``: the
 functions named in ``names`` are replaced in ``namespace`` (the module's globals, so kernels
 calling each other resolve the compiled versions) by numba dispatchers, first with the on-disk
@@ -55,11 +57,55 @@ def _install_dependency_locators() -> None:
     _LOCATORS_INSTALLED = True
 
 
-def compile_kernels(namespace: dict, names: tuple[str, ...], disable_env: str, what: str,
+class KernelLoader:
+    """Compiles a module's kernels once; :meth:`load` returns the compiled ``entry`` or None.
+
+    The one load-once wrapper of the compiled modules (the plant step, the allocator, the rate
+    loop's tick, the onboard segment, the observer): the first :meth:`load` loads ``requires``
+    (loaders of the kernels these call) first, then compiles ``names`` (:func:`compile_kernels`);
+    later calls return the same result.  ``error`` says why there is no compiled kernel (numba
+    missing or broken, ``disable_env`` set, a required loader's error).  ``after`` runs once after a
+    successful compile (the allocator warms the tick that calls it).
+    """
+
+    def __init__(self, namespace: dict, names: tuple[str, ...], entry: str, disable_env: str | tuple[str, ...],
+                 what: str, warm_up: Callable[[], None], requires: Sequence["KernelLoader"] = (),
+                 depends: Sequence[str] = (), after: Callable[[], None] | None = None) -> None:
+        self.namespace, self.names, self.entry = namespace, names, entry
+        self.disable_env, self.what, self.warm_up = disable_env, what, warm_up
+        self.requires, self.depends, self.after = tuple(requires), tuple(depends), after
+        self.error: str | None = None
+        self._loaded = False
+        self._kernel: Callable | None = None
+
+    def load(self) -> Callable | None:
+        if self._loaded:
+            return self._kernel
+        self._loaded = True
+        for required in self.requires:
+            if required.load() is None:
+                self.error = required.error
+                return None
+        self.error = compile_kernels(self.namespace, self.names, self.disable_env, self.what, self.warm_up,
+                                     self.depends)
+        if self.error is not None:
+            return None
+        self._kernel = self.namespace[self.entry]
+        if self.after is not None:
+            self.after()
+        return self._kernel
+
+
+def compile_kernels(namespace: dict, names: tuple[str, ...], disable_env: str | tuple[str, ...], what: str,
                     warm_up: Callable[[], None], depends: Sequence[str] = ()) -> str | None:
-    """Compile ``names`` in ``namespace``; None on success, else the reason it did not."""
-    if os.environ.get(disable_env, "") not in ("", "0"):
-        return f"disabled by {disable_env}"
+    """Compile ``names`` in ``namespace``; None on success, else the reason it did not.
+
+    ``disable_env``: the environment variable(s) that, set to anything but "" or "0", keep the
+    pure-Python functions instead.
+    """
+    for name in (disable_env,) if isinstance(disable_env, str) else disable_env:
+        if os.environ.get(name, "") not in ("", "0"):
+            return f"disabled by {name}"
     try:
         import numba
     except Exception as error:  # ImportError, or a broken llvmlite

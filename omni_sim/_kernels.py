@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from omni_model.jit import compile_kernels
+from omni_model.jit import KernelLoader
 
 # numba is imported by load() only (the first Plant), so importing omni_sim.plant stays cheap
 # for the commands and nodes that never step a plant.
@@ -319,28 +319,6 @@ def _motor_substep(cmd, speeds, y, open_loop, outputs, c, n, rows, o_int, o_dir,
         y[last + i] = outputs[i]
 
 
-_LOADED = False
-_KERNEL = None
-LOAD_ERROR: str | None = None
-
-
-def load():
-    """The compiled step kernel, or None if numba is unavailable/disabled (the reason in LOAD_ERROR).
-
-    The first call compiles (or loads from the cache) and runs the kernel once on a dummy state,
-    so compile errors surface here and the first real step is not slow.
-    """
-    global _LOADED, _KERNEL, LOAD_ERROR
-    if _LOADED:
-        return _KERNEL
-    _LOADED = True
-    LOAD_ERROR = compile_kernels(globals(), _JITTED, "OMNI_SIM_NO_NUMBA", "plant", warm_up)
-    if LOAD_ERROR is not None:
-        return None
-    _KERNEL = globals()["plant_step"]
-    return _KERNEL
-
-
 _JITTED = ("_deriv", "_motor_substep", "plant_step")
 
 
@@ -360,3 +338,10 @@ def warm_up() -> None:
     for model in (MODEL_MOTOR, MODEL_PERFECT, MODEL_DCMD, MODEL_TD):
         kernel(y, np.zeros(n, dtype=np.bool_), np.ones(n), c, cols, spin, model, rows, 2e-3, 0.0,
                    np.empty(size), np.empty(n, dtype=np.bool_))
+
+
+# The first load() compiles (or loads from the cache) and steps a dummy state through every model, so
+# compile errors surface there and the first real step is not slow; None (LOADER.error says why) if
+# numba is unavailable or OMNI_SIM_NO_NUMBA=1.
+LOADER = KernelLoader(globals(), _JITTED, "plant_step", "OMNI_SIM_NO_NUMBA", "plant", warm_up)
+load = LOADER.load

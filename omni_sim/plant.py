@@ -327,7 +327,7 @@ class Plant:
         self._ksize = offsets["size"]
         self._kernel = k.load()
         if self._kernel is None and not _kernels_disabled():
-            _warn_once(f"omni_sim.plant: {k.LOAD_ERROR}; using the pure-Python plant (about 10x slower)")
+            _warn_once(f"omni_sim.plant: {k.LOADER.error}; using the pure-Python plant (about 10x slower)")
 
     def _own_buffers(self, state) -> tuple[np.ndarray, np.ndarray] | None:
         """The (y, open_loop) buffers of a state the kernel produced, if its fields are still views of them."""

@@ -16,7 +16,7 @@ from omni_model import load_vehicle, params_file
 
 DT_S = 0.002            # 500 Hz rate loop (§VI-A)
 
-pytestmark = pytest.mark.skipif(_kernels.load() is None, reason=f"allocator kernel not loaded: {_kernels.LOAD_ERROR}")
+pytestmark = pytest.mark.skipif(_kernels.load() is None, reason=f"allocator kernel not loaded: {_kernels.LOADER.error}")
 
 
 @pytest.fixture(scope="module")
@@ -204,11 +204,11 @@ def test_boundary_saturation_uses_reference(cube):
 
 
 def test_disabled_by_environment(monkeypatch):
-    monkeypatch.setattr(_kernels, "_LOADED", False)
-    monkeypatch.setattr(_kernels, "_KERNEL", None)
+    for name, value in (("_loaded", False), ("_kernel", None), ("error", None)):  # restored after the test
+        monkeypatch.setattr(_kernels.LOADER, name, value)
     monkeypatch.setenv("OMNI_ALLOC_NO_NUMBA", "1")
     assert _kernels.load() is None
-    assert "OMNI_ALLOC_NO_NUMBA" in _kernels.LOAD_ERROR
+    assert "OMNI_ALLOC_NO_NUMBA" in _kernels.LOADER.error
 
 
 def _closed_loop(monkeypatch, use_kernel, scenario, duration_s):

@@ -21,7 +21,7 @@ DT_S = 0.001                  # the plant's 1 kHz step
 G_M_S2 = 9.81                 # vehicle.yaml body gravity
 ROUNDING = 1e-9               # the kernel and the reference agree to rounding (tests/test_kernels.py)
 
-needs_numba = pytest.mark.skipif(_kernels.load() is None, reason=f"compiled kernel unavailable: {_kernels.LOAD_ERROR}")
+needs_numba = pytest.mark.skipif(_kernels.load() is None, reason=f"compiled kernel unavailable: {_kernels.LOADER.error}")
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 W_LIM = 178.0  # rad/s, §III-B: below it the ESC commutates open loop
 TOLERANCE = 1e-9  # relative (per field, against the field's magnitude)
 
-needs_numba = pytest.mark.skipif(_kernels.load() is None, reason=f"compiled kernel unavailable: {_kernels.LOAD_ERROR}")
+needs_numba = pytest.mark.skipif(_kernels.load() is None, reason=f"compiled kernel unavailable: {_kernels.LOADER.error}")
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from omni_allocator.allocation import ControlAllocator
 from omni_allocator.rate import OnboardRateLoop
 from omni_model import load_vehicle, params_file
 
-pytestmark = pytest.mark.skipif(_tick.load() is None, reason=f"no compiled tick: {_tick.LOAD_ERROR}")
+pytestmark = pytest.mark.skipif(_tick.load() is None, reason=f"no compiled tick: {_tick.LOADER.error}")
 
 
 @pytest.fixture(scope="module")

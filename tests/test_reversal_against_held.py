@@ -82,7 +82,7 @@ def test_compiled_segment_flies_the_rule_like_the_python_loop(monkeypatch):
     from omni_harness import _segment
 
     if _segment.load() is None:
-        pytest.skip(f"segment not compiled: {_segment.LOAD_ERROR}")
+        pytest.skip(f"segment not compiled: {_segment.LOADER.error}")
     config = SimConfig(scenario="hover-attitudes", profile="paper", seed=7, duration_s=7.0,
                        trajectory_options={"count": 14, "skip": 13},
                        rate_loop_params=RateLoopParams(no_reversal_against_held=True))

@@ -15,7 +15,7 @@ from omni_allocator import _tick, rate as rate_mod
 from omni_harness import _segment
 from omni_harness.runner import SimConfig, run
 
-pytestmark = pytest.mark.skipif(_segment.load() is None, reason=f"segment not compiled: {_segment.LOAD_ERROR}")
+pytestmark = pytest.mark.skipif(_segment.load() is None, reason=f"segment not compiled: {_segment.LOADER.error}")
 
 TIMING = ("wall_s", "realtime_factor", "cpu_s", "realtime_factor_cpu")
 
