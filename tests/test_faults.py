@@ -17,6 +17,7 @@ from omni_allocator.allocation import ControlAllocator
 from omni_model import design, load_vehicle, params_file
 from omni_model.faults import RotorFault, parse_fault
 from omni_sim.plant import Plant
+from oracles.plant_reference import reference_step
 
 VEHICLE = load_vehicle(params_file("vehicle.yaml"))
 CF = VEHICLE.rotor.thrust_coefficient
@@ -67,7 +68,7 @@ def test_plant_refuses_a_rotor_it_does_not_have():
 def _fly(plant: Plant, steps: int, command: np.ndarray, reference: bool = False):
     state = plant.make_state(position_m=(0.0, 0.0, 1.0), rotor_speed_rad_s=np.full(8, HOVER_SPEED))
     states = []
-    step = plant._step_reference if reference else plant.step
+    step = (lambda *args: reference_step(plant, *args)) if reference else plant.step
     for _ in range(steps):
         state = step(state, command, DT)
         states.append(state)

@@ -16,6 +16,7 @@ from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
 from omni_sim import _kernels
 from omni_sim.plant import Plant, plant_params_for_profile
 from omni_harness.runner import SimConfig, run
+from oracles.plant_reference import reference_step
 
 DT_S = 0.001                  # the plant's 1 kHz step
 G_M_S2 = 9.81                 # vehicle.yaml body gravity
@@ -38,7 +39,7 @@ def hover_speeds(vehicle, factor: float = 1.0) -> np.ndarray:
 def fly(plant: Plant, state, command, steps: int, reference: bool = False):
     """``steps`` plant steps with one command; the states after each step."""
     trace = []
-    step = plant._step_reference if reference else plant.step
+    step = (lambda *args: reference_step(plant, *args)) if reference else plant.step
     for _ in range(steps):
         state = step(state, command, DT_S)
         trace.append(state)
@@ -94,7 +95,7 @@ def test_compiled_and_python_plant_take_the_same_contact(vehicle):
         if k % 50 == 0:
             command = hover_speeds(vehicle, 0.3 + rng.random()) * (1.0 + 0.05 * rng.normal(size=8))
         fast = plant.step(fast, command, DT_S)
-        slow = plant._step_reference(slow, command, DT_S)
+        slow = reference_step(plant, slow, command, DT_S)
         touched += int(slow.position_m[2] == 0.0)
         for name in ("position_m", "velocity_m_s", "quaternion", "angular_velocity_rad_s", "rotor_speed_rad_s"):
             a, b = np.asarray(getattr(fast, name)), np.asarray(getattr(slow, name))

@@ -1,4 +1,5 @@
-"""The compiled plant step (omni_sim._kernels) against the pure-Python reference Plant._step_reference."""
+"""The plant's one source (omni_sim._kernels.plant_step) run compiled and by the interpreter, and against
+the frozen former pure-Python step (tests/oracles/plant_reference.py)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import pytest
 from omni_model import default_vehicle_file, load_vehicle, params_file
 from omni_sim import _kernels
 from omni_sim.plant import PerfectPlant, Plant, PlantParams, PlantState, plant_params_for_profile
+from oracles.plant_reference import reference_step
 
 ROOT = Path(__file__).resolve().parents[1]
 W_LIM = 178.0  # rad/s, §III-B: below it the ESC commutates open loop
@@ -57,7 +59,7 @@ def fly_both(plant: Plant, state: PlantState, commands: np.ndarray, dts, disturb
     for k, command in enumerate(commands):
         dt = dts[k % len(dts)]
         fast = plant.step(fast, command, dt, disturbance)
-        new_slow = plant._step_reference(slow, command, dt, disturbance)
+        new_slow = reference_step(plant, slow, command, dt, disturbance)
         reversals += int(np.sum(np.sign(new_slow.rotor_speed_rad_s) * np.sign(slow.rotor_speed_rad_s) < 0))
         slow = new_slow
         assert_states_agree(fast, slow, f"step {k} (t = {slow.time_s:.4f} s)")
@@ -116,7 +118,7 @@ def test_edited_fields_of_a_kernel_state_are_honoured(vehicle):
     assert moved.position_m[2] == pytest.approx(1.0 + edited.position_m[2], abs=1e-4)
     assert moved.position_m[0] == pytest.approx(0.001, abs=1e-6)  # 1 ms at the reassigned 1 m/s
     assert moved.energy_J - 5.0 == pytest.approx(edited.energy_J - energy_before, rel=1e-9)
-    reference = plant._step_reference(state, command, 0.001)
+    reference = reference_step(plant, state, command, 0.001)
     assert_states_agree(moved, reference, "after editing")
 
 
@@ -136,34 +138,50 @@ def _run_in_subprocess(code: str, env_extra: dict) -> subprocess.CompletedProces
                           timeout=120)
 
 
-FALLBACK_SCRIPT = (
+# A flight of 40 steps through a reversal of rotor 2 (its command crosses zero), printed to the last bit.
+STEPS_SCRIPT = (
+    "import numpy as np\n"
+    "from omni_model import default_vehicle_file, load_vehicle\n"
+    "from omni_sim.plant import Plant\n"
+    "plant = Plant(load_vehicle(default_vehicle_file()))\n"
+    "Plant(load_vehicle(default_vehicle_file()))\n"
+    "s = plant.make_state(position_m=(0.0, 0.0, 1.0))\n"
+    "for k in range(40):\n"
+    "    cmd = np.array([300.0, -310.0, 320.0 - 20.0 * k, -330.0, 340.0, -350.0, 360.0, -370.0])\n"
+    "    s = plant.step(s, cmd, 0.002)\n"
+    "print(type(plant._kernel).__name__)\n"
+    "print(repr(s.position_m.tolist() + s.quaternion.tolist() + s.angular_velocity_rad_s.tolist()"
+    " + s.rotor_speed_rad_s.tolist() + s.motor_integral_rad.tolist() + [s.energy_J]))\n"
+)
+BLOCK_NUMBA = (
     "import sys\n"
     "class Block:\n"
     "    def find_spec(self, name, path=None, target=None):\n"
     "        if name == 'numba' or name.startswith('numba.'):\n"
     "            raise ImportError('blocked: ' + name)\n"
     "sys.meta_path.insert(0, Block())\n"
-    "import numpy as np\n"
-    "from omni_model import default_vehicle_file, load_vehicle\n"
-    "from omni_sim.plant import Plant\n"
-    "plant = Plant(load_vehicle(default_vehicle_file()))\n"
-    "Plant(load_vehicle(default_vehicle_file()))\n"
-    "s = plant.step(plant.make_state(), np.full(8, 300.0), 0.002)\n"
-    "print(plant._kernel is None, s.time_s)\n"
 )
 
 
-def test_without_numba_the_plant_warns_once_and_runs_the_reference():
-    result = _run_in_subprocess(FALLBACK_SCRIPT, {})
+def _steps(env_extra: dict, block_numba: bool) -> tuple[str, list[float], str]:
+    result = _run_in_subprocess((BLOCK_NUMBA if block_numba else "") + STEPS_SCRIPT, env_extra)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.split() == ["True", "0.002"]
-    warnings = [line for line in result.stderr.splitlines() if "pure-Python plant" in line]
+    kind, values = result.stdout.splitlines()[-2:]
+    return kind, eval(values), result.stderr  # noqa: S307 -- a list of float reprs this test printed
+
+
+@needs_numba
+def test_one_source_uncompiled_equals_compiled_bit_for_bit():
+    """Without numba the plant runs the very same plant_step by the interpreter: the same floats."""
+    compiled_kind, compiled, _ = _steps({}, block_numba=False)
+    python_kind, python, stderr = _steps({"OMNI_SIM_NO_NUMBA": "1"}, block_numba=False)
+    assert compiled_kind == "CPUDispatcher" and python_kind == "function"
+    assert python == compiled
+    assert "uncompiled" not in stderr   # asked for: no warning
+
+
+def test_without_numba_the_plant_warns_once_and_runs_the_same_step():
+    kind, values, stderr = _steps({}, block_numba=True)
+    assert kind == "function" and len(values) == 3 + 4 + 3 + 8 + 8 + 1
+    warnings = [line for line in stderr.splitlines() if "uncompiled" in line]
     assert len(warnings) == 1 and "numba" in warnings[0]
-
-
-def test_the_reference_can_be_forced_without_a_warning():
-    result = _run_in_subprocess(FALLBACK_SCRIPT.replace("sys.meta_path.insert(0, Block())\n", ""),
-                                {"OMNI_SIM_NO_NUMBA": "1"})
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.split() == ["True", "0.002"]
-    assert "pure-Python plant" not in result.stderr

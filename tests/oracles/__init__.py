@@ -1,0 +1,1 @@
+"""Frozen reference implementations the tests compare the single-source cores against."""
