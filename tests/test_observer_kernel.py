@@ -1,4 +1,5 @@
-"""The compiled observer (CompiledLuenbergerObserver) gives the reference LuenbergerObserver's floats.
+"""The observer's one source (LuenbergerObserver over its kernels) gives the floats of the frozen former
+tuple-based class (tests/oracles/observer_reference.py), compiled and run by the interpreter.
 
 Both get the same stream -- 200 Hz noisy delayed poses of a rotating, accelerating body, 50 Hz
 commands, predictions, and bad inputs (non-finite, zero quaternion, out of order, lists, wrong
@@ -14,13 +15,14 @@ import numpy as np
 import pytest
 
 from omni_mocap_bridge import observer as obs
+from oracles.observer_reference import ReferenceLuenbergerObserver
 
 pytestmark = pytest.mark.skipif(obs.load_kernels() is not None, reason=f"no numba: {obs.load_kernels()}")
 
 
 def _pair(**kwargs):
     params = obs.ObserverParams(**kwargs)
-    return obs.LuenbergerObserver(params, 4.04, 9.81), obs.CompiledLuenbergerObserver(params, 4.04, 9.81)
+    return ReferenceLuenbergerObserver(params, 4.04, 9.81), obs.LuenbergerObserver(params, 4.04, 9.81)
 
 
 def _same_state(a, b) -> None:
@@ -79,7 +81,7 @@ def test_simulator_records_the_same_with_either_observer(monkeypatch):
 
     config = runner.SimConfig(scenario="figure8", profile="paper", duration_s=2.0)
     fast = runner.run(config).record
-    monkeypatch.setattr(obs, "make_observer", lambda params, m, g: obs.LuenbergerObserver(params, m, g))
+    monkeypatch.setattr(obs, "make_observer", lambda params, m, g: ReferenceLuenbergerObserver(params, m, g))
     ref = runner.run(config).record
     for key in ref:
         assert np.array_equal(ref[key], fast[key]), key
@@ -116,3 +118,44 @@ def test_batched_pose_updates_equal_one_by_one_updates():
         for obs_ in (one, batch):
             obs_.record_command(t, [0.1 * block, 0.0, 39.6], [0.0, 0.05, 0.0])
     assert one.rejected_poses >= 10
+
+
+STREAM_SCRIPT = (
+    "import math, numpy as np\n"
+    "from omni_mocap_bridge import observer as obs\n"
+    "o = obs.LuenbergerObserver(obs.ObserverParams(prediction_horizon_s=0.029), 4.04, 9.81)\n"
+    "out = []\n"
+    "for k in range(200):\n"
+    "    t = 0.005 * k\n"
+    "    a = 0.7 * math.sin(0.9 * t)\n"
+    "    o.update_pose(t, np.array([0.3 * t, math.sin(t), 1.0 + 0.1 * t * t]),\n"
+    "                  np.array([math.cos(a / 2), 0.0, math.sin(a / 2), 0.0]))\n"
+    "    if k % 4 == 0:\n"
+    "        o.record_command(t, [0.1, -0.2, 39.6 + k * 0.01], [0.2, 0.1, -0.3])\n"
+    "        s = o.predict(t)\n"
+    "        out += s.position_m.tolist() + s.quaternion.tolist() + s.angular_velocity_rad_s.tolist()\n"
+    "print(type(obs._k_update).__name__)\n"
+    "print(repr(out))\n"
+)
+
+
+def _stream(env_extra: dict) -> tuple[str, list[float]]:
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root), **env_extra)
+    result = subprocess.run([sys.executable, "-c", STREAM_SCRIPT], cwd=root, env=env, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    kind, values = result.stdout.splitlines()[-2:]
+    return kind, eval(values)  # noqa: S307 -- a list of float reprs this test printed
+
+
+def test_one_source_uncompiled_equals_compiled_bit_for_bit():
+    compiled_kind, compiled = _stream({})
+    python_kind, python = _stream({"OMNI_SIM_NO_NUMBA": "1"})
+    assert compiled_kind == "CPUDispatcher" and python_kind == "function"
+    assert len(python) == 50 * 10 and python == compiled
