@@ -37,7 +37,6 @@ most ``input.gyro_hold_ticks`` ticks, then the loop holds safe.
 from __future__ import annotations
 
 import json
-import math
 import threading
 import time
 from dataclasses import dataclass

@@ -89,7 +89,6 @@ def measure(realtime_s: float = 10.0, lockstep_s: float = 4.0, executor: str | N
 
 def _realtime(duration_s: float, stats_file: str, executor: str | None = None) -> dict[str, Any]:
     """Realtime hover flight with a monitor that records transport latencies."""
-    from omni_ros import topics
     from omni_bringup.cmd_fly import flight_metrics
     from omni_bringup.graph import Graph, free_domain_id
     from omni_bringup.monitor import Monitor

@@ -34,7 +34,6 @@ time (no ``/clock``); poses from a real mocap source (``-p mocap_bridge.source=q
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import signal
 import socket

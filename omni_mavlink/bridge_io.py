@@ -10,7 +10,6 @@ unreachable, signing key mismatch or wrong system id).
 from __future__ import annotations
 
 import time
-from typing import Any
 
 from omni_mavlink import dialect
 from omni_mavlink.bridge import BridgeParams, OffboardBridge

@@ -43,7 +43,7 @@ from std_srvs.srv import Trigger
 
 from omni_mavlink import budget
 from omni_mavlink import protocol as P
-from omni_mavlink.bridge import ACTIONS, PROFILES, BridgeParams
+from omni_mavlink.bridge import ACTIONS, BridgeParams
 from omni_mavlink.bridge_io import BridgeIO
 from omni_mavlink.frames import default_thrust_scale
 from omni_mavlink.link import load_signing_key

@@ -29,7 +29,6 @@ of that tick); one that answers no published tick, or a tick already answered, i
 from __future__ import annotations
 
 import bisect
-import math
 from collections import deque
 from dataclasses import dataclass
 

@@ -27,12 +27,12 @@ Scenarios (``SCENARIOS``; :func:`make_scenario`):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from omni_model.rotation import IDENTITY_QUAT, quat_exp, quat_log, quat_multiply, quat_conjugate, random_quaternion
+from omni_model.rotation import IDENTITY_QUAT, quat_log, quat_multiply, quat_conjugate, random_quaternion
 from omni_model.state import Reference, RigidBodyState
 
 # ---------------------------------------------------------------------------------------------
