@@ -2,7 +2,7 @@
 
 The flight lasts the scenario's duration (or ``--duration``) in simulation time: the plant stops
 advancing there (``end_time_s``).  With ``--record DIR`` an ``omni record`` process
-(omni_bringup.recorder, the bags engineer's) records every graph topic with sim-time stamps;
+(omni_bringup.recorder) records every graph topic with sim-time stamps;
 in lockstep the plant waits for it before the first step, so the bag starts at t = 0.  The
 summary: position and attitude RMSE of the true state (``sim/ground_truth``) against the
 scenario's reference, the rate of every topic (by stamps, i.e. per simulated second), the rate

@@ -502,9 +502,9 @@ def _domain_in_use(domain: int) -> bool:
 def free_domain_id() -> int:
     """A ROS domain no other graph on this machine uses (tests, bench, demo), reserved for this process.
 
-    Several engineers run graphs side by side on this machine; a random draw (before: one in 82,
-    and the fixed domains of some tests inside the same range) now and then put two graphs into
-    one domain, where their plants fed each other's nodes.  A domain is taken only if its lock
+    Several graphs run side by side on one machine (parallel test runs, a bench beside a flight); a
+    random draw (before: one in 82, and the fixed domains of some tests inside the same range) now
+    and then put two graphs into one domain, where their plants fed each other's nodes.  A domain is taken only if its lock
     file (``$TMPDIR/omni-ros-domains/<d>.lock``, flock'ed for this process's lifetime) is free
     and no DDS participant listens in it (:func:`_domain_in_use`).
     """

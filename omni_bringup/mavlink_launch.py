@@ -1,6 +1,6 @@
 """``omni launch --link mavlink [--fc-url URL]``: the offboard graph flying through the MAVLink link.
 
-For cmd_launch (owned by the graph engineer) this module offers:
+For cmd_launch this module offers:
 
 * :func:`add_arguments(parser)` -- the link options (``--fc-url``, ``--link-transport``, ``--link-latency``,
   ``--link-loss``, ``--link-baud``, ``--signing-key``, ``--mavlink-profile``, ``--start-delay``,

@@ -57,7 +57,7 @@ class BridgeParams:
 
 
 def _clients():
-    """omni_mocap_bridge.clients (the MAVLink/mocap engineer's), or None where it cannot be imported."""
+    """omni_mocap_bridge.clients, or None where it cannot be imported."""
     try:
         from omni_mocap_bridge import clients
     except ImportError:
@@ -76,7 +76,7 @@ def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
 
 
 def _client_sources() -> tuple[str, ...]:
-    clients = _clients()  # owned by the MAVLink/mocap engineer
+    clients = _clients()
     if clients is None:
         return ()
     names = getattr(clients, "SOURCES", None) or getattr(clients, "CLIENTS", None) or ()
