@@ -4,7 +4,7 @@ The same eq. 72-78 as the pure-Python reference ``ControlAllocator._allocate_gro
 §V-G paper saturation rule, no open-loop hold, no tracking weights: the common call of the rate
 loop), written operation for operation like it -- the same order of additions, the same
 tie-breaking of min/max, the same safeguarded Newton iteration -- so that both give the same
-floats and the same discrete decisions (tests/test_allocator_kernel.py checks bit-for-bit).
+floats and the same discrete decisions (tests/unit/omni_allocator/test_allocator_kernel.py checks bit-for-bit).
 Why: in CPython one allocate() costs ~15 us, nearly all interpreter overhead on 4-element loops.
 
 numba is optional: :func:`load` returns None (and the allocator keeps the reference path) when

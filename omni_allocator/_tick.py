@@ -23,7 +23,7 @@ Python objects when the path changes.
 Matrix products (B^+ v of eq. 73, B f of the reported wrench, the redistribution's) use
 ``np.dot`` on arrays in numpy's memory layout (``B[:, unc]`` is column-major), so it makes the
 same BLAS call as numpy's ``@``, FMA and summation order included: bit-for-bit on this stack
-(tests/test_rate_tick.py tick by tick, tests/test_segment.py whole closed-loop runs).
+(tests/unit/omni_allocator/test_rate_tick.py tick by tick, tests/closed_loop/test_segment.py whole closed-loop runs).
 """
 
 from __future__ import annotations

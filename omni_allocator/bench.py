@@ -16,7 +16,7 @@ the eq. 78 level set come from ``minimize_scalar`` / ``brentq``.  It runs on a
 subset of the commands, in the same process, with the allocator's state
 captured just before each call.
 
-``reference_allocate`` is also what tests/test_allocation.py compares against.
+``reference_allocate`` is also what tests/unit/omni_allocator/test_allocation.py compares against.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Two emulated hosts on one machine: a pair of Linux network namespaces joined by a veth pair.
 
-Used by the two-host graph test (tests/test_two_hosts.py) to run the offboard nodes on one
+Used by the two-host graph test (tests/graph/test_two_hosts.py) to run the offboard nodes on one
 "computer" and the vehicle side on another, with every DDS packet between them crossing a real
 (virtual) Ethernet link instead of loopback or shared memory.
 

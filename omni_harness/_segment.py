@@ -17,7 +17,7 @@ A tick :func:`onboard_tick` does not cover returns BAIL before it changes anythi
 segment stops there with the gyro reading made, :class:`OnboardSegment` brings the Python
 objects up to date, the runner flies that tick with ``OnboardRateLoop.step`` and the segment
 resumes.  So the simulation keeps flying the code the rate_loop node runs, and both paths give
-the same floats (tests/test_segment.py compares whole runs).
+the same floats (tests/closed_loop/test_segment.py compares whole runs).
 """
 
 from __future__ import annotations

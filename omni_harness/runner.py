@@ -25,7 +25,7 @@ one compiled call -- gyro, mocap capture, the rate loop's compiled tick
 plant, record row -- and hands any tick that tick does not cover back to
 ``OnboardRateLoop.step``.  Without numba (or with the segment not applicable: geometric law,
 other plants) the same loop runs every tick in Python; both give the same floats
-(tests/test_segment.py).  The observer is the compiled variant of the reference
+(tests/closed_loop/test_segment.py).  The observer is the compiled variant of the reference
 (``omni_mocap_bridge.observer.make_observer``).
 """
 

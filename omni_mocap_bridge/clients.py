@@ -18,7 +18,7 @@ Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` cl
   the receive time minus ``latency_s`` (set it to the system's known latency, e.g. 0.5 ms for
   OptiTrack at 120 fps).  A body missing from a frame gives ``valid`` False.  ``mock`` streams the
   static poses given in ``rigid_bodies`` ("name(x,y,z,qw,qx,qy,qz)") -- plumbing only.
-* ``optitrack`` as the 1.1 wheel behaves (measured against natnet_test_server, tests/test_mocap_natnet.py):
+* ``optitrack`` as the 1.1 wheel behaves (measured against natnet_test_server, tests/protocol/test_mocap_natnet.py):
   config keys ``hostname`` (numeric IPv4 only: we resolve ``host`` first), ``port_command`` (``port``,
   default 1510) and ``interface_ip`` (multicast join, default 0.0.0.0).  It sends NAT_CONNECT and
   NAT_REQUEST_MODELDEF from an ephemeral port, reads the NatNet version, data port and unicast/multicast
@@ -36,7 +36,7 @@ Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` cl
   exit aborts the process, "terminate called without an active exception": close sources first.)
 
 * ``qualisys`` as the 1.1 wheel behaves (Qualisys' C++ SDK; measured against qtm_test_server,
-  tests/test_mocap_qualisys_wheel.py): our ``port`` is QTM's RT port as for ``qtm`` (default 22223);
+  tests/protocol/test_mocap_qualisys_wheel.py): our ``port`` is QTM's RT port as for ``qtm`` (default 22223);
   the wheel's config wants the *base* port (``port`` = ours - 1, its default 22222) and connects to
   base + 1 ("host:port" in ``hostname`` is looked up as a name: "Error connecting QTM" at once).
   Host names resolve.  It sends ``Version 1.19``, ``GetState``, ``GetParameters 6D`` (the pre-1.21 XML
@@ -57,7 +57,7 @@ Kinds and what ``capture_time_s`` is (all on this host's ``time.monotonic()`` cl
   never-readable, non-blocking UDP socket on its descriptor (dup2), wakes the reader, drops the
   wheel's client and connects again every 0.5 s (``reconnects``, ``last_error``).
 
-* ``vrpn`` as the 1.1 wheel behaves (VRPN 07.38; measured against vrpn_test_server, tests/test_mocap_vrpn.py):
+* ``vrpn`` as the 1.1 wheel behaves (VRPN 07.38; measured against vrpn_test_server, tests/protocol/test_mocap_vrpn.py):
   config ``hostname`` "host[:port]" (port default 3883).  The client does not dial TCP: it sends
   "<address> <tcp port>\\0" by UDP to the server's port and the server connects back; cookies
   "vrpn: ver. 07.xx  0" (24 bytes) are exchanged; every tracker (sender) name the server describes,

@@ -137,7 +137,7 @@ def _gains(bandwidth_rad_s: float, interval_s: float) -> tuple[float, float]:
 # filtered state is a float64 vector (t, p, v, q, b: 14) and the commands two arrays (acting
 # times; thrust and rate), so one call does a whole update or estimate.  The quaternion helpers
 # are the very functions above, compiled; the discrete gains come from the memoised _gains in
-# Python.  tests/test_observer_kernel.py runs them compiled and by the interpreter, and against
+# Python.  tests/unit/omni_mocap_bridge/test_observer_kernel.py runs them compiled and by the interpreter, and against
 # the former tuple-based class (tests/oracles/observer_reference.py), bit for bit.
 
 _k_qmul = _qmul

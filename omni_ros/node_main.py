@@ -62,7 +62,7 @@ def params_files(argv: Sequence[str] | None = None) -> list[str]:
 # The executor every node process spins (OMNI_EXECUTOR): "events" is rclpy's EventsExecutor
 # (rclpy.experimental, C++: no wait set rebuilt in Python on every wake-up, which profiled at
 # 19-29 % of a 500 Hz node's time); "single" the SingleThreadedExecutor.  Both fly identical
-# lockstep data (tests/test_compose.py runs the determinism check with each).
+# lockstep data (tests/graph/test_compose.py runs the determinism check with each).
 EXECUTORS = ("events", "single")
 DEFAULT_EXECUTOR = "events"
 

@@ -81,7 +81,7 @@ change.  The quaternion is renormalised after every substep.
 
 Speed: ``step`` runs one source, ``omni_sim._kernels.plant_step``: compiled by numba when it is
 available, and otherwise -- with a one-line warning -- the same function run by the interpreter
-(``OMNI_SIM_NO_NUMBA=1`` asks for that without a warning).  tests/test_kernels.py runs it both ways
+(``OMNI_SIM_NO_NUMBA=1`` asks for that without a warning).  tests/unit/omni_sim/test_kernels.py runs it both ways
 and against a frozen copy of the former pure-Python step (tests/oracles/plant_reference.py).  A
 state the kernel returns keeps its fields as views of one flat buffer, so it goes back into the
 next step without packing.
