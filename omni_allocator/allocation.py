@@ -1107,7 +1107,23 @@ class ControlAllocator:
                     lo = max(lo, f_min - values[pos])
                 else:
                     hi = min(hi, -f_min - values[pos])
-            if lo <= phi_t <= hi and all(not (-f_min < x + phi_t < f_min) for x in values):
+            # With a rotor lost, a reversal in the free group is costlier than in a healthy vehicle: the
+            # reversing rotor is uncontrolled for up to 0.36 s (§III-B) and the pinned group has no bias to
+            # stand in for it, so two uncontrolled rotors of the free group leave the wrench map of the
+            # controlled rotors rank deficient (measured: figure8, rotor 8 stopped, the power-optimal bias
+            # drifted rotors 3 and 4 into reversal 0.3 s after the drop and the loop lost the figure).  So
+            # the bias keeps every rotor's direction whenever one does (eq. 74-75 with all the group's
+            # signs locked); the cost eq. 71 is convex in phi (|y|^1.5 and the quadratic both are), so the
+            # best such bias is its minimiser phi~* clamped to that interval.
+            keep_lo, keep_hi = lo, hi
+            for i, x in zip(group, values):
+                if last_sign[i] > 0.0:
+                    keep_lo = max(keep_lo, f_min - x)
+                elif last_sign[i] < 0.0:
+                    keep_hi = min(keep_hi, -f_min - x)
+            if keep_lo <= keep_hi:
+                phi, used, kept = min(max(phi_t, keep_lo), keep_hi), self._tau, locks
+            elif lo <= phi_t <= hi and all(not (-f_min < x + phi_t < f_min) for x in values):
                 phi, used, kept = phi_t, self._tau, locks
             else:
                 last = [last_sign[i] for i in group] if self._drag_margin > 0.0 else None

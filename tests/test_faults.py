@@ -199,6 +199,39 @@ def test_free_group_bias_is_the_power_optimal_feasible_one():
         assert chosen <= best + 1e-6 or _power(result.rotor_thrust[free]) <= _power(y[feasible][np.argmin(cost[feasible])]) + 1e-9
 
 
+def test_free_group_keeps_every_rotors_direction_when_a_bias_does_and_takes_the_cheapest_such_bias():
+    # After a loss a reversal in the free group leaves two groups short of a controlled rotor; the allocator
+    # takes the bias that keeps every direction whenever one is feasible (eq. 74-75, all signs locked).
+    eps = 0.95
+    allocator = ControlAllocator(VEHICLE, epsilon=eps)
+    free = list(VEHICLE.null_space_groups[1])
+    f_min, f_max = VEHICLE.rotor.f_min_N, VEHICLE.rotor.f_max_N
+    thrust = allocator.allocate(_wrenches(1, seed=11)[0], np.zeros(8), 0.0).rotor_thrust
+    kept = 0
+    rng = np.random.default_rng(11)
+    for k in range(1, 200):
+        # a slowly turning hover force: the shares a_i of the free group drift through zero
+        angle = 0.02 * k
+        force = VEHICLE.hover_thrust_N * np.array([math.sin(angle), 0.3 * math.sin(0.7 * angle), math.cos(angle)])
+        wrench = np.concatenate((force, rng.normal(0.0, 0.03, 3)))
+        dropped = np.where(np.arange(8) == 2, 0.0, np.nan)
+        result = allocator.allocate(wrench, thrust, 0.002 * k, dropped_thrust=dropped)
+        before = np.sign(thrust[free])
+        base = result.rotor_thrust[free] - result.bias[1]
+        grid = np.linspace(-2 * f_max, 2 * f_max, 80001)
+        y = base[None, :] + grid[:, None]
+        keeps = np.all((before * y >= f_min - 1e-12) & (np.abs(y) <= f_max + 1e-12), axis=1)
+        if keeps.any() and not result.saturated:
+            kept += 1
+            assert np.array_equal(np.sign(result.rotor_thrust[free]), before), k
+            cost = np.sum((1 - eps) * np.abs(y) ** 1.5 + eps * (y - thrust[free]) ** 2, axis=1)
+            chosen = float(np.sum((1 - eps) * np.abs(result.rotor_thrust[free]) ** 1.5
+                                  + eps * (result.rotor_thrust[free] - thrust[free]) ** 2))
+            assert chosen <= float(np.min(cost[keeps])) + 1e-6, k
+        thrust = result.rotor_thrust
+    assert kept >= 150
+
+
 def _power(f: np.ndarray) -> float:
     return float(np.sum(np.abs(f) ** 1.5))
 
