@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fault-detection", default=None, metavar="MODE",
                         help="onboard detection and reallocation: esc (ESC telemetry and torque residual), "
                              "residual (residual only) or off (default: esc with --fault, else off)")
+    parser.add_argument("--fault-attitude", default="margin", metavar="MODE",
+                        help="after a detection: margin (turn to the attitude of most torque margin of the rotors "
+                             "left, omni_allocator.fault_attitude; default) or keep (fly the scenario's attitude)")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     parser.add_argument("--plot", type=output_file, default=None, metavar="OUT.png",
                         help="write Fig. 15-17 style plots of the run")
@@ -104,14 +107,16 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--count {args.count}: at least one attitude")
         options["count"] = args.count
     from omni_model.faults import parse_fault
-    from omni_sim.runner import FAULT_DETECTION
+    from omni_sim.runner import FAULT_ATTITUDE, FAULT_DETECTION
 
     faults = tuple(parse_fault(text) for text in args.fault)
     detection = _choice(args.fault_detection, FAULT_DETECTION, "--fault-detection mode") \
         or ("esc" if faults else "off")
+    fault_attitude = _choice(args.fault_attitude, FAULT_ATTITUDE, "--fault-attitude mode")
     config = SimConfig(scenario=args.scenario, law=law, rotor_compensation=compensation == "on", profile=profile,
                        seed=args.seed, duration_s=args.duration, trajectory_options=options,
-                       vehicle_file=args.vehicle, faults=faults, fault_detection=detection)
+                       vehicle_file=args.vehicle, faults=faults, fault_detection=detection,
+                       fault_attitude=fault_attitude)
     if args.params or args.set:
         from omni_sim.runner import resolve
 

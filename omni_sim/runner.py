@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from omni_allocator.allocation import ControlAllocator
+from omni_allocator.fault_attitude import FaultAttitudeReference
 from omni_allocator.fault_detect import FaultDetectorParams
 from omni_allocator.geometric import GeometricGains, check_gain_conditions
 from omni_allocator.rate import AttitudeSetpoint, OnboardRateLoop, RateGains, RateLoopParams
@@ -59,6 +60,7 @@ from omni_sim.sensors import BufferedNormals
 
 LAWS = ("cascaded", "geometric")
 FAULT_DETECTION = ("off", "esc", "residual")
+FAULT_ATTITUDE = ("margin", "keep")   # after a detection: turn to the attitude of most torque margin, or not
 MAX_RECORD_BYTES = 4 * 2**30  # memory a run may take for its records (rate ticks, metric samples)
 
 
@@ -173,6 +175,7 @@ class SimConfig:
     node_parameters: dict = field(default_factory=dict)
     faults: tuple = ()                    # RotorFault records or their spec strings (omni_model.faults)
     fault_detection: str = "off"          # off, esc (ESC telemetry and residual), residual (residual only)
+    fault_attitude: str = "margin"        # FAULT_ATTITUDE (omni_allocator.fault_attitude)
     profile_overrides: dict = field(default_factory=dict)   # SimProfile fields (noise, latency) replaced
     vehicle_overrides: dict = field(default_factory=dict)   # {"rotor.f_max_N": 6.0}: the vehicle, both sides
     truth: VehicleTruth = field(default_factory=VehicleTruth)
@@ -376,6 +379,8 @@ def run(config: SimConfig) -> SimResult:
     faults = tuple(parse_fault(f) if isinstance(f, str) else f for f in config.faults)
     if config.fault_detection not in FAULT_DETECTION:
         raise ValueError(f"fault_detection = {config.fault_detection!r}; allowed: {', '.join(FAULT_DETECTION)}")
+    if config.fault_attitude not in FAULT_ATTITUDE:
+        raise ValueError(f"fault_attitude = {config.fault_attitude!r}; allowed: {', '.join(FAULT_ATTITUDE)}")
     fault_params = None
     if config.fault_detection != "off":
         fault_params = FaultDetectorParams(enabled=True, esc_detection=config.fault_detection == "esc")
@@ -402,6 +407,12 @@ def run(config: SimConfig) -> SimResult:
                          f"{profile.name} has no latency; allowed: 0")
     offboard = OffboardController(vehicle, law, config.position_gains, config.attitude_gains, geometric_gains,
                                   observer, command_delay)
+    # The reference the offboard side flies: the trajectory's, its attitude turned once a rotor is reported
+    # failed (omni_allocator.fault_attitude); the trajectory itself while none is.
+    reference = trajectory
+    if onboard.fault_detector is not None and config.fault_attitude == "margin" \
+            and vehicle.null_space_groups is not None and len(vehicle.null_space_groups) == 2:
+        reference = FaultAttitudeReference(trajectory, vehicle)
 
     # Initial state: rotors at the allocation of the nominal wrench there (hover in place).
     start = trajectory.start_state()
@@ -491,11 +502,13 @@ def run(config: SimConfig) -> SimResult:
                     offboard.saturation_feedback(saturated_since_offboard)
                     saturated_since_offboard = False
                     truth = None if not profile.perfect_state else (state if segment is None else state.copy())
-                    cmd = offboard.tick(t, trajectory, truth, div_off * base_dt)
+                    if reference is not trajectory and onboard.status.fault_rotor and reference.engaged is None:
+                        reference.engage(t, onboard.status.fault_rotor)   # rate_loop/status names the rotor
+                    cmd = offboard.tick(t, reference, truth, div_off * base_dt)
                     if cmd is not None:
                         pending.append((t + command_delay, cmd))
                 if tick % div_rec == 0:
-                    ref = trajectory.sample(min(t, trajectory.duration_s))
+                    ref = reference.sample(min(t, trajectory.duration_s))
                     _check(state, ref, t, config)
                     rec["t"][i_rec] = t
                     rec["p"][i_rec] = state.position_m
@@ -594,6 +607,10 @@ def run(config: SimConfig) -> SimResult:
               "rate_loop_rejected_inputs": onboard.status.rejected_inputs})
     if faults or onboard.fault_detector is not None:
         m.update(_fault_metrics(faults, onboard, record))
+        engaged = getattr(reference, "engaged", None)
+        m["fault_attitude"] = None if engaged is None else {
+            "time_s": engaged["time_s"], "slew_rad": engaged["angle_rad"], "slew_s": engaged["slew_s"],
+            "torque_margin_N_m": engaged["margin_N_m"], "torque_margin_before_N_m": engaged["margin_at_start_N_m"]}
     if diverged is not None:
         m["diverged_at_s"] = diverged.time_s
         m["divergence_reason"] = diverged.reason

@@ -55,17 +55,38 @@ def test_every_single_rotor_stop_is_detected_from_esc_telemetry_on_the_right_rot
     assert fast >= 6      # measured: all but rotors 2 and 7, which spun near the open-loop band at 5 s
 
 
-@pytest.mark.parametrize("rotor", [1, 3])
-def test_figure8_flies_on_after_a_stop_of_rotor(single_stops, nominal, rotor):
+# After the detection the figure is flown at the attitude of most torque margin of the rotors left
+# (omni_allocator.fault_attitude); measured RMSE after the stop, nominal 5.7 mm: rotor 1 5.0, 2 3.1, 3 6.7,
+# 6 7.3, 7 3.0, 8 4.9 mm (flying on at the figure's own rotation: 22, 890, 28, 61, 210, 2700 mm).
+@pytest.mark.parametrize("rotor", [1, 2, 3, 6, 7, 8])
+def test_figure8_flies_on_within_three_times_the_nominal_rmse_after_a_stop_of_rotor(single_stops, nominal, rotor):
     after = _rmse_after(single_stops[rotor], FAULT_START_S)
     base = _rmse_after(nominal, FAULT_START_S)
-    assert after <= 6.0 * base, (after, base)       # measured 3.9x (rotor 1) and 4.9x (rotor 3)
-    assert single_stops[rotor].metrics["max_position_error_after_fault_m"] < 0.15
+    assert after <= 3.0 * base, (after, base)
+    m = single_stops[rotor].metrics
+    assert m["max_position_error_after_fault_m"] < 0.08
+    # the attitude flown after the detection holds the hover force with a torque margin the figure's
+    # attitude at the detection lacks (0.17 N m is all V_conv guarantees at every attitude with a rotor out;
+    # measured 0.25-0.56 N m over m g +-25 %)
+    assert m["fault_attitude"]["torque_margin_N_m"] > max(0.2, m["fault_attitude"]["torque_margin_before_N_m"])
+    assert m["saturated_s"] < 0.5
+
+
+def test_without_the_attitude_change_a_stop_of_rotor_2_loses_the_figure(single_stops, nominal):
+    kept = run(SimConfig(scenario="figure8", profile="paper", faults=(f"rotor:2:stop@{FAULT_START_S:g}",),
+                         fault_detection="esc", fault_attitude="keep"))
+    assert kept.metrics["fault_attitude"] is None
+    assert _rmse_after(kept, FAULT_START_S) > 30.0 * _rmse_after(single_stops[2], FAULT_START_S)
+
+
+def test_fault_attitude_mode_is_checked():
+    with pytest.raises(ValueError, match="margin, keep"):
+        run(SimConfig(scenario="figure8", profile="paper", fault_detection="esc", fault_attitude="level"))
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 asks RMSE after a stop <= 3x nominal for every rotor; measured "
-                                       "3.9x to 550x: a stop of rotors 2, 4, 5, 8 forces two reversals in the "
-                                       "pinned group and the loop loses the figure")
+                                       "rotor 4 77 mm (13x) and rotor 5 18 mm (3.2x): at 5 s the stop of either "
+                                       "needs two pinned rotors reversed at the detection (0.3 s uncontrolled)")
 def test_every_single_rotor_stop_keeps_the_rmse_within_three_times_nominal(single_stops, nominal):
     base = _rmse_after(nominal, FAULT_START_S)
     assert all(_rmse_after(result, FAULT_START_S) <= 3.0 * base for result in single_stops.values())
