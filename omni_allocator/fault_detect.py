@@ -17,6 +17,16 @@ Two independent detectors, each with a threshold and a time the threshold must b
   it (:meth:`FaultDetector.isolate`).  ``kind`` is then ``thrust-loss``: the residual alone cannot tell
   a stopped rotor from a damaged propeller.  The force rows would need an accelerometer, which the
   onboard loop does not read.
+* **Per-rotor loss evidence** (gyro only): a rotor stopped at f_min loses 0.15 N, a torque residual of
+  0.02-0.03 N m, below the 0.07 N m the healthy residual reaches in a reversal; so per rotor the thrust loss
+  l_i that the residual implies (the fit of r by its torque column and spin axis, the thrust part signed to
+  be a loss, 0 if it is a gain) is accumulated as a CUSUM (Page's test, g_i <- max(0, g_i + (l_i - nu) dt)):
+  a persistent small loss adds up, the healthy estimates (zero mean, brief) do not.  ``g_i`` above
+  ``loss_evidence_N_s`` is a fault.  Either detector names the rotor by the least misfit of the fit, with
+  the loss sign, summed over ``isolation_window_s`` before the detection (one tick's fit alone confuses the
+  rotors whose torque columns are nearly parallel, e.g. 1 and 2 of the cube).  With ESC telemetry read, a
+  loss the residual sees on a rotor whose measured speed is off its model is left to the ESC detector,
+  which can name the kind; one whose speed follows the model (a damaged propeller) is the residual's.
 
 After a detection the rotor is dropped (omni_allocator.allocation ``dropped_thrust``): it is switched
 off and counted at its measured thrust (ESC) or at the thrust of the spin-down eq. 47 at 0 V (residual).
@@ -33,6 +43,9 @@ from omni_model.params import spec, validate
 from omni_model.vehicle import Vehicle
 
 SOURCES = ("esc", "residual")
+# How long a loss the residual sees is left to the ESC detector once the rotor's telemetry is off its
+# model: the ESC judges a rotor spinning at the back-EMF limit by time (a stop there: 78 ms), s.
+ESC_GRACE_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,16 @@ class FaultDetectorParams:
     residual_time_s: float = spec("residual: how long the residual must last", "s", 0.0, 1.0, default=0.02)
     residual_filter_s: float = spec("residual: time constant of the low-pass on both torques", "s", 0.002, 1.0,
                                     default=0.02)
+    loss_drift_N: float = spec("residual, per rotor: the thrust loss estimate is accumulated above this drift "
+                               "(Page's CUSUM; a rotor stopped at f_min loses 0.15 N)", "N", 0.0, 10.0,
+                               default=0.08)
+    loss_evidence_N_s: float = spec("residual, per rotor: accumulated loss above the drift that is a fault. "
+                                    "Measured, profile paper: healthy figure8 and hover-attitudes seeds 0-4 (120 s "
+                                    "each) reach 0.009 N s; a stop at 5 s of figure8 is named in 0.028-0.06 s, of "
+                                    "rotors 2 and 7 (at f_min) in 0.23 s", "N s", 1e-4, 10.0, default=0.018)
+    isolation_window_s: float = spec("residual: the rotor named is the one whose signature fits the residual best "
+                                     "summed over this window before the detection", "s", 0.002, 1.0,
+                                     default=0.05)
 
     def __post_init__(self) -> None:
         validate(self, "fault.")
@@ -93,6 +116,11 @@ class FaultDetector:
         self._j = np.array(vehicle.body.inertia_diag_kg_m2, dtype=float)
         self._spin = vehicle.rotor.inertia_kg_m2 * (vehicle.geometry.normals.T * vehicle.geometry.handedness)
         self._torque_cols = np.array(vehicle.wrench_map, dtype=float)[3:] * float(torque_efficacy)
+        # Per rotor the least-squares map from a residual to (thrust change, spin-axis coefficient) of its
+        # signature [c_i, J_rot h_i n_i], and the spin axis alone for a fit whose thrust part is not a loss.
+        self._signature = np.stack([np.column_stack((self._torque_cols[:, i], self._spin[:, i])) for i in range(n)])
+        self._signature_pinv = np.stack([np.linalg.pinv(b) for b in self._signature])
+        self._spin_unit = (self._spin / np.sum(self._spin * self._spin, axis=0)).T
         self.reset()
 
     def reset(self) -> None:
@@ -107,7 +135,13 @@ class FaultDetector:
         self._tau_meas = np.zeros(3)
         self._tau_exp = np.zeros(3)
         self._res_over = 0.0
+        self._evidence = np.zeros(n)                # per-rotor CUSUM of the loss estimate, N s
+        self._misfits: list[np.ndarray] = []        # per tick, (N,) squared misfit of each rotor's signature
+        self._misfit_sum = np.zeros(n)
+        self._meas_now: np.ndarray | None = None
+        self._left_to_esc_until = -math.inf
         self.residual_N_m = 0.0
+        self.max_loss_evidence_N_s = 0.0    # largest per-rotor CUSUM so far (diagnostics), N s
         self.max_speed_error_rad_s = 0.0    # largest judged speed error so far (diagnostics), rad/s
         self.max_residual_N_m = 0.0         # largest filtered residual so far (diagnostics), N m
 
@@ -150,6 +184,7 @@ class FaultDetector:
             self._check_esc(t, dt, cmd, np.asarray(speed_meas, dtype=float))
         if speed_meas is not None:
             self._last_meas = np.asarray(speed_meas, dtype=float).copy()
+        self._meas_now = None if speed_meas is None or not p.esc_detection else self._last_meas
         self._residual(t, dt, np.asarray(omega_meas, dtype=float), np.asarray(torque_cmd, dtype=float),
                        previous_model)
         return self.report
@@ -255,14 +290,53 @@ class FaultDetector:
         self.residual_N_m = float(np.linalg.norm(r))
         if self.report is None and self.residual_N_m > self.max_residual_N_m:
             self.max_residual_N_m = self.residual_N_m
-        if self.report is not None or not p.residual_detection:
+        if self.report is not None:
+            return
+        misfit, loss = self._fit_signatures(r, self._model)
+        self._misfits.append(misfit)
+        self._misfit_sum += misfit
+        window = max(1, int(round(p.isolation_window_s / dt)))
+        while len(self._misfits) > window:
+            self._misfit_sum -= self._misfits.pop(0)
+        # Page's CUSUM per rotor on the implied thrust loss (module docstring).
+        self._evidence = np.maximum(0.0, self._evidence + (loss - p.loss_drift_N) * dt)
+        evidence = float(self._evidence.max())
+        self.max_loss_evidence_N_s = max(self.max_loss_evidence_N_s, evidence)
+        if not p.residual_detection:
             return
         if self.residual_N_m > p.residual_threshold_N_m:
             self._res_over += dt
             if self._res_over >= p.residual_time_s - 1e-12:
-                self.report = FaultReport(self.isolate(r, self._model) + 1, "thrust-loss", "residual", t)
+                self.report = FaultReport(self._isolate_window() + 1, "thrust-loss", "residual", t)
+                return
         else:
             self._res_over = 0.0
+        if evidence > p.loss_evidence_N_s and t >= self._left_to_esc_until:
+            rotor = self._isolate_window()
+            meas = self._meas_now
+            if meas is not None and abs(meas[rotor] - self._model[rotor]) > 0.25 * p.speed_error_rad_s:
+                # The ESC detector sees this rotor's speed off its model: it names the kind.  The evidence
+                # stays quiet meanwhile, so that it does not name another rotor of a similar signature
+                # (measured: a stop of rotor 2 at f_min, judged by the ESC after 76 ms, was named 1).
+                self._left_to_esc_until = t + ESC_GRACE_S
+                return
+            self.report = FaultReport(rotor + 1, "thrust-loss", "residual", t)
+
+    def _fit_signatures(self, residual: np.ndarray, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per rotor: the squared misfit of ``residual`` by its signature (thrust column and spin axis, the
+        thrust part a loss: opposite in sign to the rotor's thrust, sgn of ``speeds``; else the spin axis
+        alone) and the thrust loss N that fit implies (0 if none)."""
+        coef = self._signature_pinv @ residual                     # (N, 2)
+        sign = np.where(speeds >= 0.0, 1.0, -1.0)
+        is_loss = coef[:, 0] * sign < 0.0
+        full = residual[None, :] - np.einsum("nij,nj->ni", self._signature, coef)
+        spin_only = residual[None, :] - (self._spin_unit @ residual)[:, None] * self._spin.T
+        misfit = np.where(is_loss, np.sum(full * full, axis=1), np.sum(spin_only * spin_only, axis=1))
+        return misfit, np.where(is_loss, -coef[:, 0] * sign, 0.0)
+
+    def _isolate_window(self) -> int:
+        """0-based rotor of the least misfit summed over the isolation window."""
+        return int(np.argmin(self._misfit_sum))
 
     def isolate(self, residual: np.ndarray, speeds: np.ndarray) -> int:
         """0-based rotor whose failure best explains ``residual``: per rotor the least-squares fit of r by its

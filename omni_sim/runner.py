@@ -637,6 +637,7 @@ def _fault_metrics(faults, onboard: OnboardRateLoop, record: dict) -> dict:
         # Before any detection: how close the healthy flight came to each threshold.
         out["fault_max_speed_error_rad_s"] = detector.max_speed_error_rad_s
         out["fault_max_residual_N_m"] = detector.max_residual_N_m
+        out["fault_max_loss_evidence_N_s"] = detector.max_loss_evidence_N_s
     start = min((f.start_s for f in faults), default=None)
     detected = status.fault_detected_s
     out["fault_detected_s"] = (detected - start) if start is not None and math.isfinite(detected) else None

@@ -40,6 +40,7 @@ def test_detection_on_a_healthy_flight_detects_nothing_and_changes_nothing(nomin
     assert m["fault_detected_rotor"] is None
     assert m["fault_max_speed_error_rad_s"] < 0.75 * 80.0          # margin to the ESC threshold
     assert m["fault_max_residual_N_m"] < 0.75 * 0.1                # and to the residual threshold
+    assert m["fault_max_loss_evidence_N_s"] < 0.5 * 0.018          # and to the per-rotor loss evidence
     assert m["rmse_position_m"] == pytest.approx(nominal.metrics["rmse_position_m"], rel=0, abs=1e-12)
 
 
@@ -92,9 +93,21 @@ def test_every_single_rotor_stop_keeps_the_rmse_within_three_times_nominal(singl
     assert all(_rmse_after(result, FAULT_START_S) <= 3.0 * base for result in single_stops.values())
 
 
-def test_a_stop_is_detected_from_the_torque_residual_alone():
-    m = run(SimConfig(scenario="figure8", profile="paper", faults=(f"rotor:3:stop@{FAULT_START_S:g}",),
+@pytest.mark.parametrize("rotor", range(1, 9))
+def test_a_stop_of_rotor_is_detected_and_named_from_the_torque_residual_alone(rotor):
+    # measured 0.028-0.06 s; rotors 2 and 7 spin at f_min at 5 s (a loss of 0.15 N): 0.226 s, by the
+    # per-rotor loss evidence (the residual norm alone named them 5 and 4 after 0.6 and 1.0 s)
+    m = run(SimConfig(scenario="figure8", profile="paper", faults=(f"rotor:{rotor}:stop@{FAULT_START_S:g}",),
                       fault_detection="residual")).metrics
-    assert (m["fault_detected_rotor"], m["fault_detected_source"]) == (3, "residual")
+    assert (m["fault_detected_rotor"], m["fault_detected_source"]) == (rotor, "residual")
     assert 0.0 < m["fault_detected_s"] <= RESIDUAL_DETECT_S
     assert m["fault_max_speed_error_rad_s"] == 0.0       # no telemetry was read
+
+
+@pytest.mark.parametrize("scenario, seed, duration_s", [("figure8", 1, None), ("hover-attitudes", 3, 120.0)])
+def test_the_residual_alone_names_no_rotor_in_a_healthy_flight(scenario, seed, duration_s):
+    # hover-attitudes seed 3 has the largest healthy loss evidence measured (0.009 N s of the 0.018 N s)
+    m = run(SimConfig(scenario=scenario, profile="paper", seed=seed, duration_s=duration_s,
+                      fault_detection="residual")).metrics
+    assert m["fault_detected_rotor"] is None
+    assert m["fault_max_loss_evidence_N_s"] < 0.6 * 0.018
