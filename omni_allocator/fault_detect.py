@@ -14,7 +14,7 @@ Two independent detectors, each with a threshold and a time the threshold must b
   achieved wrench, lagged like the motors).  Both are low-passed over ``residual_filter_s``; a residual
   above ``residual_threshold_N_m`` for ``residual_time_s`` is a fault, isolated to the rotor whose torque
   column (a loss of thrust) and spin axis (the reaction of its unmodelled change of speed) best explain
-  it (:meth:`FaultDetector.isolate`).  ``kind`` is then ``thrust-loss``: the residual alone cannot tell
+  it (below).  ``kind`` is then ``thrust-loss``: the residual alone cannot tell
   a stopped rotor from a damaged propeller.  The force rows would need an accelerometer, which the
   onboard loop does not read.
 * **Per-rotor loss evidence** (gyro only): a rotor stopped at f_min loses 0.15 N, a torque residual of
@@ -23,8 +23,10 @@ Two independent detectors, each with a threshold and a time the threshold must b
   be a loss, 0 if it is a gain) is accumulated as a CUSUM (Page's test, g_i <- max(0, g_i + (l_i - nu) dt)):
   a persistent small loss adds up, the healthy estimates (zero mean, brief) do not.  ``g_i`` above
   ``loss_evidence_N_s`` is a fault.  Either detector names the rotor by the least misfit of the fit, with
-  the loss sign, summed over ``isolation_window_s`` before the detection (one tick's fit alone confuses the
-  rotors whose torque columns are nearly parallel, e.g. 1 and 2 of the cube).  With ESC telemetry read, a
+  the loss sign, summed over ``isolation_window_s`` before the detection: one tick's fit is ambiguous
+  (opposite corners of the cube, 1-8, 2-7, 3-6, 4-5, have antiparallel torque columns and parallel spin
+  axes, so with opposite thrust signs a loss of one looks like a loss of the other), the reaction of the
+  spin-down over the window is not.  With ESC telemetry read, a
   loss the residual sees on a rotor whose measured speed is off its model is left to the ESC detector,
   which can name the kind; one whose speed follows the model (a damaged propeller) is the residual's.
 
@@ -337,21 +339,3 @@ class FaultDetector:
     def _isolate_window(self) -> int:
         """0-based rotor of the least misfit summed over the isolation window."""
         return int(np.argmin(self._misfit_sum))
-
-    def isolate(self, residual: np.ndarray, speeds: np.ndarray) -> int:
-        """0-based rotor whose failure best explains ``residual``: per rotor the least-squares fit of r by its
-        torque column c_i (eq. 15; a change of thrust, which for a loss has the opposite sign to the rotor's
-        thrust, sgn of ``speeds``) and its spin axis J_rot h_i n_i (the reaction of its unmodelled change of
-        speed, eq. 54); the rotor with the smallest misfit among those whose thrust change is a loss."""
-        best, best_misfit = None, math.inf
-        fallback, fallback_misfit = 0, math.inf
-        for i in range(self._n):
-            basis = np.column_stack((self._torque_cols[:, i], self._spin[:, i]))
-            coef, *_ = np.linalg.lstsq(basis, residual, rcond=None)
-            misfit = float(np.linalg.norm(residual - basis @ coef))
-            loss = coef[0] * (1.0 if speeds[i] >= 0.0 else -1.0) < 0.0
-            if loss and misfit < best_misfit:
-                best, best_misfit = i, misfit
-            if misfit < fallback_misfit:
-                fallback, fallback_misfit = i, misfit
-        return fallback if best is None else best
