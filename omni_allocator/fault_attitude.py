@@ -365,3 +365,116 @@ def _right_jacobian(r: np.ndarray) -> np.ndarray:
         return np.eye(3) - 0.5 * k
     return (np.eye(3) - (1.0 - math.cos(theta)) / theta ** 2 * k
             + (theta - math.sin(theta)) / theta ** 3 * (k @ k))
+
+
+# -- hover-attitudes with a rotor failed: attitudes outside the reduced set are declined ------------------
+@dataclass(frozen=True)
+class HoverAttitudeVerdict:
+    """Whether a commanded hover attitude is flown with ``failed`` rotor out, and why not."""
+
+    index: int                 # the attitude's index in the scenario
+    accepted: bool
+    reason: str                # "" when accepted
+    margin_N_m: float          # the least torque margin on the way, N m (pinned rotors of the signs they have)
+    due_s: float = math.nan    # when the scenario turns to it, s
+
+
+def hover_attitude_verdict(plan: FaultAttitudePlan, q_from: np.ndarray, q_to: np.ndarray, mass_kg: float,
+                           gravity_m_s2: float, min_margin_N_m: float, index: int = 0,
+                           samples: int = 24) -> HoverAttitudeVerdict:
+    """Whether hover can turn from ``q_from`` to ``q_to`` (shortest rotation, as the scenario turns) and hold
+    there with the rotors left: at every attitude of the way the pinned rotors keep the signs they have at
+    ``q_from`` (a reversal of one is uncontrolled and its group has no bias to cover it), stay out of
+    their f_min hole and below f_max, and the torque margin (module docstring) stays at least
+    ``min_margin_N_m``.  The reason names the first attitude of the way that fails and what fails there."""
+    rows = plan.rows
+    weight = mass_kg * gravity_m_s2
+    rotation = quat_log(quat_multiply(quat_conjugate(q_from), q_to))
+    signs = np.where(rows.pinned_thrust(weight * quat_to_matrix(q_from).T @ _UP)[0] >= 0.0, 1.0, -1.0)
+    least = math.inf
+    for s in np.linspace(0.0, 1.0, samples + 1)[1:]:
+        q = quat_multiply(q_from, quat_exp(s * rotation))
+        force = weight * quat_to_matrix(q).T @ _UP
+        x = rows.pinned_thrust(force)[0]
+        where = "there" if s == 1.0 else f"{100 * s:.0f} % of the way"
+        for rotor, value, sign in zip(rows.pinned_rotors, x, signs):
+            if value * sign < 0.0:
+                return HoverAttitudeVerdict(index, False, f"rotor {rotor + 1} would reverse ({value:+.2f} N {where}): "
+                                            f"failed rotor {plan.failed}'s group has no bias to cover it", least)
+            if abs(value) < rows.f_min_N:
+                return HoverAttitudeVerdict(index, False, f"rotor {rotor + 1} in its f_min hole ({value:+.2f} N "
+                                            f"{where}, f_min {rows.f_min_N:g} N)", least)
+            if abs(value) > rows.f_max_N:
+                return HoverAttitudeVerdict(index, False, f"rotor {rotor + 1} beyond f_max ({value:+.2f} N "
+                                            f"{where}, f_max {rows.f_max_N:g} N)", least)
+        margin = float(rows.margin(force, signs)[0])
+        least = min(least, margin)
+        if margin < min_margin_N_m:
+            return HoverAttitudeVerdict(index, False, f"torque margin {margin:.3f} N m {where}, below "
+                                        f"{min_margin_N_m:g} N m", least)
+    return HoverAttitudeVerdict(index, True, "", least)
+
+
+class FaultHoverAttitudes(FaultAttitudeReference):
+    """hover-attitudes with a rotor failed: from :meth:`engage` the vehicle first turns to the planned
+    attitude (:class:`FaultAttitudeReference`), then at each of the scenario's later attitudes turns there
+    (minimum-jerk, the scenario's peak rate) only if :func:`hover_attitude_verdict` accepts the way from the
+    attitude it holds; a declined attitude is not flown into, the vehicle holds where it is, and
+    ``verdicts`` says why."""
+
+    def __init__(self, base, vehicle: Vehicle, params: FaultAttitudeParams | None = None,
+                 min_margin_N_m: float = 0.1) -> None:
+        super().__init__(base, vehicle, params)
+        if not (math.isfinite(min_margin_N_m) and 0.0 <= min_margin_N_m <= 10.0):
+            raise ValueError(f"min_margin_N_m = {min_margin_N_m!r} N m; allowed range [0, 10] N m")
+        self.min_margin_N_m = float(min_margin_N_m)
+        self.verdicts: list[HoverAttitudeVerdict] = []
+        self._turns: list[tuple[float, float, np.ndarray, np.ndarray]] = []   # (start, duration, q0, rotvec)
+
+    def engage(self, t: float, failed_rotor: int) -> dict:
+        if self.engaged is not None:
+            return self.engaged
+        engaged = super().engage(t, failed_rotor)
+        plan = self.plan(int(failed_rotor))
+        body = self.vehicle.body
+        held = engaged["q_target"]
+        free_at = t + engaged["slew_s"]
+        peak = float(getattr(self.base, "peak_rate_rad_s", self.params.slew_rate_rad_s))
+        for index, segment in enumerate(getattr(self.base, "segments", ())):
+            if segment.start_s < t:
+                continue
+            target = self.base.attitudes[index]
+            if segment.start_s < free_at:
+                self.verdicts.append(HoverAttitudeVerdict(index, False, "still turning to the last attitude",
+                                                          math.nan, segment.start_s))
+                continue
+            verdict = replace(hover_attitude_verdict(plan, held, target, body.mass_kg, body.gravity_m_s2,
+                                                     self.min_margin_N_m, index), due_s=segment.start_s)
+            self.verdicts.append(verdict)
+            if verdict.accepted:
+                rotation = quat_log(quat_multiply(quat_conjugate(held), target))
+                duration = max(1.0, 1.875 * float(np.linalg.norm(rotation)) / peak)
+                self._turns.append((segment.start_s, duration, held, rotation))
+                held = quat_multiply(held, quat_exp(rotation))
+                free_at = segment.start_s + duration
+        return engaged
+
+    def sample(self, t: float) -> Reference:
+        turn = None
+        for entry in self._turns:
+            if entry[0] <= t:
+                turn = entry
+        if turn is None:
+            return super().sample(t)
+        start, duration, q0, rotation = turn
+        s = min(1.0, (t - start) / duration)
+        # Minimum-jerk angle (the scenario's own profile): theta = |R| (10 s^3 - 15 s^4 + 6 s^5).
+        angle = float(np.linalg.norm(rotation))
+        axis = rotation / angle if angle > 1e-12 else np.zeros(3)
+        theta = angle * s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
+        rate = angle * 30.0 * s * s * (1.0 - s) ** 2 / duration
+        acc = angle * 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / duration ** 2
+        q = quat_multiply(q0, quat_exp(axis * theta))
+        ref = self.base.sample(t)
+        return replace(ref, quaternion=q / np.linalg.norm(q), angular_velocity_rad_s=rate * axis,
+                       angular_acceleration_rad_s2=acc * axis)

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from omni_allocator.allocation import ControlAllocator
-from omni_allocator.fault_attitude import FaultAttitudeReference
+from omni_allocator.fault_attitude import FaultAttitudeReference, FaultHoverAttitudes
 from omni_allocator.fault_detect import FaultDetectorParams
 from omni_allocator.geometric import GeometricGains, check_gain_conditions
 from omni_allocator.rate import AttitudeSetpoint, OnboardRateLoop, RateGains, RateLoopParams
@@ -412,7 +412,8 @@ def run(config: SimConfig) -> SimResult:
     reference = trajectory
     if onboard.fault_detector is not None and config.fault_attitude == "margin" \
             and vehicle.null_space_groups is not None and len(vehicle.null_space_groups) == 2:
-        reference = FaultAttitudeReference(trajectory, vehicle)
+        reference = (FaultHoverAttitudes if hasattr(trajectory, "attitudes") else FaultAttitudeReference)(
+            trajectory, vehicle)
 
     # Initial state: rotors at the allocation of the nominal wrench there (hover in place).
     start = trajectory.start_state()
@@ -611,6 +612,12 @@ def run(config: SimConfig) -> SimResult:
         m["fault_attitude"] = None if engaged is None else {
             "time_s": engaged["time_s"], "slew_rad": engaged["angle_rad"], "slew_s": engaged["slew_s"],
             "torque_margin_N_m": engaged["margin_N_m"], "torque_margin_before_N_m": engaged["margin_at_start_N_m"]}
+        verdicts = getattr(reference, "verdicts", None)
+        if engaged is not None and verdicts is not None:
+            passed = [v for v in verdicts if v.due_s <= sim_s]
+            m["fault_attitudes_flown"] = sum(v.accepted for v in passed)
+            m["fault_attitudes_declined"] = [{"attitude": v.index, "reason": v.reason} for v in passed
+                                             if not v.accepted]
     if diverged is not None:
         m["diverged_at_s"] = diverged.time_s
         m["divergence_reason"] = diverged.reason

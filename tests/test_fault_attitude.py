@@ -15,7 +15,8 @@ from scipy.optimize import linprog
 from omni_allocator.fault_attitude import (FaultAttitudeParams, FaultAttitudeReference, attitude_with_direction_up,
                                            fault_attitude_plan, reduced_set_rows, span_margin, sphere_directions)
 from omni_model import design, load_vehicle, params_file
-from omni_model.rotation import quat_conjugate, quat_log, quat_multiply, quat_to_matrix, rotation_angle
+from omni_model.rotation import (quat_conjugate, quat_exp, quat_log, quat_multiply, quat_to_matrix,
+                                 random_quaternion, rotation_angle)
 from omni_position_ctrl.trajectory import make_scenario
 
 VEHICLE = load_vehicle(params_file("vehicle.yaml"))
@@ -165,3 +166,55 @@ def test_bad_input_is_refused_naming_the_value_and_the_allowed_range(call, named
     with pytest.raises(ValueError) as error:
         call()
     assert named in str(error.value)
+
+
+# -- hover-attitudes with a rotor failed --------------------------------------------------------------------
+MASS, G = VEHICLE.body.mass_kg, VEHICLE.body.gravity_m_s2
+
+
+def _way(plan, q_from, q_to, count=200):
+    """The pinned thrusts and margins along the shortest rotation, densely (an independent walk of the way)."""
+    rotation = quat_log(quat_multiply(quat_conjugate(q_from), q_to))
+    out = []
+    for s in np.linspace(0.0, 1.0, count + 1):
+        q = quat_multiply(q_from, quat_exp(s * rotation))
+        force = MASS * G * quat_to_matrix(q).T @ UP
+        out.append((plan.rows.pinned_thrust(force)[0], force))
+    return out
+
+
+def test_hover_attitude_verdicts_accept_only_ways_that_keep_the_pinned_rotors_and_say_why_not():
+    from omni_allocator.fault_attitude import hover_attitude_verdict
+
+    plan = fault_attitude_plan(VEHICLE, 3)
+    start = attitude_with_direction_up(np.array([1.0, 0.0, 0.0, 0.0]), plan.directions[0])
+    rng = np.random.default_rng(4)
+    reasons = set()
+    accepted = 0
+    for index in range(60):
+        target = random_quaternion(rng)
+        verdict = hover_attitude_verdict(plan, start, target, MASS, G, 0.1, index)
+        way = _way(plan, start, target)
+        signs = np.sign(way[0][0])
+        # what a dense walk of the way finds: a reversal, the f_min hole or f_max of a pinned rotor
+        broken = any(np.any(x * signs < 0.0) or np.any(np.abs(x) < F_MIN) or np.any(np.abs(x) > F_MAX)
+                     for x, _ in way[1:])
+        if verdict.accepted:
+            accepted += 1
+            assert not broken, index
+            assert verdict.margin_N_m >= 0.1 and verdict.reason == ""
+        else:
+            assert verdict.reason
+            reasons.add(verdict.reason.split(" ")[2] if verdict.reason.startswith("rotor") else "margin")
+    assert accepted >= 1 and len(reasons) >= 2, reasons
+
+
+def test_hover_attitudes_with_rotor_1_stopped_hold_the_planned_attitude_and_decline_the_others():
+    from omni_sim.runner import SimConfig, run
+
+    m = run(SimConfig(scenario="hover-attitudes", profile="paper", faults=("rotor:1:stop@3.5",),
+                      fault_detection="esc", duration_s=40.0)).metrics
+    assert not m["diverged"], m.get("divergence_reason")
+    assert m["max_position_error_after_fault_m"] < 0.15          # measured 0.10 m
+    declined = m["fault_attitudes_declined"]
+    assert len(declined) >= 3 and all(d["reason"] for d in declined)
