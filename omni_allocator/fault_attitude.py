@@ -40,6 +40,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from omni_model.design import fibonacci_sphere
 from omni_model.rotation import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_to_matrix
 from omni_model.state import Reference
 from omni_model.vehicle import Vehicle
@@ -90,7 +91,9 @@ class ReducedSetRows:
 def reduced_set_rows(vehicle: Vehicle, failed_rotor: int) -> ReducedSetRows:
     """The rows of the reduced attainable set with ``failed_rotor`` (1-based) at rest (module docstring).
 
-    Needs the cube's block null space (eq. 17-18): with another geometry no group is pinned."""
+    Needs the cube's block null space (eq. 17-18): with another geometry no group is pinned.  The map is the
+    vehicle's nominal B (eq. 15); an identified efficacy (§VI-B: the allocator divides the force rows by
+    0.858 on profile paper) raises the thrusts a force needs and is not modelled here."""
     n = vehicle.rotor_count
     if not (isinstance(failed_rotor, (int, np.integer)) and not isinstance(failed_rotor, bool)
             and 1 <= failed_rotor <= n):
@@ -111,14 +114,10 @@ def reduced_set_rows(vehicle: Vehicle, failed_rotor: int) -> ReducedSetRows:
 
 
 def sphere_directions(count: int) -> np.ndarray:
-    """``count`` nearly uniform unit vectors (the golden-angle spiral)."""
+    """``count`` nearly uniform unit vectors (omni_model.design's golden-angle spiral), checked."""
     if not (isinstance(count, (int, np.integer)) and count >= 4):
         raise ValueError(f"direction samples = {count!r}; allowed: an integer >= 4")
-    i = np.arange(count) + 0.5
-    z = 1.0 - 2.0 * i / count
-    r = np.sqrt(1.0 - z * z)
-    phi = math.pi * (3.0 - math.sqrt(5.0)) * i
-    return np.column_stack((r * np.cos(phi), r * np.sin(phi), z))
+    return fibonacci_sphere(int(count))
 
 
 # -- the plan: the best body thrust direction for each sign pattern of the pinned rotors --------------------
@@ -126,7 +125,7 @@ def sphere_directions(count: int) -> np.ndarray:
 class FaultAttitudePlan:
     """For one failed rotor and each sign pattern of its group's three pinned rotors: the body thrust
     direction d (unit) at whose attitude (d pointing up) hover keeps the largest torque margin with the
-    pinned rotors of those signs, and that margin N m at the hover thrust; rows best first.
+    pinned rotors of those signs, and that margin N m (the least over ``thrusts_N``); rows best first.
 
     The pinned thrusts are linear in d (``a_i - a_k`` of the force), so each sign pattern holds on a convex
     spherical polygon (the intersection of three hemispheres) and the great-circle arc from any direction
