@@ -55,6 +55,7 @@ from omni_position_ctrl.geometric import GeometricPositionController
 from omni_position_ctrl.position import PositionController, PositionGains
 from omni_position_ctrl.trajectory import Trajectory, make_scenario
 from omni_harness import _segment, metrics as metrics_mod, node_params
+from omni_harness.start import hover_start
 from omni_sim.plant import PAPER_THRUST_EFFICACY, PAPER_TORQUE_EFFICACY, Plant, PlantParams
 from omni_sim.sensors import BufferedNormals
 
@@ -416,16 +417,8 @@ def run(config: SimConfig) -> SimResult:
             trajectory, vehicle)
 
     # Initial state: rotors at the allocation of the nominal wrench there (hover in place).
-    start = trajectory.start_state()
-    ref0 = trajectory.sample(0.0)
-    r_bw0 = _matrix(start.quaternion)
-    f0 = vehicle.body.mass_kg * (r_bw0.T @ (ref0.acceleration_m_s2 + np.array([0.0, 0.0, vehicle.body.gravity_m_s2])))
-    init = allocator.allocate(np.concatenate((f0, np.zeros(3))), np.zeros(vehicle.rotor_count), 0.0)
-    allocator.reset()
-    state = plant.make_state(start.position_m, start.quaternion, start.velocity_m_s, start.angular_velocity_rad_s,
-                             init.rotor_speed)
-    onboard.reset()
-    onboard.prime(init.rotor_thrust)
+    state, f0, init = hover_start(vehicle, plant, allocator, onboard, trajectory.start_state(),
+                                  trajectory.sample(0.0).acceleration_m_s2)
     onboard.set_command(0.0, f0, np.zeros(3))
     rotor_cmd = init.rotor_speed.copy()
 
@@ -656,12 +649,6 @@ def _fault_metrics(faults, onboard: OnboardRateLoop, record: dict) -> dict:
         out["rmse_position_after_fault_m"] = float(np.sqrt(np.mean(after ** 2))) if after.size else None
         out["max_position_error_after_fault_m"] = float(after.max()) if after.size else None
     return out
-
-
-def _matrix(q: np.ndarray) -> np.ndarray:
-    from omni_model.rotation import quat_to_matrix
-
-    return quat_to_matrix(q)
 
 
 def _ticks_to_next_event(tick: int, periods: tuple[int, ...]) -> int:

@@ -65,6 +65,7 @@ def run_link_flight(config: Any = None, link: LinkModelParams | None = None, dow
     from omni_allocator.rate import OnboardRateLoop, RateLoopParams
     from omni_harness import metrics as metrics_mod
     from omni_harness import runner
+    from omni_harness.start import hover_start
     from omni_harness.vehicle_side import flight_computer
     from omni_sim.plant import Plant
     from omni_sim.sensors import Gyro, MocapSensor
@@ -103,19 +104,9 @@ def run_link_flight(config: Any = None, link: LinkModelParams | None = None, dow
     offboard = runner.OffboardController(vehicle, law, config.position_gains, config.attitude_gains, None,
                                          observer, link_latency)
 
-    start = trajectory.start_state()
-    ref0 = trajectory.sample(0.0)
-    from omni_model.rotation import quat_to_matrix
-
-    f0 = vehicle.body.mass_kg * (quat_to_matrix(start.quaternion).T
-                                 @ (ref0.acceleration_m_s2 + np.array([0.0, 0.0, vehicle.body.gravity_m_s2])))
-    init = allocator.allocate(np.concatenate((f0, np.zeros(3))), np.zeros(vehicle.rotor_count), 0.0)
-    allocator.reset()
-    rest = plant.make_state(start.position_m, start.quaternion, start.velocity_m_s, start.angular_velocity_rad_s,
-                            init.rotor_speed)
+    rest, _, init = hover_start(vehicle, plant, allocator, onboard, trajectory.start_state(),
+                                trajectory.sample(0.0).acceleration_m_s2)
     state = rest
-    onboard.reset()
-    onboard._last_thrust = init.rotor_thrust.copy()
 
     base_hz = config.plant_rate_hz
     base_dt = 1.0 / base_hz

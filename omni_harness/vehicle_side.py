@@ -15,9 +15,10 @@ from omni_allocator.allocation import ControlAllocator
 from omni_allocator.rate import OnboardRateLoop, RateLoopParams
 from omni_attitude_ctrl.attitude import AttitudeController
 from omni_harness import runner
+from omni_harness.start import hover_start
 from omni_mavlink.endpoint import EndpointParams, FlightComputer, specific_force_body
 from omni_model.loop_rates import PLANT_STEP_S
-from omni_model.rotation import quat_to_matrix
+from omni_model.state import RigidBodyState
 from omni_position_ctrl.position import PositionController
 from omni_position_ctrl.trajectory import make_scenario
 from omni_sim.plant import Plant
@@ -47,12 +48,9 @@ class SimulatedVehicle:
                                  profile.mocap_delay_s, rng)
         self.gyro = Gyro(500.0, profile.gyro_noise_rad_s, rng=rng)
         start = trajectory.start_state()
-        f0 = vehicle.body.mass_kg * (quat_to_matrix(start.quaternion).T @ np.array([0, 0, vehicle.body.gravity_m_s2]))
-        init = self.allocator.allocate(np.concatenate((f0, np.zeros(3))), np.zeros(vehicle.rotor_count), 0.0)
-        self.allocator.reset()
-        self.state = self.plant.make_state(start.position_m, start.quaternion, rotor_speed_rad_s=init.rotor_speed)
-        self.loop.reset()
-        self.loop._last_thrust = init.rotor_thrust.copy()
+        # At rest on a stand until armed: the start pose, no motion.
+        self.state, _, init = hover_start(vehicle, self.plant, self.allocator, self.loop,
+                                          RigidBodyState(start.position_m, quaternion=start.quaternion))
         self.rotor_cmd = init.rotor_speed.copy()
         self.accel = np.array([0.0, 0.0, vehicle.body.gravity_m_s2])
 
