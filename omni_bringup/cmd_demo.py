@@ -166,6 +166,7 @@ def graph_flight(out: Path, scenario: str, profile: str, timeout_s: float, durat
     domain = graphmod.free_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")   # as the graph's nodes (omni_bringup.graph)
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     ns = topics.DEFAULT_NAMESPACE

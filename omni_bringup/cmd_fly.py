@@ -32,8 +32,8 @@ import numpy as np
 from omni_ros import topics
 
 RECORDER_NODE = "omni_recorder"
-# The environment that configures a DDS participant (omni_bringup.graph sets both for the nodes).
-DDS_ENVIRONMENT = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+# The environment that configures a DDS participant (omni_bringup.graph sets these for the nodes).
+DDS_ENVIRONMENT = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_BUILTIN_TRANSPORTS")
 MONITOR_NODE = "omni_monitor"
 # Exit code of `omni fly` when the flight lost control (position error beyond --max-error) or the rate
 # loop was DEGRADED: a flight that did not fly as commanded must not look like a success to a script.

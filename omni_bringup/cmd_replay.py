@@ -88,6 +88,7 @@ def republish(bag: Path, rate: float | None, topics: list[str] | None, wait_s: f
 
     # The graph's 100 ms writer heartbeats: the acknowledgements waited for below come within one.
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILES))
+    os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")   # as the graph's nodes (omni_bringup.graph)
     rclpy.init()
     node = rclpy.create_node("omni_replay")
     published = defaultdict(int)

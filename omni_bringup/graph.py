@@ -191,6 +191,10 @@ class Graph:
         self.env.update(PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0", RCUTILS_LOGGING_BUFFERED_STREAM="0",
                         RCUTILS_CONSOLE_OUTPUT_FORMAT="[{severity}] [{time}] {message}")
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # no traffic off this host
+        # Loopback UDP only, no shared-memory transport: the segments a killed process leaves in /dev/shm
+        # made new participants hang in Node.__init__, and now and then a reader never saw one process's
+        # writers.  UDP flies the same lockstep data at the same pace (figure8 10 s: 1.32x vs 1.21x).
+        self.env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
         if not self.env.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
             # 100 ms writer heartbeats: a dropped sample is repaired within one period (see the file).
             self.env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILES)
