@@ -19,6 +19,7 @@ where both reference and state exist.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -102,8 +103,13 @@ def load_flight(bag_path: str | Path) -> dict[str, Any]:
     if wrench_rows:
         out["wrench_t"] = np.array([s for s, _ in wrench_rows])
         out["wrench"] = np.array([_vec(m.wrench.force) + _vec(m.wrench.torque) for _, m in wrench_rows])
+    rotor_state = rows_of("rotor/state")
+    if rotor_state:
+        out["rotor_state_t"] = np.array([t for t, _ in rotor_state])
+        out["rotor_speed"] = np.array([list(m.speed_rad_s) for _, m in rotor_state])
     status = rows_of("rate_loop/status")
     if status:
+        out["status_reasons"] = [(t, str(m.reason)) for t, m in status if m.reason]
         last = status[-1][1]
         out["rate_loop"] = {
             "ticks": int(last.ticks),
@@ -112,6 +118,53 @@ def load_flight(bag_path: str | Path) -> dict[str, Any]:
             "compute_time_s_p50": float(np.median([m.compute_time_s for _, m in status])),
             "compute_time_s_max": float(max(m.compute_time_s for _, m in status)),
         }
+    return out
+
+
+# What the rate loop says on rate_loop/status when its fault detection drops a rotor (omni_allocator.rate).
+FAULT_REASON = re.compile(r"rotor fault: rotor (\d+) (\S+) \((\w+)\) at t = ([-+0-9.eE]+) s")
+
+
+def fault_events(data: dict[str, Any], window_s: float = 0.5) -> dict[str, Any]:
+    """The rotor fault of a recorded flight, read from the graph's own topics ({} if none was detected).
+
+    ``detected_s`` / ``rotor`` / ``kind`` / ``source``: the rate loop's detection (rate_loop/status
+    ``reason``, which carries the detection time; the status itself comes at 10 Hz);
+    ``dropped_from_s``: the reallocation, the first rotor/command from which the rotor's speed command stays 0
+    (switched off; its thrust there is the measured one of its spin-down, which the others make up for);
+    ``speed_before_rad_s`` / ``speed_after_rad_s``: what its ESC telemetry (rotor/state) showed, the
+    median of the measured speed over ``window_s`` before the detection and at the end of the flight;
+    ``rmse_position_before_m`` / ``_after_m``: the position error before and after the detection.
+    """
+    found = next(((t, FAULT_REASON.search(text), text) for t, text in data.get("status_reasons", [])
+                  if FAULT_REASON.search(text)), None)
+    if found is None:
+        return {}
+    status_s, match, text = found
+    rotor, detected_s = int(match.group(1)), float(match.group(4))
+    out: dict[str, Any] = {"rotor": rotor, "kind": match.group(2), "source": match.group(3), "detected_s": detected_s,
+                           "reported_s": status_s, "reason": text}
+    i = rotor - 1
+    if "speed_cmd" in data and data["speed_cmd"].shape[1] > i:
+        speed = data["speed_cmd"][:, i]
+        live = np.flatnonzero(speed != 0.0)
+        last_live = int(live[-1]) if live.size else -1
+        if last_live + 1 < len(speed):
+            out["dropped_from_s"] = float(data["cmd_t"][last_live + 1])
+    if "rotor_speed" in data and data["rotor_speed"].shape[1] > i:
+        t, w = data["rotor_state_t"], np.abs(data["rotor_speed"][:, i])
+        before = w[(t >= detected_s - window_s) & (t < detected_s)]
+        after = w[t >= t[-1] - window_s]
+        out["speed_before_rad_s"] = float(np.median(before)) if before.size else None
+        out["speed_after_rad_s"] = float(np.median(after)) if after.size else None
+    if "t" in data and "ref_t" in data:
+        from omni_harness import metrics as m
+
+        inside, p_ref, _ = interpolate_reference(data)
+        errors = m.position_errors(p_ref, data["p"][inside])
+        t = data["t"][inside]
+        out["rmse_position_before_m"] = m.rmse(errors[t < detected_s]) if np.any(t < detected_s) else None
+        out["rmse_position_after_m"] = m.rmse(errors[t >= detected_s]) if np.any(t >= detected_s) else None
     return out
 
 
@@ -156,6 +209,9 @@ def flight_metrics(data: dict[str, Any]) -> dict[str, Any]:
         result["saturated_fraction"] = float(np.mean(data["saturated"]))
     if "rate_loop" in data:
         result["rate_loop"] = data["rate_loop"]
+    fault = fault_events(data)
+    if fault:
+        result["fault"] = fault
     result["topics"] = data["topics"]
     return result
 
@@ -230,6 +286,11 @@ def plot_report(data: dict[str, Any], metrics: dict[str, Any], out: str | Path, 
         if "bias" in data and data["bias"].size:
             ax.plot(data["cmd_t"], data["bias"][:, k], color=f"C{k}", label=f"phi_{k + 1}")
         ax.set_ylabel(f"bias phi_{k + 1} (N)")
+    fault = metrics.get("fault")
+    if fault:
+        for ax in axes[:4]:
+            ax.axvline(fault["detected_s"], color="k", ls="--", lw=1.0,
+                       label=f"rotor {fault['rotor']} {fault['kind']} detected ({fault['source']})")
     axes[-1].set_xlabel("time (s, header stamps)")
     for ax in axes:
         ax.grid(True, alpha=0.3)

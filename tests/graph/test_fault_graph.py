@@ -2,7 +2,8 @@
 
 Hover in lockstep; at 0.5 s the plant is told that rotor 3 stops at 1.0 s, and a malformed spec is refused
 with its reason.  rotor/state shows the stop as ESC telemetry would; with fault.enabled the rate loop
-names the rotor on rate_loop/status (in ``reason``: the message has no fault fields yet) and holds hover.
+names the rotor on rate_loop/status (in ``reason``: the message has no fault fields yet) and holds hover; the
+recorded flight's report shows the fault, its detection and the reallocation.
 """
 
 from __future__ import annotations
@@ -43,12 +44,14 @@ def test_a_stop_injected_at_runtime_shows_on_rotor_state_and_a_bad_spec_is_refus
     assert max(abs(w[2]) for w in late) < W_LIM          # spun down below the back-EMF limit after it
 
 
-def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover():
+def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(tmp_path):
     def inject(client):
         client.set("plant", "faults", f"rotor:3:stop@{FAULT_AT_S:g}")
 
+    bag_dir = tmp_path / "bag"
     s = fly("hover", duration_s=HOVER_S + 0.4, keep=("rate_loop/status", "sim/ground_truth"), timeout_s=150,
-            overrides={"rate_loop": {"fault.enabled": True}}, actions=[(INJECT_AT_S, inject)])
+            overrides={"rate_loop": {"fault.enabled": True}}, actions=[(INJECT_AT_S, inject)],
+            record_dir=str(bag_dir))
     assert s["node_exits"] is None, s["node_exits"]
     named = [(convert.time_ns(m.header.stamp) * 1e-9, m.reason) for m in s["_messages"]["rate_loop/status"]
              if m.reason.startswith("rotor fault: rotor 3 ")]
@@ -60,3 +63,15 @@ def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(
     assert FAULT_AT_S < first_s <= FAULT_AT_S + 0.2 + 1e-9, named[:3]
     assert not any(m.safe_hold for m in s["_messages"]["rate_loop/status"])
     assert s["max_position_error_m"] < 0.1, s["max_position_error_m"]
+
+    # The recorded flight's report: the fault, its detection and the reallocation, from the bag alone.
+    from omni_bringup import report
+
+    fault = report.report(str(bag_dir), str(tmp_path / "report.png"))["fault"]
+    print("report:", {k: v for k, v in fault.items() if k != "reason"})
+    assert (fault["rotor"], fault["kind"], fault["source"]) == (3, "stop", "esc")
+    assert FAULT_AT_S < fault["detected_s"] <= first_s          # the status reports what was detected before
+    assert fault["detected_s"] <= fault["dropped_from_s"] <= fault["detected_s"] + 0.01   # reallocated at once
+    assert fault["speed_before_rad_s"] > W_LIM > fault["speed_after_rad_s"]                # ESC telemetry
+    assert fault["rmse_position_after_m"] < 0.06   # 41 mm: hover on seven rotors (max error 67.5 mm)
+    assert (tmp_path / "report.png").stat().st_size > 10_000
