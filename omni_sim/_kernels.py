@@ -1,10 +1,11 @@
-"""Compiled (numba) kernel of the plant's integration step (omni_sim.plant).
+"""The plant's integration step (omni_sim.plant), its one source: compiled by numba, or run by the
+interpreter where numba is missing.
 
-The same model as the pure-Python reference ``Plant._step_reference`` -- rigid body eq. 50-55
-with the rotors' momentum, rotor thrust/drag eq. 42/44 through the wrench map eq. 15, motors
-eq. 47-49 with the 1 kHz firmware eq. 80-83 and the reversal model, the Fig. 10 delay line --
-written operation for operation like the reference so both agree to rounding (a test checks it).
-Why: in pure Python one 1 ms substep costs ~35 us, most of it interpreter overhead on 3-vectors;
+Rigid body eq. 50-55 with the rotors' momentum, rotor thrust/drag eq. 42/44 through the wrench
+map eq. 15, motors eq. 47-49 with the 1 kHz firmware eq. 80-83 and the reversal model, the
+Fig. 10 delay line.  Written operation for operation like the former list-based Python step
+(kept as a frozen oracle in tests/oracles/plant_reference.py), so both agree bit for bit.
+Why compiled: interpreted, one 1 ms substep costs ~35 us of interpreter overhead on 3-vectors;
 compiled, a whole call (several substeps) costs about as much as the Python call around it.
 
 State layout of the flat float64 vector ``y`` (``layout(n, rows)`` gives the offsets):
@@ -17,8 +18,8 @@ these buffers, so a state the kernel produced goes back in without copying.
 Constants ``c`` (float64), see ``C_*`` below; ``cols`` (n, 6) the efficacy-scaled columns of
 the wrench map; ``spin`` (n, 3) J_rot h_i n_i.
 
-numba is optional: :func:`load` returns None (and the plant warns once and uses the reference)
-when it cannot be imported or ``OMNI_SIM_NO_NUMBA=1`` is set.  ``cache=True``: the machine code
+numba is optional: :func:`load` returns None (and the plant warns once and runs these functions
+uncompiled) when it cannot be imported or ``OMNI_SIM_NO_NUMBA=1`` is set.  ``cache=True``: the machine code
 is stored in ``__pycache__`` so a fresh process only loads it (~0.1 s instead of ~5 s compiling).
 """
 
