@@ -88,7 +88,6 @@ class Recorder(Node):
         super().__init__(
             node_name,
             namespace=namespace or None,
-            parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=use_sim_time)],
         )
         self.writer = writer
         self.log_offset_ns = int(log_offset_ns)  # added to the node clock for the log time (see above)
@@ -107,6 +106,12 @@ class Recorder(Node):
             if self._wanted(topic):
                 self._subscribe(topic, type_name, qos)
         self._discover()
+        # Sim time last: its /clock subscription is what a lockstep plant waits for (wait_for_nodes)
+        # before its first step.  Endpoints are announced in creation order, so once the plant sees
+        # this reader it has matched every reader created above -- with the clock reader first (as
+        # a use_sim_time override makes it) a busy recorder lost the flight's first samples.
+        if use_sim_time:
+            self.set_parameters([rclpy.parameter.Parameter("use_sim_time", value=True)])
 
     # -- discovery -----------------------------------------------------------------------------
 
