@@ -8,7 +8,9 @@ drops to r falls below 400 Hz after 0.2 / (1 - r / 500) s, 0.25 s at 100 Hz), th
 (``flight_ok`` False; `omni fly` exits with EXIT_FLIGHT_FAILED) -- and, once the loop runs
 again, its rate comes back.  (On a machine too loaded to run the offboard nodes the loop may be
 DEGRADED earlier for its late offboard commands: that is a verdict too, and the checks here
-look at the loop's own rate.)
+look at the loop's own rate.)  A flight whose loop was already below the threshold in the
+0.5 s before the starvation -- the machine's load, not the starvation -- cannot tell detection
+from that, and is flown again (up to ATTEMPTS flights; every attempt's rates are in the failure).
 """
 
 from __future__ import annotations
@@ -115,9 +117,17 @@ class _Diagnostics:
         rclpy.try_shutdown(context=self.context)
 
 
-def test_a_starved_rate_loop_reports_degraded_in_time_holds_and_the_flight_fails():
-    from diagnostic_msgs.msg import DiagnosticStatus
+THRESHOLD_HZ = 0.8 * topics.RATE_LOOP_HZ  # deadline.min_rate_fraction x 500 Hz
+ATTEMPTS = 3  # flights until one where the loop held its rate before the starvation
 
+
+def _starved_flight():
+    """One realtime hover starved from STARVE_AFTER_S: (summary, marks, /diagnostics seen, output lines, rate before it).
+
+    The rate before is the loop's on-time rate in the 0.5 s before the starvation: on a machine too
+    loaded to hold it (seen at 347-379 Hz under another suite's load) the verdict that follows is
+    not the starvation's, and the flight says nothing about detection.
+    """
     from omni_bringup.graph import free_domain_id
 
     marks: dict = {}
@@ -133,26 +143,40 @@ def test_a_starved_rate_loop_reports_degraded_in_time_holds_and_the_flight_fails
                 domain_id=domain)
     finally:
         diagnostics.close()
+    starve_sim_s = marks["starve_wall"] - marks["plant_start_wall"]  # realtime: sim time = wall time
+    before = [(round(convert.time_s(m.header.stamp), 2), m.rate_hz) for m in s["_messages"]["rate_loop/status"]
+              if starve_sim_s - 0.5 <= convert.time_s(m.header.stamp) < starve_sim_s - 0.05]
+    return s, marks, diagnostics.seen, out.lines, before
+
+
+def test_a_starved_rate_loop_reports_degraded_in_time_holds_and_the_flight_fails():
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    tried = []
+    for _ in range(ATTEMPTS):
+        s, marks, seen, lines, before = _starved_flight()
+        tried.append(before)
+        if before and all(rate >= THRESHOLD_HZ for _, rate in before):
+            break
+    # Just before the starvation the loop kept its rate: the verdict is the starvation's (on a very
+    # loaded machine the start-up second may dip below, and is not what is tested here).
+    assert before and all(rate >= THRESHOLD_HZ for _, rate in before), tried
     assert s["node_exits"] is None, s["node_exits"]
     # /diagnostics (the ROS convention): ERROR with the DEGRADED verdict, OK otherwise.
-    levels = {level for level, _ in diagnostics.seen}
+    levels = {level for level, _ in seen}
     assert any(level == int.from_bytes(DiagnosticStatus.ERROR, "little") and message.startswith("DEGRADED")
-               for level, message in diagnostics.seen), diagnostics.seen[:20]
-    assert int.from_bytes(DiagnosticStatus.OK, "little") in levels, diagnostics.seen[:20]
+               for level, message in seen), seen[:20]
+    assert int.from_bytes(DiagnosticStatus.OK, "little") in levels, seen[:20]
     r = s["rate_loop"]
-    starve_sim_s = marks["starve_wall"] - marks["plant_start_wall"]  # realtime: sim time = wall time
+    starve_sim_s = marks["starve_wall"] - marks["plant_start_wall"]
     status = [(convert.time_s(m.header.stamp), m) for m in s["_messages"]["rate_loop/status"]]
-    threshold = 0.8 * topics.RATE_LOOP_HZ  # deadline.min_rate_fraction x 500 Hz
+    threshold = THRESHOLD_HZ
     # The loop's own verdict: its on-time rate below the threshold, DEGRADED, in safe hold -- within
     # the detection budget of the start of the starvation.
     low = [t for t, m in status if t >= starve_sim_s - 0.1 and m.rate_hz < threshold and m.degraded and m.safe_hold]
     assert low, [(round(t, 2), m.rate_hz, m.degraded) for t, m in status]
     assert low[0] - starve_sim_s <= DETECTION_S, (low[0], starve_sim_s, [
         (round(t, 2), m.rate_hz, m.degraded) for t, m in status if starve_sim_s - 0.3 <= t <= low[0]])
-    # Just before the starvation the loop kept its rate: the verdict is the starvation's (on a very
-    # loaded machine the start-up second may dip below, and is not what is tested here).
-    before = [(round(t, 2), m.rate_hz) for t, m in status if starve_sim_s - 0.5 <= t < starve_sim_s - 0.05]
-    assert before and all(rate >= threshold for _, rate in before), before
     assert r["degraded"] and r["safe_hold"], r
     assert r["first_degraded_t_s"] <= low[0]
     assert r["rate_hz_p1"] < threshold, r  # the summary's worst rate shows the starvation
@@ -162,7 +186,7 @@ def test_a_starved_rate_loop_reports_degraded_in_time_holds_and_the_flight_fails
     # The loop runs again after the starvation: its on-time rate comes back to the nominal rate.
     after = [m.rate_hz for t, m in status if t > starve_sim_s + STARVE_FOR_S + 1.5]
     assert after and max(after) >= threshold, after
-    assert any("DEGRADED: " in line for line in out.lines)  # the rate loop's log line (the first verdict)
+    assert any("DEGRADED: " in line for line in lines)  # the rate loop's log line (the first verdict)
     assert s["flight_ok"] is False
     assert s["degraded_s"] == r["degraded_s"] and s["safe_hold"] is True
 
