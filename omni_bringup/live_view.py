@@ -123,8 +123,6 @@ class LiveView:
         from omni_ros import tf
 
         self._deserialize = deserialize_message
-        self.server = foxglove.start_server(name="omni", host=host, port=port)
-        self.port = self.server.port
         self.vehicle = vehicle
         self.body_frame = tf.frame(topics.BODY_FRAME, namespace)
         self.world_frame = topics.WORLD_FRAME
@@ -157,6 +155,11 @@ class LiveView:
             name="foxglove.SceneUpdate", encoding="jsonschema",
             data=json.dumps({"type": "object", "title": "foxglove.SceneUpdate"}).encode()))
         self.scenes = 0
+        # The server last, once every channel exists: a channel added while a client connects is
+        # advertised to it but may be missing from that client's session ("Unknown channel ID" on
+        # its subscribe, seen for viz/scene under load) -- then it never gets a scene.
+        self.server = foxglove.start_server(name="omni", host=host, port=port)
+        self.port = self.server.port
 
     def _forwarder(self, topic: str, type_name: str, channel: Any):
         suffix = topic.rsplit("/", 2)
