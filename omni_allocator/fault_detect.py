@@ -6,7 +6,11 @@ Two independent detectors, each with a threshold and a time the threshold must b
   as a first-order lag of tau_mot (Table IV) after the motor delay (Fig. 10).  The detector runs that
   model on the commands it sent; a rotor whose measured speed leaves the model by more than
   ``speed_error_rad_s`` for ``speed_error_time_s`` has failed (``stop`` if it is losing speed against its
-  command, ``stuck`` if it holds a speed it is not commanded).  A commanded reversal is judged by time
+  command, ``stuck`` if it holds a speed it is not commanded); so has one whose speed deficit (model minus
+  measured magnitude) summed above ``speed_deficit_drift_rad_s`` (a CUSUM) reaches
+  ``speed_deficit_evidence_rad``: a rotor stopped at the band edge loses speed too slowly for the first
+  rule within 50 ms (at 178 rad/s it is 80 rad/s off its model after 70 ms; the sum names it in 46 ms).
+  A commanded reversal is judged by time
   instead: the measured direction must follow within ``reversal_timeout_s`` (braking plus the open-loop
   band, §III-B), else ``no-reverse``.
 * **Torque residual** (gyro only): the torque the body's angular acceleration implies, eq. 54 solved for
@@ -46,7 +50,7 @@ from omni_model.vehicle import Vehicle
 
 SOURCES = ("esc", "residual")
 # How long a loss the residual sees is left to the ESC detector once the rotor's telemetry is off its
-# model: the ESC judges a rotor spinning at the back-EMF limit by time (a stop there: 78 ms), s.
+# model: the ESC judges a rotor spinning at the back-EMF limit by its speed deficit (a stop there: 46 ms), s.
 ESC_GRACE_S = 0.1
 
 
@@ -64,6 +68,15 @@ class FaultDetectorParams:
     speed_error_time_s: float = spec("ESC: how long the speed error must last", "s", 0.0, 1.0, default=0.006)
     motor_time_constant_s: float = spec("the motor loop's time constant tau_mot the speed model uses (Table IV)",
                                         "s", 0.005, 1.0, default=0.032)
+    speed_deficit_drift_rad_s: float = spec("ESC: a rotor's speed deficit (modelled minus measured magnitude) is "
+                                            "accumulated above this drift (Page's CUSUM, as the residual's loss "
+                                            "evidence): a stop at the band edge (178 rad/s) loses speed too slowly "
+                                            "for speed_error_rad_s within 50 ms", "rad/s", 0.0, 2000.0,
+                                            default=30.0)
+    speed_deficit_evidence_rad: float = spec("ESC: accumulated speed deficit above the drift that is a stop. "
+                                             "Measured, profile paper: healthy figure8, flip-x and hover-attitudes "
+                                             "seeds 0-4 reach 0.134 rad; a stop at 5 s of figure8 is named in "
+                                             "0.016-0.046 s", "rad", 1e-3, 100.0, default=0.25)
     reversal_acceleration_rad_s2: float = spec("the ESC's open-loop commutation acceleration the speed model "
                                                "ramps a reversal with below min_closed_loop_speed (§III-B)",
                                                "rad/s^2", 100.0, 1e5, default=1500.0)
@@ -131,7 +144,9 @@ class FaultDetector:
         self._model: np.ndarray | None = None      # modelled speeds, rad/s
         self._pending: list[np.ndarray] = []        # commands inside the motor delay
         self._over = np.zeros(n)                    # time the speed error has lasted, s
+        self._deficit = np.zeros(n)                 # per-rotor CUSUM of the speed deficit, rad
         self._reversal_since = np.full(n, math.nan)  # when the commanded direction last left the measured
+        self._reversing = np.zeros(n, dtype=bool)     # measured direction followed a reversal, band not left yet
         self._last_meas: np.ndarray | None = None
         self._omega_prev: np.ndarray | None = None
         self._tau_meas = np.zeros(3)
@@ -145,6 +160,7 @@ class FaultDetector:
         self.residual_N_m = 0.0
         self.max_loss_evidence_N_s = 0.0    # largest per-rotor CUSUM so far (diagnostics), N s
         self.max_speed_error_rad_s = 0.0    # largest judged speed error so far (diagnostics), rad/s
+        self.max_speed_deficit_rad = 0.0    # largest per-rotor speed-deficit CUSUM so far (diagnostics), rad
         self.max_residual_N_m = 0.0         # largest filtered residual so far (diagnostics), N m
 
     @property
@@ -250,11 +266,36 @@ class FaultDetector:
                     self.report = FaultReport(i + 1, "no-reverse", "esc", t)
                     return
                 self._over[i] = 0.0
+                self._deficit[i] = 0.0
+                self._reversing[i] = True
                 continue
             self._reversal_since[i] = math.nan
+            if self._reversing[i]:
+                # Turned to the commanded direction, the rotor commutates open loop up to the band edge
+                # (§III-B); past it the ESC's loop is closed again.  The model's ramp is a guess at the
+                # ESC's timing (14 ms off in a hover-attitudes reversal, then 94 rad/s apart while both
+                # sped up: a "stuck" rotor on a healthy flight), so it restarts from the measured speed
+                # there instead of judging the difference.
+                self._over[i] = 0.0
+                self._deficit[i] = 0.0
+                if abs(w) > self._w_lim:
+                    self._model[i] = w
+                    self._reversing[i] = False
+                continue
             if m * c < 0.0 or abs(m) <= self._w_lim:
                 self._over[i] = 0.0   # the model is still reversing: the band is judged by time
+                self._deficit[i] = 0.0
                 continue
+            # A stop is a speed that keeps falling below the model: its deficit adds up, a healthy
+            # transient's (the lag model against the motor's, at most 39 rad/s near the band) does not.
+            g = max(0.0, self._deficit[i] + (abs(m) - abs(w) - p.speed_deficit_drift_rad_s) * dt)
+            self._deficit[i] = g
+            if g > self.max_speed_deficit_rad:
+                self.max_speed_deficit_rad = g
+            if g >= p.speed_deficit_evidence_rad:
+                last = self._last_meas[i] if self._last_meas is not None else w
+                self.report = FaultReport(i + 1, "stop" if abs(w) < abs(last) else "stuck", "esc", t)
+                return
             error = abs(w - m)
             if error > self.max_speed_error_rad_s:
                 self.max_speed_error_rad_s = error

@@ -636,6 +636,7 @@ def _fault_metrics(faults, onboard: OnboardRateLoop, record: dict) -> dict:
     if detector is not None:
         # Before any detection: how close the healthy flight came to each threshold.
         out["fault_max_speed_error_rad_s"] = detector.max_speed_error_rad_s
+        out["fault_max_speed_deficit_rad"] = detector.max_speed_deficit_rad
         out["fault_max_residual_N_m"] = detector.max_residual_N_m
         out["fault_max_loss_evidence_N_s"] = detector.max_loss_evidence_N_s
     start = min((f.start_s for f in faults), default=None)

@@ -11,8 +11,7 @@ import pytest
 from omni_harness.runner import SimConfig, run
 
 FAULT_START_S = 5.0
-ESC_DETECT_S = 0.05          # the bound with ESC telemetry
-ESC_DETECT_WORST_S = 0.1     # every rotor, including those spinning slowly at the fault (measured 0.078 s)
+ESC_DETECT_S = 0.05          # the bound with ESC telemetry (measured 0.014-0.046 s)
 RESIDUAL_DETECT_S = 0.3      # the bound from the residual alone
 
 
@@ -41,19 +40,30 @@ def test_detection_on_a_healthy_flight_detects_nothing_and_changes_nothing(nomin
     assert m["fault_max_speed_error_rad_s"] < 0.75 * 80.0          # margin to the ESC threshold
     assert m["fault_max_residual_N_m"] < 0.75 * 0.1                # and to the residual threshold
     assert m["fault_max_loss_evidence_N_s"] < 0.5 * 0.018          # and to the per-rotor loss evidence
+    assert m["fault_max_speed_deficit_rad"] < 0.6 * 0.25           # and to the ESC's speed-deficit sum
     assert m["rmse_position_m"] == pytest.approx(nominal.metrics["rmse_position_m"], rel=0, abs=1e-12)
 
 
-def test_every_single_rotor_stop_is_detected_from_esc_telemetry_on_the_right_rotor(single_stops):
-    fast = 0
+def test_every_single_rotor_stop_is_detected_from_esc_telemetry_on_the_right_rotor_within_50_ms(single_stops):
+    # Rotors 2 and 7 spin at the open-loop band's edge at 5 s: their speed falls 80 rad/s below the model
+    # only after 70 ms; the speed-deficit sum names them in 46 ms.
     for rotor, result in single_stops.items():
         m = result.metrics
         assert not m["diverged"], (rotor, m.get("divergence_reason"))
         assert (m["fault_detected_rotor"], m["fault_detected_kind"], m["fault_detected_source"]) == \
             (rotor, "stop", "esc")
-        assert 0.0 < m["fault_detected_s"] <= ESC_DETECT_WORST_S, (rotor, m["fault_detected_s"])
-        fast += m["fault_detected_s"] <= ESC_DETECT_S
-    assert fast >= 6      # measured: all but rotors 2 and 7, which spun near the open-loop band at 5 s
+        assert 0.0 < m["fault_detected_s"] <= ESC_DETECT_S, (rotor, m["fault_detected_s"])
+
+
+def test_esc_detection_names_no_rotor_through_the_reversals_of_a_healthy_hover_attitudes_flight():
+    # Seed 3 reverses rotor 1 at 106 s; the speed model's open-loop ramp ran 14 ms behind the plant's and,
+    # judged after the band, was 94 rad/s off: a "stuck" rotor 1 dropped from a healthy flight.  The model
+    # now restarts from the measured speed where the rotor leaves the band (measured max error 61 rad/s).
+    m = run(SimConfig(scenario="hover-attitudes", profile="paper", seed=3, duration_s=110.0,
+                      fault_detection="esc")).metrics
+    assert m["fault_detected_rotor"] is None, (m["fault_detected_kind"], m["fault_detected_s"])
+    assert m["fault_max_speed_error_rad_s"] < 0.9 * 80.0
+    assert m["fault_max_speed_deficit_rad"] < 0.6 * 0.25
 
 
 # After the detection the figure is flown at the attitude of most torque margin of the rotors left
