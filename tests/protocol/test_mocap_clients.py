@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from omni_mocap_bridge.clients import MocapError, SourceOptions, convert_pose, convert_quaternion, make_source
-from omni_mocap_bridge.qtm_test_server import Motion, ServerConfig, ServerThread
+from omni_bringup.test_servers.qtm import Motion, ServerConfig, ServerThread
 from omni_model.rotation import quat_to_matrix, rotation_angle
 
 pytest.importorskip("qtm_rt")

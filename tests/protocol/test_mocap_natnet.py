@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from omni_mocap_bridge.clients import MocapError, make_source
-from omni_mocap_bridge.natnet_test_server import (Motion, NatNetConfig, ServerProcess, body_pose, frame_of_data,
+from omni_bringup.test_servers.natnet import (Motion, NatNetConfig, ServerProcess, body_pose, frame_of_data,
                                                   model_def, server_info, BodySample)
 from omni_model.rotation import matrix_to_quat, rotation_angle
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from omni_mocap_bridge.clients import QUALISYS_UDP_PORT, MocapError, MotionCaptureLibSource, SourceOptions, make_source
-from omni_mocap_bridge.qtm_test_server import Motion, ServerConfig, ServerProcess
+from omni_bringup.test_servers.qtm import Motion, ServerConfig, ServerProcess
 from omni_model.rotation import matrix_to_quat, quat_to_matrix, rotation_angle
 
 pytest.importorskip("motioncapture")

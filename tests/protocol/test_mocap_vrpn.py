@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from omni_mocap_bridge.clients import MocapError, make_source
-from omni_mocap_bridge.vrpn_test_server import ServerProcess, VrpnConfig, truth
+from omni_bringup.test_servers.vrpn import ServerProcess, VrpnConfig, truth
 from omni_model.rotation import rotation_angle
 
 pytest.importorskip("motioncapture")

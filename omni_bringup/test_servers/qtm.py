@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from omni_mocap_bridge.server_process import ChildServer
+from omni_bringup.test_servers.process import ChildServer
 
 PACKET_ERROR, PACKET_COMMAND, PACKET_XML, PACKET_DATA, PACKET_NO_MORE_DATA, PACKET_EVENT = 0, 1, 2, 3, 4, 6
 COMPONENT_3D_NO_LABELS, COMPONENT_6D, COMPONENT_6D_EULER, COMPONENT_6D_RES, COMPONENT_6D_EULER_RES = 2, 5, 6, 11, 12

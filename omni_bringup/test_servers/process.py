@@ -3,7 +3,7 @@
 The ``motioncapture`` wheel (1.1) keeps Python's GIL while its ``connect`` waits for the
 server's replies (NatNet's NAT_SERVERINFO, QTM's protocol handshake), so a test server
 running as a thread of the client's process could never answer and both would hang.  The
-servers of this package (qtm_test_server, natnet_test_server) therefore run in a spawned
+servers of this package (qtm, natnet, vrpn) therefore run in a spawned
 child; this class starts one, fetches what it has sent, and stops it.
 
 The child's side is a function ``serve(*args, conn)`` that answers on the pipe ``conn``:

@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from omni_model.rotation import matrix_to_quat, quat_normalize
-from omni_mocap_bridge.server_process import ChildServer
+from omni_bringup.test_servers.process import ChildServer
 
 NAT_CONNECT, NAT_SERVERINFO, NAT_REQUEST, NAT_RESPONSE = 0, 1, 2, 3
 NAT_REQUEST_MODELDEF, NAT_MODELDEF, NAT_REQUEST_FRAMEOFDATA, NAT_FRAMEOFDATA = 4, 5, 6, 7

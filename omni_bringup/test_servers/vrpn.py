@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from omni_mocap_bridge.server_process import ChildServer
+from omni_bringup.test_servers.process import ChildServer
 
 COOKIE = b"vrpn: ver. 07.35  0".ljust(24, b"\0")
 HEADER = struct.Struct("!iiiii4x")  # length, sec, usec, sender, type; 8-byte aligned
