@@ -50,11 +50,12 @@ from omni_allocator.fault_detect import FaultDetectorParams
 from omni_model.geometric_law import GeometricGains, check_gain_conditions
 from omni_allocator.rate import RATE_LOOP_LAWS, OnboardRateLoop, RateGains, RateLoopParams, rate_loop_conditions
 from omni_ros import convert, topics
-from omni_ros.input_diagnostics import InputDiagnostics
+from omni_ros.input_diagnostics import InputRejections
 from omni_ros.node_main import run_node
 from omni_ros.ros_params import NodeParameters
-from omni_model.input_guard import CommandPairer, GyroHold, InputGuardParams, InputWatchdog, RejectionCounter, StampGate
+from omni_model.input_guard import CommandPairer, GyroHold, InputGuardParams, InputWatchdog, StampGate
 from omni_model.params import spec, validate
+from omni_model.reference_buffer import ReferenceBuffer, offer_reference
 
 
 @dataclass(frozen=True)
@@ -134,8 +135,7 @@ class RateLoopNode(Node):
         self._gyro = GyroHold(self.guard.gyro_hold_ticks)
         # Eq. 79 at f_max: the scale of the rotor/state plausibility bound.
         self._speed_at_f_max = float(self.vehicle.thrust_to_speed(np.array([self.vehicle.rotor.f_max_N]))[0])
-        self.rejections = RejectionCounter()
-        self.input_diagnostics = InputDiagnostics(self, self.rejections)
+        self.inputs = InputRejections(self, on_reject=self._on_rejected)
         # Geometric law: the attitude setpoint of each command (reference + the offboard attitude).
         self._odometry_q: dict[int, np.ndarray] = {}
         self._references = None
@@ -146,7 +146,6 @@ class RateLoopNode(Node):
         self._last_good_result = None
         self._initialised = False
         self._safe_hold_reported = False
-        self.rejected = 0
         self.missed_deadlines = 0
         self.skipped_ticks = 0
         self._periods: list[float] = []
@@ -170,8 +169,6 @@ class RateLoopNode(Node):
         self.create_subscription(vec, "cmd/angular_velocity", lambda m: self._on_command(m, "omega"),
                                  topics.qos("cmd/angular_velocity", lock))
         if self.law == "geometric":
-            from omni_model.reference_buffer import ReferenceBuffer
-
             self._references = ReferenceBuffer(keep=256)
             self.create_subscription(topics.msg_class(topics.topic("state/odometry").msg_type), "state/odometry",
                                      self._on_odometry, topics.qos("state/odometry", lock))
@@ -228,31 +225,19 @@ class RateLoopNode(Node):
                 self.onboard.geometric.set_gains(value)
 
     # -- inputs ------------------------------------------------------------------------------------
-    def _reject(self, what: str, reason: str = "dropped") -> None:
-        key = self.rejections.add(what, reason)
-        self.rejected += 1
+    def _on_rejected(self, key: str) -> None:
         self.onboard.status.rejected_inputs += 1
         if not self.onboard.status.safe_hold:  # while holding, the status keeps saying why
             self.onboard.status.reason = key
-        self.get_logger().warning(f"{key} ({self.rejected} rejected so far)", throttle_duration_sec=1.0)
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
-
-    def _frame_ok(self, msg, topic_name: str) -> bool:
-        if not self.guard.check_frames:
-            return True
-        why = convert.frame_mismatch(msg, topic_name)
-        if why is not None:
-            self._reject(topic_name, why)
-            return False
-        return True
 
     def _clock_ok(self, topic_name: str, stamp: int) -> bool:
         """Lockstep: only the clock bounds apply (everything else is keyed by stamp)."""
         why = self._gates[topic_name].clock_reason(stamp, self._now_ns())
         if why is not None:
-            self._reject(topic_name, why)
+            self.inputs.reject(topic_name, why)
             return False
         return True
 
@@ -261,19 +246,19 @@ class RateLoopNode(Node):
         gate = self._gates[topic_name]
         accepted = gate.offer(stamp, item, self._now_ns())
         if not accepted:
-            self._reject(topic_name, gate.last_reason)
+            self.inputs.reject(topic_name, gate.last_reason)
         elif gate.resynced:
             self.get_logger().warning(f"{topic_name}: the newest stamp was an outlier; following the stream again "
                                       f"from {stamp * 1e-9:.3f} s", throttle_duration_sec=1.0)
         return accepted
 
     def _on_imu(self, msg) -> None:
-        if not self._frame_ok(msg, "imu"):
+        if not self.inputs.frame_ok(msg, "imu", self.guard.check_frames):
             return
         stamp = convert.time_ns(msg.header.stamp)
         decoded = convert.omega_from_imu(msg)
         if decoded is None:
-            self._reject("imu", "non-finite angular velocity")
+            self.inputs.reject("imu", "non-finite angular velocity")
         value = None if decoded is None else decoded[1]
         if not self.lockstep:
             if value is not None and self._in_order("imu", stamp, value):
@@ -289,18 +274,18 @@ class RateLoopNode(Node):
         self._try_lockstep(stamp)
 
     def _on_rotor_state(self, msg) -> None:
-        if not self._frame_ok(msg, "rotor/state"):
+        if not self.inputs.frame_ok(msg, "rotor/state", self.guard.check_frames):
             return
         stamp = convert.time_ns(msg.header.stamp)
         decoded = convert.rotor_speeds_from_state(msg, self._n)
         if decoded is None:
-            self._reject("rotor/state", "non-finite or malformed speeds")
+            self.inputs.reject("rotor/state", "non-finite or malformed speeds")
         value = None if decoded is None else decoded[1]
         if value is not None:
             limit = self.guard.max_rotor_speed_ratio * self._speed_at_f_max
             fastest = float(np.max(np.abs(value)))
             if fastest > limit:
-                self._reject("rotor/state", f"speed {fastest:.4g} rad/s beyond +-{limit:.4g} rad/s "
+                self.inputs.reject("rotor/state", f"speed {fastest:.4g} rad/s beyond +-{limit:.4g} rad/s "
                                             "(input.max_rotor_speed_ratio x the speed at f_max)")
                 value = None
         if not self.lockstep:
@@ -314,11 +299,8 @@ class RateLoopNode(Node):
         self._try_lockstep(stamp)
 
     def _on_odometry(self, msg) -> None:
-        if not self._frame_ok(msg, "state/odometry"):
-            return
-        decoded = convert.state_from_odometry(msg)
+        decoded = self.inputs.decoded(msg, "state/odometry", convert.state_from_odometry, self.guard.check_frames)
         if decoded is None:
-            self._reject("state/odometry", "non-finite")
             return
         stamp = convert.time_ns(msg.header.stamp)
         if not self._clock_ok("state/odometry", stamp):
@@ -329,24 +311,15 @@ class RateLoopNode(Node):
         self._retry()
 
     def _on_reference(self, msg) -> None:
-        if not self._frame_ok(msg, "reference/setpoint"):
-            return
-        ref = convert.reference_from_msg(msg)
+        ref = self.inputs.decoded(msg, "reference/setpoint", convert.reference_from_msg, self.guard.check_frames)
         if ref is None:
-            self._reject("reference/setpoint", "non-finite")
             return
-        stamp = convert.time_ns(msg.header.stamp)
-        gate = self._gates["reference/setpoint"]
-        accepted = gate.offer(stamp, ref, self._now_ns())
-        if not accepted:
-            if gate.last_reason != "duplicate stamp":  # the trajectory republishes a held end
-                self._reject("reference/setpoint", gate.last_reason)
-            return
-        if gate.resynced:
-            self._references.discard_after(accepted[0][0])
-        for s, r in accepted:
-            self._references.add(s, r)
-        self._retry()
+        accepted, why = offer_reference(self._gates["reference/setpoint"], self._references,
+                                        convert.time_ns(msg.header.stamp), ref, self._now_ns())
+        if why is not None:
+            self.inputs.reject("reference/setpoint", why)
+        if accepted:
+            self._retry()
 
     def _retry(self) -> None:
         if self.lockstep and self._imu:
@@ -368,11 +341,11 @@ class RateLoopNode(Node):
 
     def _on_command(self, msg, kind: str) -> None:
         name = "cmd/thrust" if kind == "thrust" else "cmd/angular_velocity"
-        if not self._frame_ok(msg, name):
+        if not self.inputs.frame_ok(msg, name, self.guard.check_frames):
             return
         decoded = convert.vector3_from_msg(msg)
         if decoded is None:
-            self._reject(name, "non-finite")
+            self.inputs.reject(name, "non-finite")
         value = None if decoded is None else decoded[1]
         stamp = convert.time_ns(msg.header.stamp)
         if self.lockstep:
@@ -380,10 +353,10 @@ class RateLoopNode(Node):
                 return
             why = self._pairer.add("thrust" if kind == "thrust" else "omega", stamp, value)
             if why is not None:
-                self._reject(name, why)
+                self.inputs.reject(name, why)
             for dropped in self._pairer.take_dropped():
                 stream, _, reason = dropped.partition(": ")
-                self._reject(stream, reason)
+                self.inputs.reject(stream, reason)
             self._retry()
             return
         if value is None or not self._in_order(name, stamp, value):
@@ -552,7 +525,7 @@ class RateLoopNode(Node):
         try:
             result = self.onboard.step(t, omega, speeds, dt)
         except ValueError as error:
-            self._reject(f"tick at {t:.3f} s ({error})")
+            self.inputs.reject(f"tick at {t:.3f} s ({error})")
             result = self.onboard.last_result
         compute = time.perf_counter() - start
         self._last_compute = compute
@@ -566,7 +539,7 @@ class RateLoopNode(Node):
                 self.get_logger().info(f"safe hold left at t = {t:.3f} s: offboard commands are back")
             self._publish_status(t_ns)  # the transition itself, stamped with its tick
         if result is None or not np.all(np.isfinite(result.rotor_speed)):
-            self._reject(f"non-finite allocation at {t:.3f} s; holding the last rotor command")
+            self.inputs.reject(f"non-finite allocation at {t:.3f} s; holding the last rotor command")
             result = self._last_good_result
             if result is None:
                 return
@@ -622,7 +595,7 @@ class RateLoopNode(Node):
                            "missed_deadlines": self.missed_deadlines, "ticks": self.onboard.status.ticks,
                        "skipped_ticks": self.skipped_ticks,
                            "rejected_inputs": self.onboard.status.rejected_inputs,
-                           "rejected_by_reason": dict(self.rejections.by_reason)}, f)
+                           "rejected_by_reason": dict(self.inputs.counter.by_reason)}, f)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -36,11 +36,11 @@ import numpy as np
 from rclpy.node import Node
 
 from omni_ros import convert, tf, topics
-from omni_ros.input_diagnostics import InputDiagnostics
+from omni_ros.input_diagnostics import InputRejections
 from omni_ros.node_main import run_node
 from omni_ros.ros_params import NodeParameters
 from omni_mocap_bridge.observer import LuenbergerObserver, ObserverParams
-from omni_model.input_guard import InputGuardParams, PlausibilityGate, RejectionCounter, StampGate
+from omni_model.input_guard import InputGuardParams, PlausibilityGate, StampGate
 from omni_model.params import spec, validate
 
 SOURCES_BUILTIN = ("topic",)
@@ -126,9 +126,7 @@ class MocapBridgeNode(Node):
         self._pose_gate: StampGate = StampGate(0.0)
         self._plausible = PlausibilityGate(self.guard)
         self._on_guard(self.guard)
-        self.rejections = RejectionCounter()
-        self.rejected = 0
-        self.input_diagnostics = InputDiagnostics(self, self.rejections)
+        self.inputs = InputRejections(self)
         self.ticks = 0
 
         lock = self.lockstep
@@ -170,21 +168,13 @@ class MocapBridgeNode(Node):
         self._plausible.params = guard
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _reject(self, what: str, reason: str = "dropped") -> None:
-        key = self.rejections.add(what, reason)
-        self.rejected += 1
-        self.get_logger().warning(f"{key} ({self.rejected} so far)", throttle_duration_sec=1.0)
-
     def _on_pose_msg(self, msg) -> None:
-        if self.guard.check_frames:
-            why = convert.frame_mismatch(msg, "mocap/pose")
-            if why is not None:
-                self._reject("mocap/pose", why)
-                return
+        if not self.inputs.frame_ok(msg, "mocap/pose", self.guard.check_frames):
+            return
         stamp = convert.time_ns(msg.header.stamp)
         decoded = convert.pose_from_msg(msg)
         if decoded is None:
-            self._reject("mocap/pose", "non-finite or zero quaternion")
+            self.inputs.reject("mocap/pose", "non-finite or zero quaternion")
             self._on_pose(stamp, None)
         else:
             self._on_pose(stamp, (decoded[1], decoded[2]))
@@ -201,12 +191,12 @@ class MocapBridgeNode(Node):
             # Content first: a rejected pose never moves the stream's order.
             why = self._plausible.check(capture_ns * 1e-9, pose[0])
             if why is not None:
-                self._reject("mocap/pose", why)
+                self.inputs.reject("mocap/pose", why)
                 pose = None  # the capture still happened: lockstep ticks wait on it
         accepted = gate.offer(capture_ns, pose, now_ns)
         if not accepted:
             if gate.last_reason != "duplicate stamp":  # a republished step
-                self._reject("mocap/pose", gate.last_reason)
+                self.inputs.reject("mocap/pose", gate.last_reason)
             return
         if gate.resynced:
             # The newest capture was an outlier: drop what was queued after the run.
@@ -220,7 +210,7 @@ class MocapBridgeNode(Node):
     def _on_command(self, msg, name: str) -> None:
         decoded = convert.vector3_from_msg(msg)
         if decoded is None:
-            self._reject(name, "non-finite")
+            self.inputs.reject(name, "non-finite")
         stamp = convert.time_ns(msg.header.stamp)
         tick = self._tick_of_stamp.get(stamp)
         if tick is None and self.lockstep:
@@ -232,10 +222,10 @@ class MocapBridgeNode(Node):
                 tick = j
         kind = "thrust" if name == "cmd/thrust" else "omega"
         if tick is None:
-            self._reject(name, f"stamp {stamp * 1e-9:.6f} s answers no published state/odometry")
+            self.inputs.reject(name, f"stamp {stamp * 1e-9:.6f} s answers no published state/odometry")
             return
         if tick < self._recorded or kind in self._answers.get(tick, ()):
-            self._reject(name, f"second answer to the state/odometry of {stamp * 1e-9:.6f} s")
+            self.inputs.reject(name, f"second answer to the state/odometry of {stamp * 1e-9:.6f} s")
             return
         self._answers.setdefault(tick, {})[kind] = None if decoded is None else decoded[1]
         if self.lockstep:
@@ -246,7 +236,7 @@ class MocapBridgeNode(Node):
         while self._poses and self._poses[0][0] <= until_capture_ns:
             capture, pose = self._poses.popleft()
             if pose is not None and not self.observer.update_pose(capture * 1e-9, pose[0], pose[1]):
-                self._reject(f"pose captured at {capture * 1e-9:.3f} s (observer refused it)")
+                self.inputs.reject(f"pose captured at {capture * 1e-9:.3f} s (observer refused it)")
 
     def _answered(self, count: int) -> bool:
         """Both commands of each of the first ``count`` published ticks are here."""
@@ -313,10 +303,10 @@ class MocapBridgeNode(Node):
         try:
             state = self.observer.predict(t_ns * 1e-9)
         except (ValueError, RuntimeError) as error:
-            self._reject(f"prediction at {t_ns * 1e-9:.3f} s ({error}); repeating the last estimate")
+            self.inputs.reject(f"prediction at {t_ns * 1e-9:.3f} s ({error}); repeating the last estimate")
             state = None
         if state is not None and not state.is_finite():
-            self._reject("non-finite estimate; repeating the last estimate")
+            self.inputs.reject("non-finite estimate; repeating the last estimate")
             state = None
         if state is None:
             # Every tick is answered (lockstep: the controllers and the rate loop count on it).

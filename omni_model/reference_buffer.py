@@ -8,6 +8,7 @@ a state is predicted for.
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 import numpy as np
 
@@ -89,3 +90,18 @@ class ReferenceBuffer:
                                     + 0.5 * dt * dt * angular_jerk),
             angular_acceleration_rad_s2=ref.angular_acceleration_rad_s2 + dt * angular_jerk,
         )
+
+
+def offer_reference(gate: Any, buffer: ReferenceBuffer, stamp_ns: int, ref: Reference,
+                    now_ns: int) -> tuple[bool, str | None]:
+    """One ``reference/setpoint`` sample through its stamp gate (omni_model.input_guard.StampGate) into
+    ``buffer``: (accepted, the reason to report if refused).  A duplicate stamp is refused without one
+    (the trajectory republishes a held end); on a resync what the buffer kept past the run is dropped."""
+    accepted = gate.offer(stamp_ns, ref, now_ns)
+    if not accepted:
+        return False, None if gate.last_reason == "duplicate stamp" else gate.last_reason
+    if gate.resynced:
+        buffer.discard_after(accepted[0][0])
+    for stamp, item in accepted:
+        buffer.add(stamp, item)
+    return True, None

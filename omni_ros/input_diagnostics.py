@@ -10,12 +10,54 @@ a refused input), with one key per ``stream: reason`` and its count.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
-from omni_ros import topics
+from omni_ros import convert, topics
 from omni_model.input_guard import RejectionCounter
 
 PERIOD_S = 1.0
+
+
+class InputRejections:
+    """A node's refused inputs, in one place: counted by stream and reason, logged (throttled) and
+    published on /diagnostics (:class:`InputDiagnostics`).  ``on_reject(key)`` runs after each count
+    (the rate loop also reports it on rate_loop/status)."""
+
+    def __init__(self, node: Any, on_reject: Callable[[str], None] | None = None) -> None:
+        self.node = node
+        self.counter = RejectionCounter()
+        self.diagnostics = InputDiagnostics(node, self.counter)
+        self._on_reject = on_reject
+
+    @property
+    def total(self) -> int:
+        return self.counter.total
+
+    def reject(self, stream: str, reason: str = "dropped") -> str:
+        """Count and log one refused input of ``stream``; returns its ``stream: reason`` key."""
+        key = self.counter.add(stream, reason)
+        if self._on_reject is not None:
+            self._on_reject(key)
+        self.node.get_logger().warning(f"{key} ({self.counter.total} rejected so far)", throttle_duration_sec=1.0)
+        return key
+
+    def frame_ok(self, msg: Any, topic_name: str, check: bool = True) -> bool:
+        """True if ``msg``'s frame_id is the one ``topic_name`` is published in (always, with ``check``
+        False: the node's ``input.check_frames``); refuses it with the mismatch otherwise."""
+        why = convert.frame_mismatch(msg, topic_name) if check else None
+        if why is not None:
+            self.reject(topic_name, why)
+        return why is None
+
+    def decoded(self, msg: Any, topic_name: str, decode: Callable[[Any], Any], check_frames: bool = True) -> Any:
+        """``decode(msg)`` of a message in its topic's frame; None (refused and counted) if the frame is
+        wrong or the decoder finds non-finite content (it returns None)."""
+        if not self.frame_ok(msg, topic_name, check_frames):
+            return None
+        value = decode(msg)
+        if value is None:
+            self.reject(topic_name, "non-finite")
+        return value
 
 
 class InputDiagnostics:

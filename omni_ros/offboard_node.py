@@ -28,10 +28,10 @@ import numpy as np
 from rclpy.node import Node
 
 from omni_ros import convert, topics
-from omni_ros.input_diagnostics import InputDiagnostics
+from omni_ros.input_diagnostics import InputRejections
 from omni_ros.ros_params import NodeParameters
-from omni_model.input_guard import InputGuardParams, PlausibilityGate, RejectionCounter, StampGate
-from omni_model.reference_buffer import ReferenceBuffer
+from omni_model.input_guard import InputGuardParams, PlausibilityGate, StampGate
+from omni_model.reference_buffer import ReferenceBuffer, offer_reference
 from omni_model.state import Reference, RigidBodyState
 
 # The longest step a controller takes between two states (five offboard periods).
@@ -58,9 +58,7 @@ class OffboardCommandNode(Node):
         self._reference_gate: StampGate = StampGate(0.0)
         self._plausible = PlausibilityGate(self.guard)
         self._on_guard(self.guard)
-        self.rejections = RejectionCounter()
-        self.rejected = 0
-        self.input_diagnostics = InputDiagnostics(self, self.rejections)
+        self.inputs = InputRejections(self)
         self.ticks = 0
         lock = self.lockstep
         self.publisher = self.create_publisher(
@@ -82,56 +80,33 @@ class OffboardCommandNode(Node):
         self._plausible.params = guard
 
     # -- inputs --------------------------------------------------------------------------
-    def _reject(self, what: str, reason: str = "dropped") -> None:
-        key = self.rejections.add(what, reason)
-        self.rejected += 1
-        self.get_logger().warning(f"{key} ({self.rejected} rejected so far)", throttle_duration_sec=1.0)
-
-    def _frame_ok(self, msg: Any, topic_name: str) -> bool:
-        why = convert.frame_mismatch(msg, topic_name) if self.guard.check_frames else None
-        if why is not None:
-            self._reject(topic_name, why)
-        return why is None
-
     def _on_reference(self, msg: Any) -> None:
-        if not self._frame_ok(msg, "reference/setpoint"):
-            return
-        ref = convert.reference_from_msg(msg)
+        ref = self.inputs.decoded(msg, "reference/setpoint", convert.reference_from_msg, self.guard.check_frames)
         if ref is None:
-            self._reject("reference/setpoint", "non-finite")
             return
-        stamp = convert.time_ns(msg.header.stamp)
-        gate = self._reference_gate
-        accepted = gate.offer(stamp, ref, self.get_clock().now().nanoseconds)
-        if not accepted:
-            if gate.last_reason != "duplicate stamp":  # the trajectory republishes a held end
-                self._reject("reference/setpoint", gate.last_reason)
-            return
-        if gate.resynced:
-            self.references.discard_after(accepted[0][0])
-        for s, r in accepted:
-            self.references.add(s, r)
-        self._process()
+        accepted, why = offer_reference(self._reference_gate, self.references, convert.time_ns(msg.header.stamp), ref,
+                                        self.get_clock().now().nanoseconds)
+        if why is not None:
+            self.inputs.reject("reference/setpoint", why)
+        if accepted:
+            self._process()
 
     def _on_odometry(self, msg: Any) -> None:
-        if not self._frame_ok(msg, "state/odometry"):
-            return
-        decoded = convert.state_from_odometry(msg)
+        decoded = self.inputs.decoded(msg, "state/odometry", convert.state_from_odometry, self.guard.check_frames)
         if decoded is None:
-            self._reject("state/odometry", "non-finite")
             return
         stamp = convert.time_ns(msg.header.stamp)
         # Content first: a rejected state never moves the stream's order (in lockstep, a real state
         # dropped as out of order behind it would never be answered).
         why = self._plausible.check(stamp * 1e-9, decoded[1].position_m)
         if why is not None:
-            self._reject("state/odometry", why)
+            self.inputs.reject("state/odometry", why)
             return
         gate = self._odometry_gate
         accepted = gate.offer(stamp, decoded[1], self.get_clock().now().nanoseconds)
         if not accepted:
             if gate.last_reason != "duplicate stamp":  # a republished step
-                self._reject("state/odometry", gate.last_reason)
+                self.inputs.reject("state/odometry", gate.last_reason)
             return
         if gate.resynced:
             # The newest stamp was an outlier: what is still queued after the run is dropped, and
@@ -161,10 +136,10 @@ class OffboardCommandNode(Node):
             try:
                 out = np.asarray(self.compute(state, ref, dt), dtype=float)
             except ValueError as error:  # a core refusing its input: never raise from a callback
-                self._reject(f"state at {stamp * 1e-9:.3f} s ({error}); holding the last command")
+                self.inputs.reject(f"state at {stamp * 1e-9:.3f} s ({error}); holding the last command")
                 out = self.fallback()
             if out.shape != (3,) or not np.all(np.isfinite(out)):
-                self._reject(f"non-finite command {out!r}; holding the last command")
+                self.inputs.reject(f"non-finite command {out!r}; holding the last command")
                 out = self.fallback()
             else:
                 self._last_good = out

@@ -56,7 +56,7 @@ def test_extra_commands_never_take_a_tick_and_are_counted(node):
         _command(node, j, [0.0, 0.0, hover + 0.01 * j])
     assert [p[0] for p in node._pairer.paired] == [convert.stamp_ns(j * PERIOD_S + HORIZON_S) for j in range(6)]
     assert all(p[1][2] < 10.0 for p in node._pairer.paired)
-    assert node.rejected == 25 and node.onboard.status.rejected_inputs == 25
+    assert node.inputs.total == 25 and node.onboard.status.rejected_inputs == 25
     assert "unpaired" in node.onboard.status.reason
     # The ticks apply the real commands in order: at 0.1 s the command of offboard tick 5 acts.
     steps = int(round(0.1 / RATE_PERIOD_S))
@@ -81,7 +81,7 @@ def test_a_dropped_gyro_sample_holds_the_last_rate_then_safe_hold(node):
     assert np.all(np.isfinite(node._last_msgs[0][1].speed_cmd_rad_s))
     _sensors(node, (k + 1) * RATE_PERIOD_S, good)
     assert not node.onboard.status.safe_hold
-    assert node.rejected == GYRO_HOLD_TICKS + 1
+    assert node.inputs.total == GYRO_HOLD_TICKS + 1
 
 
 def test_wrong_frame_and_future_stamps_are_dropped_with_their_reason(node):
@@ -89,11 +89,11 @@ def test_wrong_frame_and_future_stamps_are_dropped_with_their_reason(node):
     _sensors(node, 0.0)
     msg = convert.vector3_msg(PERIOD_S + HORIZON_S, [0.0, 0.0, 30.0], frame="world")
     node._on_command(msg, "thrust")
-    assert node.rejections.by_reason == {"cmd/thrust: frame_id 'world', expected 'base_link'": 1}
+    assert node.inputs.counter.by_reason == {"cmd/thrust: frame_id 'world', expected 'base_link'": 1}
     imu = convert.imu_msg(0.002, [0.0, 0.0, 0.0])
     imu.header.frame_id = "imu_link"
     node._on_imu(imu)
-    assert node.rejected == 2 and "imu: frame_id 'imu_link'" in node.rejections.summary()
+    assert node.inputs.total == 2 and "imu: frame_id 'imu_link'" in node.inputs.counter.summary()
 
 
 def test_an_implausible_rotor_speed_is_rejected_and_never_reaches_the_loop(node):
@@ -107,12 +107,12 @@ def test_an_implausible_rotor_speed_is_rejected_and_never_reaches_the_loop(node)
     node._on_imu(convert.imu_msg(RATE_PERIOD_S, [0.0, 0.0, 0.0]))
     node._on_rotor_state(convert.rotor_state_msg(RATE_PERIOD_S, [600.0] * (n - 1) + [1e30], [1.7] * n,
                                                  [False] * n))
-    (reason,) = node.rejections.by_reason
+    (reason,) = node.inputs.counter.by_reason
     assert reason.startswith("rotor/state: speed 1e+30 rad/s beyond") and f"{2 * at_f_max:.4g}" in reason
     # A fast but possible speed (the battery limit, 1.16 x the speed at f_max) is taken.
     node._on_imu(convert.imu_msg(2 * RATE_PERIOD_S, [0.0, 0.0, 0.0]))
     node._on_rotor_state(convert.rotor_state_msg(2 * RATE_PERIOD_S, [1.16 * at_f_max] * n, [1.7] * n, [False] * n))
-    assert node.rejected == 1
+    assert node.inputs.total == 1
     result = node.onboard.last_result
     assert result is not None and np.all(np.isfinite(result.rotor_speed))
     assert np.max(np.abs(result.rotor_speed)) <= 1.2 * at_f_max
@@ -123,12 +123,12 @@ def test_rejected_inputs_are_reported_on_diagnostics_by_reason(node):
     one key per stream and reason."""
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    status = node.input_diagnostics.status()
+    status = node.inputs.diagnostics.status()
     assert status.level == DiagnosticStatus.OK and status.name.endswith("rate_loop: inputs")
     _command(node, 0, [0.0, 0.0, node.vehicle.hover_thrust_N])
     node._on_command(convert.vector3_msg(PERIOD_S + HORIZON_S, [0.0, 0.0, 30.0], frame="world"), "thrust")
     node._on_command(convert.vector3_msg(2 * PERIOD_S + HORIZON_S, [0.0, 0.0, 30.0], frame="world"), "thrust")
-    status = node.input_diagnostics.status()
+    status = node.inputs.diagnostics.status()
     values = {kv.key: kv.value for kv in status.values}
     assert status.level == DiagnosticStatus.WARN and status.message == "2 inputs rejected"
     assert values == {"rejected_total": "2", "cmd/thrust: frame_id 'world', expected 'base_link'": "2"}

@@ -159,7 +159,7 @@ def test_rate_loop_drops_non_finite_commands_and_holds_when_they_stop():
         assert node._last_tick_ns is None  # waits for the offboard command due at t = 0
         node._on_command(convert.vector3_msg(0.0, [0.0, float("nan"), 8.75]), "thrust")
         node._on_command(convert.vector3_msg(0.0, [0.0, 0.0, 0.0]), "omega")
-        assert node._last_tick_ns == 0 and node.rejected == 1
+        assert node._last_tick_ns == 0 and node.inputs.total == 1
         assert node.onboard.status.rejected_inputs >= 1 and "thrust" in node.onboard.status.reason
         speeds = np.array(node._last_msgs[0][1].speed_cmd_rad_s)
         assert speeds.shape == (n,) and np.all(np.isfinite(speeds))

@@ -55,3 +55,20 @@ def test_on_a_setpoint_and_past_the_newest_one():
     # Far beyond (a gap in the stream): held, not extrapolated.
     held = buffer.sample(newest + 500_000_000)
     np.testing.assert_allclose(held.position_m, ref.position_m, atol=1e-12)
+
+
+def test_offer_reference_keeps_in_order_samples_refuses_a_future_one_with_its_reason_and_a_duplicate_silently():
+    from omni_model.input_guard import StampGate
+    from omni_model.reference_buffer import offer_reference
+
+    trajectory = make_scenario("hover")
+    ref = trajectory.sample(0.0)
+    gate, buffer = StampGate(0.05, 1.0), ReferenceBuffer()
+    now = 1_000_000_000
+    assert offer_reference(gate, buffer, now, ref, now) == (True, None)
+    assert offer_reference(gate, buffer, now, ref, now) == (False, None)   # the trajectory's held end again
+    accepted, why = offer_reference(gate, buffer, now + 200_000_000, ref, now)  # 0.2 s ahead of the clock
+    assert (accepted, why) == (False, "stamp 0.2 s ahead of the clock (> 0.05 s)")
+    assert buffer.covers(now) and not buffer.covers(now + 200_000_000)
+    assert offer_reference(gate, buffer, now + PERIOD_NS, ref, now + PERIOD_NS) == (True, None)
+    assert buffer.covers(now + PERIOD_NS)
