@@ -87,7 +87,11 @@ def test_vrpn_wheel_delivers_at_most_about_100_hz():
         finally:
             src.close()
     assert len(sent) >= 170
-    assert 50 <= len(frames) <= 115
+    # The rate on the frames' own receive times: a count in the reader's wall window is not one (under
+    # two busy loops a stalled reader drained 124 frames in its 1 s window).
+    receive = np.array([f.receive_time_s for f in frames])
+    rate_hz = (len(receive) - 1) / (receive[-1] - receive[0])
+    assert len(frames) >= 50 and 50 <= rate_hz <= 115, (len(frames), rate_hz)
     assert _errors(frames, sent, config, 0)[:, 0].max() < 1e-5
 
 
