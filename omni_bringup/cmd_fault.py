@@ -1,9 +1,11 @@
 """``omni fault rotor N stop|stuck F|efficiency X|no-reverse --at T``: inject a rotor fault into the running plant.
 
-The fault goes into the plant node's ``faults`` parameter (omni_sim.node.PlantNodeParams) as its spec
-``rotor:N:KIND[=VALUE]@T`` (omni_model.faults), added to the faults it already has; the plant applies it
-from simulated time T (``--at``, required: the command does not read the graph's clock).  ``omni fault clear`` removes them all.
-A spec the plant refuses prints its reason and exits 1.
+The fault goes to the plant node's service ``inject_fault`` (omni_msgs/srv/InjectFault; the same as
+``ros2 service call /omni/plant/inject_fault omni_msgs/srv/InjectFault "{spec: 'rotor:3:stop@5'}"``) as its
+spec ``rotor:N:KIND[=VALUE]@T`` (omni_model.faults); the plant adds it to its ``faults`` parameter
+(omni_sim.node.PlantNodeParams) and applies it from simulated time T (``--at``, required: the command does not
+read the graph's clock).  ``omni fault clear`` removes them all.  A spec the plant refuses (a rotor the vehicle
+lacks, a malformed value) prints its reason and exits 1.
 """
 
 from __future__ import annotations
@@ -42,19 +44,18 @@ def fault_from_args(args: argparse.Namespace) -> RotorFault:
 
 
 def run(args: argparse.Namespace) -> int:
+    from omni_msgs.srv import InjectFault
+
     from omni_bringup.param_client import ParamClient
+    from omni_ros import topics
 
     fault = None if args.what == "clear" else fault_from_args(args)   # checked before any ROS work
     with ParamClient(args.namespace, args.domain_id, args.timeout) as client:
-        if fault is None:
-            specs = ""
-        else:
-            current = str(client.get("plant", ["faults"])["faults"])
-            specs = ",".join(x for x in (current, fault.spec_text()) if x)
-        ok, reason = client.set("plant", "faults", specs)
-        if not ok:
-            print(f"refused: faults = {specs!r}: {reason or 'no reason given'}", file=sys.stderr)
+        request = InjectFault.Request(spec="clear" if fault is None else fault.spec_text())
+        answer = client.call("plant", topics.INJECT_FAULT_SERVICE.removeprefix("~/"), InjectFault, request)
+        if not answer.accepted:
+            print(f"omni fault: {answer.message}", file=sys.stderr)
             return 1
-        print(f"set {client.full_name('plant')} faults = {specs!r}")
+        print(f"{client.full_name('plant')}: {answer.message}")
     return 0
 

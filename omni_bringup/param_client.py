@@ -129,6 +129,10 @@ class ParamClient:
             raise ValueError(f"{node}/{service}: no answer within {self.timeout_s:.0f} s")
         return future.result()
 
+    def call(self, node: str, service: str, srv_type: Any, request: Any) -> Any:
+        """Call ``service`` of ``node`` (its private name, e.g. the plant's ``inject_fault``); the answer."""
+        return self._call(self.require_node(node), service, srv_type, request)
+
     def list(self, node: str) -> list[str]:
         from rcl_interfaces.srv import ListParameters
 

@@ -22,6 +22,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RotorState.msg"
   "msg/RateLoopStatus.msg"
   "msg/FlightComputerStatus.msg"
+  "srv/InjectFault.srv"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

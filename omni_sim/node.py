@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from omni_ros import convert, tf, topics
@@ -171,6 +172,9 @@ class PlantNode(Node):
                                                  self.get_namespace()))
         self.create_subscription(topics.msg_class(topics.topic("rotor/command").msg_type), "rotor/command",
                                  self._on_command, topics.qos("rotor/command", lock))
+        from omni_msgs.srv import InjectFault
+
+        self.create_service(InjectFault, topics.INJECT_FAULT_SERVICE, self._on_inject_fault)
         self._wall_start = time.monotonic()
         self._report_timer = self.create_timer(5.0, self._report)
         self._stop = threading.Event()
@@ -198,6 +202,30 @@ class PlantNode(Node):
                 self.get_logger().error(f"faults = {params.faults!r} ignored: {error}")
                 return ()
         return faults
+
+    def _on_inject_fault(self, request, response):
+        """``inject_fault`` (omni_msgs/srv/InjectFault): one fault added to ``faults``, or "clear".  Refused with
+        the reason (the spec, or a rotor the vehicle lacks) before the parameter is touched; the parameter
+        set runs the same checks as ``ros2 param set`` does."""
+        spec = request.spec.strip()
+        response.accepted = False
+        if spec == "clear":
+            specs = ""
+        else:
+            try:
+                fault = parse_fault(spec)
+                fault.check_rotor_count(self.vehicle.rotor_count)
+            except ValueError as error:
+                response.message = f"spec {spec!r} refused: {error}"
+                response.faults = self.node_params.faults
+                return response
+            specs = ",".join(x for x in (self.node_params.faults, fault.spec_text()) if x)
+        result = self.set_parameters([Parameter("faults", value=specs)])[0]
+        response.accepted = bool(result.successful)
+        response.message = (f"faults = {specs!r} from t = {self.t_s:.3f} s" if result.successful
+                            else f"faults = {specs!r} refused: {result.reason}")
+        response.faults = self.node_params.faults
+        return response
 
     def _on_node_params(self, params: PlantNodeParams) -> None:
         if params.faults != self.node_params.faults:

@@ -1,7 +1,8 @@
-"""Graph test: a rotor fault injected into the running plant through its faults parameter (omni fault).
+"""Graph test: a rotor fault injected into the running plant through its faults parameter and its service
+``inject_fault`` (what omni fault calls).
 
 Hover in lockstep; at 0.5 s the plant is told that rotor 3 stops at 1.0 s, and a malformed spec is refused
-with its reason.  rotor/state shows the stop as ESC telemetry would; with fault.enabled the rate loop
+with its reason, by the parameter and by the service (which also refuses a rotor the vehicle lacks).  rotor/state shows the stop as ESC telemetry would; with fault.enabled the rate loop
 names the rotor on rate_loop/status (in ``reason``: the message has no fault fields yet) and holds hover; the
 recorded flight's report shows the fault, its detection and the reallocation.
 """
@@ -28,6 +29,7 @@ def test_a_stop_injected_at_runtime_shows_on_rotor_state_and_a_bad_spec_is_refus
 
     def inject(client):
         answers["bad"] = client.set("plant", "faults", "rotor:3:explode@1")
+        answers["no_rotor"] = _inject(client, "rotor:9:stop@1")
         answers["good"] = client.set("plant", "faults", f"rotor:3:stop@{FAULT_AT_S:g}")
         answers["after"] = client.get("plant", ["faults"])["faults"]
 
@@ -35,6 +37,9 @@ def test_a_stop_injected_at_runtime_shows_on_rotor_state_and_a_bad_spec_is_refus
     ok, reason = answers["bad"]
     assert not ok and "explode" in reason, reason
     assert answers["good"] == (True, ""), answers
+    no_rotor = answers["no_rotor"]
+    assert not no_rotor.accepted and "rotor = 9; allowed range [1, 8]" in no_rotor.message, no_rotor
+    assert no_rotor.faults == ""           # nothing was added
     assert answers["after"] == f"rotor:3:stop@{FAULT_AT_S:g}"
     speeds = {convert.time_ns(m.header.stamp) * 1e-9: np.array(m.speed_rad_s) for m in s["_messages"]["rotor/state"]}
     before = [w for t, w in speeds.items() if t < FAULT_AT_S]
@@ -44,15 +49,25 @@ def test_a_stop_injected_at_runtime_shows_on_rotor_state_and_a_bad_spec_is_refus
     assert max(abs(w[2]) for w in late) < W_LIM          # spun down below the back-EMF limit after it
 
 
+def _inject(client, spec: str):
+    from omni_msgs.srv import InjectFault
+
+    return client.call("plant", "inject_fault", InjectFault, InjectFault.Request(spec=spec))
+
+
 def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(tmp_path):
-    def inject(client):
-        client.set("plant", "faults", f"rotor:3:stop@{FAULT_AT_S:g}")
+    answers = {}
+
+    def inject(client):   # through the plant's service, as omni fault does
+        answers["good"] = _inject(client, f"rotor:3:stop@{FAULT_AT_S:g}")
 
     bag_dir = tmp_path / "bag"
     s = fly("hover", duration_s=HOVER_S + 0.4, keep=("rate_loop/status", "sim/ground_truth"), timeout_s=150,
             overrides={"rate_loop": {"fault.enabled": True}}, actions=[(INJECT_AT_S, inject)],
             record_dir=str(bag_dir))
     assert s["node_exits"] is None, s["node_exits"]
+    good = answers["good"]
+    assert good.accepted and good.faults == f"rotor:3:stop@{FAULT_AT_S:g}", good
     named = [(convert.time_ns(m.header.stamp) * 1e-9, m.reason) for m in s["_messages"]["rate_loop/status"]
              if m.reason.startswith("rotor fault: rotor 3 ")]
     assert named, "rate_loop/status never named rotor 3"
