@@ -135,7 +135,7 @@ class RateLoopNode(Node):
         self._gyro = GyroHold(self.guard.gyro_hold_ticks)
         # Eq. 79 at f_max: the scale of the rotor/state plausibility bound.
         self._speed_at_f_max = float(self.vehicle.thrust_to_speed(np.array([self.vehicle.rotor.f_max_N]))[0])
-        self.inputs = InputRejections(self, on_reject=self._on_rejected)
+        self.inputs = InputRejections(self, on_reject=self._on_rejected, extra_status=self._fault_status)
         # Geometric law: the attitude setpoint of each command (reference + the offboard attitude).
         self._odometry_q: dict[int, np.ndarray] = {}
         self._references = None
@@ -225,6 +225,28 @@ class RateLoopNode(Node):
                 self.onboard.geometric.set_gains(value)
 
     # -- inputs ------------------------------------------------------------------------------------
+    def _fault_status(self) -> list:
+        """/diagnostics ``<node>: rotor faults`` while the fault detection runs: OK, or ERROR naming the
+        rotor dropped, its fault, the detector and when."""
+        if self.onboard.fault_detector is None:
+            return []
+        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+        s = self.onboard.status
+        status = DiagnosticStatus()
+        status.name = f"{self.get_fully_qualified_name()}: rotor faults"
+        status.hardware_id = self.get_namespace()
+        if s.fault_rotor:
+            status.level = DiagnosticStatus.ERROR
+            status.message = self.onboard.fault_message
+            status.values = [KeyValue(key="rotor", value=str(s.fault_rotor)), KeyValue(key="kind", value=s.fault_kind),
+                             KeyValue(key="source", value=s.fault_source),
+                             KeyValue(key="detected_s", value=f"{s.fault_detected_s:.3f}")]
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = "no rotor fault"
+        return [status]
+
     def _on_rejected(self, key: str) -> None:
         self.onboard.status.rejected_inputs += 1
         if not self.onboard.status.safe_hold:  # while holding, the status keeps saying why
@@ -563,11 +585,16 @@ class RateLoopNode(Node):
         msg.missed_deadlines = int(self.missed_deadlines)
         msg.rejected_inputs = int(s.rejected_inputs)
         msg.safe_hold = bool(s.safe_hold) or bool(stale_sensors)
-        # A dropped rotor is named in the reason while nothing holds (RateLoopStatus has no fault fields yet).
+        # A dropped rotor: in the fault fields, and named in the reason while nothing holds.
         msg.reason = str(stale_sensors or s.reason or self.onboard.fault_message)
+        msg.fault_rotor = int(s.fault_rotor)
+        msg.fault_kind = str(s.fault_kind)
+        msg.fault_source = str(s.fault_source)
+        msg.fault_detected_s = float(s.fault_detected_s)
         if self.onboard.fault_message and not self._fault_reported:
             self._fault_reported = True
             self.get_logger().warning(self.onboard.fault_message)
+            self.inputs.diagnostics.publish()   # the rotor faults status at once, not at the next second
         msg.compute_time_s = float(self._last_compute)
         self.deadline.fill(msg)
         self.pub_status.publish(msg)

@@ -110,6 +110,9 @@ def load_flight(bag_path: str | Path) -> dict[str, Any]:
     status = rows_of("rate_loop/status")
     if status:
         out["status_reasons"] = [(t, str(m.reason)) for t, m in status if m.reason]
+        # RateLoopStatus' fault fields (bags recorded before them have the reason only)
+        out["status_faults"] = [(t, int(m.fault_rotor), str(m.fault_kind), str(m.fault_source),
+                                 float(m.fault_detected_s)) for t, m in status if getattr(m, "fault_rotor", 0)]
         last = status[-1][1]
         out["rate_loop"] = {
             "ticks": int(last.ticks),
@@ -128,21 +131,27 @@ FAULT_REASON = re.compile(r"rotor fault: rotor (\d+) (\S+) \((\w+)\) at t = ([-+
 def fault_events(data: dict[str, Any], window_s: float = 0.5) -> dict[str, Any]:
     """The rotor fault of a recorded flight, read from the graph's own topics ({} if none was detected).
 
-    ``detected_s`` / ``rotor`` / ``kind`` / ``source``: the rate loop's detection (rate_loop/status
-    ``reason``, which carries the detection time; the status itself comes at 10 Hz);
+    ``detected_s`` / ``rotor`` / ``kind`` / ``source``: the rate loop's detection (rate_loop/status's fault
+    fields, or in a bag recorded before them its ``reason``, which carries the detection time too; the status
+    itself comes at 10 Hz);
     ``dropped_from_s``: the reallocation, the first rotor/command from which the rotor's speed command stays 0
     (switched off; its thrust there is the measured one of its spin-down, which the others make up for);
     ``speed_before_rad_s`` / ``speed_after_rad_s``: what its ESC telemetry (rotor/state) showed, the
     median of the measured speed over ``window_s`` before the detection and at the end of the flight;
     ``rmse_position_before_m`` / ``_after_m``: the position error before and after the detection.
     """
-    found = next(((t, FAULT_REASON.search(text), text) for t, text in data.get("status_reasons", [])
-                  if FAULT_REASON.search(text)), None)
-    if found is None:
+    reasons = data.get("status_reasons", [])
+    fields = data.get("status_faults", [])
+    found = next(((t, FAULT_REASON.search(text), text) for t, text in reasons if FAULT_REASON.search(text)), None)
+    if fields:
+        status_s, rotor, kind, source, detected_s = fields[0]
+        text = next((r for t, r in reasons if t == status_s), "") or (found[2] if found else "")
+    elif found is not None:
+        status_s, match, text = found
+        rotor, kind, source, detected_s = int(match.group(1)), match.group(2), match.group(3), float(match.group(4))
+    else:
         return {}
-    status_s, match, text = found
-    rotor, detected_s = int(match.group(1)), float(match.group(4))
-    out: dict[str, Any] = {"rotor": rotor, "kind": match.group(2), "source": match.group(3), "detected_s": detected_s,
+    out: dict[str, Any] = {"rotor": rotor, "kind": kind, "source": source, "detected_s": detected_s,
                            "reported_s": status_s, "reason": text}
     i = rotor - 1
     if "speed_cmd" in data and data["speed_cmd"].shape[1] > i:

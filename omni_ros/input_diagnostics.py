@@ -23,10 +23,11 @@ class InputRejections:
     published on /diagnostics (:class:`InputDiagnostics`).  ``on_reject(key)`` runs after each count
     (the rate loop also reports it on rate_loop/status)."""
 
-    def __init__(self, node: Any, on_reject: Callable[[str], None] | None = None) -> None:
+    def __init__(self, node: Any, on_reject: Callable[[str], None] | None = None,
+                 extra_status: Callable[[], list] | None = None) -> None:
         self.node = node
         self.counter = RejectionCounter()
-        self.diagnostics = InputDiagnostics(node, self.counter)
+        self.diagnostics = InputDiagnostics(node, self.counter, extra_status)
         self._on_reject = on_reject
 
     @property
@@ -63,12 +64,13 @@ class InputRejections:
 class InputDiagnostics:
     """Publish ``rejections`` of ``node`` on /diagnostics every second of steady time."""
 
-    def __init__(self, node: Any, rejections: RejectionCounter) -> None:
+    def __init__(self, node: Any, rejections: RejectionCounter, extra_status: Callable[[], list] | None = None) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.clock import Clock, ClockType
 
         self.node = node
         self.rejections = rejections
+        self.extra_status = extra_status   # further DiagnosticStatus of the node, in the same array
         self.publisher = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS_TOPIC, 10)
         # Steady time: a lockstep node's clock is simulation time, which stands still between runs.
         self.timer = node.create_timer(PERIOD_S, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -91,7 +93,7 @@ class InputDiagnostics:
 
         array = DiagnosticArray()
         array.header.stamp = self.node.get_clock().now().to_msg()
-        array.status = [self.status()]
+        array.status = [self.status()] + (self.extra_status() if self.extra_status is not None else [])
         try:
             self.publisher.publish(array)
         except Exception:  # noqa: BLE001 -- a publish while the context shuts down

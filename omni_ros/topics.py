@@ -88,7 +88,7 @@ TOPICS: dict[str, Topic] = {
         Topic("wrench/command", "geometry_msgs/msg/WrenchStamped", RATE_LOOP_HZ, "command", "rate_loop", BODY_FRAME,
               "body wrench after saturation (what the allocated thrusts produce), N and N m"),
         Topic("rate_loop/status", "omni_msgs/msg/RateLoopStatus", STATUS_RATE_HZ, "status", "rate_loop", "",
-              "ticks, missed deadlines, rejected inputs, safe hold and why, compute time"),
+              "ticks, missed deadlines, rejected inputs, safe hold and why, compute time, the rotor fault detected"),
         Topic("/clock", "rosgraph_msgs/msg/Clock", CLOCK_RATE_HZ, "clock", "plant", "",
               "simulation time, every 10th 1 ms plant step (plant clock_rate_hz; computations use stamps)"),
     )

@@ -30,3 +30,11 @@ float64 rate_hz
 
 # Total wall time spent DEGRADED since start, s.
 float64 degraded_s
+
+# The rotor the loop's fault detection (rate_loop fault.enabled) found failed and dropped from the
+# allocation, 1-based; 0: none.  Kind: stop, stuck, no-reverse (from ESC telemetry) or thrust-loss (from
+# the torque residual); source: esc or residual; detected_s: the onboard time of the detection, s (NaN: none).
+uint8 fault_rotor
+string fault_kind
+string fault_source
+float64 fault_detected_s

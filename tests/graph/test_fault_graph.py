@@ -3,7 +3,7 @@
 
 Hover in lockstep; at 0.5 s the plant is told that rotor 3 stops at 1.0 s, and a malformed spec is refused
 with its reason, by the parameter and by the service (which also refuses a rotor the vehicle lacks).  rotor/state shows the stop as ESC telemetry would; with fault.enabled the rate loop
-names the rotor on rate_loop/status (in ``reason``: the message has no fault fields yet) and holds hover; the
+names the rotor on rate_loop/status (its fault fields, and the reason) and on /diagnostics, and holds hover; the
 recorded flight's report shows the fault, its detection and the reallocation.
 """
 
@@ -56,15 +56,25 @@ def _inject(client, spec: str):
 
 
 def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from diagnostics_reader import DiagnosticsReader, level_of
+    from omni_bringup.graph import free_domain_id
+
     answers = {}
+    domain = free_domain_id()
+    diagnostics = DiagnosticsReader(domain)
 
     def inject(client):   # through the plant's service, as omni fault does
         answers["good"] = _inject(client, f"rotor:3:stop@{FAULT_AT_S:g}")
 
     bag_dir = tmp_path / "bag"
-    s = fly("hover", duration_s=HOVER_S + 0.4, keep=("rate_loop/status", "sim/ground_truth"), timeout_s=150,
-            overrides={"rate_loop": {"fault.enabled": True}}, actions=[(INJECT_AT_S, inject)],
-            record_dir=str(bag_dir))
+    try:
+        s = fly("hover", duration_s=HOVER_S + 0.4, keep=("rate_loop/status", "sim/ground_truth"), timeout_s=150,
+                overrides={"rate_loop": {"fault.enabled": True}}, actions=[(INJECT_AT_S, inject)],
+                record_dir=str(bag_dir), domain_id=domain)
+    finally:
+        diagnostics.close()
     assert s["node_exits"] is None, s["node_exits"]
     good = answers["good"]
     assert good.accepted and good.faults == f"rotor:3:stop@{FAULT_AT_S:g}", good
@@ -77,6 +87,22 @@ def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(
     # detection takes tens of ms; the status is published at 10 Hz (topics.py), so by the second one after
     assert FAULT_AT_S < first_s <= FAULT_AT_S + 0.2 + 1e-9, named[:3]
     assert not any(m.safe_hold for m in s["_messages"]["rate_loop/status"])
+    # The status's own fault fields, from the first status that names it on.
+    fields = {(m.fault_rotor, m.fault_kind, m.fault_source, round(m.fault_detected_s, 6))
+              for m in s["_messages"]["rate_loop/status"] if m.fault_rotor}
+    assert len(fields) == 1, fields
+    ((rotor, kind, source, detected_s),) = fields
+    assert (rotor, kind, source) == (3, "stop", "esc") and FAULT_AT_S < detected_s <= first_s
+    assert all(m.fault_rotor == 0 for m in s["_messages"]["rate_loop/status"]
+               if convert.time_ns(m.header.stamp) * 1e-9 < FAULT_AT_S)
+    # /diagnostics: the rate loop's "rotor faults" status, OK before (at 1 Hz), ERROR naming rotor 3 at once.
+    faults = [st for st in diagnostics.statuses if st.name.endswith("rate_loop: rotor faults")]
+    ok, error = (level_of(DiagnosticStatus(level=level)) for level in (DiagnosticStatus.OK, DiagnosticStatus.ERROR))
+    levels = [level_of(st) for st in faults]
+    assert error in levels and set(levels[:levels.index(error)]) <= {ok}, levels
+    errors = [st for st in faults if level_of(st) == error]
+    assert errors and errors[-1].message.startswith("rotor fault: rotor 3 stop (esc)"), [st.message for st in faults]
+    assert {kv.key: kv.value for kv in errors[-1].values}["rotor"] == "3"
     assert s["max_position_error_m"] < 0.1, s["max_position_error_m"]
 
     # The recorded flight's report: the fault, its detection and the reallocation, from the bag alone.

@@ -27,6 +27,7 @@ import pytest
 
 from omni_ros import convert, topics
 from omni_bringup.cmd_fly import EXIT_FLIGHT_FAILED, fly
+from diagnostics_reader import DiagnosticsReader
 
 pytestmark = pytest.mark.graph
 
@@ -79,44 +80,6 @@ class _Lines:
         pass
 
 
-class _Diagnostics:
-    """A /diagnostics reader (diagnostic_msgs) in the flight's domain: (level, message) of each status."""
-
-    def __init__(self, domain: int) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.node = Node("diagnostics_reader", context=self.context)
-        self.seen: list[tuple[int, str]] = []
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS_TOPIC, self._on, 50)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _on(self, msg) -> None:
-        self.seen += [(int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level), st.message)
-                      for st in msg.status]
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self) -> None:
-        import rclpy
-
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
 THRESHOLD_HZ = 0.8 * topics.RATE_LOOP_HZ  # deadline.min_rate_fraction x 500 Hz
 ATTEMPTS = 3  # flights until one where the loop held its rate before the starvation
 
@@ -132,7 +95,7 @@ def _starved_flight():
 
     marks: dict = {}
     domain = free_domain_id()
-    diagnostics = _Diagnostics(domain)
+    diagnostics = DiagnosticsReader(domain)
 
     def on_up(graph) -> None:
         threading.Thread(target=_starve, args=(graph.pid_of("rate_loop"), marks), daemon=True).start()
