@@ -32,9 +32,15 @@ float64 rate_hz
 float64 degraded_s
 
 # The rotor the loop's fault detection (rate_loop fault.enabled) found failed and dropped from the
-# allocation, 1-based; 0: none.  Kind: stop, stuck, no-reverse (from ESC telemetry) or thrust-loss (from
-# the torque residual); source: esc or residual; detected_s: the onboard time of the detection, s (NaN: none).
+# allocation, 1-based; 0: none.
 uint8 fault_rotor
+
+# Its fault: stop, stuck, no-reverse (from ESC telemetry) or thrust-loss (from the torque residual);
+# empty: none.
 string fault_kind
+
+# The detector that found it: esc or residual; empty: none.
 string fault_source
+
+# Onboard time of the detection, s; NaN: none.
 float64 fault_detected_s

@@ -64,6 +64,10 @@ EXPECTED_FIELDS = {
         "degraded": "boolean",
         "rate_hz": "double",
         "degraded_s": "double",
+        "fault_rotor": "uint8",
+        "fault_kind": "string",
+        "fault_source": "string",
+        "fault_detected_s": "double",
     },
     FlightComputerStatus: {
         "header": "std_msgs/Header",
