@@ -292,9 +292,8 @@ class FaultDetector:
             self._deficit[i] = g
             if g > self.max_speed_deficit_rad:
                 self.max_speed_deficit_rad = g
-            if g >= p.speed_deficit_evidence_rad:
-                last = self._last_meas[i] if self._last_meas is not None else w
-                self.report = FaultReport(i + 1, "stop" if abs(w) < abs(last) else "stuck", "esc", t)
+            if g >= p.speed_deficit_evidence_rad:   # reached on a tick it grew: |w| < |m| there
+                self.report = FaultReport(i + 1, self._speed_fault_kind(i, w, m), "esc", t)
                 return
             error = abs(w - m)
             if error > self.max_speed_error_rad_s:
@@ -302,12 +301,16 @@ class FaultDetector:
             if error > p.speed_error_rad_s:
                 self._over[i] += dt
                 if self._over[i] >= p.speed_error_time_s - 1e-12:
-                    last = self._last_meas[i] if self._last_meas is not None else w
-                    kind = "stop" if abs(w) < abs(m) and abs(w) < abs(last) else "stuck"
-                    self.report = FaultReport(i + 1, kind, "esc", t)
+                    self.report = FaultReport(i + 1, self._speed_fault_kind(i, w, m), "esc", t)
                     return
             else:
                 self._over[i] = 0.0
+
+    def _speed_fault_kind(self, i: int, w: float, m: float) -> str:
+        """``stop`` for rotor ``i`` losing speed against its model ``m`` (measured ``w`` below it and falling),
+        else ``stuck`` (holding a speed it is not commanded)."""
+        last = self._last_meas[i] if self._last_meas is not None else w
+        return "stop" if abs(w) < abs(m) and abs(w) < abs(last) else "stuck"
 
     # -- the torque residual (eq. 54 solved for the torque) ------------------------------------------
     def _residual(self, t: float, dt: float, omega: np.ndarray, torque_cmd: np.ndarray,

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     fault = None if args.what == "clear" else fault_from_args(args)   # checked before any ROS work
     with ParamClient(args.namespace, args.domain_id, args.timeout) as client:
         request = InjectFault.Request(spec="clear" if fault is None else fault.spec_text())
-        answer = client.call("plant", topics.INJECT_FAULT_SERVICE.removeprefix("~/"), InjectFault, request)
+        answer = client.call("plant", topics.INJECT_FAULT_SERVICE, InjectFault, request)
         if not answer.accepted:
             print(f"omni fault: {answer.message}", file=sys.stderr)
             return 1

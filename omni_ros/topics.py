@@ -125,10 +125,10 @@ def tf_qos(static: bool) -> Any:
 # monitor reports OK / ERROR (DEGRADED) here at 1 Hz and at once on a change.  Absolute name.
 DIAGNOSTICS_TOPIC = "/diagnostics"
 
-# The plant's one service (private: /omni/plant/inject_fault): add a rotor fault to the running
-# simulation or clear them; it sets the plant's ``faults`` parameter, so `ros2 param get` stays true.
-INJECT_FAULT_SERVICE = "~/inject_fault"
-INJECT_FAULT_TYPE = "omni_msgs/srv/InjectFault"
+# The plant's one service (omni_msgs/srv/InjectFault), private to the node (/omni/plant/inject_fault):
+# add a rotor fault to the running simulation or clear them; it sets the plant's ``faults`` parameter,
+# so `ros2 param get` stays true.
+INJECT_FAULT_SERVICE = "inject_fault"
 
 # Link mode (``omni launch --link mavlink``): what the ``mavlink_bridge`` node publishes from the
 # flight computer's telemetry.  Kept apart from :data:`TOPICS` (the simulated graph, whose every

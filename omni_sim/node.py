@@ -174,7 +174,7 @@ class PlantNode(Node):
                                  self._on_command, topics.qos("rotor/command", lock))
         from omni_msgs.srv import InjectFault
 
-        self.create_service(InjectFault, topics.INJECT_FAULT_SERVICE, self._on_inject_fault)
+        self.create_service(InjectFault, f"~/{topics.INJECT_FAULT_SERVICE}", self._on_inject_fault)
         self._wall_start = time.monotonic()
         self._report_timer = self.create_timer(5.0, self._report)
         self._stop = threading.Event()

@@ -52,7 +52,9 @@ def test_a_stop_injected_at_runtime_shows_on_rotor_state_and_a_bad_spec_is_refus
 def _inject(client, spec: str):
     from omni_msgs.srv import InjectFault
 
-    return client.call("plant", "inject_fault", InjectFault, InjectFault.Request(spec=spec))
+    from omni_ros import topics
+
+    return client.call("plant", topics.INJECT_FAULT_SERVICE, InjectFault, InjectFault.Request(spec=spec))
 
 
 def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(tmp_path):
