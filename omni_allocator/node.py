@@ -560,6 +560,10 @@ class RateLoopNode(Node):
             else:
                 self.get_logger().info(f"safe hold left at t = {t:.3f} s: offboard commands are back")
             self._publish_status(t_ns)  # the transition itself, stamped with its tick
+        if self.onboard.status.fault_rotor and not self._fault_reported:
+            # The detection itself, stamped with its tick: the trajectory node turns to the fault attitude
+            # on it (a fixed time after fault_detected_s), so it must not wait for the next 10 Hz status.
+            self._publish_status(t_ns)
         if result is None or not np.all(np.isfinite(result.rotor_speed)):
             self.inputs.reject(f"non-finite allocation at {t:.3f} s; holding the last rotor command")
             result = self._last_good_result

@@ -52,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "residual (residual only) or off (default: esc with --fault, else off)")
     parser.add_argument("--fault-attitude", default="margin", metavar="MODE",
                         help="after a detection: margin (turn to the attitude of most torque margin of the rotors "
-                             "left, omni_allocator.fault_attitude; default) or keep (fly the scenario's attitude)")
+                             "left, omni_model.fault_attitude; default) or keep (fly the scenario's attitude)")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     parser.add_argument("--plot", type=output_file, default=None, metavar="OUT.png",
                         help="write Fig. 15-17 style plots of the run")

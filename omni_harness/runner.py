@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from omni_allocator.allocation import ControlAllocator
-from omni_allocator.fault_attitude import FaultAttitudeReference, FaultHoverAttitudes
+from omni_model.fault_attitude import FAULT_ATTITUDE, FaultAttitudeReference, FaultHoverAttitudes
 from omni_allocator.fault_detect import FaultDetectorParams
 from omni_model.geometric_law import GeometricGains, check_gain_conditions
 from omni_allocator.rate import AttitudeSetpoint, OnboardRateLoop, RateGains, RateLoopParams
@@ -61,7 +61,6 @@ from omni_sim.sensors import BufferedNormals
 
 LAWS = ("cascaded", "geometric")
 FAULT_DETECTION = ("off", "esc", "residual")
-FAULT_ATTITUDE = ("margin", "keep")   # after a detection: turn to the attitude of most torque margin, or not
 MAX_RECORD_BYTES = 4 * 2**30  # memory a run may take for its records (rate ticks, metric samples)
 
 
@@ -176,7 +175,7 @@ class SimConfig:
     node_parameters: dict = field(default_factory=dict)
     faults: tuple = ()                    # RotorFault records or their spec strings (omni_model.faults)
     fault_detection: str = "off"          # off, esc (ESC telemetry and residual), residual (residual only)
-    fault_attitude: str = "margin"        # FAULT_ATTITUDE (omni_allocator.fault_attitude)
+    fault_attitude: str = "margin"        # FAULT_ATTITUDE (omni_model.fault_attitude)
     profile_overrides: dict = field(default_factory=dict)   # SimProfile fields (noise, latency) replaced
     vehicle_overrides: dict = field(default_factory=dict)   # {"rotor.f_max_N": 6.0}: the vehicle, both sides
     truth: VehicleTruth = field(default_factory=VehicleTruth)
@@ -409,7 +408,7 @@ def run(config: SimConfig) -> SimResult:
     offboard = OffboardController(vehicle, law, config.position_gains, config.attitude_gains, geometric_gains,
                                   observer, command_delay)
     # The reference the offboard side flies: the trajectory's, its attitude turned once a rotor is reported
-    # failed (omni_allocator.fault_attitude); the trajectory itself while none is.
+    # failed (omni_model.fault_attitude); the trajectory itself while none is.
     reference = trajectory
     if onboard.fault_detector is not None and config.fault_attitude == "margin" \
             and vehicle.null_space_groups is not None and len(vehicle.null_space_groups) == 2:

@@ -23,6 +23,14 @@ Start of the trajectory (``start_mode``):
   the origin, the node's clock when it first reads non-zero: the node's start on wall time (an
   external flight computer, ``omni launch --link mavlink --fc-url``: there is no ``/clock``), the
   first ``/clock`` message with simulation time.  Nothing is published before the origin is known.
+
+After a rotor failure (``fault_attitude`` margin, the default): the first ``rate_loop/status`` that names a
+failed rotor turns the reference's attitude to the one of most torque margin with the rotors left
+(omni_model.fault_attitude, what ``omni sim`` flies).  The turn starts at the first setpoint stamp at
+least ``lookahead_s`` + two periods after the status's ``fault_detected_s`` (the rate loop publishes the
+status on the detection tick): a time the stream has not reached yet when the status arrives within two
+periods, and one that depends on the detection only, so every lockstep run and ``omni replay --rerun``
+turn at the same stamp.  A status that comes later turns the first setpoint not yet published (logged).
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ from rclpy.node import Node
 from omni_ros import convert, topics
 from omni_ros.node_main import run_node
 from omni_ros.ros_params import NodeParameters
+from omni_model.fault_attitude import FAULT_ATTITUDE, FaultAttitudeReference, FaultHoverAttitudes
 from omni_model.params import spec, validate
 from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
 
@@ -55,7 +64,7 @@ class TrajectoryNodeParams:
 
 
 def parameter_layout() -> tuple[list[tuple[str, type]], list[str]]:
-    return [("", TrajectoryNodeParams)], ["scenario", "time_mode", "start_mode"]
+    return [("", TrajectoryNodeParams)], ["scenario", "time_mode", "start_mode", "fault_attitude"]
 
 
 class TrajectoryNode(Node):
@@ -71,13 +80,31 @@ class TrajectoryNode(Node):
             "start_mode", "clock", START_MODES,
             "clock: start_time_s is a time on the node's clock; node_start: start_time_s after the node's "
             "first non-zero clock reading (wall time: the node's start)", read_only=True)
+        self.fault_attitude = self.parameters.declare_choice(
+            "fault_attitude", "margin", FAULT_ATTITUDE,
+            "after rate_loop/status names a failed rotor: margin (turn to the attitude of most torque margin "
+            "with the rotors left) or keep (fly the scenario's attitude)", read_only=True)
         self.settings = self.parameters.declare("node", TrajectoryNodeParams,
                                                 on_change=lambda p: setattr(self, "settings", p))
+        vehicle = self.parameters.declare_vehicle()
         self.parameters.check_unknown_overrides()
-        self.trajectory = make_scenario(self.scenario_name, seed=self.settings.seed)
+        self.scenario = make_scenario(self.scenario_name, seed=self.settings.seed)
+        # What is sampled: the scenario, or the scenario whose attitude turns once a rotor is reported failed
+        # (the same choice as omni_harness.runner; the plan needs the cube's two rotor groups).
+        self.trajectory = self.scenario
+        groups = vehicle.null_space_groups
+        if self.fault_attitude == "margin" and groups is not None and len(groups) == 2:
+            kind = FaultHoverAttitudes if hasattr(self.scenario, "attitudes") else FaultAttitudeReference
+            self.trajectory = kind(self.scenario, vehicle)
+        self._fault_engage_index: int | None = None   # the setpoint index the turn starts at
+        self._fault_rotor = 0
         lock = self.time_mode == "lockstep"
         self.publisher = self.create_publisher(topics.msg_class(topics.topic("reference/setpoint").msg_type),
                                                "reference/setpoint", topics.qos("reference/setpoint", lock))
+        if self.trajectory is not self.scenario:
+            status = topics.topic("rate_loop/status")
+            self.create_subscription(topics.msg_class(status.msg_type), status.name, self._on_status,
+                                     topics.qos(status.name, lock))
         self._next_index = 0
         self._period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
         self._origin_s: float | None = 0.0 if self.start_mode == "clock" else None
@@ -101,6 +128,23 @@ class TrajectoryNode(Node):
     def _on_clock(self, msg) -> None:
         self._publish_until(convert.time_ns(msg.clock))
 
+    def _on_status(self, msg) -> None:
+        """The first status naming a failed rotor fixes the setpoint the turn starts at (module docstring)."""
+        if self._fault_rotor or msg.fault_rotor <= 0:
+            return
+        self._fault_rotor = int(msg.fault_rotor)
+        turn_ns = int(round((msg.fault_detected_s + self.settings.lookahead_s) * 1e9)) + 2 * self._period_ns
+        index = -(-turn_ns // self._period_ns)
+        if index < self._next_index:
+            self.get_logger().warning(
+                f"rotor {self._fault_rotor} fault reported late (detected at {msg.fault_detected_s:.3f} s): the "
+                f"turn starts at {self._next_index * self._period_ns * 1e-9:.3f} s instead of {index * self._period_ns * 1e-9:.3f} s")
+            index = self._next_index
+        self._fault_engage_index = index
+        self.get_logger().info(f"rotor {self._fault_rotor} failed ({msg.fault_kind}, detected at "
+                               f"{msg.fault_detected_s:.3f} s): turning to its fault attitude from "
+                               f"{index * self._period_ns * 1e-9:.3f} s")
+
     def _publish_until(self, now_ns: int) -> None:
         if self._origin_s is None:
             if now_ns <= 0:
@@ -116,6 +160,11 @@ class TrajectoryNode(Node):
         while self._next_index * self._period_ns <= horizon:
             stamp_s = self._next_index * self._period_ns * 1e-9
             t = min(max(stamp_s - start, 0.0), self.trajectory.duration_s)
+            if self._next_index == self._fault_engage_index:
+                engaged = self.trajectory.engage(t, self._fault_rotor)
+                self.get_logger().info(f"fault attitude: {engaged['angle_rad']:.2f} rad turn in "
+                                       f"{engaged['slew_s']:.2f} s, torque margin {engaged['margin_at_start_N_m']:.3f}"
+                                       f" -> {engaged['margin_N_m']:.3f} N m")
             ref = self.trajectory.sample(t)
             self.publisher.publish(convert.full_state_msg(ref, stamp_s))
             self._next_index += 1

@@ -56,3 +56,5 @@
     seed: 0                            # -, seed of the random attitudes (hover-attitudes)
     lookahead_s: 0.1                   # s, setpoints are published this far ahead of the clock
     start_time_s: 0.0                  # s, simulation time at which the trajectory starts
+    fault_attitude: margin             # -, margin | keep: after rate_loop/status names a failed rotor, turn
+                                       #    to the attitude of most torque margin (omni_model.fault_attitude)

@@ -67,7 +67,7 @@ def test_esc_detection_names_no_rotor_through_the_reversals_of_a_healthy_hover_a
 
 
 # After the detection the figure is flown at the attitude of most torque margin of the rotors left
-# (omni_allocator.fault_attitude); measured RMSE after the stop, nominal 5.7 mm: rotor 1 5.0, 2 3.1, 3 6.7,
+# (omni_model.fault_attitude); measured RMSE after the stop, nominal 5.7 mm: rotor 1 5.0, 2 3.1, 3 6.7,
 # 6 7.3, 7 3.0, 8 4.9 mm (flying on at the figure's own rotation: 22, 890, 28, 61, 210, 2700 mm).
 @pytest.mark.parametrize("rotor", [1, 2, 3, 6, 7, 8])
 def test_figure8_flies_on_within_three_times_the_nominal_rmse_after_a_stop_of_rotor(single_stops, nominal, rotor):

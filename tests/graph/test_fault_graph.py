@@ -9,6 +9,8 @@ recorded flight's report shows the fault, its detection and the reallocation.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -72,7 +74,8 @@ def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(
 
     bag_dir = tmp_path / "bag"
     try:
-        s = fly("hover", duration_s=HOVER_S + 0.4, keep=("rate_loop/status", "sim/ground_truth"), timeout_s=150,
+        s = fly("hover", duration_s=HOVER_S + 0.4, keep=("rate_loop/status", "sim/ground_truth", "reference/setpoint"),
+                timeout_s=150,
                 overrides={"rate_loop": {"fault.enabled": True}}, actions=[(INJECT_AT_S, inject)],
                 record_dir=str(bag_dir), domain_id=domain)
     finally:
@@ -86,8 +89,8 @@ def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(
     first_s = min(t for t, _ in named)
     print(f"named at {first_s:.3f} s ({first_s - FAULT_AT_S:.3f} s after the stop); max position error "
           f"{s['max_position_error_m'] * 1e3:.1f} mm")
-    # detection takes tens of ms; the status is published at 10 Hz (topics.py), so by the second one after
-    assert FAULT_AT_S < first_s <= FAULT_AT_S + 0.2 + 1e-9, named[:3]
+    # detection takes tens of ms, and the rate loop publishes the status on the detection tick
+    assert FAULT_AT_S < first_s <= FAULT_AT_S + 0.05 + 1e-9, named[:3]
     assert not any(m.safe_hold for m in s["_messages"]["rate_loop/status"])
     # The status's own fault fields, from the first status that names it on.
     fields = {(m.fault_rotor, m.fault_kind, m.fault_source, round(m.fault_detected_s, 6))
@@ -118,3 +121,33 @@ def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(
     assert fault["speed_before_rad_s"] > W_LIM > fault["speed_after_rad_s"]                # ESC telemetry
     assert fault["rmse_position_after_m"] < 0.06   # 41 mm: hover on seven rotors (max error 67.5 mm)
     assert (tmp_path / "report.png").stat().st_size > 10_000
+
+    # The offboard side turns to the fault attitude: the trajectory node's setpoints follow the scenario until
+    # the first stamp lookahead_s + two periods after the detection, then omni_model.fault_attitude's turn
+    # engaged there -- the reference omni sim flies -- to the sample.
+    from omni_model.fault_attitude import FaultAttitudeReference
+    from omni_position_ctrl.trajectory import make_scenario
+    from omni_ros import topics
+
+    period = topics.OFFBOARD_PERIOD_S
+    turn_s = math.ceil(round((detected_s + 0.1 + 2 * period) / period, 9)) * period   # lookahead_s 0.1 (default)
+    scenario = make_scenario("hover")
+    expected = FaultAttitudeReference(scenario, load_vehicle(params_file("vehicle.yaml")))
+    expected.engage(turn_s, 3)
+    setpoints = {round(convert.time_ns(m.header.stamp) * 1e-9, 6): m for m in s["_messages"]["reference/setpoint"]}
+    after = [t for t in setpoints if t >= turn_s - 1e-9]
+    assert after and max(after) > turn_s + 0.5, sorted(setpoints)[-3:]
+    for t, m in setpoints.items():
+        ref = (scenario if t < turn_s - 1e-9 else expected).sample(t)
+        o = m.orientation
+        assert np.allclose([o.w, o.x, o.y, o.z], ref.quaternion, atol=1e-9), (t, o, ref.quaternion)
+        w = m.angular_velocity
+        assert np.allclose([w.x, w.y, w.z], ref.angular_velocity_rad_s, atol=1e-9), (t, w)
+    turned = setpoints[max(after)].orientation
+    assert abs(turned.w) < 1.0 - 1e-4, turned    # the turn has begun by the end of the flight
+
+    # ... and it is a function of the recording: the trajectory re-run on the bag turns at the same stamp.
+    from omni_bringup.cmd_replay import rerun_node
+
+    rerun = rerun_node(bag_dir, "trajectory", None, None, [])
+    assert rerun["identical"], rerun["outputs"]

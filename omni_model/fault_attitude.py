@@ -46,6 +46,10 @@ from omni_model.state import Reference
 from omni_model.vehicle import Vehicle
 
 _UP = np.array([0.0, 0.0, 1.0])
+# What the offboard side does after a rotor is reported failed (omni sim --fault-attitude, the trajectory
+# node's fault_attitude): turn to the attitude of most torque margin (FaultAttitudeReference), or keep the
+# scenario's attitude.
+FAULT_ATTITUDE = ("margin", "keep")
 # The thrust band the plan's margin holds over, a fraction of m g either side: the position loop asks for
 # more or less than m g while it corrects an error (figure8 after a fault: up to about 20 %).
 DEFAULT_THRUST_SPAN = 0.25

@@ -1,4 +1,4 @@
-"""The attitude to fly at with one rotor failed (omni_allocator.fault_attitude), ROS-free (tier a).
+"""The attitude to fly at with one rotor failed (omni_model.fault_attitude), ROS-free (tier a).
 
 The closed form of the torque margin is checked against an independent LP over the rotor thrusts, the plan
 against a brute-force search of the sphere, the slew against the kinematics eq. 50.
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from omni_allocator.fault_attitude import (FaultAttitudeParams, FaultAttitudeReference, attitude_with_direction_up,
+from omni_model.fault_attitude import (FaultAttitudeParams, FaultAttitudeReference, attitude_with_direction_up,
                                            fault_attitude_plan, reduced_set_rows, span_margin, sphere_directions)
 from omni_model import design, load_vehicle, params_file
 from omni_model.rotation import (quat_conjugate, quat_exp, quat_log, quat_multiply, quat_to_matrix,
@@ -184,7 +184,7 @@ def _way(plan, q_from, q_to, count=200):
 
 
 def test_hover_attitude_verdicts_accept_only_ways_that_keep_the_pinned_rotors_and_say_why_not():
-    from omni_allocator.fault_attitude import hover_attitude_verdict
+    from omni_model.fault_attitude import hover_attitude_verdict
 
     plan = fault_attitude_plan(VEHICLE, 3)
     start = attitude_with_direction_up(np.array([1.0, 0.0, 0.0, 0.0]), plan.directions[0])
