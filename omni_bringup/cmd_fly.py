@@ -71,13 +71,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def flight_metrics(truth: list[Any], scenario: str, t0_s: float = 0.0, t1_s: float | None = None,
-                   seed: int = 0) -> dict[str, float]:
-    """RMSE / max of position and attitude error of ground-truth messages against the scenario."""
+                   seed: int = 0, fault: dict[str, Any] | None = None) -> dict[str, float]:
+    """RMSE / max of position and attitude error of ground-truth messages against the scenario.
+
+    ``fault``: a rotor fault the flight reported (:func:`reported_fault`); with a ``turn_s`` the attitude
+    reference is the trajectory node's, turned to the fault attitude from then (omni_model.fault_attitude),
+    so the attitude error is measured against what the vehicle was asked to fly."""
     from omni_ros import convert
     from omni_position_ctrl.trajectory import make_scenario
     from omni_harness.metrics import attitude_errors, position_errors, rmse
 
     trajectory = make_scenario(scenario, seed=seed)
+    if fault is not None and fault.get("turn_s") is not None:
+        from omni_model import load_vehicle, params_file
+        from omni_model.fault_attitude import FaultAttitudeReference, FaultHoverAttitudes
+
+        kind = FaultHoverAttitudes if hasattr(trajectory, "attitudes") else FaultAttitudeReference
+        trajectory = kind(trajectory, load_vehicle(params_file(trajectory.vehicle_file)))
+        trajectory.engage(min(fault["turn_s"], trajectory.duration_s), fault["rotor"])
     rows_p, rows_q, refs_p, refs_q = [], [], [], []
     for msg in truth:
         t = convert.time_s(msg.header.stamp)
@@ -97,6 +108,30 @@ def flight_metrics(truth: list[Any], scenario: str, t0_s: float = 0.0, t1_s: flo
     eq = attitude_errors(np.array(refs_q), np.array(rows_q))
     return {"samples": len(rows_p), "rmse_position_m": rmse(ep), "max_position_error_m": float(np.max(ep)),
             "rmse_attitude_rad": rmse(eq), "max_attitude_error_rad": float(np.max(eq))}
+
+
+def reported_fault(status: list[Any], scenario: str, overrides: dict[str, dict[str, Any]] | None) -> dict | None:
+    """The first rotor fault ``rate_loop/status`` names: rotor, kind, source, ``detected_s`` and ``turn_s``, the
+    stamp the trajectory node turns to the fault attitude at (None when it keeps the scenario's attitude:
+    ``fault_attitude keep``, or a vehicle without the cube's two rotor groups).  The node's settings are
+    taken from ``overrides`` (-p), else its defaults."""
+    from omni_model import load_vehicle, params_file
+    from omni_model.fault_attitude import fault_turn_index
+    from omni_position_ctrl.trajectory import make_scenario
+    from omni_position_ctrl.trajectory_node import TrajectoryNodeParams
+
+    first = next((m for m in status if m.fault_rotor > 0), None)
+    if first is None:
+        return None
+    fault = {"rotor": int(first.fault_rotor), "kind": first.fault_kind, "source": first.fault_source,
+             "detected_s": float(first.fault_detected_s), "turn_s": None}
+    settings = (overrides or {}).get("trajectory", {})
+    groups = load_vehicle(params_file(make_scenario(scenario).vehicle_file)).null_space_groups
+    if settings.get("fault_attitude", "margin") == "margin" and groups is not None and len(groups) == 2:
+        period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
+        lookahead_s = float(settings.get("lookahead_s", TrajectoryNodeParams().lookahead_s))
+        fault["turn_s"] = fault_turn_index(fault["detected_s"], lookahead_s, period_ns) * period_ns * 1e-9
+    return fault
 
 
 def topic_rates(stamps: dict[str, list[int]], t0_s: float, t1_s: float) -> dict[str, dict[str, float]]:
@@ -271,7 +306,13 @@ def fly(
 
             normal_scheduling()  # the caller (a test, a script) goes on at normal priority
     summary["node_exits"] = graph.describe_exit() or None
-    summary.update(flight_metrics(messages.get("sim/ground_truth", []), scenario))
+    truth = messages.get("sim/ground_truth", [])
+    fault = reported_fault(messages.get("rate_loop/status", []), scenario, overrides)
+    summary.update(flight_metrics(truth, scenario, fault=fault))
+    if fault is not None:
+        after = flight_metrics(truth, scenario, t0_s=fault["detected_s"], fault=fault)
+        summary["fault"] = {**fault, "rmse_position_after_m": after.get("rmse_position_m"),
+                            "max_position_error_after_m": after.get("max_position_error_m")}
     summary["rates"] = {k: v for k, v in topic_rates(stamps, 0.2, max(0.4, duration - 0.2)).items() if k in watched}
     status = messages.get("rate_loop/status", [])
     if status:
@@ -374,6 +415,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"[omni] RMSE position {public['rmse_position_m'] * 1e3:.1f} mm (max "
               f"{public['max_position_error_m'] * 1e3:.1f} mm), attitude {np.degrees(public['rmse_attitude_rad']):.2f}"
               f" deg (max {np.degrees(public['max_attitude_error_rad']):.2f} deg)")
+    fault = public.get("fault")
+    if fault:
+        turn = f"turned to its fault attitude from {fault['turn_s']:.2f} s" if fault["turn_s"] is not None \
+            else "scenario attitude kept"
+        print(f"[omni] rotor {fault['rotor']} {fault['kind']} detected ({fault['source']}) at "
+              f"{fault['detected_s']:.3f} s, {turn}; RMSE position after {fault['rmse_position_after_m'] * 1e3:.1f} mm")
     if args.rates:
         off = [f"{name} {r['rate_hz']:g}/{r['nominal_hz']:g} Hz" for name, r in public["rates"].items()
                if not r["within_5_percent"]]

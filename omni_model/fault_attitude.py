@@ -50,6 +50,15 @@ _UP = np.array([0.0, 0.0, 1.0])
 # node's fault_attitude): turn to the attitude of most torque margin (FaultAttitudeReference), or keep the
 # scenario's attitude.
 FAULT_ATTITUDE = ("margin", "keep")
+
+
+def fault_turn_index(detected_s: float, lookahead_s: float, period_ns: int) -> int:
+    """The index k of the first setpoint (stamp k * period) a stream published ``lookahead_s`` ahead of the
+    clock turns at after a rotor fault detected at ``detected_s``: at least ``lookahead_s`` + two periods
+    later, a stamp the stream has not reached when the detection's status arrives within two periods, and
+    a function of the detection alone (the trajectory node, and what ``omni fly`` measures against)."""
+    turn_ns = int(round((detected_s + lookahead_s) * 1e9)) + 2 * period_ns
+    return -(-turn_ns // period_ns)
 # The thrust band the plan's margin holds over, a fraction of m g either side: the position loop asks for
 # more or less than m g while it corrects an error (figure8 after a fault: up to about 20 %).
 DEFAULT_THRUST_SPAN = 0.25

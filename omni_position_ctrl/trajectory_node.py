@@ -42,7 +42,7 @@ from rclpy.node import Node
 from omni_ros import convert, topics
 from omni_ros.node_main import run_node
 from omni_ros.ros_params import NodeParameters
-from omni_model.fault_attitude import FAULT_ATTITUDE, FaultAttitudeReference, FaultHoverAttitudes
+from omni_model.fault_attitude import FAULT_ATTITUDE, FaultAttitudeReference, FaultHoverAttitudes, fault_turn_index
 from omni_model.params import spec, validate
 from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
 
@@ -133,8 +133,7 @@ class TrajectoryNode(Node):
         if self._fault_rotor or msg.fault_rotor <= 0:
             return
         self._fault_rotor = int(msg.fault_rotor)
-        turn_ns = int(round((msg.fault_detected_s + self.settings.lookahead_s) * 1e9)) + 2 * self._period_ns
-        index = -(-turn_ns // self._period_ns)
+        index = fault_turn_index(msg.fault_detected_s, self.settings.lookahead_s, self._period_ns)
         if index < self._next_index:
             self.get_logger().warning(
                 f"rotor {self._fault_rotor} fault reported late (detected at {msg.fault_detected_s:.3f} s): the "

@@ -143,6 +143,11 @@ def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(
         assert np.allclose([o.w, o.x, o.y, o.z], ref.quaternion, atol=1e-9), (t, o, ref.quaternion)
         w = m.angular_velocity
         assert np.allclose([w.x, w.y, w.z], ref.angular_velocity_rad_s, atol=1e-9), (t, w)
+    # omni fly's summary names the fault and the turn, and measures the attitude against the turned reference.
+    assert (s["fault"]["rotor"], s["fault"]["detected_s"]) == (3, detected_s)
+    assert s["fault"]["turn_s"] == pytest.approx(turn_s, abs=1e-9)
+    assert s["fault"]["rmse_position_after_m"] < 0.06
+    assert s["max_attitude_error_rad"] < 0.3, s["max_attitude_error_rad"]
     turned = setpoints[max(after)].orientation
     assert abs(turned.w) < 1.0 - 1e-4, turned    # the turn has begun by the end of the flight
 

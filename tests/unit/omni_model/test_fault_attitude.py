@@ -218,3 +218,17 @@ def test_hover_attitudes_with_rotor_1_stopped_hold_the_planned_attitude_and_decl
     assert m["max_position_error_after_fault_m"] < 0.15          # measured 0.10 m
     declined = m["fault_attitudes_declined"]
     assert len(declined) >= 3 and all(d["reason"] for d in declined)
+
+
+def test_the_fault_turn_starts_lookahead_and_two_periods_after_the_detection_on_the_setpoint_grid():
+    from omni_model.fault_attitude import fault_turn_index
+
+    period_ns = 20_000_000
+    # 1.018 + 0.1 + 0.04 = 1.158 s: the next stamp of the 50 Hz grid, 1.16 s
+    assert fault_turn_index(1.018, 0.1, period_ns) == 58
+    # a time on the grid is its own stamp: 1.04 + 0.1 + 0.04 = 1.18 s
+    assert fault_turn_index(1.04, 0.1, period_ns) == 59
+    for detected_s in (0.0, 0.123, 5.026, 99.999):
+        index = fault_turn_index(detected_s, 0.25, period_ns)
+        turn_s = index * period_ns * 1e-9
+        assert detected_s + 0.25 + 0.04 - 1e-9 <= turn_s < detected_s + 0.25 + 0.06
