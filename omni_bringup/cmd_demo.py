@@ -312,9 +312,14 @@ def run(args: argparse.Namespace) -> int:
 
             rr = rerun_node(out / "bag", "rate_loop", args.profile, None, [])
             summary["rerun_rate_loop"] = {"identical": rr["identical"], "compute_s": rr["compute_s"],
-                                          "outputs": rr["outputs"]}
+                                          "outputs": rr["outputs"], "input_gaps": rr["input_gaps"]}
+            # A gap in a lockstep bag's inputs is a message the recording lacks, not a node that
+            # computes differently: say which.
+            gaps = "; ".join(f"{name} lacks messages between " + ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in found)
+                             for name, found in rr["input_gaps"].items())
             _log("omni replay --rerun rate_loop: outputs " + ("identical to the recording" if rr["identical"]
-                                                            else "DIFFER from the recording"))
+                                                            else "DIFFER from the recording")
+                 + (f" (the bag's inputs: {gaps})" if gaps else ""))
         except Exception as error:  # noqa: BLE001 -- a report, not a reason to fail the demo
             summary["rerun_rate_loop"] = {"error": str(error)}
         bad = [n for n, r in summary["rates"].items() if not r["within_5_percent"]]

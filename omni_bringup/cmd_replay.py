@@ -248,7 +248,7 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
 
     from omni_bringup import bag as bagmod
     from omni_bringup import graph as graphmod
-    from omni_ros import topics
+    from omni_ros import convert, topics
     from omni_bringup.recorder import message_class
 
     if node_name not in topics.NODES:
@@ -310,8 +310,11 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
         try:
             # In publish order, not log order: see omni_bringup.bag.iter_raw_publish_order.
             cls = {topic: message_class(bag_topics[topic]) for topic in inputs}
+            stamps_fed: dict[str, list[int]] = defaultdict(list)
             for raw in bagmod.iter_raw_publish_order(bag, inputs):
                 msg = deserialize_message(raw.data, cls[raw.topic])
+                if hasattr(msg, "header"):
+                    stamps_fed[raw.topic].append(convert.time_ns(msg.header.stamp))
                 for sub in inputs[raw.topic]:
                     if sub._callback_type == Subscription.CallbackType.WithMessageInfo:
                         sub.callback(msg, {})
@@ -350,9 +353,30 @@ def rerun_node(bag: Path, node_name: str, profile: str | None, params: list[str]
             node.destroy_node()
         rclpy.try_shutdown()
     return {"node": node_name, "namespace": namespace, "time_mode": time_mode, "inputs": dict(fed),
-            "outputs": comparison, "compute_s": compute_s,
+            "input_gaps": input_gaps(stamps_fed, namespace), "outputs": comparison, "compute_s": compute_s,
             "identical": all(c["messages_differing"] == 0 and c["only_recorded"] == 0 and c["only_rerun"] == 0
                              and c["stamps_compared"] > 0 for c in comparison.values())}
+
+
+def input_gaps(stamps_ns: dict[str, list[int]], namespace: str, limit: int = 10) -> dict[str, list[list[float]]]:
+    """Per input topic of the graph, the stamps (s) between which the bag has none of its messages for more
+    than 1.5 of its nominal periods: [before, after] pairs, at most ``limit`` each.  A lockstep graph
+    publishes every period, so a gap there is a message the recording lacks (a rerun cannot match the
+    flight across it); in a realtime bag best-effort sensor topics may also lose samples in flight."""
+    from omni_ros import topics
+
+    prefix = namespace.rstrip("/") + "/"
+    gaps: dict[str, list[list[float]]] = {}
+    for name, stamps in stamps_ns.items():
+        spec = topics.TOPICS.get(name[len(prefix):] if name.startswith(prefix) else name)
+        if spec is None or not spec.rate_hz or len(stamps) < 2:
+            continue
+        limit_ns = 1.5e9 / spec.rate_hz
+        ordered = sorted(set(stamps))
+        found = [[a * 1e-9, b * 1e-9] for a, b in zip(ordered, ordered[1:]) if b - a > limit_ns]
+        if found:
+            gaps[name] = found[:limit]
+    return gaps
 
 
 def _start_plant_alone(node, executor, captured, timeout_s: float = 15.0):
@@ -402,6 +426,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{c['max_abs_diff']:.3g}" + (f" ({c['worst_field']})" if c["max_abs_diff"] else "")
                   + (f"  [wall-clock fields differ by up to {c['wall_clock_fields_max_diff']:.3g}]"
                      if c["wall_clock_fields_max_diff"] else ""))
+        for name, found in result["input_gaps"].items():
+            print(f"  input {name} has gaps in the bag: " + ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in found))
         print("outputs identical to the recording" if result["identical"] else "outputs differ from the recording")
         return 0
     result = republish(bag, None if args.fast else args.rate, args.topics, args.wait)

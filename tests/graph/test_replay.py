@@ -146,3 +146,15 @@ def test_rerun_reproduces_lockstep_outputs_exactly(tmp_path):
             assert c["messages_differing"] == 0 and c["max_abs_diff"] == 0.0, (node, topic, c)
             assert c["only_recorded"] == 0 and c["only_rerun"] == 0, (node, topic, c)
         assert result["identical"], result
+        assert result["input_gaps"] == {}, (node, result["input_gaps"])   # a lockstep bag lacks no input
+
+
+def test_input_gaps_name_the_stamps_a_bag_lacks_at_each_topics_nominal_rate():
+    """What a rerun reports when the recording lacks a message: a 50 Hz command with its 40 ms stamp
+    missing, against a 500 Hz imu at its rate; a topic the graph does not know is not judged."""
+    from omni_bringup.cmd_replay import input_gaps
+
+    ms = 1_000_000
+    gaps = input_gaps({"/omni/cmd/thrust": [0, 20 * ms, 60 * ms, 80 * ms], "/omni/imu": [0, 2 * ms, 4 * ms],
+                       "/omni/other": [0, 900 * ms]}, "/omni")
+    assert list(gaps) == ["/omni/cmd/thrust"] and gaps["/omni/cmd/thrust"] == [[pytest.approx(0.02), pytest.approx(0.06)]]
