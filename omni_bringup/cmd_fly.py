@@ -106,8 +106,14 @@ def flight_metrics(truth: list[Any], scenario: str, t0_s: float = 0.0, t1_s: flo
         return {"samples": 0}
     ep = position_errors(np.array(refs_p), np.array(rows_p))
     eq = attitude_errors(np.array(refs_q), np.array(rows_q))
-    return {"samples": len(rows_p), "rmse_position_m": rmse(ep), "max_position_error_m": float(np.max(ep)),
-            "rmse_attitude_rad": rmse(eq), "max_attitude_error_rad": float(np.max(eq))}
+    out = {"samples": len(rows_p), "rmse_position_m": rmse(ep), "max_position_error_m": float(np.max(ep)),
+           "rmse_attitude_rad": rmse(eq), "max_attitude_error_rad": float(np.max(eq))}
+    verdicts = getattr(trajectory, "verdicts", None)
+    if verdicts is not None:   # hover-attitudes with a failed rotor: the attitudes the trajectory declined
+        flown_until = t if t1_s is None else min(t, t1_s)
+        out["fault_attitudes_declined"] = [{"attitude": v.index, "due_s": v.due_s, "reason": v.reason}
+                                           for v in verdicts if not v.accepted and v.due_s <= flown_until]
+    return out
 
 
 def reported_fault(status: list[Any], scenario: str, overrides: dict[str, dict[str, Any]] | None) -> dict | None:
@@ -313,6 +319,8 @@ def fly(
         after = flight_metrics(truth, scenario, t0_s=fault["detected_s"], fault=fault)
         summary["fault"] = {**fault, "rmse_position_after_m": after.get("rmse_position_m"),
                             "max_position_error_after_m": after.get("max_position_error_m")}
+        if "fault_attitudes_declined" in summary:
+            summary["fault"]["attitudes_declined"] = summary.pop("fault_attitudes_declined")
     summary["rates"] = {k: v for k, v in topic_rates(stamps, 0.2, max(0.4, duration - 0.2)).items() if k in watched}
     status = messages.get("rate_loop/status", [])
     if status:

@@ -164,6 +164,10 @@ class TrajectoryNode(Node):
                 self.get_logger().info(f"fault attitude: {engaged['angle_rad']:.2f} rad turn in "
                                        f"{engaged['slew_s']:.2f} s, torque margin {engaged['margin_at_start_N_m']:.3f}"
                                        f" -> {engaged['margin_N_m']:.3f} N m")
+                for verdict in getattr(self.trajectory, "verdicts", ()):   # hover-attitudes: what is not flown
+                    if not verdict.accepted:
+                        self.get_logger().warning(f"attitude {verdict.index} (due at {verdict.due_s:.1f} s) "
+                                                  f"declined: {verdict.reason}")
             ref = self.trajectory.sample(t)
             self.publisher.publish(convert.full_state_msg(ref, stamp_s))
             self._next_index += 1
