@@ -35,6 +35,7 @@ turn at the same stamp.  A status that comes later turns the first setpoint not 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from rclpy.node import Node
@@ -96,6 +97,7 @@ class TrajectoryNode(Node):
         if self.fault_attitude == "margin" and groups is not None and len(groups) == 2:
             kind = FaultHoverAttitudes if hasattr(self.scenario, "attitudes") else FaultAttitudeReference
             self.trajectory = kind(self.scenario, vehicle)
+        self._rotor_count = vehicle.rotor_count
         self._fault_engage_index: int | None = None   # the setpoint index the turn starts at
         self._fault_rotor = 0
         lock = self.time_mode == "lockstep"
@@ -131,6 +133,18 @@ class TrajectoryNode(Node):
     def _on_status(self, msg) -> None:
         """The first status naming a failed rotor fixes the setpoint the turn starts at (module docstring)."""
         if self._fault_rotor or msg.fault_rotor <= 0:
+            return
+        # A status that cannot be the rate loop's is refused, and the stream keeps the scenario's attitude:
+        # the rotor must be one of the vehicle's, the detection a finite time no later than the status.
+        stamp_s = convert.time_ns(msg.header.stamp) * 1e-9
+        problem = ""
+        if msg.fault_rotor > self._rotor_count:
+            problem = f"fault_rotor = {msg.fault_rotor}; allowed range [1, {self._rotor_count}]"
+        elif not (math.isfinite(msg.fault_detected_s) and 0.0 <= msg.fault_detected_s <= stamp_s + 1e-9):
+            problem = (f"fault_detected_s = {msg.fault_detected_s!r} s; allowed range [0, {stamp_s:.3f}] s "
+                       f"(the status's stamp)")
+        if problem:
+            self.get_logger().warning(f"rate_loop/status refused: {problem}", throttle_duration_sec=1.0)
             return
         self._fault_rotor = int(msg.fault_rotor)
         index = fault_turn_index(msg.fault_detected_s, self.settings.lookahead_s, self._period_ns)

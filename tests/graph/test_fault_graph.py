@@ -156,3 +156,35 @@ def test_the_rate_loop_detects_an_injected_stop_names_the_rotor_and_holds_hover(
 
     rerun = rerun_node(bag_dir, "trajectory", None, None, [])
     assert rerun["identical"], rerun["outputs"]
+
+
+def test_the_trajectory_node_refuses_a_status_that_cannot_be_the_rate_loops_and_keeps_its_attitude():
+    """A rotor the vehicle lacks, or a detection later than the status or not finite, turns nothing; the
+    rate loop's own report then fixes the turn's stamp (omni_model.fault_attitude.fault_turn_index)."""
+    import rclpy
+
+    from omni_msgs.msg import RateLoopStatus
+
+    from omni_bringup.graph import free_domain_id
+    from omni_position_ctrl.trajectory_node import TrajectoryNode
+
+    rclpy.init(args=["test", "--ros-args", "-p", "use_sim_time:=false", "-p", "time_mode:=realtime"],
+               domain_id=free_domain_id())
+    node = TrajectoryNode()
+    try:
+        def status(rotor: int, detected_s: float, stamp_s: float) -> RateLoopStatus:
+            msg = RateLoopStatus(fault_rotor=rotor, fault_kind="stop", fault_source="esc", fault_detected_s=detected_s)
+            msg.header.stamp = convert.to_time(int(round(stamp_s * 1e9)), is_ns=True)
+            return msg
+
+        node._next_index = 0   # nothing published yet: the turn is never late here
+        for bad in (status(9, 1.0, 1.0), status(3, float("nan"), 1.0), status(3, 2.0, 1.0), status(3, -1.0, 1.0)):
+            node._on_status(bad)
+            assert node._fault_rotor == 0 and node._fault_engage_index is None, bad
+        node._on_status(status(3, 1.018, 1.018))
+        assert (node._fault_rotor, node._fault_engage_index) == (3, 58)   # 1.16 s
+        node._on_status(status(5, 1.5, 1.5))                              # the first report holds
+        assert (node._fault_rotor, node._fault_engage_index) == (3, 58)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
