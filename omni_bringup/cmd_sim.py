@@ -46,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=int, default=None, help="hover-attitudes: number of attitudes (default 100)")
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
                         help="a rotor fault in the plant, e.g. rotor:3:stop@5, rotor:2:stuck=1.5@4, "
-                             "rotor:1:efficiency=0.6@3, rotor:4:no-reverse@2 (repeatable)")
+                             "rotor:1:efficiency=0.6@3, rotor:4:no-reverse@2 (repeatable); rotor:all:stop@5 flies "
+                             "once per rotor and prints the sweep against the fault-free flight")
     parser.add_argument("--fault-detection", default=None, metavar="MODE",
                         help="onboard detection and reallocation: esc (ESC telemetry and torque residual), "
                              "residual (residual only) or off (default: esc with --fault, else off)")
@@ -109,9 +110,12 @@ def run(args: argparse.Namespace) -> int:
     from omni_model.faults import parse_fault
     from omni_harness.runner import FAULT_ATTITUDE, FAULT_DETECTION
 
-    faults = tuple(parse_fault(text) for text in args.fault)
+    sweep = [text for text in args.fault if text.strip().startswith("rotor:all:")]
+    if len(sweep) > 1:
+        raise ValueError(f"--fault {sweep[1]!r}: one rotor:all fault at a time")
+    faults = tuple(parse_fault(text) for text in args.fault if text not in sweep)
     detection = _choice(args.fault_detection, FAULT_DETECTION, "--fault-detection mode") \
-        or ("esc" if faults else "off")
+        or ("esc" if faults or sweep else "off")
     fault_attitude = _choice(args.fault_attitude, FAULT_ATTITUDE, "--fault-attitude mode")
     config = SimConfig(scenario=args.scenario, law=law, rotor_compensation=compensation == "on", profile=profile,
                        seed=args.seed, duration_s=args.duration, trajectory_options=options,
@@ -122,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
 
         chosen = resolve(config)[2].name
         config = dataclasses.replace(config, node_parameters=node_parameters(args.params or [], args.set, chosen))
+    if sweep:
+        return _fault_sweep(config, sweep[0], args.json)
     result = run_sim(config)
     for warning in result.warnings:
         print(f"omni sim: warning: {warning}", file=sys.stderr)
@@ -141,3 +147,59 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+# The bound a stop is judged by (issue 15): RMSE after the fault at most this many times the fault-free flight's
+# over the same time.
+SWEEP_RMSE_FACTOR = 3.0
+
+
+def _fault_sweep(config, spec: str, as_json: bool) -> int:
+    """``--fault rotor:all:KIND@T``: the flight once without the fault and once per rotor with it; per rotor the
+    detection, the RMSE after the fault against ``SWEEP_RMSE_FACTOR`` x the fault-free RMSE over the same time,
+    the largest error after it.  Exit status 1 if a flight diverged or broke the bound."""
+    import math
+
+    import numpy as np
+
+    from omni_harness.runner import resolve, run as run_sim
+    from omni_model.faults import parse_fault
+
+    rotors = resolve(config)[3].rotor_count
+    faults = [parse_fault(spec.replace("rotor:all:", f"rotor:{i}:", 1)) for i in range(1, rotors + 1)]
+    start = faults[0].start_s
+    nominal = run_sim(dataclasses.replace(config, faults=config.faults))
+
+    def rmse_after(result) -> float:
+        t, err = result.record["t"], np.linalg.norm(result.record["p"] - result.record["p_ref"], axis=1)
+        after = err[t >= start]
+        return float(np.sqrt(np.mean(after ** 2))) if after.size else math.nan
+
+    base = rmse_after(nominal)
+    rows = []
+    for fault in faults:
+        m = run_sim(dataclasses.replace(config, faults=config.faults + (fault,))).metrics
+        after = m.get("rmse_position_after_fault_m", math.nan)
+        rows.append({"fault": fault.spec_text(), "rotor": fault.rotor, "detected_rotor": m.get("fault_detected_rotor"),
+                     "detected_kind": m.get("fault_detected_kind"), "fault_detected_s": m.get("fault_detected_s"),
+                     "rmse_position_after_fault_m": after,
+                     "max_position_error_after_fault_m": m.get("max_position_error_after_fault_m"),
+                     "diverged": bool(m.get("diverged")),
+                     "within_bound": bool(not m.get("diverged") and after <= SWEEP_RMSE_FACTOR * base)})
+    summary = {"scenario": config.scenario, "sweep": spec, "fault_detection": config.fault_detection,
+               "rmse_position_after_fault_nominal_m": base, "bound_m": SWEEP_RMSE_FACTOR * base,
+               "rotors_within_bound": sum(r["within_bound"] for r in rows), "rotors": rows}
+    if as_json:
+        print(json.dumps(summary, default=float))
+    else:
+        print(f"{config.scenario}, {spec}: fault-free RMSE after {start:g} s {base * 1e3:.2f} mm, bound "
+              f"{SWEEP_RMSE_FACTOR:g}x = {SWEEP_RMSE_FACTOR * base * 1e3:.2f} mm")
+        print("rotor  detected          after (s)  RMSE after (mm)  max after (mm)")
+        for r in rows:
+            seen = f"{r['detected_rotor']} {r['detected_kind']}" if r["detected_rotor"] else "-"
+            when = f"{r['fault_detected_s']:.3f}" if r["fault_detected_s"] is not None else "-"
+            flag = "diverged" if r["diverged"] else ("" if r["within_bound"] else "over the bound")
+            print(f"{r['rotor']:5d}  {seen:16s}  {when:>9s}  {r['rmse_position_after_fault_m'] * 1e3:15.2f}  "
+                  f"{(r['max_position_error_after_fault_m'] or math.nan) * 1e3:14.1f}  {flag}")
+        print(f"{summary['rotors_within_bound']} of {rotors} rotors within the bound")
+    return 0 if summary["rotors_within_bound"] == rotors else 1

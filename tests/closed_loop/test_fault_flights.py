@@ -121,3 +121,24 @@ def test_the_residual_alone_names_no_rotor_in_a_healthy_flight(scenario, seed, d
                       fault_detection="residual")).metrics
     assert m["fault_detected_rotor"] is None
     assert m["fault_max_loss_evidence_N_s"] < 0.6 * 0.018
+
+
+def test_omni_sim_sweeps_a_stop_over_every_rotor_against_the_fault_free_flight(capsys):
+    """`omni sim hover --fault rotor:all:stop@1`: one flight per rotor, each detecting its own rotor, judged against
+    3x the fault-free RMSE over the same time; a rotor over the bound makes the exit status 1."""
+    import json
+
+    from omni_bringup.cli import main
+
+    code = main(["sim", "hover", "--profile", "paper", "--duration", "2", "--fault", "rotor:all:stop@1", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    rows = summary["rotors"]
+    assert [r["rotor"] for r in rows] == list(range(1, 9))
+    assert all(r["detected_rotor"] == r["rotor"] and r["detected_kind"] == "stop" for r in rows), rows
+    assert all(0.0 < r["fault_detected_s"] <= 0.05 for r in rows), rows
+    assert summary["bound_m"] == pytest.approx(3.0 * summary["rmse_position_after_fault_nominal_m"])
+    within = [r["rmse_position_after_fault_m"] <= summary["bound_m"] for r in rows]
+    assert [r["within_bound"] for r in rows] == within and summary["rotors_within_bound"] == sum(within)
+    assert code == (0 if all(within) else 1)
+    assert main(["sim", "hover", "--fault", "rotor:all:stop@1", "--fault", "rotor:all:stop@2"]) == 2
+    assert "one rotor:all fault at a time" in capsys.readouterr().err
