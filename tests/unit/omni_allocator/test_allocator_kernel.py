@@ -1,4 +1,5 @@
-"""The compiled allocator kernel (omni_allocator._kernels) against the Python reference path.
+"""The allocator's one source (omni_allocator._kernels) against the frozen former pure-Python path
+(tests/oracles/allocator_reference.py).
 
 Both must agree bit for bit: thrusts, speeds, biases, scale, saturation, locks, tau_hyst used and the
 hysteresis state left behind, on random command sequences (saturated ones, reversals, shrinking
@@ -13,6 +14,8 @@ import pytest
 from omni_allocator import _kernels, allocation
 from omni_allocator.allocation import ControlAllocator
 from omni_model import load_vehicle, params_file
+from oracles import allocator_reference
+from oracles.allocator_reference import ReferenceAllocator
 
 DT_S = 0.002            # 500 Hz rate loop (§VI-A)
 
@@ -44,7 +47,7 @@ def _same_state(py, k):
 
 
 def _run_pair(vehicle, commands, dt, open_loop_below_N=0.0, weight_below_N=0.0, **options):
-    py = ControlAllocator(vehicle, use_kernel=False, **options)
+    py = ReferenceAllocator(vehicle, **options)
     kn = ControlAllocator(vehicle, **options)
     assert py._kernel is None and kn._kernel is not None
     f_py = np.zeros(vehicle.rotor_count)
@@ -97,10 +100,10 @@ def _random_wrenches(vehicle, rng, count, scale_max=1.6):
 
 
 def test_constants_match_reference():
-    assert _kernels.ROOT_STEP_TOL_N == allocation._ROOT_STEP_TOL_N
-    assert _kernels.ROOT_MAX_ITER == allocation._ROOT_MAX_ITER
-    assert _kernels.ROOT_ERR_TOL_N == allocation._ROOT_ERR_TOL_N
-    assert _kernels.POWER_REL_TOL == allocation._POWER_REL_TOL
+    assert _kernels.ROOT_STEP_TOL_N == allocator_reference._ROOT_STEP_TOL_N
+    assert _kernels.ROOT_MAX_ITER == allocator_reference._ROOT_MAX_ITER
+    assert _kernels.ROOT_ERR_TOL_N == allocator_reference._ROOT_ERR_TOL_N
+    assert _kernels.POWER_REL_TOL == allocator_reference._POWER_REL_TOL
 
 
 @pytest.mark.parametrize("options", [{}, {"reversal_drag_margin_N": 0.5}, {"power_constraint": False},
@@ -146,14 +149,14 @@ def test_no_reversal_against_held_identical(cube, monkeypatch, options, weight_b
     # The rule that keeps a rotor from reversing against a held lock of its group (both branches: phi~*
     # feasible and eq. 76-78's candidates), with and without tracking weights; it must act often.
     acted = []
-    reference = allocation._spare_held
+    reference = allocator_reference._spare_held
 
     def counting(a, last, held_sign, phi, *args):
         out = reference(a, last, held_sign, phi, *args)
         acted.append(out != phi)
         return out
 
-    monkeypatch.setattr(allocation, "_spare_held", counting)
+    monkeypatch.setattr(allocator_reference, "_spare_held", counting)
     rng = np.random.default_rng(21)
     points = _random_wrenches(cube, rng, 30, scale_max=1.3)
     commands = []
@@ -193,7 +196,7 @@ def test_bad_inputs_named_with_kernel(cube):
     with pytest.raises(ValueError, match="before the previous call"):
         allocator.allocate(hover, f, -1.0)
     # The failed calls left the state alone: the next call equals the reference's.
-    reference = ControlAllocator(cube, use_kernel=False)
+    reference = ReferenceAllocator(cube)
     reference.allocate(hover, np.zeros(8), 0.0)
     _same(reference.allocate(hover, f, 0.002), allocator.allocate(hover, f, 0.002))
 
@@ -211,17 +214,11 @@ def test_disabled_by_environment(monkeypatch):
     assert "OMNI_ALLOC_NO_NUMBA" in _kernels.LOADER.error
 
 
-def _closed_loop(monkeypatch, use_kernel, scenario, duration_s):
+def _closed_loop(monkeypatch, reference, scenario, duration_s):
     from omni_harness import runner
 
-    original = allocation.ControlAllocator.__init__
-
-    def init(self, *args, **kwargs):
-        kwargs["use_kernel"] = use_kernel
-        original(self, *args, **kwargs)
-
-    monkeypatch.setattr(allocation.ControlAllocator, "__init__", init)
-    if not use_kernel:
+    if reference:
+        monkeypatch.setattr(runner, "ControlAllocator", ReferenceAllocator)
         # The rate loop's compiled prelude (eq. 68, flags, lead) off too: the whole reference path.
         monkeypatch.setattr(_kernels, "load_rate_prelude", lambda: None)
     try:
@@ -260,10 +257,10 @@ def test_closed_loop_identical(monkeypatch, scenario, duration_s):
     rate.OnboardRateLoop._compiled_prelude = counting
     rate.OnboardRateLoop.step = counting_step
     try:
-        ref = _closed_loop(monkeypatch, False, scenario, duration_s)
+        ref = _closed_loop(monkeypatch, True, scenario, duration_s)
         assert calls["compiled"] == 0
         calls["python_ticks"] = 0
-        fast = _closed_loop(monkeypatch, True, scenario, duration_s)
+        fast = _closed_loop(monkeypatch, False, scenario, duration_s)
         # Compiled ticks: through the compiled prelude in OnboardRateLoop.step, or the whole tick in the
         # runner's compiled onboard segment (omni_harness._segment; the ticks it does not hand to step()).
         segment_ticks = len(fast["record.rate_t"]) - calls["python_ticks"]

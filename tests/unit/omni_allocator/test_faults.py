@@ -17,6 +17,7 @@ from omni_allocator.allocation import ControlAllocator
 from omni_model import design, load_vehicle, params_file
 from omni_model.faults import RotorFault, parse_fault
 from omni_sim.plant import Plant
+from oracles.allocator_reference import ReferenceAllocator
 from oracles.plant_reference import reference_step
 
 VEHICLE = load_vehicle(params_file("vehicle.yaml"))
@@ -237,10 +238,9 @@ def _power(f: np.ndarray) -> float:
     return float(np.sum(np.abs(f) ** 1.5))
 
 
-def test_dropped_allocation_is_the_same_with_and_without_the_kernel():
+def test_dropped_allocation_is_the_same_as_the_reference():
     results = []
-    for use_kernel in (True, False):
-        allocator = ControlAllocator(VEHICLE, use_kernel=use_kernel)
+    for allocator in (ControlAllocator(VEHICLE), ReferenceAllocator(VEHICLE)):
         thrust = np.zeros(8)
         out = []
         for k, wrench in enumerate(_wrenches(80, seed=5)):
