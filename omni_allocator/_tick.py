@@ -167,8 +167,7 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
                 lock_sign[g, j] = 0.0
                 lock_rev[g, j] = 0.0
     # The directions of rotation, for the drag margin and no_reversal_against_held (the allocator's constants).
-    last_sign = s[o_sign:o_sign + n] if p[P_MARGIN] > 0.0 or (ac.shape[0] > ak.C_SPARE and ac[ak.C_SPARE] != 0.0) \
-        else zeros_n
+    last_sign = s[o_sign:o_sign + n] if p[P_MARGIN] > 0.0 or ac[ak.C_SPARE] != 0.0 else zeros_n
     status = ak.allocate_groups(a, f_all, groups, lock_sign, lock_rev, s[o_off:o_off + k], last_sign,
                                 flags[n:] if hard else no_hard, hard, weights, use_weights, t, ac, out, locked)
     if status != ak.OK:
@@ -320,7 +319,8 @@ class CompiledTick:
         return (load() is not None and onboard.law == "cascaded" and onboard._prelude is not None
                 and onboard._w_lim > 0.0 and onboard.vehicle.rotor_count <= 12
                 and getattr(allocator, "_kernel", None) is not None
-                and getattr(allocator, "_kernel_groups", None) is not None)
+                and getattr(allocator, "_kernel_groups", None) is not None
+                and bool(np.all(allocator._kernel_groups >= 0)))   # the tick reads whole rows: equal-size groups
 
     def step(self, t: float, omega: np.ndarray, speeds: np.ndarray, dt: float):
         """One tick (float64 arrays omega (3), speeds (n)); its AllocationResult, or None: the Python path must run.
@@ -470,7 +470,7 @@ def _warm_up() -> None:
     o = layout(n, k)
     s = np.zeros(o["size"])
     groups = np.array([[0, 1, 2, 3], [4, 5, 6, 7]], dtype=np.int64)
-    ac = np.array([0.1, 10.0, 0.075, 1.9, 0.75, 0.95, 9.9, 19.6, 1.0, 0.0, 1.0, 0.0])
+    ac = ak.warm_constants()
     globals()["onboard_tick"](0.0, np.zeros(3), np.ones(n), s, np.zeros(P_SIZE), np.ones(ak.R_SIZE),
                               np.ones((3, n)), np.ones((3, n)), ac, groups, np.ones((n, 6)), np.ones((6, n)),
                               np.ones((6, n)), np.zeros((1 << n, n, 6)), np.zeros(1 << n, dtype=np.int8),

@@ -16,12 +16,21 @@ import dataclasses
 import numpy as np
 import pytest
 
-from omni_allocator.allocation import AllocatorParams, ControlAllocator, _spare_held
+from omni_allocator import _kernels
+from omni_allocator.allocation import AllocatorParams, ControlAllocator
 from omni_allocator.rate import RateLoopParams
 from omni_model import load_vehicle, params_file
 from omni_harness.runner import SimConfig, run
 
 F_MIN_N = 0.15        # vehicle.yaml rotor f_min (the 178 rad/s ESC limit, §III-B)
+
+
+def _spare_held(a, last, held_sign, phi, phi_t, lo, hi, f_min, f_rot, eps):
+    """The allocator's rule (omni_allocator._kernels._spare_held, compiled if numba loads) on plain lists,
+    eq. 70 unweighted."""
+    _kernels.load()
+    return _kernels._spare_held(np.array(a), np.array(last), np.array(held_sign), phi, phi_t, lo, hi, f_min,
+                                np.array(f_rot), eps, False, np.ones(len(a)))
 
 
 def _replay(seed, options, on):
@@ -40,7 +49,7 @@ def test_seed_7_critical_stretch_stays_within_5_cm_with_the_rule():
 
 
 def test_seed_3_stretch_at_half_a_radian_per_second():
-    # Engineer D's replay: 11.9 cm without the rule, 1.4 cm with it.
+    # The replay of seed 3's stretch: 11.9 cm without the rule, 1.4 cm with it.
     options = {"count": 48, "skip": 45, "peak_rate_rad_s": 0.5}
     off = _replay(3, options, False)
     on = _replay(3, options, True)
@@ -56,13 +65,13 @@ def test_a_reversal_against_a_held_lock_is_replaced_by_the_nearest_bias_that_kee
     held = [0.0, 1.0, 0.0, 0.0]
     lo, hi = F_MIN_N - a[1], 10.0 - max(a)          # the held lock's bound, f_max
     phi = -0.45 + 0.0
-    kept = _spare_held(a, last, held, phi, -0.45, lo, hi, F_MIN_N, [0.0] * 4, 0.95, None)
+    kept = _spare_held(a, last, held, phi, -0.45, lo, hi, F_MIN_N, [0.0] * 4, 0.95)
     assert kept >= F_MIN_N - a[3] - 1e-12           # rotor 3 keeps its direction
     assert all(abs(x + kept) >= F_MIN_N - 1e-12 for x in a)
     assert kept == pytest.approx(F_MIN_N - a[3])     # the nearest such bias
     # A reversal towards the held direction (rotor 2: - -> +) is left alone, and so is any without a hold.
-    assert _spare_held(a, last, held, 1.2, 1.2, lo, hi, F_MIN_N, [0.0] * 4, 0.95, None) == 1.2
-    assert _spare_held(a, last, [0.0] * 4, phi, -0.45, lo, hi, F_MIN_N, [0.0] * 4, 0.95, None) == phi
+    assert _spare_held(a, last, held, 1.2, 1.2, lo, hi, F_MIN_N, [0.0] * 4, 0.95) == 1.2
+    assert _spare_held(a, last, [0.0] * 4, phi, -0.45, lo, hi, F_MIN_N, [0.0] * 4, 0.95) == phi
 
 
 def test_paper_allocator_is_the_core_default_and_the_rate_loop_turns_the_rule_on():

@@ -1,23 +1,32 @@
-"""The allocator's one source (omni_allocator._kernels) against the frozen former pure-Python path
-(tests/oracles/allocator_reference.py).
+"""The allocator's one source (omni_allocator._kernels) run compiled and by the interpreter, and against
+the frozen former pure-Python path (tests/oracles/allocator_reference.py).
 
-Both must agree bit for bit: thrusts, speeds, biases, scale, saturation, locks, tau_hyst used and the
-hysteresis state left behind, on random command sequences (saturated ones, reversals, shrinking
-tau_hyst, the drag margin) and on closed-loop simulations through omni_harness.runner.
+All must agree bit for bit: thrusts, speeds, biases, scale, saturation, locks, tau_hyst used and the
+hysteresis state left behind, on random command sequences (saturated ones under both saturation rules,
+reversals, shrinking tau_hyst, the drag margin, open-loop holds, tracking weights, failed rotors, rotor
+groups of unequal size) and on closed-loop simulations through omni_harness.runner.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
-from omni_allocator import _kernels, allocation
+from omni_allocator import _kernels
 from omni_allocator.allocation import ControlAllocator
 from omni_model import load_vehicle, params_file
 from oracles import allocator_reference
 from oracles.allocator_reference import ReferenceAllocator
 
 DT_S = 0.002            # 500 Hz rate loop (§VI-A)
+ROOT = Path(__file__).resolve().parents[3]
 
 pytestmark = pytest.mark.skipif(_kernels.load() is None, reason=f"allocator kernel not loaded: {_kernels.LOADER.error}")
 
@@ -107,7 +116,8 @@ def test_constants_match_reference():
 
 
 @pytest.mark.parametrize("options", [{}, {"reversal_drag_margin_N": 0.5}, {"power_constraint": False},
-                                     {"efficacy_thrust": 0.858, "efficacy_torque": 0.805}])
+                                     {"efficacy_thrust": 0.858, "efficacy_torque": 0.805},
+                                     {"saturation": "boundary"}])
 def test_random_independent_commands_identical(cube, options):
     # Jumps between unrelated commands every 2 ms: many reversals, locks and shrunk tau_hyst.
     rng = np.random.default_rng(11)
@@ -201,9 +211,117 @@ def test_bad_inputs_named_with_kernel(cube):
     _same(reference.allocate(hover, f, 0.002), allocator.allocate(hover, f, 0.002))
 
 
-def test_boundary_saturation_uses_reference(cube):
-    allocator = ControlAllocator(cube, saturation="boundary")
-    assert allocator._kernel is None
+def test_paper_rule_without_the_claim_scales_to_the_boundary_like_the_reference(cube):
+    # f_max < 7 f_min: the paper's spread rule is not attainable by the Claim of §II-E; both use the boundary.
+    weak = dataclasses.replace(cube, rotor=dataclasses.replace(cube.rotor, f_min_N=1.0))
+    rng = np.random.default_rng(17)
+    stats = _run_pair(weak, _random_wrenches(weak, rng, 1500), DT_S)
+    assert stats["saturated"] > 50
+
+
+def _group_map_vehicle(cube, groups, seed):
+    """A made-up 8-rotor wrench map whose null space is spanned by the indicators of ``groups`` (eq. 17-18's
+    structure with other group sizes), with the cube's rotors: what ControlAllocator reads of a vehicle."""
+    n = cube.rotor_count
+    indicators = np.zeros((n, len(groups)))
+    for column, group in enumerate(groups):
+        indicators[list(group), column] = 1.0
+    q, _ = np.linalg.qr(indicators)
+    b = np.random.default_rng(seed).normal(size=(6, n)) @ (np.eye(n) - q @ q.T)
+    assert np.linalg.matrix_rank(b) == 6
+    return SimpleNamespace(name="groups", rotor=cube.rotor, rotor_count=n, wrench_map=b,
+                           wrench_map_pinv=np.linalg.pinv(b), null_space_groups=tuple(tuple(g) for g in groups),
+                           null_space=q)
+
+
+@pytest.mark.parametrize("groups", [((0, 1, 2), (3, 4, 5, 6, 7)), ((0, 2, 5), (1, 3, 4, 6, 7))])
+@pytest.mark.parametrize("options", [{}, {"saturation": "boundary", "reversal_drag_margin_N": 0.3}])
+def test_unequal_rotor_groups_identical(cube, groups, options):
+    vehicle = _group_map_vehicle(cube, groups, seed=4)
+    allocator = ControlAllocator(vehicle, **options)
+    assert allocator._kernel_groups.tolist()[0] == [*groups[0], -1, -1]     # padded to the larger group
+    rng = np.random.default_rng(9)
+    stats = _run_pair(vehicle, _random_wrenches(vehicle, rng, 2000), DT_S, open_loop_below_N=1.0, **options)
+    assert stats["saturated"] > 20
+    assert stats["locked"] > 100
+    assert stats["open_loop"] > 100
+
+
+def _fly(allocator, commands, dt, open_loop_below_N=0.0, weight_below_N=0.0, drop_from=None):
+    """Allocate ``commands`` in turn, each result fed back as the rotor thrusts: per call the result and the
+    state left behind.  From call ``drop_from`` on, rotor 5 is failed (counted at 0 N)."""
+    f = np.zeros(allocator.vehicle.rotor_count)
+    out = []
+    for step, w in enumerate(commands):
+        band = [abs(x) < open_loop_below_N for x in f.tolist()] if open_loop_below_N > 0.0 else None
+        weights = None
+        if weight_below_N > 0.0:
+            weights = np.array([20.0 if abs(x) < weight_below_N else 1.0 for x in f.tolist()])
+        dropped = None
+        if drop_from is not None and step >= drop_from:
+            dropped = np.where(np.arange(f.size) == 5, 0.0, np.nan)
+        r = allocator.allocate(w, f, step * dt, open_loop=band if band is not None and True in band else None,
+                               tracking_weight=weights, dropped_thrust=dropped)
+        out.append((r, list(allocator._last_sign), list(allocator._last_reversal), list(allocator._offsets)))
+        f = r.rotor_thrust
+    return out
+
+
+@pytest.mark.parametrize("case", ["nominal", "held", "weights", "dropped", "boundary", "unequal"])
+def test_interpreted_one_source_equals_compiled_bit_for_bit(cube, monkeypatch, case):
+    """The kernels' own Python functions (what runs without numba) give the compiled ones' floats."""
+    vehicle = _group_map_vehicle(cube, ((0, 2, 5), (1, 3, 4, 6, 7)), seed=4) if case == "unequal" else cube
+    options = {"boundary": {"saturation": "boundary"}, "held": {"no_reversal_against_held": True,
+                                                                 "reversal_drag_margin_N": 0.15}}.get(case, {})
+    fly = {"held": {"open_loop_below_N": 2.0}, "weights": {"weight_below_N": 1.0, "open_loop_below_N": 2.0},
+           "dropped": {"drop_from": 100}, "unequal": {"open_loop_below_N": 1.0}}.get(case, {})
+    commands = _random_wrenches(vehicle, np.random.default_rng(31), 600)
+    compiled = _fly(ControlAllocator(vehicle, **options), commands, DT_S, **fly)
+    with monkeypatch.context() as patch:
+        for name in _kernels._JITTED:
+            function = getattr(_kernels, name)
+            patch.setattr(_kernels, name, getattr(function, "py_func", function))
+        allocator = ControlAllocator(vehicle, **options)
+        assert type(allocator._kernel).__name__ == "function"
+        interpreted = _fly(allocator, commands, DT_S, **fly)
+    for (r_c, *state_c), (r_i, *state_i) in zip(compiled, interpreted):
+        _same(r_i, r_c)
+        assert state_c == state_i
+    assert any(r.saturated for r, *_ in compiled)
+
+
+# 30 allocations of hover plus a rolling torque (reversals, locks), printed to the last bit.
+ALLOCATE_SCRIPT = (
+    "import numpy as np\n"
+    "from omni_allocator.allocation import ControlAllocator\n"
+    "from omni_model import load_vehicle, params_file\n"
+    "allocator = ControlAllocator(load_vehicle(params_file('vehicle.yaml')), saturation='boundary')\n"
+    "f = np.zeros(8)\n"
+    "values = []\n"
+    "for k in range(30):\n"
+    "    w = np.array([0.0, 0.0, 8.75, 0.4 * np.sin(0.3 * k), 0.2, -0.1]) * (1.0 + 0.2 * k)\n"
+    "    r = allocator.allocate(w, f, 0.002 * k)\n"
+    "    f = r.rotor_thrust\n"
+    "    values += f.tolist() + r.bias.tolist() + [r.scale, r.hysteresis_s]\n"
+    "print(type(allocator._kernel).__name__)\n"
+    "print(repr(values))\n"
+)
+
+
+def _allocations(env_extra: dict) -> tuple[str, list[float]]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **env_extra)
+    result = subprocess.run([sys.executable, "-c", ALLOCATE_SCRIPT], cwd=ROOT, env=env, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    kind, values = result.stdout.splitlines()[-2:]
+    return kind, eval(values)  # noqa: S307 -- a list of float reprs this test printed
+
+
+def test_without_numba_the_allocator_runs_the_same_functions_uncompiled():
+    compiled_kind, compiled = _allocations({})
+    python_kind, python = _allocations({"OMNI_ALLOC_NO_NUMBA": "1"})
+    assert compiled_kind == "CPUDispatcher" and python_kind == "function"
+    assert python == compiled
 
 
 def test_disabled_by_environment(monkeypatch):
@@ -274,3 +392,16 @@ def test_closed_loop_identical(monkeypatch, scenario, duration_s):
     assert ref["record.rate_reversal_locked"].any()
     for key in ref:
         assert np.array_equal(ref[key], fast[key]), key
+
+
+@pytest.mark.parametrize("options,fly", [({}, {}), ({"reversal_drag_margin_N": 0.3}, {"weight_below_N": 1.0})])
+def test_failed_rotor_identical(cube, options, fly):
+    # Rotor 5 failed from call 50 on: its group pinned, the other group's eq. 76-78 through the kernel's pieces.
+    commands = _random_wrenches(cube, np.random.default_rng(23), 1500, scale_max=1.2)
+    ours = _fly(ControlAllocator(cube, **options), commands, DT_S, drop_from=50, **fly)
+    reference = _fly(ReferenceAllocator(cube, **options), commands, DT_S, drop_from=50, **fly)
+    for (r, *state), (r_ref, *state_ref) in zip(ours, reference):
+        _same(r_ref, r)
+        assert state == state_ref
+    assert sum(r.saturated for r, *_ in ours) > 50
+    assert sum(r.hysteresis_s < 0.75 for r, *_ in ours) > 10

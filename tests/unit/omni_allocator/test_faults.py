@@ -250,9 +250,10 @@ def test_dropped_allocation_is_the_same_as_the_reference():
             out.append(result)
         results.append(out)
     for a, b in zip(*results):
-        # the nominal ticks: the kernel and the reference agree to rounding (tests/unit/omni_allocator/test_allocator_kernel.py)
-        assert np.allclose(a.rotor_thrust, b.rotor_thrust, rtol=0, atol=1e-9)
-        assert a.saturated == b.saturated
+        # the one source and the frozen former Python path agree bit for bit, before and after the failure
+        assert a.rotor_thrust.tobytes() == b.rotor_thrust.tobytes()
+        assert a.rotor_speed.tobytes() == b.rotor_speed.tobytes() and a.bias.tobytes() == b.bias.tobytes()
+        assert a.saturated == b.saturated and a.scale == b.scale and a.hysteresis_s == b.hysteresis_s
 
 
 def test_all_nan_dropped_thrust_is_the_nominal_allocation_bit_for_bit():
