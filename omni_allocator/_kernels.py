@@ -117,30 +117,18 @@ def _root(a, f_rot, c_pow, c_quad, a_min, a_max, offset, phi_q, weight_sum):
     return x
 
 
-def _nearest_right(a, x, hi, f_min):
-    """Smallest phi >= x, phi <= hi, outside every hole (-f_min - a_i, f_min - a_i): (found, phi)."""
+def _nearest(a, x, bound, f_min, right):
+    """The feasible bias nearest ``x`` outside every hole (-f_min - a_i, f_min - a_i): with ``right`` the
+    smallest phi >= x, at most ``bound``, else the largest phi <= x, at least ``bound``: (found, phi)."""
     moved = True
     while moved:
         moved = False
         for j in range(a.shape[0]):
             ai = a[j]
             if -f_min - ai < x and x < f_min - ai:
-                x = f_min - ai
+                x = f_min - ai if right else -f_min - ai
                 moved = True
-    return x <= hi, x
-
-
-def _nearest_left(a, x, lo, f_min):
-    """Largest phi <= x, phi >= lo, outside every hole: (found, phi)."""
-    moved = True
-    while moved:
-        moved = False
-        for j in range(a.shape[0]):
-            ai = a[j]
-            if -f_min - ai < x and x < f_min - ai:
-                x = -f_min - ai
-                moved = True
-    return x >= lo, x
+    return (x <= bound) if right else (x >= bound), x
 
 
 def _power(a, phi):
@@ -187,8 +175,8 @@ def _solve_group(a, fr, active, held, n_held, lsign, lrev, phi_t, lo, hi, base_l
     m = a.shape[0]
     tau_used = tau
     while True:
-        ok_r, right = _nearest_right(a, phi_t if phi_t > lo else lo, hi, f_min)
-        ok_l, left = _nearest_left(a, phi_t if phi_t < hi else hi, lo, f_min)
+        ok_r, right = _nearest(a, phi_t if phi_t > lo else lo, hi, f_min, True)
+        ok_l, left = _nearest(a, phi_t if phi_t < hi else hi, lo, f_min, False)
         if ok_r or ok_l:
             break
         any_lock = False
@@ -347,8 +335,8 @@ def _spare_held(a, last, held_sign, phi, phi_t, lo, hi, f_min, f_rot, eps, weigh
                 c_hi = -f_min - x
     if not constrained or c_lo > c_hi:
         return phi
-    ok_r, right = _nearest_right(a, phi_t if phi_t > c_lo else c_lo, c_hi, f_min)
-    ok_l, left = _nearest_left(a, phi_t if phi_t < c_hi else c_hi, c_lo, f_min)
+    ok_r, right = _nearest(a, phi_t if phi_t > c_lo else c_lo, c_hi, f_min, True)
+    ok_l, left = _nearest(a, phi_t if phi_t < c_hi else c_hi, c_lo, f_min, False)
     if not ok_l:
         return right if ok_r else phi
     if not ok_r:
@@ -388,7 +376,7 @@ def _phi_nonempty(a, f_min, f_max):
     hi = f_max - a_max
     if lo > hi:
         return False
-    ok, _ = _nearest_right(a, lo, hi, f_min)
+    ok, _ = _nearest(a, lo, hi, f_min, True)
     return ok
 
 
@@ -832,7 +820,7 @@ def rate_prelude(omega_cmd, omega, speeds, last_speed_cmd, last_thrust, rc, mome
     return True
 
 
-_JITTED = ("_root", "_nearest_right", "_nearest_left", "_power", "_power_cost", "_solve_group", "_keep_directions",
+_JITTED = ("_root", "_nearest", "_power", "_power_cost", "_solve_group", "_keep_directions",
            "_spare_held", "_spare_group", "_phi_nonempty", "_clip_magnitude", "_pattern_scale_intervals",
            "_boundary_scale", "_group_size", "allocate_groups", "rate_prelude")
 

@@ -754,8 +754,9 @@ class ControlAllocator:
 
         A failed rotor's ``rotor_thrust`` entry is the thrust it is counted at, its ``rotor_speed`` command
         0 (motor off: a rotor that does not follow its commands is not driven).  The pinning and this
-        saturation are plain Python (a path taken only after a failure); eq. 76-78 of the free groups are the
-        kernel's functions (``_root``, ``_solve_group``, ``_phi_nonempty``).
+        saturation are plain Python (a path taken only after a failure); eq. 74-78 of the free groups are the
+        kernel's functions (``_phi_nonempty``; ``_root`` and ``_solve_group`` through :meth:`_group_root`
+        and :meth:`_group_solve`).
         """
         if self._groups is None:
             raise ValueError("dropped_thrust needs a geometry with rotor groups (null vectors eq. 17-18)")
@@ -842,17 +843,9 @@ class ControlAllocator:
                 bias.append(phi)
                 continue
             frg = [f_rot[i] for i in group]
-            wg = [1.0] * len(group) if weights is None else [weights[i] for i in group]
-            weighted = any(x != 1.0 for x in wg)   # all 1: the unweighted eq. 70
+            wg = None if weights is None else [weights[i] for i in group]
             a_min, a_max = min(values), max(values)
-            values_arr, frg_arr, wg_arr = np.array(values), np.array(frg), np.array(wg)
-            if not weighted:
-                phi_q = (sum(frg) - sum(values)) / len(values)
-                w_sum = float(len(values))
-            else:
-                w_sum = sum(wg)
-                phi_q = sum(x * (f - y) for x, f, y in zip(wg, frg, values)) / w_sum
-            phi_t = _kernels._root(values_arr, frg_arr, self._c_pow, self._c_quad, a_min, a_max, 0.0, phi_q, w_sum)
+            phi_t = self._group_root(values, frg, wg)
             base_lo, base_hi = -f_max - a_min, f_max - a_max
             lo, hi = base_lo, base_hi
             for pos, sign, _ in locks:
@@ -880,17 +873,8 @@ class ControlAllocator:
             elif lo <= phi_t <= hi and all(not (-f_min < x + phi_t < f_min) for x in values):
                 phi, used, kept = phi_t, self._tau, [pos for pos, _, _ in locks]
             else:
-                m = len(group)
-                active = np.zeros(m, dtype=bool)
-                lock_sign = np.zeros(m)
-                lock_rev = np.zeros(m)
-                for pos, sign, reversal in locks:
-                    active[pos], lock_sign[pos], lock_rev[pos] = True, sign, reversal
-                found, phi, used = _kernels._solve_group(
-                    values_arr, frg_arr, active, np.zeros(m, dtype=bool), 0, lock_sign, lock_rev, phi_t, lo, hi,
-                    base_lo, base_hi, t, f_min, self._tau, self._eps, self._power, self._drag_margin,
-                    np.array([last_sign[i] for i in group]), weighted, wg_arr)
-                kept = np.flatnonzero(active).tolist()
+                found, phi, used, kept = self._group_solve(values, frg, wg, locks, phi_t, lo, hi, base_lo, base_hi,
+                                                           t, [last_sign[i] for i in group])
             tau_used = min(tau_used, used)
             for pos in kept:
                 locked_out[group[pos]] = True
@@ -916,6 +900,36 @@ class ControlAllocator:
             np.array(locked_out, dtype=bool),
             tau_used,
         )
+
+    def _group_root(self, values: list[float], f_rot: list[float], weights: list[float] | None) -> float:
+        """Eq. 77 for one group of B^+ v ``values`` without a warm start: phi~* (eq. 70 weighted by
+        ``weights`` unless they are None or all 1), through the kernel's root."""
+        if weights is None or all(x == 1.0 for x in weights):
+            phi_q = (sum(f_rot) - sum(values)) / len(values)    # minimiser of the quadratic part alone
+            w_sum = float(len(values))
+        else:
+            w_sum = sum(weights)
+            phi_q = sum(x * (f - y) for x, f, y in zip(weights, f_rot, values)) / w_sum
+        return _kernels._root(np.array(values), np.array(f_rot), self._c_pow, self._c_quad, min(values), max(values),
+                              0.0, phi_q, w_sum)
+
+    def _group_solve(self, values: list[float], f_rot: list[float], weights: list[float] | None,
+                     locks: list[tuple[int, float, float]], phi_t: float, lo: float, hi: float, base_lo: float,
+                     base_hi: float, t: float, last: list[float]) -> tuple[bool, float, float, list[int]]:
+        """Eq. 76-78 for one group whose phi~* is not in Phi_hyst, through the kernel's _solve_group (no
+        open-loop hold): (found, phi*, tau_hyst used, positions of the locks kept)."""
+        m = len(values)
+        active = np.zeros(m, dtype=bool)
+        lock_sign = np.zeros(m)
+        lock_rev = np.zeros(m)
+        for pos, sign, reversal in locks:
+            active[pos], lock_sign[pos], lock_rev[pos] = True, sign, reversal
+        weighted = weights is not None and any(x != 1.0 for x in weights)
+        found, phi, used = _kernels._solve_group(
+            np.array(values), np.array(f_rot), active, np.zeros(m, dtype=bool), 0, lock_sign, lock_rev, phi_t, lo,
+            hi, base_lo, base_hi, t, self._f_min, self._tau, self._eps, self._power, self._drag_margin,
+            np.array(last), weighted, np.array(weights) if weighted else np.ones(m))
+        return found, phi, used, np.flatnonzero(active).tolist()
 
     # -- helpers for tests and tools ------------------------------------------
     def cost(self, rotor_thrust_cmd: Any, rotor_thrust: Any) -> float:

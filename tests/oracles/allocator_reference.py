@@ -7,7 +7,8 @@ this independent formulation of the same allocation: plain float arithmetic over
 group at a time, as the allocator was written before it had one source.  :class:`ReferenceAllocator` keeps
 the production class's input checks and hysteresis bookkeeping (reset, the record of directions and
 reversal times, the lock cache) and the paths that never had a compiled twin (no null space, a null space
-without rotor groups), and replaces the allocation itself.  Not part of the installed project.
+without rotor groups, the pinning and scaling of a failed rotor's group), and replaces the allocation
+itself (eq. 72-78 and the §V-G saturation, the open-loop hold).  Not part of the installed project.
 """
 
 from __future__ import annotations
@@ -432,178 +433,22 @@ class ReferenceAllocator(ControlAllocator):
         return _boundary_scale(group_a, f_min, f_max)
 
 
-    # -- failed rotors: the allocation of the remaining ones ----------------------
-    def _allocate_dropped(self, w: np.ndarray, f_arr: np.ndarray, t: float, dropped: np.ndarray,
-                          tracking_weight: Any = None) -> AllocationResult:
-        """Eq. 72-78 over the rotors left when some have failed (``dropped``: their counted thrust p_k, N).
+    # -- failed rotors: the pinning and its scaling are the allocator's; its free groups' eq. 76-78 -------
+    def _group_root(self, values: list[float], f_rot: list[float], weights: list[float] | None) -> float:
+        wg = None if weights is None else _weights_or_none(weights)
+        a_min, a_max = min(values), max(values)
+        if wg is None:
+            phi_q = (sum(f_rot) - sum(values)) / len(values)
+            return _root(values, f_rot, self._c_pow, self._c_quad, a_min, a_max, 0.0, phi_q)
+        w_sum = sum(wg)
+        phi_q = sum(x * (f - y) for x, f, y in zip(wg, f_rot, values)) / w_sum
+        return _root(values, f_rot, self._c_pow, self._c_quad, a_min, a_max, 0.0, phi_q, w_sum)
 
-        With the cube's null vectors eq. 17-18 (one per rotor group), the thrusts that produce v with rotor k
-        at p_k are ``f = B^+ v + sum_g phi_g eta_g`` with ``a_k + phi_g(k) = p_k``: the failed rotor's group
-        loses its bias (phi = p_k - a_k, the remaining 7-rotor map has the 1-D null space of the other
-        group), the other groups keep theirs and choose it power-optimally with the hysteresis, exactly as
-        :meth:`_allocate_groups` does (eq. 76-78, tau_hyst shrunk only when nothing else is feasible).
-
-        Saturation (§V-G): when the pinned group's thrusts ``p_k + a_i - a_k`` leave f_max or a free group has
-        no feasible bias, the torque of the command is scaled down (by bisection) until they do not, and only
-        if the force alone is unattainable the force too (the held case of :meth:`_allocate_held` does the
-        same): losing thrust to a lost rotor drops the vehicle, losing some torque slows its rotation.  A pinned
-        rotor that the command takes inside its f_min hole is clipped to f_min in its last direction (a wrench
-        error of at most f_min per rotor, reported as saturated): its group has no bias to avoid the hole.
-        Two failed rotors in one group (the map loses rank): the group's bias is the least-squares fit
-        of their pinned values, and the wrench error is reported through ``wrench`` and ``saturated``.
-
-        A failed rotor's ``rotor_thrust`` entry is the thrust it is counted at, its ``rotor_speed`` command
-        0 (motor off: a rotor that does not follow its commands is not driven).
-        """
-        if self._groups is None:
-            raise ValueError("dropped_thrust needs a geometry with rotor groups (null vectors eq. 17-18)")
-        f_min, f_max = self._f_min, self._f_max
-        t = float(t)
-        if not t - t == 0.0 or t < self._last_t:
-            raise ValueError(f"t = {t} s; allowed: a finite time >= {self._last_t} s")
-        f_rot = f_arr.tolist()
-        self._check_finite(f_rot, "rotor_thrust", self._n)
-        a = (self._pinv_eff @ w).tolist()
-        self._check_finite(a, "wrench_cmd", 6)
-        if not self._signs_known:
-            self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
-            self._signs_known = True
-        failed = [not math.isnan(x) for x in dropped.tolist()]
-        pinned_value = [min(max(x, -f_max), f_max) if ok else 0.0 for x, ok in zip(dropped.tolist(), failed)]
-        weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
-        pins: list[tuple[list[int], list[int]]] = []   # per group: (failed members, healthy members)
-        for group in self._groups:
-            pins.append(([i for i in group if failed[i]], [i for i in group if not failed[i]]))
-
-        def attainable(values: list[float]) -> bool:
-            """f_max for the pinned groups' remaining rotors, a feasible bias in every free group (eq. 74-75)."""
-            for group, (lost, healthy) in zip(self._groups, pins):
-                if lost:
-                    phi = sum(pinned_value[k] - values[k] for k in lost) / len(lost)
-                    if any(abs(values[i] + phi) > f_max for i in healthy):
-                        return False
-                elif not _phi_nonempty([values[i] for i in group], f_min, f_max):
-                    return False
-            return True
-
-        # Saturation (§V-G, then as the held case does): the torque is scaled first, the force only if even
-        # the force alone is not attainable; 12 halvings, 1/4096 of the command.
-        scale = 1.0
-        if not attainable(a):
-            pinv = self._pinv_eff
-            a_force = (pinv[:, :3] @ w[:3]).tolist()
-            a_torque = (pinv[:, 3:] @ w[3:]).tolist()
-            torque_first = attainable(a_force)
-            lo_s, hi_s = 0.0, 1.0
-            for _ in range(12):
-                mid = 0.5 * (lo_s + hi_s)
-                trial = [x + mid * y for x, y in zip(a_force, a_torque)] if torque_first else [mid * x for x in a_force]
-                if attainable(trial):
-                    lo_s = mid
-                else:
-                    hi_s = mid
-            scale = lo_s
-            a = [x + lo_s * y for x, y in zip(a_force, a_torque)] if torque_first else [lo_s * x for x in a_force]
-        saturated = scale < 1.0
-        group_locks = self._group_locks(t)
-        thrust = [0.0] * self._n
-        speed_mask = [1.0] * self._n
-        bias: list[float] = []
-        locked_out = [False] * self._n
-        tau_used = self._tau
-        last_sign = self._last_sign
-        for k, (group, (lost, healthy)) in enumerate(zip(self._groups, pins)):
-            values = [a[i] for i in group]
-            locks = group_locks[k]
-            if lost:
-                phi = sum(pinned_value[i] - a[i] for i in lost) / len(lost)
-                for i in lost:
-                    thrust[i] = pinned_value[i]
-                    speed_mask[i] = 0.0
-                for i in healthy:
-                    y = a[i] + phi
-                    if -f_min < y < f_min:
-                        y = (last_sign[i] or 1.0) * f_min
-                        saturated = True
-                    thrust[i] = y
-                for pos, sign, reversal in locks:
-                    i = group[pos]
-                    if failed[i]:
-                        continue
-                    if thrust[i] * sign < 0.0:
-                        tau_used = min(tau_used, t - reversal)   # no bias to keep it: the lock is released
-                    else:
-                        locked_out[i] = True
-                if len(lost) > 1:
-                    residual = max(abs(pinned_value[i] - a[i] - phi) for i in lost)
-                    saturated = saturated or residual > 1e-9
-                bias.append(phi)
-                continue
-            frg = [f_rot[i] for i in group]
-            wg = None if weights is None else _weights_or_none([weights[i] for i in group])
-            a_min, a_max = min(values), max(values)
-            if wg is None:
-                phi_q = (sum(frg) - sum(values)) / len(values)
-                phi_t = _root(values, frg, self._c_pow, self._c_quad, a_min, a_max, 0.0, phi_q)
-            else:
-                w_sum = sum(wg)
-                phi_q = sum(x * (f - y) for x, f, y in zip(wg, frg, values)) / w_sum
-                phi_t = _root(values, frg, self._c_pow, self._c_quad, a_min, a_max, 0.0, phi_q, w_sum)
-            base_lo, base_hi = -f_max - a_min, f_max - a_max
-            lo, hi = base_lo, base_hi
-            for pos, sign, _ in locks:
-                if sign > 0.0:
-                    lo = max(lo, f_min - values[pos])
-                else:
-                    hi = min(hi, -f_min - values[pos])
-            # With a rotor lost, a reversal in the free group is costlier than in a healthy vehicle: the
-            # reversing rotor is uncontrolled for up to 0.36 s (§III-B) and the pinned group has no bias to
-            # stand in for it, so two uncontrolled rotors of the free group leave the wrench map of the
-            # controlled rotors rank deficient (measured: figure8, rotor 8 stopped, the power-optimal bias
-            # drifted rotors 3 and 4 into reversal 0.3 s after the drop and the loop lost the figure).  So
-            # the bias keeps every rotor's direction whenever one does (eq. 74-75 with all the group's
-            # signs locked); the cost eq. 71 is convex in phi (|y|^1.5 and the quadratic both are), so the
-            # best such bias is its minimiser phi~* clamped to that interval.
-            keep_lo, keep_hi = lo, hi
-            for i, x in zip(group, values):
-                if last_sign[i] > 0.0:
-                    keep_lo = max(keep_lo, f_min - x)
-                elif last_sign[i] < 0.0:
-                    keep_hi = min(keep_hi, -f_min - x)
-            if keep_lo <= keep_hi:
-                phi, used, kept = min(max(phi_t, keep_lo), keep_hi), self._tau, locks
-            elif lo <= phi_t <= hi and all(not (-f_min < x + phi_t < f_min) for x in values):
-                phi, used, kept = phi_t, self._tau, locks
-            else:
-                last = [last_sign[i] for i in group] if self._drag_margin > 0.0 else None
-                phi, used, kept = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t,
-                                                    None, wg, last)
-            tau_used = min(tau_used, used)
-            for pos, _, _ in kept:
-                locked_out[group[pos]] = True
-            if phi is None:
-                phi = phi_t
-                saturated = True
-                for i, x in zip(group, values):
-                    thrust[i] = _clip_magnitude(x + phi, f_min, f_max, last_sign[i])
-            else:
-                for i, x in zip(group, values):
-                    thrust[i] = x + phi
-            bias.append(phi)
-        self._remember_directions([x if not failed[i] else 0.0 for i, x in enumerate(thrust)], t)
-        inv_cf = self._inv_cf
-        thrust_array = np.array(thrust)
-        return AllocationResult(
-            thrust_array,
-            np.array([m * math.copysign(math.sqrt(abs(f) * inv_cf), f) for f, m in zip(thrust, speed_mask)]),
-            self._b_eff @ thrust_array,
-            np.array(bias),
-            saturated,
-            scale,
-            np.array(locked_out, dtype=bool),
-            tau_used,
-        )
-
+    def _group_solve(self, values, f_rot, weights, locks, phi_t, lo, hi, base_lo, base_hi, t, last):
+        wg = None if weights is None else _weights_or_none(weights)
+        phi, used, kept = self._solve_group(values, f_rot, locks, phi_t, lo, hi, base_lo, base_hi, t, None, wg,
+                                            last if self._drag_margin > 0.0 else None)
+        return phi is not None, phi, used, [pos for pos, _, _ in kept]
 
     def is_attainable(self, wrench_cmd: Any) -> bool:
         """Whether feasible rotor thrusts (eq. 13) produce ``wrench_cmd`` (efficacy included); block structure only."""
