@@ -172,7 +172,7 @@ def onboard_tick(t, omega, speeds, s, p, rc, momentum, spin, ac, groups, pinv_ef
                                 flags[n:] if hard else no_hard, hard, weights, use_weights, t, ac, out, locked)
     if status != ak.OK:
         return BAIL                       # not finite, or the open-loop hold needs the reference's scaling
-    # -- commit (ControlAllocator._allocate_kernel, then OnboardRateLoop._allocate_tick) --
+    # -- commit (ControlAllocator._run_kernel and _result, then OnboardRateLoop._allocate_tick) --
     for g in range(k):
         s[o_off + g] = out[2 * n + k + g]
     for i in range(n):

@@ -329,7 +329,7 @@ class ControlAllocator:
                 and t >= self._last_t:
             # The kernel checks that B^+ v and the thrusts are finite itself; when they are not (None) the
             # checks below run and name the bad argument.
-            result = self._allocate_kernel(w, self._pinv_eff @ w, f_arr, t, open_loop, tracking_weight)
+            result = self._allocate_groups(w, self._pinv_eff @ w, f_arr, t, open_loop, tracking_weight)
             if result is not None:
                 return result
         f_rot = f_arr.tolist()
@@ -358,16 +358,20 @@ class ControlAllocator:
             # First call after reset: the directions of rotation are those of the current thrusts.
             self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
             self._signs_known = True
-        if self._kernel is not None:
-            result = self._allocate_kernel(w, a_arr, f_arr, t, open_loop, tracking_weight)
+        if self._groups is not None:
+            result = self._allocate_groups(w, a_arr, f_arr, t, open_loop, tracking_weight)
             if result is None:
                 # B^+ v finite in sum but not entry by entry (an overflow): the command is the cause.
                 raise ValueError(f"wrench_cmd must be a finite array of shape (6,), got {w.tolist()}")
             return result
         if self._null_dim == 0:
-            thrust, bias, saturated, scale, locked, tau_used = self._allocate_square(a, t)
-        else:
-            thrust, bias, saturated, scale, locked, tau_used = self._allocate_general(a, f_rot, t)
+            return self._list_result(*self._allocate_square(a, t), t)
+        return self._list_result(*self._allocate_general(a, f_rot, t), t)
+
+    def _list_result(self, thrust: list[float], bias: list[float], saturated: bool, scale: float,
+                     locked: list[bool] | None, tau_used: float, t: float) -> AllocationResult:
+        """The AllocationResult of thrusts given as a list (the paths without rotor groups); the chosen
+        thrusts' directions are recorded."""
         self._remember_directions(thrust, t)
         inv_cf = self._inv_cf
         sqrt = math.sqrt
@@ -384,7 +388,7 @@ class ControlAllocator:
             tau_used,
         )
 
-    def _allocate_kernel(self, w: np.ndarray, a_arr: np.ndarray, f_arr: np.ndarray, t: float, open_loop,
+    def _allocate_groups(self, w: np.ndarray, a_arr: np.ndarray, f_arr: np.ndarray, t: float, open_loop,
                          tracking_weight=None) -> AllocationResult | None:
         """Eq. 72-79 over the rotor groups through the kernel, ``a_arr`` = B^+ v (eq. 73); None (nothing changed)
         when B^+ v or the thrusts are not finite.  When open-loop rotors leave a group without a bias, the

@@ -21,8 +21,6 @@ import numpy as np
 
 from omni_allocator.allocation import AllocationResult, ControlAllocator
 
-_FLOAT64 = np.dtype(np.float64)
-
 # The constants the former path used (equal to omni_allocator._kernels' by test_allocator_kernel.py).
 _ROOT_STEP_TOL_N = 1e-11
 _ROOT_MAX_ITER = 60
@@ -54,101 +52,24 @@ class ReferenceAllocator(ControlAllocator):
         super().reset()
         self._offsets = [0.0] * len(self._getters)
 
-    def allocate(self, wrench_cmd: Any, rotor_thrust: Any, t: float, open_loop: Any = None,
-                 tracking_weight: Any = None, dropped_thrust: Any = None) -> AllocationResult:
-        """Allocate ``wrench_cmd`` (6,) body [f N; t N m] given the current ``rotor_thrust`` (N,) N at time ``t`` s.
-
-        ``open_loop``: optional (N,) bools, the rotors the ESC is commutating open loop now (§III-B: below
-        min_closed_loop_speed, in the middle of a reversal; the rate loop knows them from the measured
-        speeds).  The hysteresis lock of such a rotor is never released when tau_hyst has to be shrunk:
-        undoing a reversal that is still crossing the open-loop band only prolongs the time the rotor
-        is uncontrolled (§VII).  If no bias keeps those rotors' directions, the torque of the command is
-        scaled down (§V-G style, along its direction) until one does, then the force; ``saturated`` reports
-        it.  None (the default) is the paper's allocator.
-
-        ``tracking_weight``: optional (N,) positive weights w_i of eq. 70's terms, eps w_i (f_i - f_rot,i)^2
-        (None: all 1, the paper's).  The rate loop passes the measured thrust of a rotor it cannot
-        control as its ``rotor_thrust`` with a large weight: the group's bias then keeps that rotor's
-        command near what it produces and the group's other rotors carry the rest of the wrench (the
-        null space, eq. 72, moves thrust within a group without changing the wrench): §VII's
-        "allocate only to the controllable rotors" inside eq. 71.
-
-        ``dropped_thrust``: optional (N,) array, NaN for a healthy rotor and, for a rotor that has failed, the
-        thrust it is counted at (N, modelled, e.g. its measured thrust): the allocation then uses the
-        remaining rotors only (:meth:`_allocate_dropped`).  None, or all NaN, is the nominal allocation.
-        """
-        # Fast path for float64 arrays of the right shape; anything else goes through the full check.
-        w = wrench_cmd
-        if type(w) is not np.ndarray or w.dtype is not _FLOAT64 or w.shape != (6,):
-            w = self._array(w, 6, "wrench_cmd")
-        f_arr = rotor_thrust
-        if type(f_arr) is not np.ndarray or f_arr.dtype is not _FLOAT64 or f_arr.shape != self._shape:
-            f_arr = self._array(f_arr, self._n, "rotor_thrust")
-        if dropped_thrust is not None:
-            dropped = self._array(dropped_thrust, self._n, "dropped_thrust")
-            if not np.all(np.isnan(dropped)):
-                return self._allocate_dropped(w, f_arr, t, dropped, tracking_weight)
+    def _allocate_groups(self, w: np.ndarray, a_arr: np.ndarray, f_arr: np.ndarray, t: float, open_loop,
+                         tracking_weight=None) -> AllocationResult:
+        """ControlAllocator.allocate's call for a geometry with rotor groups (inputs checked, directions known)."""
+        a = a_arr.tolist()
         f_rot = f_arr.tolist()
-        total = sum(f_rot)
-        if not total - total == 0.0:
-            self._check_finite(f_rot, "rotor_thrust", self._n)
-        if type(t) is not float:
-            try:
-                t = float(t)
-            except (TypeError, ValueError):
-                raise ValueError(f"t must be a finite time in s, got {t!r}") from None
-        if not t - t == 0.0:
-            raise ValueError(f"t must be a finite time in s, got {t}")
-        if t < self._last_t:
-            raise ValueError(
-                f"t = {t} s is before the previous call ({self._last_t} s); allowed: t >= {self._last_t} s "
-                "(call reset() after a restart)"
-            )
-        a_arr = self._pinv_eff @ w
-        a = a_arr.tolist()   # eq. 72-73: f^ = B^+ v (efficacy-compensated)
-        total = sum(a)
-        if not total - total == 0.0:
-            # A non-finite command makes B^+ v non-finite; name the argument.
-            self._check_finite(w.tolist(), "wrench_cmd", 6)
-        if not self._signs_known:
-            # First call after reset: the directions of rotation are those of the current thrusts.
-            self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
-            self._signs_known = True
-        if self._groups is not None:
-            if open_loop is None and tracking_weight is None:
-                thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t)
-            else:
-                hard = open_loop if open_loop is not None and True in open_loop else None
-                weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
-                thrust, bias, saturated, scale, locked, tau_used = self._allocate_groups(a, f_rot, t, hard,
-                                                                                         True, weights)
-                if thrust is None:
-                    # Open-loop rotors leave no bias (see the docstring): scale the torque, then the force.
-                    thrust, bias, saturated, scale, locked, tau_used = self._allocate_held(w, f_rot, t, hard,
-                                                                                           weights)
-        elif self._null_dim == 0:
-            thrust, bias, saturated, scale, locked, tau_used = self._allocate_square(a, t)
+        if open_loop is None and tracking_weight is None:
+            thrust, bias, saturated, scale, locked, tau_used = self._solve_groups(a, f_rot, t)
         else:
-            thrust, bias, saturated, scale, locked, tau_used = self._allocate_general(a, f_rot, t)
-        self._remember_directions(thrust, t)
-        inv_cf = self._inv_cf
-        sqrt = math.sqrt
-        copysign = math.copysign
-        thrust_array = np.array(thrust)
-        return AllocationResult(
-            thrust_array,
-            np.array([copysign(sqrt(abs(f) * inv_cf), f) for f in thrust]),   # eq. 79
-            self._b_eff @ thrust_array,
-            np.array(bias),
-            saturated,
-            scale,
-            np.array(locked, dtype=bool) if locked is not None else self._no_locks,
-            tau_used,
-        )
-
+            hard = open_loop if open_loop is not None and True in open_loop else None
+            weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
+            thrust, bias, saturated, scale, locked, tau_used = self._solve_groups(a, f_rot, t, hard, True, weights)
+            if thrust is None:
+                # Open-loop rotors leave no bias (see the docstring): scale the torque, then the force.
+                thrust, bias, saturated, scale, locked, tau_used = self._allocate_held(w, f_rot, t, hard, weights)
+        return self._list_result(thrust, bias, saturated, scale, locked, tau_used, t)
 
     # -- block-structured null space (eq. 72-78) ----------------------------
-    def _allocate_groups(self, a: list[float], f_rot: list[float], t: float, hard=None, give_up: bool = True,
+    def _solve_groups(self, a: list[float], f_rot: list[float], t: float, hard=None, give_up: bool = True,
                          weights: list[float] | None = None):
         """Eq. 72-78 over the rotor groups.  ``hard``: open-loop rotors whose locks are never released;
         when they leave some group without a bias, returns (None, ...) (or, with ``give_up`` False, the
@@ -331,7 +252,7 @@ class ReferenceAllocator(ControlAllocator):
 
         def attempt(s_torque: float, s_force: float):
             a = [s_force * x + s_torque * y for x, y in zip(a_force, a_torque)]
-            return self._allocate_groups(a, f_rot, t, hard, True, weights)
+            return self._solve_groups(a, f_rot, t, hard, True, weights)
 
         result = attempt(0.0, 1.0)
         if result[0] is not None:
@@ -340,7 +261,7 @@ class ReferenceAllocator(ControlAllocator):
             result = attempt(0.0, 0.0)
             if result[0] is None:
                 # Not even hovering in place keeps them: clip (no reversal of an open-loop rotor).
-                thrust, bias, _, scale, locked, tau_used = self._allocate_groups(
+                thrust, bias, _, scale, locked, tau_used = self._solve_groups(
                     [x + y for x, y in zip(a_force, a_torque)], f_rot, t, hard, False, weights)
                 return thrust, bias, True, scale, locked, tau_used
             lo_s, hi_s, best, force = 0.0, 1.0, result, False
@@ -450,16 +371,6 @@ class ReferenceAllocator(ControlAllocator):
                                             last if self._drag_margin > 0.0 else None)
         return phi is not None, phi, used, [pos for pos, _, _ in kept]
 
-    def is_attainable(self, wrench_cmd: Any) -> bool:
-        """Whether feasible rotor thrusts (eq. 13) produce ``wrench_cmd`` (efficacy included); block structure only."""
-        w = self._array(wrench_cmd, 6, "wrench_cmd")
-        self._check_finite(w.tolist(), "wrench_cmd", 6)
-        a = (self._pinv_eff @ w).tolist()
-        if self._groups is None:
-            if self._null_dim == 0:
-                return all(self._f_min <= abs(x) <= self._f_max for x in a)
-            raise ValueError("is_attainable needs a geometry with rotor groups or an empty null space")
-        return all(_phi_nonempty([a[i] for i in g], self._f_min, self._f_max) for g in self._groups)
 
 
 

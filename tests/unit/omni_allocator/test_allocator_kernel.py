@@ -10,15 +10,12 @@ groups of unequal size) and on closed-loop simulations through omni_harness.runn
 from __future__ import annotations
 
 import dataclasses
-import os
-import subprocess
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from child_process import printed_floats
 from omni_allocator import _kernels
 from omni_allocator.allocation import ControlAllocator
 from omni_model import load_vehicle, params_file
@@ -26,7 +23,6 @@ from oracles import allocator_reference
 from oracles.allocator_reference import ReferenceAllocator
 
 DT_S = 0.002            # 500 Hz rate loop (§VI-A)
-ROOT = Path(__file__).resolve().parents[3]
 
 pytestmark = pytest.mark.skipif(_kernels.load() is None, reason=f"allocator kernel not loaded: {_kernels.LOADER.error}")
 
@@ -308,18 +304,9 @@ ALLOCATE_SCRIPT = (
 )
 
 
-def _allocations(env_extra: dict) -> tuple[str, list[float]]:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), **env_extra)
-    result = subprocess.run([sys.executable, "-c", ALLOCATE_SCRIPT], cwd=ROOT, env=env, capture_output=True,
-                            text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
-    kind, values = result.stdout.splitlines()[-2:]
-    return kind, eval(values)  # noqa: S307 -- a list of float reprs this test printed
-
-
 def test_without_numba_the_allocator_runs_the_same_functions_uncompiled():
-    compiled_kind, compiled = _allocations({})
-    python_kind, python = _allocations({"OMNI_ALLOC_NO_NUMBA": "1"})
+    compiled_kind, compiled, _ = printed_floats(ALLOCATE_SCRIPT, {})
+    python_kind, python, _ = printed_floats(ALLOCATE_SCRIPT, {"OMNI_ALLOC_NO_NUMBA": "1"})
     assert compiled_kind == "CPUDispatcher" and python_kind == "function"
     assert python == compiled
 

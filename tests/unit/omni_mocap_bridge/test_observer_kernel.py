@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from child_process import printed_floats
 from omni_mocap_bridge import observer as obs
 from oracles.observer_reference import ReferenceLuenbergerObserver
 
@@ -140,18 +141,8 @@ STREAM_SCRIPT = (
 
 
 def _stream(env_extra: dict) -> tuple[str, list[float]]:
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[3]
-    env = dict(os.environ, PYTHONPATH=str(root), **env_extra)
-    result = subprocess.run([sys.executable, "-c", STREAM_SCRIPT], cwd=root, env=env, capture_output=True,
-                            text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    kind, values = result.stdout.splitlines()[-2:]
-    return kind, eval(values)  # noqa: S307 -- a list of float reprs this test printed
+    kind, values, _ = printed_floats(STREAM_SCRIPT, env_extra, timeout_s=120.0)
+    return kind, values
 
 
 def test_one_source_uncompiled_equals_compiled_bit_for_bit():

@@ -4,20 +4,16 @@ the frozen former pure-Python step (tests/oracles/plant_reference.py)."""
 from __future__ import annotations
 
 import dataclasses
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from child_process import printed_floats
 from omni_model import default_vehicle_file, load_vehicle, params_file
 from omni_sim import _kernels
 from omni_sim.plant import PerfectPlant, Plant, PlantParams, PlantState, plant_params_for_profile
 from oracles.plant_reference import reference_step
 
-ROOT = Path(__file__).resolve().parents[3]
 W_LIM = 178.0  # rad/s, §III-B: below it the ESC commutates open loop
 TOLERANCE = 1e-9  # relative (per field, against the field's magnitude)
 
@@ -132,12 +128,6 @@ def test_kernel_refuses_bad_commands_like_the_reference(vehicle):
         plant.step(state, np.zeros(7), 0.001)
 
 
-def _run_in_subprocess(code: str, env_extra: dict) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), **env_extra)
-    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=120)
-
-
 # A flight of 40 steps through a reversal of rotor 2 (its command crosses zero), printed to the last bit.
 STEPS_SCRIPT = (
     "import numpy as np\n"
@@ -164,10 +154,7 @@ BLOCK_NUMBA = (
 
 
 def _steps(env_extra: dict, block_numba: bool) -> tuple[str, list[float], str]:
-    result = _run_in_subprocess((BLOCK_NUMBA if block_numba else "") + STEPS_SCRIPT, env_extra)
-    assert result.returncode == 0, result.stderr
-    kind, values = result.stdout.splitlines()[-2:]
-    return kind, eval(values), result.stderr  # noqa: S307 -- a list of float reprs this test printed
+    return printed_floats((BLOCK_NUMBA if block_numba else "") + STEPS_SCRIPT, env_extra, timeout_s=120.0)
 
 
 @needs_numba
