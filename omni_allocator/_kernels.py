@@ -441,9 +441,9 @@ def _pattern_scale_intervals(a, f_min, f_max, s_lo_out, s_hi_out):
     return count
 
 
-def _boundary_scale(ga, sizes, f_min, f_max):
+def _boundary_scale(ga, groups, f_min, f_max):
     """§V-G 'boundary' rule: the largest s in (0, 1] such that s*v is attainable (every group of ``ga``, the
-    first ``sizes[g]`` entries of row g, has a feasible bias); 0 if none.  The candidates are the upper ends
+    entries of row g that ``groups`` fills, has a feasible bias); 0 if none.  The candidates are the upper ends
     of the groups' pattern intervals, tried from the largest down."""
     k = ga.shape[0]
     width = ga.shape[1] + 1
@@ -453,7 +453,7 @@ def _boundary_scale(ga, sizes, f_min, f_max):
     candidates = np.empty(k * width)
     n_cand = 0
     for g in range(k):
-        counts[g] = _pattern_scale_intervals(ga[g, :sizes[g]], f_min, f_max, s_lo[g], s_hi[g])
+        counts[g] = _pattern_scale_intervals(ga[g, :_group_size(groups, g)], f_min, f_max, s_lo[g], s_hi[g])
         for j in range(counts[g]):
             candidates[n_cand] = s_hi[g, j] if s_hi[g, j] < 1.0 else 1.0
             n_cand += 1
@@ -477,7 +477,7 @@ def _boundary_scale(ga, sizes, f_min, f_max):
             # Step inside by a hair so rounding does not put the bias set on the wrong side of empty.
             inside = s * (1.0 - 1e-12)
             for g in range(k):
-                m = sizes[g]
+                m = _group_size(groups, g)
                 for j in range(m):
                     scaled[j] = inside * ga[g, j]
                 if not _phi_nonempty(scaled[:m], f_min, f_max):
@@ -533,14 +533,12 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     for i in range(n):
         if not (math.isfinite(a_all[i]) and math.isfinite(f_all[i])):
             return NOT_FINITE
-    sizes = np.empty(k, dtype=np.int64)
     ga = np.empty((k, m))
     gf = np.empty((k, m))
     g_min = np.empty(k)
     g_max = np.empty(k)
     for g in range(k):
         mg = _group_size(groups, g)
-        sizes[g] = mg
         for j in range(mg):
             ga[g, j] = a_all[groups[g, j]]
             gf[g, j] = f_all[groups[g, j]]
@@ -557,12 +555,12 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     saturated = False
     # §V-G: is the command attainable?  Cheap spread test first, exact check only if needed.
     for g in range(k):
-        if g_max[g] - g_min[g] > spread_ok and not _phi_nonempty(ga[g, :sizes[g]], f_min, f_max):
+        if g_max[g] - g_min[g] > spread_ok and not _phi_nonempty(ga[g, :_group_size(groups, g)], f_min, f_max):
             saturated = True
             break
     if saturated:
         if boundary:
-            scale = _boundary_scale(ga, sizes, f_min, f_max)
+            scale = _boundary_scale(ga, groups, f_min, f_max)
         else:
             # The paper's rule: the largest spread of a group down to 2 f_max - 4 f_min.
             largest = 0.0
@@ -574,7 +572,7 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
             if not (scale < 1.0):
                 scale = 1.0
         for g in range(k):
-            for j in range(sizes[g]):
+            for j in range(_group_size(groups, g)):
                 ga[g, j] = scale * ga[g, j]
             g_min[g] = scale * g_min[g]
             g_max[g] = scale * g_max[g]
@@ -582,22 +580,18 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
     any_locked = False
     for i in range(n):
         locked[i] = False
-    active_all = np.empty(m, dtype=np.bool_)
-    held_all = np.zeros(m, dtype=np.bool_)
-    last_all = np.empty(m)
-    w_all = np.empty(m)
-    held_sign_all = np.zeros(m)
+    # Per-group scratch of the largest group's width: the group pieces take their size from ``values``.
+    active = np.empty(m, dtype=np.bool_)
+    held = np.zeros(m, dtype=np.bool_)
+    last = np.empty(m)
+    wg = np.empty(m)
+    held_sign = np.zeros(m)
     for g in range(k):
-        mg = sizes[g]
+        mg = _group_size(groups, g)
         values = ga[g, :mg]
         frg = gf[g, :mg]
-        group = groups[g, :mg]
-        lock_sign_g = lock_sign[g, :mg]
-        active = active_all[:mg]
-        held = held_all[:mg]
-        last = last_all[:mg]
-        wg = w_all[:mg]
-        held_sign = held_sign_all[:mg]
+        group = groups[g]
+        lock_sign_g = lock_sign[g]
         a_min = g_min[g]
         a_max = g_max[g]
         weighted = False
@@ -662,7 +656,7 @@ def allocate_groups(a_all, f_all, groups, lock_sign, lock_rev, offsets, last_sig
                 held[j] = use_hard and active[j] and hard[group[j]]
                 if held[j]:
                     n_held += 1
-            found, phi, used = _solve_group(values, frg, active, held, n_held, lock_sign_g, lock_rev[g, :mg],
+            found, phi, used = _solve_group(values, frg, active, held, n_held, lock_sign_g, lock_rev[g],
                                             phi_t, lo, hi, base_lo, base_hi, t, f_min, tau, eps, power_on, margin,
                                             last, weighted, wg)
             if used < tau_used:
@@ -842,10 +836,10 @@ def warm_up() -> None:
     groups = np.array([[0, 1, 2, 3], [4, 5, 6, 7]], dtype=np.int64)
     out = np.empty(2 * n + 2 * 2 + 4)
     locked = np.empty(n, dtype=np.bool_)
-    for clip_held in (False, True):
-        k["allocate_groups"](np.ones(n), np.ones(n), groups, np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(2),
-                             np.ones(n), np.zeros(n, dtype=np.bool_), False, np.ones(n), False, 0.0,
-                             warm_constants(), out, locked, clip_held)
+    args = (np.ones(n), np.ones(n), groups, np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(2), np.ones(n),
+            np.zeros(n, dtype=np.bool_), False, np.ones(n), False, 0.0, warm_constants(), out, locked)
+    k["allocate_groups"](*args)
+    k["allocate_groups"](*args, True)
     a = np.ones(4)
     k["_root"](a, a, 0.075, 1.9, 1.0, 1.0, 0.0, 0.0, 4.0)
     k["_solve_group"](a, a, np.zeros(4, dtype=np.bool_), np.zeros(4, dtype=np.bool_), 0, a, a, 0.0, -1.0, 1.0, -1.0,

@@ -406,39 +406,42 @@ class ControlAllocator:
             self._build_lock_arrays()
         hard_arr = np.array(open_loop, dtype=bool) if hard else self._no_hard
         last_sign = np.array(self._last_sign) if self._drag_margin > 0.0 or self._spare_held else self._no_signs
-        status, out, locked = self._run_kernel(a_arr, f_arr, t, last_sign, hard_arr, hard, weights,
-                                               tracking_weight is not None)
+        status, out, values, locked = self._run_kernel(a_arr, f_arr, t, last_sign, hard_arr, hard, weights,
+                                                       tracking_weight is not None)
         if status == _kernels.NOT_FINITE:
             return None
         if status == _kernels.GIVE_UP:
             return self._allocate_held(w, f_arr, t, hard_arr, weights, tracking_weight is not None)
-        return self._result(out, locked, t)
+        return self._result(out, values, locked, t)
 
     def _run_kernel(self, a_arr: np.ndarray, f_arr: np.ndarray, t: float, last_sign: np.ndarray,
                     hard_arr: np.ndarray, hard: bool, weights: np.ndarray, use_weights: bool,
-                    clip_held: bool = False) -> tuple[int, np.ndarray, np.ndarray]:
-        """One call of the kernel from the current state: (status, out, locked); the warm starts it leaves
-        are kept (those of the groups it solved, also when it gives up)."""
+                    clip_held: bool = False) -> tuple[int, np.ndarray, list[float], np.ndarray]:
+        """One call of the kernel from the current state: (status, out, out as a list, locked); the warm
+        starts it leaves are kept (those of the groups it solved, also when it gives up)."""
         n = self._n
         k = len(self._offsets)
         out = np.empty(2 * n + 2 * k + 4)
         locked = np.empty(n, dtype=bool)
-        status = self._kernel(a_arr, f_arr, self._kernel_groups, self._lock_sign_arr, self._lock_rev_arr,
-                              np.array(self._offsets), last_sign, hard_arr, hard, weights, use_weights, t,
-                              self._kernel_constants, out, locked, clip_held)
+        args = (a_arr, f_arr, self._kernel_groups, self._lock_sign_arr, self._lock_rev_arr, np.array(self._offsets),
+                last_sign, hard_arr, hard, weights, use_weights, t, self._kernel_constants, out, locked)
+        # clip_held left out unless set: the common call takes the kernel's default (one argument less to type)
+        status = self._kernel(*args, True) if clip_held else self._kernel(*args)
+        values = out.tolist()
         if status != _kernels.NOT_FINITE:
-            self._offsets = out[2 * n + k:2 * n + 2 * k].tolist()
-        return status, out, locked
+            self._offsets = values[2 * n + k:2 * n + 2 * k]
+        return status, out, values, locked
 
-    def _result(self, out: np.ndarray, locked: np.ndarray, t: float, saturated: bool | None = None,
-                scale: float | None = None) -> AllocationResult:
-        """The AllocationResult of a kernel's ``out``/``locked`` (layout: omni_allocator._kernels); the chosen
-        thrusts' directions are recorded.  ``saturated``/``scale`` replace the kernel's when given."""
+    def _result(self, out: np.ndarray, values: list[float], locked: np.ndarray, t: float,
+                saturated: bool | None = None, scale: float | None = None) -> AllocationResult:
+        """The AllocationResult of a kernel's ``out`` (``values`` the same as a list; layout:
+        omni_allocator._kernels) and ``locked``; the chosen thrusts' directions are recorded.
+        ``saturated``/``scale`` replace the kernel's when given."""
         n = self._n
         k = len(self._offsets)
-        tail = out[2 * n + 2 * k:].tolist()
+        tail = values[2 * n + 2 * k:]
         thrust_array = out[:n]
-        self._remember_directions(thrust_array.tolist(), t)
+        self._remember_directions(values[:n], t)
         return AllocationResult(
             thrust_array,
             out[n:2 * n],
@@ -461,9 +464,9 @@ class ControlAllocator:
         last_sign = np.array(self._last_sign)
 
         def attempt(s_torque: float, s_force: float):
-            status, out, locked = self._run_kernel(s_force * a_force + s_torque * a_torque, f_arr, t, last_sign,
-                                                   hard_arr, True, weights, use_weights)
-            return (out, locked) if status == _kernels.OK else None
+            status, out, values, locked = self._run_kernel(s_force * a_force + s_torque * a_torque, f_arr, t,
+                                                           last_sign, hard_arr, True, weights, use_weights)
+            return (out, values, locked) if status == _kernels.OK else None
 
         best = attempt(0.0, 1.0)
         force = best is not None
@@ -471,9 +474,9 @@ class ControlAllocator:
             best = attempt(0.0, 0.0)
             if best is None:
                 # Not even hovering in place keeps them: clip (no reversal of an open-loop rotor).
-                _, out, locked = self._run_kernel(a_force + a_torque, f_arr, t, last_sign, hard_arr, True, weights,
-                                                  use_weights, clip_held=True)
-                return self._result(out, locked, t, saturated=True)
+                _, out, values, locked = self._run_kernel(a_force + a_torque, f_arr, t, last_sign, hard_arr, True,
+                                                          weights, use_weights, clip_held=True)
+                return self._result(out, values, locked, t, saturated=True)
         lo_s, hi_s = 0.0, 1.0
         for _ in range(_SCALE_HALVINGS):
             mid = 0.5 * (lo_s + hi_s)
@@ -482,9 +485,9 @@ class ControlAllocator:
                 lo_s, best = mid, candidate
             else:
                 hi_s = mid
-        out, locked = best
-        scale = out[2 * self._n + 2 * len(self._offsets) + 1]
-        return self._result(out, locked, t, saturated=True, scale=min(float(scale), lo_s))
+        out, values, locked = best
+        scale = values[2 * self._n + 2 * len(self._offsets) + 1]
+        return self._result(out, values, locked, t, saturated=True, scale=min(scale, lo_s))
 
     def _remember_directions(self, thrust: list[float], t: float) -> None:
         """Record the directions of rotation of the chosen ``thrust``; a sign change is a reversal at ``t``
