@@ -17,6 +17,7 @@ from omni_allocator.allocation import ControlAllocator
 from omni_model import design, load_vehicle, params_file
 from omni_model.faults import RotorFault, parse_fault
 from omni_sim.plant import Plant
+from oracles.allocator_reference import ReferenceAllocator
 from oracles.plant_reference import reference_step
 
 VEHICLE = load_vehicle(params_file("vehicle.yaml"))
@@ -237,10 +238,9 @@ def _power(f: np.ndarray) -> float:
     return float(np.sum(np.abs(f) ** 1.5))
 
 
-def test_dropped_allocation_is_the_same_with_and_without_the_kernel():
+def test_dropped_allocation_is_the_same_as_the_reference():
     results = []
-    for use_kernel in (True, False):
-        allocator = ControlAllocator(VEHICLE, use_kernel=use_kernel)
+    for allocator in (ControlAllocator(VEHICLE), ReferenceAllocator(VEHICLE)):
         thrust = np.zeros(8)
         out = []
         for k, wrench in enumerate(_wrenches(80, seed=5)):
@@ -250,9 +250,10 @@ def test_dropped_allocation_is_the_same_with_and_without_the_kernel():
             out.append(result)
         results.append(out)
     for a, b in zip(*results):
-        # the nominal ticks: the kernel and the reference agree to rounding (tests/unit/omni_allocator/test_allocator_kernel.py)
-        assert np.allclose(a.rotor_thrust, b.rotor_thrust, rtol=0, atol=1e-9)
-        assert a.saturated == b.saturated
+        # the one source and the frozen former Python path agree bit for bit, before and after the failure
+        assert a.rotor_thrust.tobytes() == b.rotor_thrust.tobytes()
+        assert a.rotor_speed.tobytes() == b.rotor_speed.tobytes() and a.bias.tobytes() == b.bias.tobytes()
+        assert a.saturated == b.saturated and a.scale == b.scale and a.hysteresis_s == b.hysteresis_s
 
 
 def test_all_nan_dropped_thrust_is_the_nominal_allocation_bit_for_bit():
