@@ -994,9 +994,14 @@ class ControlAllocator:
         :meth:`_allocate_groups` does (eq. 76-78, tau_hyst shrunk only when nothing else is feasible).
 
         Saturation (§V-G): when the pinned group's thrusts ``p_k + a_i - a_k`` leave f_max or a free group has
-        no feasible bias, the torque of the command is scaled down (by bisection) until they do not, and only
-        if the force alone is unattainable the force too (the held case of :meth:`_allocate_held` does the
-        same): losing thrust to a lost rotor drops the vehicle, losing some torque slows its rotation.  A pinned
+        no feasible bias, the torque of the command is scaled down (by bisection) until they do not: losing
+        thrust to a lost rotor drops the vehicle, losing some torque slows its rotation.  If the force alone is
+        unattainable (the attitude has left the region where the pinned rotors hold it: a pinned rotor beyond
+        f_max at zero torque), the whole command is scaled along its direction (§V-G), its torque with it: that
+        torque is what turns the vehicle back to where the force is attainable; the force scaled alone, with no
+        torque, let the attitude run away (figure8, profile paper, RMSE after a stop at 5 s of rotor 4: 71 ->
+        48 mm, attitude error 34 -> 44 deg in 0.09 s with no torque; at 6 s rotor 1 3.3 m -> 12 mm, rotor 5
+        3.6 m -> 0.12 m; rotor 5 at 5 s 18.1 -> 19.4 mm).  A pinned
         rotor that the command takes inside its f_min hole is clipped to f_min in its last direction (a wrench
         error of at most f_min per rotor, reported as saturated): its group has no bias to avoid the hole.
         Two failed rotors in one group (the map loses rank): the group's bias is the least-squares fit
@@ -1037,8 +1042,8 @@ class ControlAllocator:
                     return False
             return True
 
-        # Saturation (§V-G, then as the held case does): the torque is scaled first, the force only if even
-        # the force alone is not attainable; 12 halvings, 1/4096 of the command.
+        # Saturation (§V-G): the torque is scaled first; if even the force alone is not attainable, the whole
+        # command along its direction (docstring); 12 halvings, 1/4096 of the command.
         scale = 1.0
         if not attainable(a):
             pinv = self._pinv_eff
@@ -1048,13 +1053,13 @@ class ControlAllocator:
             lo_s, hi_s = 0.0, 1.0
             for _ in range(12):
                 mid = 0.5 * (lo_s + hi_s)
-                trial = [x + mid * y for x, y in zip(a_force, a_torque)] if torque_first else [mid * x for x in a_force]
+                trial = [x + mid * y for x, y in zip(a_force, a_torque)] if torque_first else [mid * x for x in a]
                 if attainable(trial):
                     lo_s = mid
                 else:
                     hi_s = mid
             scale = lo_s
-            a = [x + lo_s * y for x, y in zip(a_force, a_torque)] if torque_first else [lo_s * x for x in a_force]
+            a = [x + lo_s * y for x, y in zip(a_force, a_torque)] if torque_first else [lo_s * x for x in a]
         saturated = scale < 1.0
         group_locks = self._group_locks(t)
         thrust = [0.0] * self._n

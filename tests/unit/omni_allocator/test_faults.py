@@ -233,6 +233,23 @@ def test_free_group_keeps_every_rotors_direction_when_a_bias_does_and_takes_the_
     assert kept >= 150
 
 
+def test_a_force_the_pinned_rotors_cannot_hold_is_scaled_with_its_torque_not_stripped_of_it():
+    # Rotor 4 out: rotor 1 is pinned at a_1 - a_4 (eq. 73); along this force it needs 1.3 f_max at zero torque,
+    # so no torque scaling makes the command attainable.  The command is scaled along its direction (§V-G):
+    # the torque that would turn the vehicle back to where the force fits is kept in proportion.
+    pinv = np.array(VEHICLE.wrench_map_pinv)
+    row = pinv[0, :3] - pinv[3, :3]
+    force = 1.3 * VEHICLE.rotor.f_max_N * row / (row @ row)
+    wrench = np.concatenate((force, [0.05, -0.03, 0.02]))
+    allocator = ControlAllocator(VEHICLE)
+    thrust = allocator.allocate(np.concatenate((0.5 * force, np.zeros(3))), np.zeros(8), 0.0).rotor_thrust
+    dropped = np.where(np.arange(8) == 3, 0.0, np.nan)
+    result = allocator.allocate(wrench, thrust, 0.002, dropped_thrust=dropped)
+    assert result.saturated and 0.5 < result.scale < 1.0
+    assert np.allclose(result.wrench, result.scale * wrench, atol=1e-9)
+    assert abs(result.rotor_thrust[0]) <= VEHICLE.rotor.f_max_N + 1e-12
+
+
 def _power(f: np.ndarray) -> float:
     return float(np.sum(np.abs(f) ** 1.5))
 
