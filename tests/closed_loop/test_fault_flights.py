@@ -96,11 +96,25 @@ def test_fault_attitude_mode_is_checked():
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 asks RMSE after a stop <= 3x nominal for every rotor; measured "
-                                       "rotor 4 77 mm (13x) and rotor 5 18 mm (3.2x): at 5 s the stop of either "
-                                       "needs two pinned rotors reversed at the detection (0.3 s uncontrolled)")
+                                       "rotor 4 48 mm (8.5x) and rotor 5 19 mm (3.4x): at 5 s the stop of either "
+                                       "forces two pinned rotors of its group to reverse at once; while both cross "
+                                       "the ESC's open-loop band (0.22 s together) the controlled rotors span a "
+                                       "4-dimensional wrench set, 1.5 N or 0.15 N m short of hover")
 def test_every_single_rotor_stop_keeps_the_rmse_within_three_times_nominal(single_stops, nominal):
     base = _rmse_after(nominal, FAULT_START_S)
     assert all(_rmse_after(result, FAULT_START_S) <= 3.0 * base for result in single_stops.values())
+
+
+def test_a_stop_of_rotor_1_at_6_s_flies_on_with_the_command_scaled_along_its_direction(nominal):
+    # At 6 s the figure's attitude is outside rotor 1's reduced set (torque margin -0.12 N m): the hover force
+    # itself takes a pinned rotor beyond f_max.  Scaling that force alone, with no torque, let the attitude run
+    # away (RMSE 3.3 m); the whole command scaled keeps the torque that turns the vehicle back (measured 12 mm).
+    result = run(SimConfig(scenario="figure8", profile="paper", faults=("rotor:1:stop@6",), fault_detection="esc"))
+    m = result.metrics
+    assert not m["diverged"]
+    assert m["fault_attitude"]["torque_margin_before_N_m"] < 0.0
+    assert _rmse_after(result, 6.0) <= 3.0 * _rmse_after(nominal, 6.0)
+    assert m["max_position_error_after_fault_m"] < 0.08
 
 
 @pytest.mark.parametrize("rotor", range(1, 9))
