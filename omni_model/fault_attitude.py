@@ -277,7 +277,8 @@ class FaultAttitudeParams:
 
     # Measured, figure8 profile paper, a stop at 5 s, RMSE after it (nominal 5.7 mm): 0.5 rad/s keeps
     # rotors 1-3 and 6-8 within 2.6-9.5 mm, 1 rad/s within 3.0-7.3 mm, 2 rad/s 3.2-21.7 mm; rotor 5
-    # 17.9-22.2 mm and rotor 4 (two pinned reversals at the detection) 77 mm at 1 rad/s, lost at 0.5 and 2.
+    # 17.9-22.2 mm and rotor 4 (two pinned reversals at the detection) 77 mm at 1 rad/s, lost at 0.5 and 2
+    # (before the dropped allocation kept the torque of an unattainable command: rotor 4 is 48 mm at 1 rad/s now).
     slew_rate_rad_s: float = 1.0        # peak body rate of the slew's minimum-jerk part, rad/s
     min_slew_s: float = 0.5             # shortest slew, s
 
