@@ -17,8 +17,10 @@ anything* and the caller runs the Python path.
 The state it keeps is a flat float64 vector ``s`` (offsets from :func:`layout`): the loop's
 command and flags, the allocator's scalars, then per rotor the last thrusts and speed
 commands, the directions of rotation and reversal times, the per-group warm starts, and the
-outputs of the last tick.  :class:`omni_harness._segment.OnboardSegment` copies it from and to the
-Python objects when the path changes.
+outputs of the last tick.  The allocator keeps its directions, reversal times and warm starts in
+views of that vector (ControlAllocator.share_hysteresis), so both paths read and write the same
+floats; the rest :class:`CompiledTick` (and :class:`omni_harness._segment.OnboardSegment` through it)
+copies from and to the Python objects when the path changes.
 
 Matrix products (B^+ v of eq. 73, B f of the reported wrench, the redistribution's) use
 ``np.dot`` on arrays in numpy's memory layout (``B[:, unc]`` is column-major), so it makes the
@@ -276,12 +278,13 @@ class CompiledTick:
     """:func:`onboard_tick` bound to one OnboardRateLoop and its allocator: the state vector and constants.
 
     The Python objects stay the truth between calls: :meth:`load` copies their state in,
-    :meth:`store` copies a compiled tick's result back (both cheap).  :meth:`step` is one tick
+    :meth:`store` copies a compiled tick's result back (both cheap).  The allocator's hysteresis arrays
+    are not copied: they are views of the state vector, shared with the allocator.  :meth:`step` is one tick
     through it (what ``OnboardRateLoop.step`` calls first), omni_harness._segment runs many.
     """
 
     def __init__(self, onboard) -> None:
-        from omni_allocator.allocation import AllocationResult
+        from omni_allocator.allocation import AllocationResult, HysteresisArrays
 
         self._result_type = AllocationResult
         self.onboard = onboard
@@ -307,6 +310,9 @@ class CompiledTick:
                  "wrench_cmd": 6, "wrench": 6, "bias": self.k, "locked": n, "open_loop": n, "speeds": n, "unc": n,
                  "out_thrust": n, "out_speed": n}
         self._slices = {name: slice(self._o[name], self._o[name] + size) for name, size in sizes.items()}
+        sl = self._slices
+        self._hysteresis = HysteresisArrays(self.s[sl["last_sign"]], self.s[sl["last_reversal"]],
+                                            self.s[sl["offsets"]])
         self._token = None
         self._any_unc = False
         self._kernel = load()
@@ -344,18 +350,19 @@ class CompiledTick:
         return self.result()
 
     def _current(self) -> bool:
-        """Whether the objects still hold what the last load/store put there (identity of what they replace)."""
+        """Whether the objects still hold what the last load/store put there (identity of what they replace,
+        the allocator's count of its own changes, and whether its arrays are still this vector's views)."""
         token = self._token
         ob, al = self.onboard, self.allocator
         return (token is not None and ob.last_result is token[0] and ob._last_thrust_array is token[1]
-                and al._offsets is token[2] and al._last_sign is token[3] and al._last_reversal is token[4]
-                and ob.params is token[5] and al.params is token[6] and ob.rate_controller._gains is token[7]
-                and ob.status is token[8] and ob._last_speed is token[9])
+                and al.hysteresis_version == token[2] and al.hysteresis_arrays() is self._hysteresis
+                and ob.params is token[3] and al.params is token[4] and ob.rate_controller._gains is token[5]
+                and ob.status is token[6] and ob._last_speed is token[7])
 
     def _remember(self) -> None:
         ob, al = self.onboard, self.allocator
-        self._token = (ob.last_result, ob._last_thrust_array, al._offsets, al._last_sign, al._last_reversal,
-                       ob.params, al.params, ob.rate_controller._gains, ob.status, ob._last_speed)
+        self._token = (ob.last_result, ob._last_thrust_array, al.hysteresis_version, ob.params, al.params,
+                       ob.rate_controller._gains, ob.status, ob._last_speed)
 
     def result(self):
         """What the last compiled tick returned: the allocator's result, or with uncontrolled rotors the
@@ -372,7 +379,7 @@ class CompiledTick:
     def load(self) -> None:
         """Copy the rate loop's and allocator's state into the vector (after the Python path ran)."""
         ob, al, s, o = self.onboard, self.allocator, self.s, self._o
-        n, k = self.n, self.k
+        n = self.n
         rc = ob.rate_controller
         key = ob._prelude_key
         if key is None or key[0] is not ob.params or key[1] is not rc._gains or key[2] != rc.k:
@@ -395,16 +402,16 @@ class CompiledTick:
         self.load_command()
         s[S_SAFE_HOLD] = 1.0 if ob.status.safe_hold else 0.0
         s[S_PRIMED] = 1.0 if ob.last_result is not None else 0.0
-        s[S_LAST_T] = al._last_t
-        s[S_LATEST_REV] = al._latest_reversal
-        s[S_SIGNS_KNOWN] = 1.0 if al._signs_known else 0.0
+        if al.hysteresis_arrays() is not self._hysteresis:
+            al.share_hysteresis(self._hysteresis)   # the arrays move into s (once; again after another tick took them)
+        last_t, latest_reversal, signs_known = al.hysteresis_scalars()
+        s[S_LAST_T] = last_t
+        s[S_LATEST_REV] = latest_reversal
+        s[S_SIGNS_KNOWN] = 1.0 if signs_known else 0.0
         s[S_TICKS] = 0.0
         s[S_DIRTY] = 0.0
         s[o["last_thrust"]:o["last_thrust"] + n] = ob._last_thrust_array
         s[o["last_speed_cmd"]:o["last_speed_cmd"] + n] = ob._last_speed_cmd_arr
-        s[o["last_sign"]:o["last_sign"] + n] = al._last_sign
-        s[o["last_reversal"]:o["last_reversal"] + n] = al._last_reversal
-        s[o["offsets"]:o["offsets"] + k] = al._offsets
         last_speed = ob._last_speed
         s[S_HAS_LAST_SPEED] = 0.0 if last_speed is None else 1.0
         if last_speed is not None:
@@ -452,12 +459,8 @@ class CompiledTick:
         locked = s[sl["locked"]] != 0.0 if s[S_ANY_LOCKED] != 0.0 else al._no_locks
         ob.last_result = self._result_type(thrust.copy(), speed.copy(), s[sl["wrench"]].copy(), s[sl["bias"]].copy(),
                                            s[S_SATURATED] != 0.0, float(s[S_SCALE]), locked, float(s[S_TAU]))
-        al._last_sign = s[sl["last_sign"]].tolist()
-        al._last_reversal = s[sl["last_reversal"]].tolist()
-        al._last_t = float(s[S_LAST_T])
-        al._latest_reversal = float(s[S_LATEST_REV])
-        al._offsets = s[sl["offsets"]].tolist()
-        al._lock_stale = True          # the lock cache is rebuilt from the directions and reversal times
+        # The directions, reversal times and warm starts are already the allocator's (shared views).
+        al.set_hysteresis_scalars(s[S_LAST_T], s[S_LATEST_REV], s[S_SIGNS_KNOWN] != 0.0)
         s[S_TICKS] = 0.0
         s[S_DIRTY] = 0.0
         self._remember()

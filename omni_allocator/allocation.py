@@ -72,7 +72,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -159,8 +159,23 @@ class AllocationResult:
     hysteresis_s: float
 
 
+class HysteresisArrays(NamedTuple):
+    """The allocator's hysteresis state as float64 arrays: its own storage, so writing them changes the state."""
+
+    last_sign: np.ndarray        # (n,) direction of each rotor's last thrust command, +-1 (0: unknown)
+    last_reversal_s: np.ndarray  # (n,) time of each rotor's last commanded reversal, s (-inf: none yet)
+    warm_start: np.ndarray       # (k,) phi~* - phi_q of each group's last eq. 77 root, where the next one starts
+
+
 class ControlAllocator:
-    """Eq. 69-79: wrench command -> rotor thrust and speed commands, with hysteresis state."""
+    """Eq. 69-79: wrench command -> rotor thrust and speed commands, with hysteresis state.
+
+    The state a compiled caller (omni_allocator._tick) reads and writes: :meth:`hysteresis_arrays` (the
+    arrays themselves; :meth:`share_hysteresis` moves them into the caller's storage, e.g. views into its
+    flat state vector), :meth:`hysteresis_scalars` / :meth:`set_hysteresis_scalars`, and
+    ``hysteresis_version``, a count that changes with every change of that state made here (an allocation,
+    a reset), so that a caller knows whether its own copy of the scalars is still current.
+    """
 
     def __init__(
         self,
@@ -206,6 +221,8 @@ class ControlAllocator:
         self._no_signs = np.zeros(self._n)
         self._no_hard = np.zeros(self._n, dtype=bool)
         self._configure()
+        self._share(HysteresisArrays(np.zeros(self._n), np.zeros(self._n), np.zeros(len(self._groups or ()))))
+        self.hysteresis_version = 0
         self.reset()
 
     # -- configuration and state -------------------------------------------
@@ -254,16 +271,58 @@ class ControlAllocator:
 
     def reset(self) -> None:
         """Forget the directions of rotation and reversal times."""
-        self._last_sign = [0.0] * self._n            # sign of the last thrust command (0: unknown)
-        self._last_reversal = [-math.inf] * self._n  # time of the last commanded reversal, s
+        # In place: the arrays may be a compiled caller's storage (share_hysteresis).
+        self._last_sign.fill(0.0)
+        self._last_reversal.fill(-math.inf)
+        self._offsets.fill(0.0)
         self._last_t = -math.inf
         self._latest_reversal = -math.inf             # latest entry of _last_reversal
         self._signs_known = False
-        self._offsets = [0.0] * len(self._groups or ())  # last phi~* - phi_q per group (warm start)
+        self.hysteresis_version += 1
         self._lock_cache: list[list[tuple[int, float, float]]] = []
         self._lock_sign_arr = self._lock_rev_arr = None
         self._lock_cache_until = -math.inf
         self._lock_stale = True
+
+    # -- the hysteresis state for compiled callers -----------------------------
+    def hysteresis_arrays(self) -> HysteresisArrays:
+        """The directions of rotation, reversal times and warm starts: the arrays the allocator keeps them in."""
+        return self._arrays
+
+    def share_hysteresis(self, arrays: HysteresisArrays) -> None:
+        """Keep the hysteresis arrays in ``arrays`` from now on (float64, shapes as :meth:`hysteresis_arrays`;
+        e.g. views into a compiled tick's state vector, which then needs no copies): the current values are
+        copied into them first."""
+        current = self._arrays
+        for name, new, old in zip(HysteresisArrays._fields, arrays, current):
+            if type(new) is not np.ndarray or new.dtype != np.float64 or new.shape != old.shape:
+                raise ValueError(f"{name} must be a float64 array of shape {old.shape}, got {new!r}")
+            new[...] = old
+        self._share(arrays)
+        self.hysteresis_version += 1
+
+    def _share(self, arrays: HysteresisArrays) -> None:
+        self._arrays = arrays
+        self._last_sign, self._last_reversal, self._offsets = arrays
+
+    def hysteresis_scalars(self) -> tuple[float, float, bool]:
+        """(time of the last allocation s, latest reversal time s, directions of rotation known)."""
+        return self._last_t, self._latest_reversal, self._signs_known
+
+    def set_hysteresis_scalars(self, last_t: float, latest_reversal: float, signs_known: bool) -> None:
+        """Set what :meth:`hysteresis_scalars` returns, after a compiled caller allocated with the arrays (eq.
+        71's locks are then rebuilt from them)."""
+        self._last_t = float(last_t)
+        self._latest_reversal = float(latest_reversal)
+        self._signs_known = bool(signs_known)
+        self._lock_stale = True
+        self.hysteresis_version += 1
+
+    def _init_signs(self, f_rot: list[float]) -> None:
+        """First call after reset: the directions of rotation are those of the current thrusts."""
+        self._last_sign[:] = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
+        self._signs_known = True
+        self.hysteresis_version += 1
 
     @property
     def rotor_groups(self) -> list[list[int]] | None:
@@ -355,9 +414,7 @@ class ControlAllocator:
             # A non-finite command makes B^+ v non-finite; name the argument.
             self._check_finite(w.tolist(), "wrench_cmd", 6)
         if not self._signs_known:
-            # First call after reset: the directions of rotation are those of the current thrusts.
-            self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
-            self._signs_known = True
+            self._init_signs(f_rot)
         if self._groups is not None:
             result = self._allocate_groups(w, a_arr, f_arr, t, open_loop, tracking_weight)
             if result is None:
@@ -405,7 +462,7 @@ class ControlAllocator:
         if self._lock_sign_arr is None:
             self._build_lock_arrays()
         hard_arr = np.array(open_loop, dtype=bool) if hard else self._no_hard
-        last_sign = np.array(self._last_sign) if self._drag_margin > 0.0 or self._spare_held else self._no_signs
+        last_sign = self._last_sign if self._drag_margin > 0.0 or self._spare_held else self._no_signs
         status, out, values, locked = self._run_kernel(a_arr, f_arr, t, last_sign, hard_arr, hard, weights,
                                                        tracking_weight is not None)
         if status == _kernels.NOT_FINITE:
@@ -423,13 +480,14 @@ class ControlAllocator:
         k = len(self._offsets)
         out = np.empty(2 * n + 2 * k + 4)
         locked = np.empty(n, dtype=bool)
-        args = (a_arr, f_arr, self._kernel_groups, self._lock_sign_arr, self._lock_rev_arr, np.array(self._offsets),
+        # The kernel only reads the warm starts and directions; the new warm starts come back in ``out``.
+        args = (a_arr, f_arr, self._kernel_groups, self._lock_sign_arr, self._lock_rev_arr, self._offsets,
                 last_sign, hard_arr, hard, weights, use_weights, t, self._kernel_constants, out, locked)
         # clip_held left out unless set: the common call takes the kernel's default (one argument less to type)
         status = self._kernel(*args, True) if clip_held else self._kernel(*args)
         values = out.tolist()
         if status != _kernels.NOT_FINITE:
-            self._offsets = values[2 * n + k:2 * n + 2 * k]
+            self._offsets[:] = out[2 * n + k:2 * n + 2 * k]
         return status, out, values, locked
 
     def _result(self, out: np.ndarray, values: list[float], locked: np.ndarray, t: float,
@@ -461,7 +519,7 @@ class ControlAllocator:
         pinv = self._pinv_eff
         a_force = pinv[:, :3] @ w[:3]
         a_torque = pinv[:, 3:] @ w[3:]
-        last_sign = np.array(self._last_sign)
+        last_sign = self._last_sign          # the attempts do not record directions: the same in all of them
 
         def attempt(s_torque: float, s_force: float):
             status, out, values, locked = self._run_kernel(s_force * a_force + s_torque * a_torque, f_arr, t,
@@ -493,18 +551,20 @@ class ControlAllocator:
         """Record the directions of rotation of the chosen ``thrust``; a sign change is a reversal at ``t``
         (the start of its tau_hyst lock).  A rotor at exactly zero thrust (f_min = 0) keeps its direction."""
         signs = [1.0 if f > 0.0 else -1.0 for f in thrust]
-        last_sign = self._last_sign
-        if signs != last_sign:
+        last = self._last_sign.tolist()     # compared as a list: cheaper than element reads of the array
+        if signs != last:
+            last_sign = self._last_sign
             for i, (s, f) in enumerate(zip(signs, thrust)):
                 if f == 0.0:
                     continue
-                if s != last_sign[i]:
-                    if last_sign[i] != 0.0:
+                if s != last[i]:
+                    if last[i] != 0.0:
                         self._last_reversal[i] = t
                         self._latest_reversal = t
                         self._lock_stale = True
                     last_sign[i] = s
         self._last_t = t
+        self.hysteresis_version += 1
 
     def _build_lock_arrays(self) -> None:
         """The lock cache as (k, m) arrays for the kernel: sign (0: no lock) and reversal time."""
@@ -525,7 +585,7 @@ class ControlAllocator:
             return None
         return [
             (sign, t - reversal) if t - reversal < tau and sign != 0.0 else None
-            for sign, reversal in zip(self._last_sign, self._last_reversal)
+            for sign, reversal in zip(self._last_sign.tolist(), self._last_reversal.tolist())
         ]
 
     def _group_locks(self, t: float) -> list[list[tuple[int, float, float]]]:
@@ -538,12 +598,14 @@ class ControlAllocator:
         tau = self._tau
         until = math.inf
         cache = []
+        last_sign = self._last_sign.tolist()
+        last_reversal = self._last_reversal.tolist()
         for g in self._groups or ():
             entries = []
             for pos, i in enumerate(g):
-                reversal = self._last_reversal[i]
-                if t - reversal < tau and self._last_sign[i] != 0.0:
-                    entries.append((pos, self._last_sign[i], reversal))
+                reversal = last_reversal[i]
+                if t - reversal < tau and last_sign[i] != 0.0:
+                    entries.append((pos, last_sign[i], reversal))
                     # Recompute a little before the expiry so the test above decides it.
                     until = min(until, reversal + tau - 1e-9)
             cache.append(entries)
@@ -557,6 +619,8 @@ class ControlAllocator:
     def _allocate_square(self, a: list[float], t: float):
         """Empty null space: f = B^-1 v, scaled until |f_i| <= f_max, then clipped up to f_min."""
         f_min, f_max = self._f_min, self._f_max
+        last_sign = self._last_sign.tolist()
+        last_reversal = self._last_reversal.tolist()
         largest = max(abs(x) for x in a)
         scale = 1.0
         saturated = False
@@ -568,14 +632,14 @@ class ControlAllocator:
         for i, x in enumerate(a):
             if abs(x) < f_min:
                 saturated = True
-                x = _kernels._clip_magnitude(x, f_min, f_max, self._last_sign[i])
+                x = _kernels._clip_magnitude(x, f_min, f_max, last_sign[i])
             thrust.append(x)
         tau_used = self._tau
         locked = [False] * self._n
         # No freedom to honour the hysteresis: report the tau_hyst that the result respects.
         for i, f in enumerate(thrust):
-            sign = self._last_sign[i]
-            age = t - self._last_reversal[i]
+            sign = last_sign[i]
+            age = t - last_reversal[i]
             if sign != 0.0 and age < self._tau and f * sign < 0.0:
                 tau_used = min(tau_used, age)
         return thrust, [], saturated, scale, locked, tau_used
@@ -735,7 +799,8 @@ class ControlAllocator:
         else:
             z = best
             f = a0 + basis @ z
-        thrust = [_kernels._clip_magnitude(x, f_min, f_max, self._last_sign[i]) for i, x in enumerate(f.tolist())]
+        last_sign = self._last_sign.tolist()
+        thrust = [_kernels._clip_magnitude(x, f_min, f_max, last_sign[i]) for i, x in enumerate(f.tolist())]
         locked = [lock is not None for lock in active]
         return thrust, z.tolist(), saturated, scale, locked, tau_used
 
@@ -781,8 +846,7 @@ class ControlAllocator:
         a = (self._pinv_eff @ w).tolist()
         self._check_finite(a, "wrench_cmd", 6)
         if not self._signs_known:
-            self._last_sign = [1.0 if f > 0.0 else (-1.0 if f < 0.0 else 0.0) for f in f_rot]
-            self._signs_known = True
+            self._init_signs(f_rot)
         failed = [not math.isnan(x) for x in dropped.tolist()]
         pinned_value = [min(max(x, -f_max), f_max) if ok else 0.0 for x, ok in zip(dropped.tolist(), failed)]
         weights = None if tracking_weight is None else [float(x) for x in tracking_weight]
@@ -826,7 +890,7 @@ class ControlAllocator:
         bias: list[float] = []
         locked_out = [False] * self._n
         tau_used = self._tau
-        last_sign = self._last_sign
+        last_sign = self._last_sign.tolist()
         for k, (group, (lost, healthy)) in enumerate(zip(self._groups, pins)):
             values = [a[i] for i in group]
             locks = group_locks[k]

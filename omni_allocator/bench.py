@@ -286,7 +286,9 @@ def _time_workload(vehicle: Vehicle, workload: str, count: int, capture: int, se
         warm.allocate(commands[k % count][0], rotor_thrust, k * RATE_LOOP_DT_S)
     for k, (command, t) in enumerate(commands):
         take = k % every == 0 and len(captured) < capture
-        state = (list(allocator._last_sign), list(allocator._last_reversal), allocator._signs_known) if take else None
+        if take:
+            sign, reversal, _ = allocator.hysteresis_arrays()
+            state = (sign.tolist(), reversal.tolist(), allocator.hysteresis_scalars()[2])
         c0 = thread()
         w0 = perf()
         result = allocator.allocate(command, rotor_thrust, t)
@@ -318,11 +320,10 @@ def _state_allocator(vehicle: Vehicle, state, t_previous: float, **options) -> C
     """A fresh allocator carrying a captured hysteresis state."""
     allocator = ControlAllocator(vehicle, **options)
     last_sign, last_rev, known = state
-    allocator._last_sign = list(last_sign)
-    allocator._last_reversal = list(last_rev)
-    allocator._latest_reversal = max(last_rev)
-    allocator._signs_known = known
-    allocator._last_t = t_previous
+    sign, reversal, _ = allocator.hysteresis_arrays()
+    sign[:] = last_sign
+    reversal[:] = last_rev
+    allocator.set_hysteresis_scalars(t_previous, max(last_rev), known)
     return allocator
 
 

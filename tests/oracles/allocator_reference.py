@@ -48,10 +48,6 @@ class ReferenceAllocator(ControlAllocator):
         self._spread_paper = 2.0 * f_max - 4.0 * f_min
         self._kernel = None
 
-    def reset(self) -> None:
-        super().reset()
-        self._offsets = [0.0] * len(self._getters)
-
     def _allocate_groups(self, w: np.ndarray, a_arr: np.ndarray, f_arr: np.ndarray, t: float, open_loop,
                          tracking_weight=None) -> AllocationResult:
         """ControlAllocator.allocate's call for a geometry with rotor groups (inputs checked, directions known)."""
@@ -105,7 +101,7 @@ class ReferenceAllocator(ControlAllocator):
             wg = None if weights is None else _weights_or_none(get(weights))
             if wg is None:
                 phi_q = (sum(frg) - sum(values)) / len(values)
-                phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, offsets[k], phi_q)   # eq. 77: phi~*
+                phi_t = _root(values, frg, c_pow, c_quad, a_min, a_max, float(offsets[k]), phi_q)   # eq. 77: phi~*
             else:
                 # Weighted eq. 70: the quadratic part's minimiser and slope use the weights.
                 w_sum = sum(wg)
@@ -133,7 +129,7 @@ class ReferenceAllocator(ControlAllocator):
             if feasible:
                 phi = phi_t
                 if self._drag_margin > 0.0:
-                    last_sign = self._last_sign
+                    last_sign = self._last_sign.tolist()
                     last = [last_sign[i] for i in self._groups[k]]
                     phi = _keep_directions(values, last, phi_t, phi_t, base_lo, base_hi, f_min)
                 if self._spare_held and hard is not None and locks:
@@ -156,7 +152,7 @@ class ReferenceAllocator(ControlAllocator):
                     held = [pos for pos, _, _ in locks if hard[group[pos]]]
                 last = None
                 if self._drag_margin > 0.0:
-                    last_sign = self._last_sign
+                    last_sign = self._last_sign.tolist()
                     last = [last_sign[i] for i in self._groups[k]]
                 phi, used, locks = self._solve_group(values, frg, locks, phi_t, lo, hi, base_lo, base_hi, t, held,
                                                      wg, last)
@@ -181,7 +177,7 @@ class ReferenceAllocator(ControlAllocator):
                     # rotor's direction (no reversal at all), take the bias in the middle of the binding
                     # bounds and clip the magnitudes into [f_min, f_max] (a wrench error, reported).
                     group = self._groups[k]
-                    last = self._last_sign
+                    last = self._last_sign.tolist()
                     signs = [last[i] or 1.0 for i in group]
                     for pos, sign, _ in locks:
                         signs[pos] = sign
@@ -238,7 +234,7 @@ class ReferenceAllocator(ControlAllocator):
                 any_held = True
         if not any_held:
             return phi
-        last_sign = self._last_sign
+        last_sign = self._last_sign.tolist()
         last = [last_sign[i] for i in group]
         return _spare_held(values, last, held_sign, phi, phi_t, lo, hi, self._f_min, frg, self._eps, wg)
 

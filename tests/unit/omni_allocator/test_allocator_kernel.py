@@ -46,9 +46,9 @@ def _same(r_py, r_k):
 
 
 def _same_state(py, k):
-    assert py._last_sign == k._last_sign
-    assert py._last_reversal == k._last_reversal
-    assert py._offsets == k._offsets
+    for mine, theirs in zip(py.hysteresis_arrays(), k.hysteresis_arrays()):
+        assert mine.tobytes() == theirs.tobytes()
+    assert py.hysteresis_scalars() == k.hysteresis_scalars()
 
 
 def _run_pair(vehicle, commands, dt, open_loop_below_N=0.0, weight_below_N=0.0, **options):
@@ -258,7 +258,7 @@ def _fly(allocator, commands, dt, open_loop_below_N=0.0, weight_below_N=0.0, dro
             dropped = np.where(np.arange(f.size) == 5, 0.0, np.nan)
         r = allocator.allocate(w, f, step * dt, open_loop=band if band is not None and True in band else None,
                                tracking_weight=weights, dropped_thrust=dropped)
-        out.append((r, list(allocator._last_sign), list(allocator._last_reversal), list(allocator._offsets)))
+        out.append((r, *(a.tolist() for a in allocator.hysteresis_arrays())))
         f = r.rotor_thrust
     return out
 

@@ -49,8 +49,9 @@ def _same_state(fast, ref) -> None:
     assert (fast.status.ticks, fast.status.safe_hold, fast.status.rejected_inputs) == \
         (ref.status.ticks, ref.status.safe_hold, ref.status.rejected_inputs)
     fa, ra = fast.allocator, ref.allocator
-    assert fa._last_sign == ra._last_sign and fa._last_reversal == ra._last_reversal
-    assert fa._offsets == ra._offsets and fa._last_t == ra._last_t
+    for mine, theirs in zip(fa.hysteresis_arrays(), ra.hysteresis_arrays()):
+        assert mine.tobytes() == theirs.tobytes()
+    assert fa.hysteresis_scalars() == ra.hysteresis_scalars()
 
 
 def test_compiled_step_equals_the_python_step(vehicle, monkeypatch):

@@ -87,7 +87,7 @@ def test_rotors_not_in_the_band_keep_the_papers_behaviour(cube):
     # open_loop only holds recent reversals: naming rotors that did not reverse changes nothing.
     for allocator, rotor, wrench, thrust in _double_reversals(cube, 10, seed=4):
         paper = copy.deepcopy(allocator).allocate(wrench, thrust, 0.1)
-        other = np.isinf(np.asarray(allocator._last_reversal))   # never reversed
+        other = np.isinf(allocator.hysteresis_arrays().last_reversal_s)   # never reversed
         with_other = copy.deepcopy(allocator).allocate(wrench, thrust, 0.1, open_loop=other)
         np.testing.assert_allclose(with_other.rotor_thrust, paper.rotor_thrust, atol=1e-12)
 
