@@ -223,6 +223,8 @@ class ControlAllocator:
         self._configure()
         self._share(HysteresisArrays(np.zeros(self._n), np.zeros(self._n), np.zeros(len(self._groups or ()))))
         self.hysteresis_version = 0
+        self._signs: list[float] = []     # _remember_directions' copy of last_sign (valid at its version)
+        self._signs_version = -1
         self.reset()
 
     # -- configuration and state -------------------------------------------
@@ -551,11 +553,13 @@ class ControlAllocator:
         """Record the directions of rotation of the chosen ``thrust``; a sign change is a reversal at ``t``
         (the start of its tau_hyst lock).  A rotor at exactly zero thrust (f_min = 0) keeps its direction."""
         signs = [1.0 if f > 0.0 else -1.0 for f in thrust]
-        last = self._last_sign.tolist()     # compared as a list: cheaper than element reads of the array
+        last = self._sign_list()
         if signs != last:
             last_sign = self._last_sign
+            kept = False
             for i, (s, f) in enumerate(zip(signs, thrust)):
                 if f == 0.0:
+                    kept = True
                     continue
                 if s != last[i]:
                     if last[i] != 0.0:
@@ -563,8 +567,17 @@ class ControlAllocator:
                         self._latest_reversal = t
                         self._lock_stale = True
                     last_sign[i] = s
+            last = last_sign.tolist() if kept else signs
         self._last_t = t
         self.hysteresis_version += 1
+        self._signs = last
+        self._signs_version = self.hysteresis_version
+
+    def _sign_list(self) -> list[float]:
+        """The directions as a list: the one _remember_directions left while nothing else changed the state
+        (the version says so), else read from the array.  Comparing two lists of the same float objects is
+        cheaper than reading the array on every call."""
+        return self._signs if self._signs_version == self.hysteresis_version else self._last_sign.tolist()
 
     def _build_lock_arrays(self) -> None:
         """The lock cache as (k, m) arrays for the kernel: sign (0: no lock) and reversal time."""
@@ -598,7 +611,7 @@ class ControlAllocator:
         tau = self._tau
         until = math.inf
         cache = []
-        last_sign = self._last_sign.tolist()
+        last_sign = self._sign_list()
         last_reversal = self._last_reversal.tolist()
         for g in self._groups or ():
             entries = []
