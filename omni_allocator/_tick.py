@@ -350,19 +350,18 @@ class CompiledTick:
         return self.result()
 
     def _current(self) -> bool:
-        """Whether the objects still hold what the last load/store put there (identity of what they replace,
-        the allocator's count of its own changes, and whether its arrays are still this vector's views)."""
+        """Whether the objects still hold what the last load/store put there (the rate loop's and the
+        allocator's counts of their own changes, whether the allocator's arrays are still this vector's
+        views, the identity of the parameter sets)."""
         token = self._token
         ob, al = self.onboard, self.allocator
-        return (token is not None and ob.last_result is token[0] and ob._last_thrust_array is token[1]
-                and al.hysteresis_version == token[2] and al.hysteresis_arrays() is self._hysteresis
-                and ob.params is token[3] and al.params is token[4] and ob.rate_controller._gains is token[5]
-                and ob.status is token[6] and ob._last_speed is token[7])
+        return (token is not None and ob.tick_version == token[0] and al.hysteresis_version == token[1]
+                and al.hysteresis_arrays() is self._hysteresis and ob.params is token[2] and al.params is token[3]
+                and ob.rate_controller._gains is token[4])
 
     def _remember(self) -> None:
         ob, al = self.onboard, self.allocator
-        self._token = (ob.last_result, ob._last_thrust_array, al.hysteresis_version, ob.params, al.params,
-                       ob.rate_controller._gains, ob.status, ob._last_speed)
+        self._token = (ob.tick_version, al.hysteresis_version, ob.params, al.params, ob.rate_controller._gains)
 
     def result(self):
         """What the last compiled tick returned: the allocator's result, or with uncontrolled rotors the
@@ -399,9 +398,12 @@ class CompiledTick:
         p[P_CF] = ob._cf
         p[P_F_MIN] = ob._f_min
         p[P_F_MAX] = ob._f_max
-        self.load_command()
-        s[S_SAFE_HOLD] = 1.0 if ob.status.safe_hold else 0.0
-        s[S_PRIMED] = 1.0 if ob.last_result is not None else 0.0
+        state = ob.tick_state()
+        s[S_THRUST_CMD:S_THRUST_CMD + 3] = state.thrust_cmd
+        s[S_OMEGA_CMD:S_OMEGA_CMD + 3] = state.omega_cmd
+        s[S_CMD_TIME] = state.command_time_s
+        s[S_SAFE_HOLD] = 1.0 if state.safe_hold else 0.0
+        s[S_PRIMED] = 1.0 if state.primed else 0.0
         if al.hysteresis_arrays() is not self._hysteresis:
             al.share_hysteresis(self._hysteresis)   # the arrays move into s (once; again after another tick took them)
         last_t, latest_reversal, signs_known = al.hysteresis_scalars()
@@ -410,9 +412,9 @@ class CompiledTick:
         s[S_SIGNS_KNOWN] = 1.0 if signs_known else 0.0
         s[S_TICKS] = 0.0
         s[S_DIRTY] = 0.0
-        s[o["last_thrust"]:o["last_thrust"] + n] = ob._last_thrust_array
-        s[o["last_speed_cmd"]:o["last_speed_cmd"] + n] = ob._last_speed_cmd_arr
-        last_speed = ob._last_speed
+        s[o["last_thrust"]:o["last_thrust"] + n] = state.last_thrust
+        s[o["last_speed_cmd"]:o["last_speed_cmd"] + n] = state.last_speed_cmd
+        last_speed = state.last_speed
         s[S_HAS_LAST_SPEED] = 0.0 if last_speed is None else 1.0
         if last_speed is not None:
             s[o["speeds"]:o["speeds"] + n] = last_speed
@@ -432,10 +434,11 @@ class CompiledTick:
 
     def load_command(self) -> None:
         """Copy the offboard command (after OnboardRateLoop.set_command)."""
-        ob, s = self.onboard, self.s
-        s[S_THRUST_CMD:S_THRUST_CMD + 3] = ob._thrust_cmd
-        s[S_OMEGA_CMD:S_OMEGA_CMD + 3] = ob._omega_cmd
-        s[S_CMD_TIME] = ob._command_time
+        s = self.s
+        thrust_cmd, omega_cmd, command_time = self.onboard.command_state()
+        s[S_THRUST_CMD:S_THRUST_CMD + 3] = thrust_cmd
+        s[S_OMEGA_CMD:S_OMEGA_CMD + 3] = omega_cmd
+        s[S_CMD_TIME] = command_time
 
     def store(self) -> None:
         """Bring the Python objects up to date with the ticks flown here (nothing if none were)."""
@@ -443,22 +446,17 @@ class CompiledTick:
         if s[S_DIRTY] == 0.0:
             return
         ob, al, sl = self.onboard, self.allocator, self._slices
-        ob.status.ticks += int(s[S_TICKS])
         thrust = s[sl["last_thrust"]].copy()
         speed = s[sl["last_speed_cmd"]].copy()
-        ob._last_thrust_array = thrust          # the _last_thrust property's two forms
-        ob._last_thrust_list = thrust.tolist()
-        ob._last_speed_cmd = speed.tolist()
-        ob._last_speed_cmd_arr = speed
         unc = (s[sl["unc"]] != 0.0).tolist()
         self._any_unc = True in unc
-        ob._last_speed = s[sl["speeds"]].copy() if self._any_unc else s[sl["speeds"]].tolist()
-        ob.uncontrolled = unc
-        ob._open_loop = (s[sl["open_loop"]] != 0.0).tolist()
-        ob.last_wrench_cmd = s[sl["wrench_cmd"]].copy()
+        # The measured speeds as OnboardRateLoop._allocate_tick keeps them: an array with uncontrolled rotors.
+        speeds = s[sl["speeds"]].copy() if self._any_unc else s[sl["speeds"]].tolist()
         locked = s[sl["locked"]] != 0.0 if s[S_ANY_LOCKED] != 0.0 else al._no_locks
-        ob.last_result = self._result_type(thrust.copy(), speed.copy(), s[sl["wrench"]].copy(), s[sl["bias"]].copy(),
-                                           s[S_SATURATED] != 0.0, float(s[S_SCALE]), locked, float(s[S_TAU]))
+        result = self._result_type(thrust.copy(), speed.copy(), s[sl["wrench"]].copy(), s[sl["bias"]].copy(),
+                                   s[S_SATURATED] != 0.0, float(s[S_SCALE]), locked, float(s[S_TAU]))
+        ob.take_ticks(int(s[S_TICKS]), thrust, speed, speeds, unc, (s[sl["open_loop"]] != 0.0).tolist(),
+                      s[sl["wrench_cmd"]].copy(), result)
         # The directions, reversal times and warm starts are already the allocator's (shared views).
         al.set_hysteresis_scalars(s[S_LAST_T], s[S_LATEST_REV], s[S_SIGNS_KNOWN] != 0.0)
         s[S_TICKS] = 0.0

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -103,6 +104,19 @@ class AngularVelocityController:
 
 RATE_LOOP_LAWS = ("cascaded", "geometric")
 STALE_COMMAND_REASON = "no offboard command for longer than command_timeout_s"
+
+
+class TickState(NamedTuple):
+    """What a compiled tick (omni_allocator._tick.CompiledTick) starts from: the rate loop's own objects."""
+
+    thrust_cmd: np.ndarray       # (3,) offboard thrust command, N, body
+    omega_cmd: np.ndarray        # (3,) clipped body-rate command, rad/s
+    command_time_s: float        # time of the last command, s
+    safe_hold: bool              # holding safe (the Python path flies those ticks)
+    primed: bool                 # a tick ran since reset (last_result is not None)
+    last_thrust: np.ndarray      # (n,) thrusts the allocator last chose, N
+    last_speed_cmd: np.ndarray   # (n,) their speed commands, rad/s
+    last_speed: Any              # (n,) the last tick's measured speeds, rad/s (None: none yet)
 
 
 @dataclass(frozen=True)
@@ -275,6 +289,7 @@ class OnboardRateLoop:
         self._prelude_key = None
         self._torque_out = np.empty(3)
         self.set_allocator_params(getattr(allocator, "params", None))
+        self.tick_version = 0
         self.reset()
         # The whole common tick compiled (omni_allocator._tick.onboard_tick, the same floats as the Python
         # code below, which runs every tick it hands back): step() tries it first; omni_sim's runner runs
@@ -348,6 +363,36 @@ class OnboardRateLoop:
     def _last_thrust(self, value) -> None:
         self._last_thrust_array = np.array(value, dtype=float)
         self._last_thrust_list = self._last_thrust_array.tolist()
+        self.tick_version += 1     # set by every Python tick, reset and prime: what a compiled tick watches
+
+    # -- the state a compiled tick (omni_allocator._tick.CompiledTick) reads and writes ---------------
+    def command_state(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The offboard command: (thrust N body (3,), clipped body-rate command rad/s (3,), its time s)."""
+        return self._thrust_cmd, self._omega_cmd, self._command_time
+
+    def tick_state(self) -> TickState:
+        """What a compiled tick starts from.  ``tick_version`` changes whenever any of it (but the command)
+        does, so a compiled tick that left it at a version knows when to read it again."""
+        return TickState(self._thrust_cmd, self._omega_cmd, self._command_time, self.status.safe_hold,
+                         self.last_result is not None, self._last_thrust_array, self._last_speed_cmd_arr,
+                         self._last_speed)
+
+    def take_ticks(self, ticks: int, thrust: np.ndarray, speed_cmd: np.ndarray, speeds, uncontrolled: list[bool],
+                   open_loop: list[bool], wrench_cmd: np.ndarray, result) -> None:
+        """Bring the loop up to date with ``ticks`` ticks a compiled tick flew, the last one's ``thrust`` and
+        ``speed_cmd`` (the allocator's, taken as they are), measured ``speeds`` (rad/s), flags, wrench command
+        and AllocationResult: the state its own last tick would have left."""
+        self.status.ticks += ticks
+        self._last_thrust_array = thrust          # the _last_thrust property's two forms
+        self._last_thrust_list = thrust.tolist()
+        self._last_speed_cmd = speed_cmd.tolist()
+        self._last_speed_cmd_arr = speed_cmd
+        self._last_speed = speeds
+        self.uncontrolled = uncontrolled
+        self._open_loop = open_loop
+        self.last_wrench_cmd = wrench_cmd
+        self.last_result = result
+        self.tick_version += 1
 
     # -- inputs -------------------------------------------------------------
     def _reject(self, reason: str) -> bool:
