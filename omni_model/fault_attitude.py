@@ -40,7 +40,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from omni_model.design import fibonacci_sphere
 from omni_model.rotation import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_to_matrix
 from omni_model.state import Reference
 from omni_model.vehicle import Vehicle
@@ -130,6 +129,11 @@ def sphere_directions(count: int) -> np.ndarray:
     """``count`` nearly uniform unit vectors (omni_model.design's golden-angle spiral), checked."""
     if not (isinstance(count, (int, np.integer)) and count >= 4):
         raise ValueError(f"direction samples = {count!r}; allowed: an integer >= 4")
+    # Imported here: omni_model.design brings scipy.optimize (0.35 s), which the trajectory node does not need
+    # until a fault.  With it at the top, the composed offboard process came up that much later and a
+    # monitor of `omni fly` then never matched its writers (3 of 3 flights; the cause is not understood).
+    from omni_model.design import fibonacci_sphere
+
     return fibonacci_sphere(int(count))
 
 
