@@ -84,10 +84,9 @@ def flight_metrics(truth: list[Any], scenario: str, t0_s: float = 0.0, t1_s: flo
     trajectory = make_scenario(scenario, seed=seed)
     if fault is not None and fault.get("turn_s") is not None:
         from omni_model import load_vehicle, params_file
-        from omni_model.fault_attitude import FaultAttitudeReference, FaultHoverAttitudes
+        from omni_model.fault_attitude import fault_reference
 
-        kind = FaultHoverAttitudes if hasattr(trajectory, "attitudes") else FaultAttitudeReference
-        trajectory = kind(trajectory, load_vehicle(params_file(trajectory.vehicle_file)))
+        trajectory = fault_reference(trajectory, load_vehicle(params_file(trajectory.vehicle_file)), "margin")
         trajectory.engage(min(fault["turn_s"], trajectory.duration_s), fault["rotor"])
     rows_p, rows_q, refs_p, refs_q = [], [], [], []
     for msg in truth:
@@ -122,7 +121,7 @@ def reported_fault(status: list[Any], scenario: str, overrides: dict[str, dict[s
     ``fault_attitude keep``, or a vehicle without the cube's two rotor groups).  The node's settings are
     taken from ``overrides`` (-p), else its defaults."""
     from omni_model import load_vehicle, params_file
-    from omni_model.fault_attitude import fault_turn_index
+    from omni_model.fault_attitude import fault_reference, fault_turn_index
     from omni_position_ctrl.trajectory import make_scenario
     from omni_position_ctrl.trajectory_node import TrajectoryNodeParams
 
@@ -132,8 +131,8 @@ def reported_fault(status: list[Any], scenario: str, overrides: dict[str, dict[s
     fault = {"rotor": int(first.fault_rotor), "kind": first.fault_kind, "source": first.fault_source,
              "detected_s": float(first.fault_detected_s), "turn_s": None}
     settings = (overrides or {}).get("trajectory", {})
-    groups = load_vehicle(params_file(make_scenario(scenario).vehicle_file)).null_space_groups
-    if settings.get("fault_attitude", "margin") == "margin" and groups is not None and len(groups) == 2:
+    base = make_scenario(scenario)
+    if fault_reference(base, load_vehicle(params_file(base.vehicle_file)), settings.get("fault_attitude", "margin")):
         period_ns = int(round(topics.OFFBOARD_PERIOD_S * 1e9))
         lookahead_s = float(settings.get("lookahead_s", TrajectoryNodeParams().lookahead_s))
         fault["turn_s"] = fault_turn_index(fault["detected_s"], lookahead_s, period_ns) * period_ns * 1e-9

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from omni_allocator.allocation import ControlAllocator
-from omni_model.fault_attitude import FAULT_ATTITUDE, FaultAttitudeReference, FaultHoverAttitudes
+from omni_model.fault_attitude import FAULT_ATTITUDE, fault_reference
 from omni_allocator.fault_detect import FaultDetectorParams
 from omni_model.geometric_law import GeometricGains, check_gain_conditions
 from omni_allocator.rate import AttitudeSetpoint, OnboardRateLoop, RateGains, RateLoopParams
@@ -410,10 +410,8 @@ def run(config: SimConfig) -> SimResult:
     # The reference the offboard side flies: the trajectory's, its attitude turned once a rotor is reported
     # failed (omni_model.fault_attitude); the trajectory itself while none is.
     reference = trajectory
-    if onboard.fault_detector is not None and config.fault_attitude == "margin" \
-            and vehicle.null_space_groups is not None and len(vehicle.null_space_groups) == 2:
-        reference = (FaultHoverAttitudes if hasattr(trajectory, "attitudes") else FaultAttitudeReference)(
-            trajectory, vehicle)
+    if onboard.fault_detector is not None:
+        reference = fault_reference(trajectory, vehicle, config.fault_attitude) or trajectory
 
     # Initial state: rotors at the allocation of the nominal wrench there (hover in place).
     state, f0, init = hover_start(vehicle, plant, allocator, onboard, trajectory.start_state(),

@@ -51,6 +51,19 @@ _UP = np.array([0.0, 0.0, 1.0])
 FAULT_ATTITUDE = ("margin", "keep")
 
 
+def fault_reference(base, vehicle: Vehicle, mode: str):
+    """What the offboard side samples so that it turns after a reported fault: ``base`` wrapped in
+    :class:`FaultHoverAttitudes` (a scenario of attitudes) or :class:`FaultAttitudeReference`; None when it keeps
+    the scenario's attitude (``mode`` keep, or a vehicle without the cube's two rotor groups, which the plan
+    needs).  The one choice of omni sim, the trajectory node and what omni fly measures against."""
+    if mode not in FAULT_ATTITUDE:
+        raise ValueError(f"fault_attitude = {mode!r}; allowed: {', '.join(FAULT_ATTITUDE)}")
+    groups = vehicle.null_space_groups
+    if mode != "margin" or groups is None or len(groups) != 2:
+        return None
+    return (FaultHoverAttitudes if hasattr(base, "attitudes") else FaultAttitudeReference)(base, vehicle)
+
+
 def fault_turn_index(detected_s: float, lookahead_s: float, period_ns: int) -> int:
     """The index k of the first setpoint (stamp k * period) a stream published ``lookahead_s`` ahead of the
     clock turns at after a rotor fault detected at ``detected_s``: at least ``lookahead_s`` + two periods

@@ -43,7 +43,7 @@ from rclpy.node import Node
 from omni_ros import convert, topics
 from omni_ros.node_main import run_node
 from omni_ros.ros_params import NodeParameters
-from omni_model.fault_attitude import FAULT_ATTITUDE, FaultAttitudeReference, FaultHoverAttitudes, fault_turn_index
+from omni_model.fault_attitude import FAULT_ATTITUDE, fault_reference, fault_turn_index
 from omni_model.params import spec, validate
 from omni_position_ctrl.trajectory import SCENARIOS, make_scenario
 
@@ -91,12 +91,8 @@ class TrajectoryNode(Node):
         self.parameters.check_unknown_overrides()
         self.scenario = make_scenario(self.scenario_name, seed=self.settings.seed)
         # What is sampled: the scenario, or the scenario whose attitude turns once a rotor is reported failed
-        # (the same choice as omni_harness.runner; the plan needs the cube's two rotor groups).
-        self.trajectory = self.scenario
-        groups = vehicle.null_space_groups
-        if self.fault_attitude == "margin" and groups is not None and len(groups) == 2:
-            kind = FaultHoverAttitudes if hasattr(self.scenario, "attitudes") else FaultAttitudeReference
-            self.trajectory = kind(self.scenario, vehicle)
+        # (omni_model.fault_attitude.fault_reference, the same choice as omni_harness.runner).
+        self.trajectory = fault_reference(self.scenario, vehicle, self.fault_attitude) or self.scenario
         self._rotor_count = vehicle.rotor_count
         self._fault_engage_index: int | None = None   # the setpoint index the turn starts at
         self._fault_rotor = 0
